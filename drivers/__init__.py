@@ -1,0 +1,1 @@
+"""Skeleton sources (replay, serial mocap bridge, DepthAI camera), one file each."""

@@ -1,0 +1,1 @@
+"""Skeletons, rotations, mocap data (numpy only) and the forecasting models (torch, imported separately)."""

@@ -1,0 +1,1 @@
+"""The streaming node: configuration, command line, and (later) ring buffers, forecasting, publishing."""

@@ -1,0 +1,29 @@
+import os
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def data_root():
+    """The shared mocap folder ($SKELCAST_DATA, else ../shared/data beside the repo).
+
+    Skipped when absent, unless SKELCAST_REQUIRE_DATA=1 (as in CI), where absence is a failure.
+    """
+    root = Path(os.environ.get("SKELCAST_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
+    if not (root / "h3.6m" / "dataset").is_dir() or not (root / "cmu" / "train").is_dir():
+        reason = f"mocap data not found at {root} (set SKELCAST_DATA)"
+        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    return root
+
+
+@pytest.fixture(scope="session")
+def h36m_root(data_root):
+    return data_root / "h3.6m" / "dataset"
+
+
+@pytest.fixture(scope="session")
+def cmu_root(data_root):
+    return data_root / "cmu" / "train"

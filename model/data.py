@@ -250,6 +250,22 @@ def cmu_positions(path):
     return to_canonical(joints, "cmu").astype(np.float32)
 
 
+def walking_gait(path, fps=CMU_FPS):
+    """(speed m/s, stride s) of a CMU walking file read at `fps`: how CMU_FPS was checked.
+
+    Speed is the root's horizontal travel over the clip's duration; the stride is the first peak (after
+    1/3 s) of the autocorrelation of the left-minus-right ankle height, one full gait cycle.
+    """
+    rows = read_cmu_rows(path)
+    travel = np.linalg.norm(rows[-1, [0, 2]] - rows[0, [0, 2]]) * CMU.translation_to_m
+    joints = forward_kinematics(rows, CMU, world=True)
+    feet = joints[:, 4, 1] - joints[:, 10, 1]
+    feet = feet - feet.mean()
+    correlation = np.correlate(feet, feet, "full")[len(feet) - 1:]
+    skip = fps // 3
+    return travel / ((len(rows) - 1) / fps), (np.argmax(correlation[skip:]) + skip) / fps
+
+
 def cmu_files(root, actions=None):
     """Sorted CMU files under `root` (`<root>/<action>/<action>_<n>.txt[.gz]`), optionally some actions."""
     root = Path(root)

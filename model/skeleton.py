@@ -147,9 +147,10 @@ CANONICAL_EDGES = tuple((p, j) for j, p in enumerate(CANONICAL_PARENTS) if p >= 
 # thorax (Neck, 13) is where the shoulder girdle attaches, so no averaging is needed.
 H36M_TO_CANONICAL = tuple((j,) for j in (0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27))
 
-# CMU-38: pelvis = mid hips (the CMU root sits ~13 cm above and ~4 cm behind them); thorax = mid
+# CMU-38: pelvis = mid hips (the CMU root sits 13 cm above and 4 cm behind them); thorax = mid
 # shoulders (the humerus heads 21 and 30); spine = mid pelvis-thorax; neck = upperneck (17) and head =
-# head (18), the CMU joints whose height above the shoulders is closest to the H3.6M neck and head.
+# head (18), which sit 11 and 22 cm above the CMU thorax joint as the H3.6M neck and head sit 12 and
+# 24 cm above theirs (docs/data.md).
 _CMU_PELVIS = (2, 8)
 _CMU_THORAX = (21, 30)
 CMU_TO_CANONICAL = (

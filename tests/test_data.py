@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from model.data import (CMU_FPS, DataFormatError, cmu_positions, h36m_path, h36m_positions, integrate_root,
                         load_cmu, load_h36m, load_h36m_subjects, read_cmu_rows, read_h36m_rows, read_rows,
-                        resample_expmap, sample_windows, sliding_windows)
-from model.skeleton import CANONICAL_JOINTS, CMU, forward_kinematics
+                        resample_expmap, sample_windows, sliding_windows, walking_gait)
+from model.skeleton import CANONICAL_JOINTS
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 
@@ -205,18 +205,14 @@ def test_cmu_walking_positions_are_sane(cmu_root, clip):
 
 
 def test_cmu_frame_rate_is_120_hz(cmu_root):
-    """At 120 Hz the CMU walks have a human speed and stride; at other plausible rates they do not."""
+    """At 120 Hz the CMU walks have a human speed and stride; at 60 or 240 Hz they would not."""
     for clip in range(1, 6):
-        rows = read_cmu_rows(cmu_root / "walking" / f"walking_{clip}.txt.gz")
-        seconds = (len(rows) - 1) / CMU_FPS
-        travel = np.linalg.norm(rows[-1, [0, 2]] - rows[0, [0, 2]]) * CMU.translation_to_m
-        assert 1.0 < travel / seconds < 1.8
-        joints = forward_kinematics(rows, CMU, world=True)
-        feet = joints[:, 4, 1] - joints[:, 10, 1]  # left minus right ankle height
-        feet = feet - feet.mean()
-        correlation = np.correlate(feet, feet, "full")[len(feet) - 1:]
-        stride = (np.argmax(correlation[40:]) + 40) / CMU_FPS  # first full gait cycle after 1/3 s
-        assert 0.9 < stride < 1.3, stride
+        path = cmu_root / "walking" / f"walking_{clip}.txt.gz"
+        speed, stride = walking_gait(path, fps=120)
+        assert 1.0 < speed < 1.8 and 0.9 < stride < 1.3, (clip, speed, stride)
+        for wrong in (60, 240):
+            speed, stride = walking_gait(path, fps=wrong)
+            assert not (1.0 < speed < 1.8 and 0.9 < stride < 1.3), (clip, wrong, speed, stride)
 
 
 def test_load_cmu_matches_positions(cmu_root):

@@ -1,0 +1,125 @@
+"""`skelcast`: the one command line, with subcommands."""
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from model.data import (CMU_FPS, MODEL_FPS, DataFormatError, cmu_files, cmu_positions, h36m_positions,
+                        load_cmu, load_h36m_subjects, walking_gait)
+from model.demo_clip import DEMO_CLIP, build_demo_clip
+from model.recording import RecordingError, read_metadata, read_recording
+from node.config import ConfigError, load_config
+
+log = logging.getLogger("skelcast")
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+
+def cmd_info(args):
+    """Summarise a recording (default: the shipped demo clip)."""
+    path = Path(args.recording)
+    frames = list(read_recording(path))
+    if not frames:
+        print(f"{path}: no frames")
+        return 0
+    stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
+    positions = np.stack([f.positions for f in frames])
+    duration = (stamps[-1] - stamps[0]) / 1e9
+    heights = np.nanmax(positions[..., 2], axis=1) - np.nanmin(positions[..., 2], axis=1)
+    lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
+    print(f"recording  {path}")
+    for key, value in read_metadata(path).items():
+        print(f"  {key}: {value}")
+    print(f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
+          f"tracks {sorted({f.track_id for f in frames})}")
+    print(f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
+          else "duration   0 s")
+    print(f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
+          f" (frame {frames[0].frame_id})")
+    print(f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
+          f"missing joints {int(np.isnan(positions).any(axis=2).sum())}")
+    return 0
+
+
+def cmd_make_demo(args):
+    """Rebuild the demo clip from the CMU walking files."""
+    cmu_root = args.cmu_root or load_config(args.config)["data"]["cmu_root"]
+    out, count = build_demo_clip(cmu_root, args.out)
+    print(f"wrote {out}: {count} frames, {count / MODEL_FPS:.1f} s at {MODEL_FPS} Hz")
+    return 0
+
+
+def cmd_datasets(args):
+    """Load every Human3.6M subject and CMU file through the loaders; print sizes and time taken."""
+    config = load_config(args.config)
+    start = time.perf_counter()
+    rows = load_h36m_subjects(config["data"]["h36m_root"], args.subjects)
+    positions = load_h36m_subjects(config["data"]["h36m_root"], args.subjects, loader=h36m_positions)
+    h36m_time = time.perf_counter() - start
+    for subject in args.subjects:
+        frames = sum(len(v) for (s, _, _), v in rows.items() if s == subject)
+        files = sum(1 for s, _, _ in rows if s == subject)
+        print(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at 25 Hz ({frames / MODEL_FPS / 60:.1f} min)")
+    start = time.perf_counter()
+    cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(config["data"]["cmu_root"])}
+    cmu_time = time.perf_counter() - start
+    cmu_frames = sum(len(r) for r, _ in cmu.values())
+    print(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at 25 Hz ({cmu_frames / MODEL_FPS / 60:.1f} min)")
+    for path in cmu_files(config["data"]["cmu_root"], actions=("walking",)):
+        speed, stride = walking_gait(path)
+        print(f"  {path.name}: at {CMU_FPS} Hz walks {speed:.2f} m/s with a {stride:.2f} s stride")
+    print(f"loaded in {h36m_time:.2f} s (H3.6M rows and positions) + {cmu_time:.2f} s (CMU rows and positions)")
+    return 0
+
+
+def cmd_config(args):
+    """Check a config file and print its resolved values."""
+    for section, values in load_config(args.config).items():
+        print(f"[{section}]")
+        for key, value in values.items():
+            print(f"{key} = {str(value)!r}" if isinstance(value, Path) else f"{key} = {value!r}")
+    return 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="skelcast", description="Live human-skeleton forecasting node.")
+    parser.add_argument("--log-level", choices=LOG_LEVELS, default="INFO")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name, func, help_text):
+        p = sub.add_parser(name, help=help_text, description=func.__doc__)
+        p.set_defaults(func=func)
+        return p
+
+    p = add("info", cmd_info, "summarise a recording (default: the demo clip)")
+    p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))
+
+    p = add("make-demo", cmd_make_demo, "rebuild the demo clip from the CMU walking files")
+    p.add_argument("--config", default="config.toml", help="config file giving [data] cmu_root")
+    p.add_argument("--cmu-root", type=Path, help="CMU folder (overrides the config)")
+    p.add_argument("--out", type=Path, default=DEMO_CLIP)
+
+    p = add("datasets", cmd_datasets, "load all mocap data through the loaders, print sizes and time")
+    p.add_argument("--config", default="config.toml")
+    p.add_argument("--subjects", type=int, nargs="+", default=[1, 6, 7, 8, 9, 11])
+
+    p = add("config", cmd_config, "check a config file and print its resolved values")
+    p.add_argument("--config", default="config.toml")
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (ConfigError, DataFormatError, RecordingError, FileNotFoundError) as exc:
+        log.error("%s", exc)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""node/cli.py: the `skelcast` command and its subcommands."""
+
+import logging
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model.demo_clip import DEMO_CLIP, DEMO_FILES
+from model.recording import read_metadata, read_recording
+from node.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "config"]
+
+
+@pytest.fixture(scope="module")
+def demo_frames():
+    return list(read_recording(DEMO_CLIP))
+
+
+@pytest.fixture
+def cmu_root(tmp_path, monkeypatch):
+    """The CMU training folder ($SKELCAST_DATA/cmu/train, default ../shared/data); the loaders' parse
+    cache goes to tmp_path. Skips when the data is absent, unless SKELCAST_REQUIRE_DATA=1."""
+    data = Path(os.environ.get("SKELCAST_DATA", REPO.parent / "shared" / "data"))
+    root = data / "cmu" / "train"
+    missing = [name for name in DEMO_FILES if not (root / name).is_file()]
+    if missing:
+        reason = f"CMU data not found: {root} lacks {missing} (set SKELCAST_DATA to the shared/data folder)"
+        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
+    return root
+
+
+def error_messages(caplog):
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR and r.name == "skelcast"]
+
+
+def assert_demo_summary(out, frame_count):
+    assert f"recording  {DEMO_CLIP}\n" in out
+    assert re.search(rf"^frames     {frame_count} from 1 source\(s\), tracks \[0\]$", out, re.M)
+    assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz$", out, re.M)
+    assert "  licence: CMU mocap" in out
+
+
+def test_info_summarises_the_demo_clip(capsys, demo_frames):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert 900 <= len(demo_frames) <= 1000
+    assert_demo_summary(out, len(demo_frames))
+    assert "missing joints 0" in out
+
+
+@pytest.mark.parametrize("content", [None, b"not an mcap file at all, just text\n" * 10],
+                         ids=["missing", "garbage"])
+def test_info_on_a_bad_file_logs_the_file_and_returns_2(tmp_path, capsys, caplog, content):
+    path = tmp_path / "bad.mcap"
+    if content is not None:
+        path.write_bytes(content)
+    assert main(["info", str(path)]) == 2
+    assert capsys.readouterr().out == ""
+    [message] = error_messages(caplog)
+    assert str(path) in message
+
+
+def test_config_prints_the_resolved_values(capsys):
+    assert main(["config", "--config", str(REPO / "config.toml")]) == 0
+    out = capsys.readouterr().out
+    cmu_root = (REPO / "../shared/data/cmu/train").resolve()
+    assert out.splitlines()[0] == "[data]"
+    assert f"cmu_root = {str(cmu_root)!r}" in out.splitlines()
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\n', "[data] cmu_root must be a path string"),
+    ('[data]\nh36m_root = "h36m"\n', "missing key [data] cmu_root"),
+    ('[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\nspeed = 1\n', "unknown key [data] speed"),
+])
+def test_config_with_a_bad_key_logs_it_and_returns_2(tmp_path, capsys, caplog, text, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["config", "--config", str(path)]) == 2
+    assert capsys.readouterr().out == ""
+    [message] = error_messages(caplog)
+    assert str(path) in message and fragment in message
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_subcommand_help_exits_0_with_usage(capsys, command):
+    with pytest.raises(SystemExit) as caught:
+        main([command, "--help"])
+    assert caught.value.code == 0
+    assert capsys.readouterr().out.startswith(f"usage: skelcast {command}")
+
+
+def test_top_level_help_lists_every_subcommand(capsys):
+    with pytest.raises(SystemExit) as caught:
+        main(["--help"])
+    assert caught.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: skelcast")
+    listed = re.findall(r"^    (\S+)\s", out, re.M)
+    assert listed == SUBCOMMANDS
+
+
+@pytest.mark.parametrize("argv", [[], ["frobnicate"], ["info", "a.mcap", "b.mcap"]],
+                         ids=["no-command", "unknown-command", "extra-argument"])
+def test_bad_usage_exits_2(capsys, argv):
+    with pytest.raises(SystemExit) as caught:
+        main(argv)
+    assert caught.value.code == 2
+    assert "usage: skelcast" in capsys.readouterr().err
+
+
+def make_demo_argv(how, cmu_root, tmp_path):
+    """make-demo arguments giving the CMU folder on the command line or through a config file."""
+    if how == "cmu-root":
+        return ["--cmu-root", str(cmu_root)]
+    config = tmp_path / "config.toml"
+    config.write_text(f'[data]\nh36m_root = "h36m"\ncmu_root = {str(cmu_root)!r}\n')
+    return ["--config", str(config)]
+
+
+@pytest.mark.parametrize("how", ["cmu-root", "config"])
+def test_make_demo_writes_a_readable_clip(cmu_root, tmp_path, capsys, demo_frames, how):
+    out = tmp_path / "demo.mcap"
+    assert main(["make-demo", *make_demo_argv(how, cmu_root, tmp_path), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"wrote {out}: {len(demo_frames)} frames")
+    frames = list(read_recording(out))
+    assert len(frames) == len(demo_frames)
+    np.testing.assert_array_equal(frames[-1].positions, demo_frames[-1].positions)
+    assert "CMU" in read_metadata(out)["origin"]
+
+
+def test_make_demo_without_the_data_returns_2_and_writes_nothing(tmp_path, caplog):
+    out = tmp_path / "demo.mcap"
+    assert main(["make-demo", "--cmu-root", str(tmp_path / "no-cmu"), "--out", str(out)]) == 2
+    [message] = error_messages(caplog)
+    assert str(tmp_path / "no-cmu") in message
+    assert not out.exists()
+
+
+def test_datasets_with_a_missing_human36m_root_returns_2(tmp_path, caplog):
+    config = tmp_path / "config.toml"
+    config.write_text('[data]\nh36m_root = "no-h36m"\ncmu_root = "no-cmu"\n')
+    assert main(["datasets", "--config", str(config)]) == 2
+    [message] = error_messages(caplog)
+    assert f"Human3.6M root not found: {tmp_path / 'no-h36m'}" in message
+
+
+def test_console_entry_point_runs_info_from_any_directory(tmp_path, demo_frames):
+    result = subprocess.run([sys.executable, "-m", "node.cli", "info"], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert_demo_summary(result.stdout, len(demo_frames))
+
+
+def test_console_entry_point_exits_2_on_a_bad_file(tmp_path):
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(b"x" * 100)
+    result = subprocess.run([sys.executable, "-m", "node.cli", "info", str(path)], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "ERROR skelcast" in result.stderr and str(path) in result.stderr

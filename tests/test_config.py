@@ -1,0 +1,140 @@
+"""node/config.py (load_config against SCHEMA) and the shipped config.toml."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+import node.config
+from node.config import ConfigError, Key, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "config.toml"
+DATA = '[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\n'
+
+
+@pytest.fixture
+def write_config(tmp_path):
+    """Write TOML text to tmp_path/config.toml and return the path."""
+    def write(text):
+        path = tmp_path / "config.toml"
+        path.write_text(text)
+        return path
+    return write
+
+
+def test_shipped_config_loads_with_absolute_resolved_paths():
+    data = load_config(SHIPPED)["data"]
+    assert set(data) == {"h36m_root", "cmu_root"}
+    assert data["h36m_root"] == (REPO / "../shared/data/h3.6m/dataset").resolve()
+    assert data["cmu_root"] == (REPO / "../shared/data/cmu/train").resolve()
+    assert all(isinstance(p, Path) and p.is_absolute() and ".." not in p.parts for p in data.values())
+
+
+def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_path, monkeypatch):
+    copy = shutil.copy(SHIPPED, tmp_path / "config.toml")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    expected = {"h36m_root": tmp_path.resolve().parent / "shared/data/h3.6m/dataset",
+                "cmu_root": tmp_path.resolve().parent / "shared/data/cmu/train"}
+    assert load_config(copy)["data"] == expected
+    assert load_config("../config.toml")["data"] == expected
+
+
+@pytest.mark.parametrize("text, fragment", [
+    (DATA + "[model]\nsize = 3\n", "unknown section [model] (known: data)"),
+    ("[data]\ncmu_root = 'cmu'\n[h36m]\nroot = 'x'\n", "unknown section [h36m]"),
+    (DATA + 'colour = "red"\n', "unknown key [data] colour (known: h36m_root, cmu_root)"),
+    ("", "missing section [data]"),
+    ("# only a comment\n", "missing section [data]"),
+    ('[data]\nh36m_root = "h36m"\n', "missing key [data] cmu_root"),
+    ("[data]\n", "missing key [data] h36m_root"),
+    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\n', "[data] cmu_root must be a path string, got int 3"),
+    ('[data]\nh36m_root = true\ncmu_root = "cmu"\n', "[data] h36m_root must be a path string, got bool"),
+    ('[data]\nh36m_root = ["a"]\ncmu_root = "cmu"\n', "[data] h36m_root must be a path string, got list"),
+    ('data = "shared/data"\n', "data must be a [section] table"),
+    ("data = [1, 2]\n", "data must be a [section] table"),
+    ("[data\nh36m_root = 'x'\n", "not valid TOML: Expected ']' at the end of a table declaration (at line 1"),
+    ('[data]\nh36m_root = "unterminated\n', "not valid TOML: Illegal character '\\n' (at line 2"),
+    ('[data]\nh36m_root = "a"\nh36m_root = "b"\n', "not valid TOML: Cannot overwrite a value (at line 3"),
+])
+def test_bad_config_names_the_file_and_the_key(write_config, text, fragment):
+    path = write_config(text)
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value).startswith(f"{path}: ")
+    assert fragment in str(caught.value)
+
+
+def test_missing_config_file_names_the_file(tmp_path):
+    path = tmp_path / "absent.toml"
+    with pytest.raises(ConfigError, match="config file not found") as caught:
+        load_config(path)
+    assert str(path) in str(caught.value)
+
+
+@pytest.mark.parametrize("kind", ["a-directory", "not-utf-8"])
+def test_unreadable_config_is_a_config_error(tmp_path, kind):
+    path = tmp_path / "config.toml"
+    if kind == "a-directory":
+        path.mkdir()
+    else:
+        path.write_bytes(b'[data]\nh36m_root = "\xe9"\ncmu_root = "cmu"\n')  # Latin-1 e-acute
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(path) in str(caught.value)
+
+
+# --- type rules, through a temporary [node] section -------------------------------------------------------
+
+NODE = {"count": "3", "rate": "2.5", "enabled": "true", "mode": '"fast"'}  # TOML values
+
+
+@pytest.fixture
+def node_schema(monkeypatch):
+    monkeypatch.setitem(node.config.SCHEMA, "node", {
+        "count": Key(int),
+        "rate": Key(float),
+        "enabled": Key(bool),
+        "mode": Key(str, choices=("fast", "slow")),
+    })
+
+
+def with_node(**values):
+    """Config text with the [data] section and a [node] section, some values replaced."""
+    return DATA + "[node]\n" + "".join(f"{k} = {v}\n" for k, v in {**NODE, **values}.items())
+
+
+@pytest.mark.usefixtures("node_schema")
+def test_typed_keys_load_with_their_types(write_config):
+    values = load_config(write_config(with_node()))["node"]
+    assert values == {"count": 3, "rate": 2.5, "enabled": True, "mode": "fast"}
+    assert [type(v) for v in values.values()] == [int, float, bool, str]
+
+
+@pytest.mark.usefixtures("node_schema")
+def test_int_is_accepted_for_float(write_config):
+    rate = load_config(write_config(with_node(rate="2")))["node"]["rate"]
+    assert rate == 2.0 and type(rate) is float
+
+
+@pytest.mark.usefixtures("node_schema")
+@pytest.mark.parametrize("key, value, fragment", [
+    ("count", "true", "[node] count must be int, got bool True"),
+    ("count", "2.5", "[node] count must be int, got float 2.5"),
+    ("count", '"3"', "[node] count must be int, got str '3'"),
+    ("rate", "false", "[node] rate must be float, got bool False"),
+    ("rate", '"2.5"', "[node] rate must be float, got str"),
+    ("enabled", "1", "[node] enabled must be bool, got int 1"),
+    ("enabled", '"yes"', "[node] enabled must be bool, got str"),
+    ("mode", '"medium"', "[node] mode must be one of ['fast', 'slow'], got 'medium'"),
+    ("mode", '"FAST"', "[node] mode must be one of ['fast', 'slow']"),
+    ("mode", "3", "[node] mode must be str, got int 3"),
+])
+def test_mistyped_key_is_rejected(write_config, key, value, fragment):
+    path = write_config(with_node(**{key: value}))
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value).startswith(f"{path}: ")
+    assert fragment in str(caught.value)

@@ -64,6 +64,7 @@ def cmd_datasets(args):
         files = sum(1 for s, _, _ in rows if s == subject)
         print(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at 25 Hz ({frames / MODEL_FPS / 60:.1f} min)")
     start = time.perf_counter()
+    print(f"H3.6M      canonical positions: {sum(len(p) for p in positions.values())} frames")
     cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(config["data"]["cmu_root"])}
     cmu_time = time.perf_counter() - start
     cmu_frames = sum(len(r) for r, _ in cmu.values())

@@ -27,3 +27,10 @@ def h36m_root(data_root):
 @pytest.fixture(scope="session")
 def cmu_root(data_root):
     return data_root / "cmu" / "train"
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    """Send the loaders' parse cache to a fresh folder for one test."""
+    monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
+    return tmp_path / "cache"

@@ -1,7 +1,6 @@
 """node/cli.py: the `skelcast` command and its subcommands."""
 
 import logging
-import os
 import re
 import subprocess
 import sys
@@ -10,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.demo_clip import DEMO_CLIP, DEMO_FILES
+from model.demo_clip import DEMO_CLIP
 from model.recording import read_metadata, read_recording
 from node.cli import main
 
@@ -21,22 +20,6 @@ SUBCOMMANDS = ["info", "make-demo", "datasets", "config"]
 @pytest.fixture(scope="module")
 def demo_frames():
     return list(read_recording(DEMO_CLIP))
-
-
-@pytest.fixture
-def cmu_root(tmp_path, monkeypatch):
-    """The CMU training folder ($SKELCAST_DATA/cmu/train, default ../shared/data); the loaders' parse
-    cache goes to tmp_path. Skips when the data is absent, unless SKELCAST_REQUIRE_DATA=1."""
-    data = Path(os.environ.get("SKELCAST_DATA", REPO.parent / "shared" / "data"))
-    root = data / "cmu" / "train"
-    missing = [name for name in DEMO_FILES if not (root / name).is_file()]
-    if missing:
-        reason = f"CMU data not found: {root} lacks {missing} (set SKELCAST_DATA to the shared/data folder)"
-        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
-    return root
 
 
 def error_messages(caplog):

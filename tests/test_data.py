@@ -13,10 +13,7 @@ from model.skeleton import CANONICAL_JOINTS
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 
 
-@pytest.fixture(autouse=True)
-def private_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
-    return tmp_path / "cache"
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 def write_rows(path, rows):

@@ -6,9 +6,6 @@ written out, and the loops go frame by frame and joint by joint. Nothing of the 
 rotation code is used for it.
 """
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -72,15 +69,8 @@ def reference_world(rows):
 
 
 @pytest.fixture(scope="module")
-def walking():
-    root = os.environ.get("SKELCAST_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data"
-    path = Path(root) / "h3.6m" / "dataset" / "S1" / "walking_1.txt.gz"
-    if not path.exists():
-        reason = f"Human3.6M S1 walking_1 not found at {path}"
-        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    rows = read_h36m_rows(path)
+def walking(h36m_root):
+    rows = read_h36m_rows(h36m_root / "S1" / "walking_1.txt.gz")
     assert rows.ndim == 2 and rows.shape[1] == 99 and rows.shape[0] > 1000
     return rows
 

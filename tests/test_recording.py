@@ -1,6 +1,5 @@
 """model/recording.py (frames as msgpack, recordings as MCAP) and the shipped demo clip."""
 
-import os
 from pathlib import Path
 
 import msgpack
@@ -8,7 +7,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from model.demo_clip import DEMO_CLIP, DEMO_FILES, build_demo_clip
+from model.demo_clip import DEMO_CLIP, build_demo_clip
 from model.recording import (TOPIC, RecordingError, RecordingWriter, SkeletonFrame, decode_frame,
                              encode_frame, read_metadata, read_recording, write_recording)
 from model.skeleton import CANONICAL_JOINTS
@@ -243,22 +242,6 @@ def test_demo_clip_metadata_names_cmu_and_the_licence():
     assert "CMU" in metadata["origin"]
     assert "CMU" in metadata["licence"] and "resell" in metadata["licence"]
     assert metadata["fps"] == "25"
-
-
-@pytest.fixture
-def cmu_root(tmp_path, monkeypatch):
-    """The CMU training folder ($SKELCAST_DATA/cmu/train, default ../shared/data); the loaders' parse
-    cache goes to tmp_path. Skips when the data is absent, unless SKELCAST_REQUIRE_DATA=1."""
-    data = Path(os.environ.get("SKELCAST_DATA", REPO.parent / "shared" / "data"))
-    root = data / "cmu" / "train"
-    missing = [name for name in DEMO_FILES if not (root / name).is_file()]
-    if missing:
-        reason = f"CMU data not found: {root} lacks {missing} (set SKELCAST_DATA to the shared/data folder)"
-        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
-    return root
 
 
 def test_demo_clip_regenerates_bit_for_bit(cmu_root, tmp_path, demo_frames):

@@ -1,0 +1,157 @@
+"""The Human3.6M motion-forecasting evaluation protocol (numpy only; no torch import).
+
+One function per protocol step (see the protocol note, shared/reference/h36m-protocol.md):
+- `protocol_windows`: the seeded test windows of one action (both subactions, alternating);
+- `euler_error`: the seed paper's Euler-angle error, per window and frame;
+- `mpjpe`: mean per-joint position error in mm, root-relative forward kinematics;
+- `zero_velocity`: the baseline that repeats the last observed frame;
+- `evaluate`: all of the above over the actions of one subject, as a JSON-serialisable dict;
+- `format_table`: that dict as a text table.
+
+Rows are Human3.6M exp-map rows (99 columns) at 25 Hz, as `model.data.load_h36m` returns them.
+"""
+
+import logging
+
+import numpy as np
+
+from model.data import H36M_ACTIONS, h36m_path, load_h36m
+from model.rotations import expmap_to_euler_h36m
+from model.skeleton import forward_kinematics
+
+log = logging.getLogger(__name__)
+
+FRAME_MS = 40  # 25 Hz
+HORIZONS_MS = (80, 160, 320, 400, 560, 640, 720, 1000)
+HORIZON_FRAMES = tuple(ms // FRAME_MS - 1 for ms in HORIZONS_MS)  # (1, 3, 7, 9, 13, 15, 17, 24)
+
+SEED = 1234567890
+HISTORY = 30  # observed frames given to the model
+HORIZON = 25  # predicted frames, 40 .. 1000 ms
+METRICS = ("euler", "mpjpe")
+
+
+def protocol_windows(rows_sub1, rows_sub2, num_windows=8, history=HISTORY, horizon=HORIZON, seed=SEED):
+    """The protocol's test windows of one action: (history rows (n, history, 99), future (n, horizon, 99)).
+
+    A fresh RandomState(seed) per call; window i takes subaction (i % 2) + 1 and a start
+    r = rng.randint(16, T - 150) in that subaction (T its 25 Hz length), drawn in that order. The observed
+    frames are rows r+50-history .. r+49, the ground truth rows r+50 .. r+50+horizon-1.
+    """
+    rng = np.random.RandomState(seed)
+    subactions = (np.asarray(rows_sub1, dtype=np.float32), np.asarray(rows_sub2, dtype=np.float32))
+    past, future = [], []
+    for i in range(num_windows):
+        rows = subactions[i % 2]
+        r = rng.randint(16, len(rows) - 150)
+        past.append(rows[r + 50 - history:r + 50])
+        future.append(rows[r + 50:r + 50 + horizon])
+    return np.stack(past), np.stack(future)
+
+
+def _euler_columns(rows):
+    """(..., 99) exp-map rows -> (..., 99) Euler rows: every joint's triplet converted, columns 0:6 zeroed."""
+    euler = np.array(rows, dtype=np.float64)
+    euler[..., 3:] = expmap_to_euler_h36m(euler[..., 3:].reshape(euler.shape[:-1] + (32, 3))).reshape(
+        euler.shape[:-1] + (96,))
+    euler[..., 0:6] = 0.0
+    return euler
+
+
+def euler_error(pred_rows, true_rows):
+    """(n, horizon) Euler-angle error of each window and frame (the seed paper's measure).
+
+    Both sides go to Euler angles with columns 0:6 zeroed; per window, only the columns whose ground
+    truth has a standard deviation > 1e-4 over the window's target frames are kept; the error of a
+    frame is the square root of the sum of squared differences over those columns.
+    """
+    pred = _euler_columns(pred_rows)
+    true = _euler_columns(true_rows)
+    kept = np.std(true, axis=1, keepdims=True) > 1e-4  # (n, 1, 99)
+    return np.sqrt(np.sum(np.where(kept, pred - true, 0.0) ** 2, axis=-1))
+
+
+def mpjpe(pred_rows, true_rows):
+    """(n, horizon) mean over the 32 joints of the position error in mm, without global translation/rotation."""
+    pred = np.asarray(pred_rows, dtype=np.float64)
+    true = np.asarray(true_rows, dtype=np.float64)
+    shape = true.shape[:-1]
+    pred_joints = forward_kinematics(pred.reshape(-1, pred.shape[-1]), "h36m", world=False)
+    true_joints = forward_kinematics(true.reshape(-1, true.shape[-1]), "h36m", world=False)
+    distance_mm = 1000.0 * np.linalg.norm(pred_joints - true_joints, axis=-1)
+    return distance_mm.mean(axis=-1).reshape(shape)
+
+
+def zero_velocity(history_rows, horizon=HORIZON):
+    """(n, horizon, 99): every future frame is the last observed frame."""
+    history_rows = np.asarray(history_rows)
+    return np.repeat(history_rows[:, -1:], horizon, axis=1)
+
+
+def _at_horizons(errors):
+    """(n, horizon) errors -> the mean over windows at each of HORIZONS_MS, as plain floats."""
+    mean = errors.mean(axis=0)
+    return [float(mean[f]) for f in HORIZON_FRAMES]
+
+
+def _predict(predict, history_rows):
+    """Call the model and check its answer: float32 (n, 30, 99) in, (n, >= HORIZON, 99) out."""
+    pred = np.asarray(predict(history_rows.astype(np.float32)))
+    n = len(history_rows)
+    if pred.ndim != 3 or pred.shape[0] != n or pred.shape[1] < HORIZON or pred.shape[2] != 99:
+        raise ValueError(f"predict must return ({n}, >= {HORIZON}, 99) rows, got {pred.shape}")
+    return pred[:, :HORIZON]
+
+
+def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions=H36M_ACTIONS):
+    """Evaluate `predict` (or only zero-velocity, when it is None) on one subject's protocol windows.
+
+    Returns a JSON-serialisable dict:
+        {"subject", "metric", "units", "num_windows", "horizons_ms": [...],
+         "actions": {action: {"model": [per horizon] or None, "zero_velocity": [per horizon]}},
+         "mean": {"model": ..., "zero_velocity": ...}   (plain mean over the evaluated actions),
+         "skipped": [actions missing a subaction]}
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+    error = euler_error if metric == "euler" else mpjpe
+    result = {
+        "subject": subject, "metric": metric, "units": "rad" if metric == "euler" else "mm",
+        "num_windows": num_windows, "horizons_ms": list(HORIZONS_MS),
+        "actions": {}, "mean": {"model": None, "zero_velocity": None}, "skipped": [],
+    }
+    for action in actions:
+        paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
+        if None in paths:
+            log.warning("skipping %s of S%s: a subaction file is missing", action, subject)
+            result["skipped"].append(action)
+            continue
+        history, future = protocol_windows(*(load_h36m(p) for p in paths), num_windows=num_windows)
+        result["actions"][action] = {
+            "model": None if predict is None else _at_horizons(error(_predict(predict, history), future)),
+            "zero_velocity": _at_horizons(error(zero_velocity(history, HORIZON), future)),
+        }
+    evaluated = list(result["actions"].values())
+    for key in ("model", "zero_velocity"):
+        if evaluated and evaluated[0][key] is not None:
+            result["mean"][key] = [float(v) for v in np.mean([a[key] for a in evaluated], axis=0)]
+    return result
+
+
+def format_table(result):
+    """The result of `evaluate` as text: one row per action and predictor, one column per horizon."""
+    decimals = 3 if result["metric"] == "euler" else 1
+    width = max(7, decimals + 5)
+    rows = [(name, scores) for name, scores in result["actions"].items()] + [("mean", result["mean"])]
+    label_width = max(len(name) for name, _ in rows) + len("  zero-velocity") + 1
+    header = (f"S{result['subject']} {result['metric']} ({result['units']}), "
+              f"{result['num_windows']} windows").ljust(label_width)
+    lines = [header + "".join(f"{ms:>{width}}" for ms in result["horizons_ms"])]
+    for name, scores in rows:
+        for key, label in (("model", "model"), ("zero_velocity", "zero-velocity")):
+            if scores[key] is not None:
+                values = "".join(f"{v:>{width}.{decimals}f}" for v in scores[key])
+                lines.append(f"{name}  {label}".ljust(label_width) + values)
+    if result["skipped"]:
+        lines.append("skipped (missing subaction): " + ", ".join(result["skipped"]))
+    return "\n".join(lines)

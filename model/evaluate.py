@@ -52,8 +52,8 @@ def protocol_windows(rows_sub1, rows_sub2, num_windows=8, history=HISTORY, horiz
 def _euler_columns(rows):
     """(..., 99) exp-map rows -> (..., 99) Euler rows: every joint's triplet converted, columns 0:6 zeroed."""
     euler = np.array(rows, dtype=np.float64)
-    euler[..., 3:] = expmap_to_euler_h36m(euler[..., 3:].reshape(euler.shape[:-1] + (32, 3))).reshape(
-        euler.shape[:-1] + (96,))
+    lead = euler.shape[:-1]
+    euler[..., 3:] = expmap_to_euler_h36m(euler[..., 3:].reshape(lead + (32, 3))).reshape(lead + (96,))
     euler[..., 0:6] = 0.0
     return euler
 
@@ -72,7 +72,10 @@ def euler_error(pred_rows, true_rows):
 
 
 def mpjpe(pred_rows, true_rows):
-    """(n, horizon) mean over the 32 joints of the position error in mm, without global translation/rotation."""
+    """(n, horizon) mean over the 32 joints of the position error in mm, root-relative.
+
+    Forward kinematics with world=False: no global translation or rotation, as the 3D literature reports.
+    """
     pred = np.asarray(pred_rows, dtype=np.float64)
     true = np.asarray(true_rows, dtype=np.float64)
     shape = true.shape[:-1]
@@ -139,19 +142,18 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
 
 
 def format_table(result):
-    """The result of `evaluate` as text: one row per action and predictor, one column per horizon."""
+    """The result of `evaluate` as text: one line per action and predictor, one column per horizon (ms)."""
     decimals = 3 if result["metric"] == "euler" else 1
-    width = max(7, decimals + 5)
-    rows = [(name, scores) for name, scores in result["actions"].items()] + [("mean", result["mean"])]
-    label_width = max(len(name) for name, _ in rows) + len("  zero-velocity") + 1
-    header = (f"S{result['subject']} {result['metric']} ({result['units']}), "
-              f"{result['num_windows']} windows").ljust(label_width)
-    lines = [header + "".join(f"{ms:>{width}}" for ms in result["horizons_ms"])]
-    for name, scores in rows:
+    rows = [(action, scores) for action, scores in result["actions"].items()] + [("mean", result["mean"])]
+    name_width = max(len(action) for action, _ in rows) + 2
+    title = f"S{result['subject']}, {result['metric']} ({result['units']}), {result['num_windows']} windows"
+    horizons = "".join(f"{ms:>8}" for ms in result["horizons_ms"])
+    lines = [title, "action".ljust(name_width) + "predictor".ljust(15) + horizons]
+    for action, scores in rows:
         for key, label in (("model", "model"), ("zero_velocity", "zero-velocity")):
             if scores[key] is not None:
-                values = "".join(f"{v:>{width}.{decimals}f}" for v in scores[key])
-                lines.append(f"{name}  {label}".ljust(label_width) + values)
+                values = "".join(f"{v:>8.{decimals}f}" for v in scores[key])
+                lines.append(action.ljust(name_width) + label.ljust(15) + values)
     if result["skipped"]:
-        lines.append("skipped (missing subaction): " + ", ".join(result["skipped"]))
+        lines.append("skipped (a subaction is missing): " + ", ".join(result["skipped"]))
     return "\n".join(lines)

@@ -27,7 +27,8 @@ def error_messages(caplog):
 
 
 def assert_demo_summary(out, frame_count):
-    assert f"recording  {DEMO_CLIP}\n" in out
+    # The installed package may hold its own copy of the clip: match the file, not the folder.
+    assert re.search(rf"^recording  \S*/{DEMO_CLIP.name}$", out, re.M)
     assert re.search(rf"^frames     {frame_count} from 1 source\(s\), tracks \[0\]$", out, re.M)
     assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz$", out, re.M)
     assert "  licence: CMU mocap" in out

@@ -1,6 +1,7 @@
 """`skelcast`: the one command line, with subcommands."""
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -11,7 +12,9 @@ import numpy as np
 from model.data import (CMU_FPS, MODEL_FPS, DataFormatError, cmu_files, cmu_positions, h36m_positions,
                         load_cmu, load_h36m_subjects, walking_gait)
 from model.demo_clip import DEMO_CLIP, build_demo_clip
+from model.evaluate import METRICS, evaluate, format_table
 from model.recording import RecordingError, read_metadata, read_recording
+from model.runtime import ModelFileError, OnnxForecaster
 from node.config import ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -85,6 +88,72 @@ def cmd_config(args):
     return 0
 
 
+def cmd_train(args):
+    """Train a model from a training config (needs the train extras: torch)."""
+    from model.train import Trainer, load_train_config  # torch: only for this command
+
+    config = load_train_config(args.config)
+    if args.threads:
+        config["train"]["threads"] = args.threads
+    run_dir = args.run_dir or Path("runs") / Path(args.config).stem
+    trainer = Trainer(config, run_dir)
+    if args.resume:
+        if not trainer.checkpoint_path.exists():
+            raise FileNotFoundError(f"nothing to resume: {trainer.checkpoint_path} does not exist")
+        trainer.resume()
+        log.info("resumed %s at step %d", run_dir, trainer.step)
+    elif trainer.checkpoint_path.exists():
+        raise FileExistsError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
+    trainer.run(args.steps)
+    print(f"run {run_dir}: step {trainer.step}, checkpoint {trainer.checkpoint_path}")
+    return 0
+
+
+def load_predictor(path, threads):
+    """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt)."""
+    path = Path(path)
+    if path.suffix == ".pt":
+        import torch
+
+        from model.export import load_checkpoint
+
+        forecaster, _ = load_checkpoint(path)
+        torch.set_num_threads(threads)
+
+        def predict(history):
+            with torch.no_grad():
+                return forecaster(torch.from_numpy(history)).numpy()
+        return predict
+    return OnnxForecaster(path, threads=threads)
+
+
+def cmd_evaluate(args):
+    """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it."""
+    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
+    predict = load_predictor(args.model, args.threads) if args.model else None
+    result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows)
+    result["model"] = str(args.model) if args.model else None
+    print(format_table(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_export(args):
+    """Export a trained checkpoint to a self-contained ONNX file, with its subject-11 figures."""
+    from model.export import export_onnx
+
+    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
+    validation = evaluate(load_predictor(args.checkpoint, args.threads), h36m_root, 11)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    metadata = export_onnx(args.checkpoint, args.out, validation)
+    exported = evaluate(OnnxForecaster(args.out), h36m_root, 11)
+    print(format_table(exported))
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="skelcast", description="Live human-skeleton forecasting node.")
     parser.add_argument("--log-level", choices=LOG_LEVELS, default="INFO")
@@ -107,6 +176,30 @@ def build_parser():
     p.add_argument("--config", default="config.toml")
     p.add_argument("--subjects", type=int, nargs="+", default=[1, 6, 7, 8, 9, 11])
 
+    p = add("train", cmd_train, "train a forecasting model from a training config")
+    p.add_argument("--config", required=True, help="training config, e.g. model/configs/mhu_full.toml")
+    p.add_argument("--run-dir", type=Path, help="run directory (default runs/<config name>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
+    p.add_argument("--steps", type=int, help="stop at this step (default: the config's steps)")
+    p.add_argument("--threads", type=int, help="torch threads (overrides the config)")
+
+    p = add("evaluate", cmd_evaluate, "Human3.6M protocol errors of a model beside zero-velocity")
+    p.add_argument("--model", help=".onnx file or trainer checkpoint .pt (omit: zero-velocity only)")
+    p.add_argument("--subject", type=int, default=11)
+    p.add_argument("--metric", choices=METRICS, default="euler")
+    p.add_argument("--windows", type=int, default=8, help="8 (the seed paper) or 256 (the 3D literature)")
+    p.add_argument("--json", type=Path, help="also write the result as JSON here")
+    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
+    p.add_argument("--threads", type=int, default=2)
+
+    p = add("export", cmd_export, "export a trained checkpoint to ONNX")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
+    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
+    p.add_argument("--threads", type=int, default=2)
+
     p = add("config", cmd_config, "check a config file and print its resolved values")
     p.add_argument("--config", default="config.toml")
     return parser
@@ -117,7 +210,7 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (ConfigError, DataFormatError, RecordingError, FileNotFoundError) as exc:
+    except (ConfigError, DataFormatError, RecordingError, ModelFileError, FileNotFoundError, FileExistsError) as exc:
         log.error("%s", exc)
         return 2
 

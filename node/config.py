@@ -1,20 +1,10 @@
-"""The node's configuration: one TOML file (config.toml), read with tomllib and checked against SCHEMA.
+"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules)."""
 
-Every key is required and typed; an unknown, missing or mistyped key is a ConfigError naming the file
-and the key. Paths are resolved relative to the config file's folder, so a config works from any
-working directory.
-"""
-
-import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
+from model.tomlconfig import ConfigError, Key, load_toml
 
-@dataclass(frozen=True)
-class Key:
-    kind: type  # str, int, float, bool, or Path (a string resolved against the config's folder)
-    choices: tuple = ()
-
+__all__ = ["SCHEMA", "ConfigError", "load_config"]
 
 SCHEMA = {
     "data": {
@@ -24,54 +14,5 @@ SCHEMA = {
 }
 
 
-class ConfigError(ValueError):
-    """A config file that cannot be used; the message names the file and the key."""
-
-
-def _check(path, section, name, key, value):
-    where = f"{path}: [{section}] {name}"
-    if key.kind is Path:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a path string, got {type(value).__name__} {value!r}")
-        return (path.parent / value).resolve()
-    # bool is an int in Python but never a valid int or float here; an int is a valid float.
-    ok = isinstance(value, key.kind) and not (isinstance(value, bool) and key.kind is not bool)
-    if key.kind is float and isinstance(value, int) and not isinstance(value, bool):
-        value, ok = float(value), True
-    if not ok:
-        raise ConfigError(f"{where} must be {key.kind.__name__}, got {type(value).__name__} {value!r}")
-    if key.choices and value not in key.choices:
-        raise ConfigError(f"{where} must be one of {list(key.choices)}, got {value!r}")
-    return value
-
-
 def load_config(path):
-    """{section: {key: value}} from a TOML file, validated against SCHEMA."""
-    path = Path(path).resolve()
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config file: {exc}") from None
-    unknown = sorted(set(raw) - set(SCHEMA))
-    if unknown:
-        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(SCHEMA)})")
-    config = {}
-    for section, keys in SCHEMA.items():
-        table = raw.get(section)
-        if table is None:
-            raise ConfigError(f"{path}: missing section [{section}]")
-        if not isinstance(table, dict):
-            raise ConfigError(f"{path}: {section} must be a [section] table")
-        extra = sorted(set(table) - set(keys))
-        if extra:
-            raise ConfigError(f"{path}: unknown key [{section}] {extra[0]} (known: {', '.join(keys)})")
-        missing = [name for name in keys if name not in table]
-        if missing:
-            raise ConfigError(f"{path}: missing key [{section}] {missing[0]}")
-        config[section] = {name: _check(path, section, name, key, table[name]) for name, key in keys.items()}
-    return config
+    return load_toml(path, SCHEMA)

@@ -1,0 +1,68 @@
+"""Exporting a trained exp-map forecaster to a self-contained ONNX file with its metadata."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import onnx
+import torch
+
+from model.train import build_forecaster
+
+HORIZON = 25  # 1 s at 25 Hz: the paper's tables reach 1000 ms
+
+
+def load_checkpoint(path):
+    """(forecaster in eval mode, checkpoint state) from a trainer checkpoint."""
+    state = torch.load(path, weights_only=False)
+    buffers = state["forecaster"]
+    columns = buffers["select"].argmax(dim=0).tolist()
+    forecaster = build_forecaster(state["config"], columns, buffers["lo"], buffers["hi"])
+    forecaster.load_state_dict(buffers)
+    return forecaster.eval(), state
+
+
+class _FixedHorizon(torch.nn.Module):
+    def __init__(self, forecaster):
+        super().__init__()
+        self.forecaster = forecaster
+
+    def forward(self, history):
+        return self.forecaster(history, HORIZON)
+
+
+def git_commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def export_onnx(checkpoint, out, validation=None):
+    """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
+    forecaster, state = load_checkpoint(checkpoint)
+    config = state["config"]
+    example = torch.zeros(2, config["data"]["history"], 99)
+    program = torch.onnx.export(
+        _FixedHorizon(forecaster).eval(), (example,), input_names=["history"], output_names=["forecast"],
+        dynamo=True, dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, external_data=False)
+    program.save(str(out))
+    model = onnx.load(str(out))
+    metadata = {
+        "representation": "h36m-expmap-99 (raw rows of the standard Human3.6M files)",
+        "fps": "25",
+        "history": str(config["data"]["history"]),
+        "horizon": str(HORIZON),
+        "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
+                      + " (non-commercial research licence)",
+        "training_steps": str(state["step"]),
+        "training_config": json.dumps(config),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation) if validation is not None else "null",
+    }
+    for key, value in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save(model, str(out))
+    return metadata

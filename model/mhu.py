@@ -1,0 +1,141 @@
+"""The MHU motion predictor of Liu et al., IJCAI 2018 (paper: ../shared/paper/mhu-ijcai2018.txt), in torch.
+
+One module per equation, read top to bottom:
+    SkeletonEmbedding  Sec. 3.2   h_e1 = W_e1 x + b_e1, h_e2 = ReLU(h_e1), e = W_e2 [h_e1; h_e2] + b_e2
+    MotionContext      eq. 3-5    beta = W_b tanh(U_bv v + U_be e + b_b), alpha = softmax(beta), h_mc = sum alpha e
+    EncoderContext     (variants) the conventional encoder-decoder context: last hidden state of a GRU
+    MHU                eq. 6-8    v = W_v relu(U_vh h_mc + b_v) + U_vx x + b_vh, z = sigmoid(W_z relu(U_zx x + b_z) + b_zx),
+                                  x_next = (1 - z) * v + z * x
+    gram_loss          eq. 9-10   mean || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2,  G(a, b) = [a; b][a; b]^T
+    MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
+
+Choices the paper leaves open (each decided here, with the reason):
+- Poses live in the normalised space throughout: x_t in eq. 6-8 and the attention query are normalised
+  poses, so the highway update (eq. 8) mixes quantities of one scale.
+- The attention query v^{t-1} of eq. 3 is the last pose the decoder produced (the last observed pose for
+  the first step), not the MHU's candidate v: it is what the paper's Fig. 2 feeds back, and it exists for
+  the first step.
+- MHU-MSE and MHU-Gram are "the encoder-decoder framework with MHU": their context is a GRU's last
+  hidden state over the embeddings, fixed for all decoding steps (EncoderContext), the context the paper
+  argues against.
+- Loss scale: eq. 9 as written, the squared Frobenius norm summed over Gram entries, averaged over the
+  T frame pairs and the batch; the MSE likewise sums over the pose dimensions. Averaging over entries
+  instead shrinks the gradients by (2D)^2 and SGD at the paper's learning rate barely moved (measured:
+  subject-11 Euler error 1.87 at 80 ms after 300 steps); with sums, the paper's clipping at norm 5 does the
+  scaling. The first pair is (first predicted frame, last observed frame), so all T predicted frames enter.
+  ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
+- Initialisation: the gate bias b_zx starts at GATE_BIAS = 2 (z = 0.88), so an untrained MHU mostly
+  carries the pose over (eq. 8) and training starts near the zero-velocity baseline instead of from a
+  random pose; highway networks bias their gates this way for the same reason.
+"""
+
+import torch
+from torch import nn
+
+
+class SkeletonEmbedding(nn.Module):
+    """Sec. 3.2: e = W_e2 [h_e1; ReLU(h_e1)] + b_e2 with h_e1 = W_e1 x + b_e1."""
+
+    def __init__(self, pose_dim, embed_dim):
+        super().__init__()
+        self.first = nn.Linear(pose_dim, embed_dim)  # W_e1, b_e1
+        self.second = nn.Linear(2 * embed_dim, embed_dim)  # W_e2, b_e2
+
+    def forward(self, poses):
+        h1 = self.first(poses)
+        return self.second(torch.cat([h1, torch.relu(h1)], dim=-1))
+
+
+class MotionContext(nn.Module):
+    """Eq. 3-5: temporal attention over all observed embeddings, queried by the last predicted pose."""
+
+    def __init__(self, pose_dim, embed_dim, attention_dim):
+        super().__init__()
+        self.query = nn.Linear(pose_dim, attention_dim, bias=False)  # U_bv
+        self.key = nn.Linear(embed_dim, attention_dim)  # U_be, b_b
+        self.score = nn.Linear(attention_dim, 1, bias=False)  # W_b
+
+    def prepare(self, embeddings):
+        """The query-independent part of eq. 3, computed once per observed window."""
+        return self.key(embeddings)
+
+    def forward(self, pose, embeddings, keys):
+        beta = self.score(torch.tanh(self.query(pose).unsqueeze(1) + keys)).squeeze(-1)  # eq. 3
+        alpha = torch.softmax(beta, dim=1)  # eq. 4
+        return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
+
+
+class EncoderContext(nn.Module):
+    """The MHU-MSE / MHU-Gram context: a GRU encoder's last hidden state, the same at every step."""
+
+    def __init__(self, embed_dim):
+        super().__init__()
+        self.gru = nn.GRU(embed_dim, embed_dim, batch_first=True)
+
+    def prepare(self, embeddings):
+        return self.gru(embeddings)[1][0]
+
+    def forward(self, pose, embeddings, last_hidden):
+        return last_hidden, None
+
+
+GATE_BIAS = 2.0
+
+
+class MHU(nn.Module):
+    """Eq. 6-8: the modified highway unit."""
+
+    def __init__(self, pose_dim, context_dim, hidden_dim):
+        super().__init__()
+        self.context_in = nn.Linear(context_dim, hidden_dim)  # U_vh, b_v
+        self.context_out = nn.Linear(hidden_dim, pose_dim, bias=False)  # W_v
+        self.pose_skip = nn.Linear(pose_dim, pose_dim)  # U_vx, b_vh
+        self.gate_in = nn.Linear(pose_dim, hidden_dim)  # U_zx, b_z
+        self.gate_out = nn.Linear(hidden_dim, pose_dim)  # W_z, b_zx
+        nn.init.constant_(self.gate_out.bias, GATE_BIAS)
+
+    def forward(self, pose, context):
+        v = self.context_out(torch.relu(self.context_in(context))) + self.pose_skip(pose)  # eq. 6
+        z = torch.sigmoid(self.gate_out(torch.relu(self.gate_in(pose))))  # eq. 7
+        return (1 - z) * v + z * pose, z  # eq. 8
+
+
+def gram_loss(predicted, target, last_observed):
+    """Eq. 9-10 over consecutive frames, (N, T, D) each: summed over Gram entries, mean over pairs and batch."""
+    pred = torch.cat([last_observed.unsqueeze(1), predicted], dim=1)
+    true = torch.cat([last_observed.unsqueeze(1), target], dim=1)
+    a = torch.cat([pred[:, 1:], pred[:, :-1]], dim=-1)  # [x^_t; x^_{t-1}]
+    b = torch.cat([true[:, 1:], true[:, :-1]], dim=-1)
+    aa, bb, ab = (a * a).sum(-1), (b * b).sum(-1), (a * b).sum(-1)
+    return (aa ** 2 - 2 * ab ** 2 + bb ** 2).mean()
+
+
+def mse_loss(predicted, target):
+    """Squared error summed over pose dimensions, mean over frames and batch."""
+    return ((predicted - target) ** 2).sum(dim=-1).mean()
+
+
+class MotionPredictor(nn.Module):
+    """Fig. 2: embed the observed frames, then decode one frame per step with context + MHU."""
+
+    def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention"):
+        super().__init__()
+        self.embedding = SkeletonEmbedding(pose_dim, embed_dim)
+        if context == "attention":
+            self.context = MotionContext(pose_dim, embed_dim, attention_dim)
+        elif context == "encoder":
+            self.context = EncoderContext(embed_dim)
+        else:
+            raise ValueError(f"context must be 'attention' or 'encoder', got {context!r}")
+        self.mhu = MHU(pose_dim, embed_dim, hidden_dim)
+
+    def forward(self, history, steps):
+        """(N, T', D) normalised observed poses -> (N, steps, D) normalised predicted poses."""
+        embeddings = self.embedding(history)
+        prepared = self.context.prepare(embeddings)
+        pose, predictions = history[:, -1], []
+        for _ in range(steps):
+            context, _ = self.context(pose, embeddings, prepared)
+            pose, _ = self.mhu(pose, context)
+            predictions.append(pose)
+        return torch.stack(predictions, dim=1)

@@ -1,0 +1,46 @@
+"""Running an exported forecaster through onnxruntime (numpy only: what the node and evaluate use)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be used; the message names the file and what is wrong."""
+
+
+class OnnxForecaster:
+    """history float32 (N, 30, ...) -> forecast float32 (N, H, ...), one onnxruntime session."""
+
+    def __init__(self, path, threads=1):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelFileError(f"model file not found: {self.path}")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own untyped errors for a bad file
+            raise ModelFileError(f"{self.path}: not a loadable ONNX model ({exc})") from None
+        self.metadata = self.session.get_modelmeta().custom_metadata_map
+        inputs = [i.name for i in self.session.get_inputs()]
+        outputs = [o.name for o in self.session.get_outputs()]
+        if inputs[:1] != ["history"] or outputs != ["forecast"]:
+            raise ModelFileError(f"{self.path}: expected input 'history' and output 'forecast', "
+                                 f"found inputs {inputs} and outputs {outputs}")
+
+    def metadata_json(self, key):
+        try:
+            return json.loads(self.metadata[key])
+        except KeyError:
+            raise ModelFileError(f"{self.path}: metadata lacks {key!r}") from None
+        except json.JSONDecodeError as exc:
+            raise ModelFileError(f"{self.path}: metadata {key!r} is not JSON ({exc})") from None
+
+    def __call__(self, history, **extra_inputs):
+        feeds = {"history": np.ascontiguousarray(history, dtype=np.float32)}
+        feeds.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in extra_inputs.items()})
+        return self.session.run(["forecast"], feeds)[0]

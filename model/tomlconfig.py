@@ -1,0 +1,75 @@
+"""TOML configuration files read with tomllib and checked against a schema (numpy-free, torch-free).
+
+A schema maps section -> key -> Key. Every key is required and typed; an unknown, missing or mistyped
+key is a ConfigError naming the file and the key. Paths are resolved relative to the config file's
+folder, so a config works from any working directory. The node's schema is in node/config.py, the
+trainer's in model/train.py.
+"""
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: type  # str, int, float, bool, list, or Path (a string resolved against the config's folder)
+    choices: tuple = ()
+    item: type = None  # the type of a list's items
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used; the message names the file and the key."""
+
+
+def _check(path, section, name, key, value):
+    where = f"{path}: [{section}] {name}"
+    if key.kind is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where} must be a list, got {type(value).__name__} {value!r}")
+        return [_check(path, section, f"{name}[{i}]", Key(key.item, key.choices), v) for i, v in enumerate(value)]
+    if key.kind is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a path string, got {type(value).__name__} {value!r}")
+        return (path.parent / value).resolve()
+    # bool is an int in Python but never a valid int or float here; an int is a valid float.
+    ok = isinstance(value, key.kind) and not (isinstance(value, bool) and key.kind is not bool)
+    if key.kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value, ok = float(value), True
+    if not ok:
+        raise ConfigError(f"{where} must be {key.kind.__name__}, got {type(value).__name__} {value!r}")
+    if key.choices and value not in key.choices:
+        raise ConfigError(f"{where} must be one of {list(key.choices)}, got {value!r}")
+    return value
+
+
+def load_toml(path, schema):
+    """{section: {key: value}} from a TOML file, validated against `schema`."""
+    path = Path(path).resolve()
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file: {exc}") from None
+    unknown = sorted(set(raw) - set(schema))
+    if unknown:
+        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(schema)})")
+    config = {}
+    for section, keys in schema.items():
+        table = raw.get(section)
+        if table is None:
+            raise ConfigError(f"{path}: missing section [{section}]")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: {section} must be a [section] table")
+        extra = sorted(set(table) - set(keys))
+        if extra:
+            raise ConfigError(f"{path}: unknown key [{section}] {extra[0]} (known: {', '.join(keys)})")
+        missing = [name for name in keys if name not in table]
+        if missing:
+            raise ConfigError(f"{path}: missing key [{section}] {missing[0]}")
+        config[section] = {name: _check(path, section, name, key, table[name]) for name, key in keys.items()}
+    return config

@@ -1,0 +1,227 @@
+"""Training the MHU on Human3.6M exp-maps: `skelcast train --config model/configs/mhu_full.toml`.
+
+A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
+logged step, validation lines carry the subject-11 Euler error) and checkpoint.pt (model, optimiser,
+schedule, sampler state), written every `checkpoint_every` steps; `--resume` continues from it exactly.
+"""
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from model.data import H36M_ACTIONS, load_h36m_subjects, sample_windows
+from model.evaluate import evaluate
+from model.mhu import MotionPredictor, gram_loss, mse_loss
+from model.tomlconfig import Key, load_toml
+
+log = logging.getLogger(__name__)
+
+TRAIN_SCHEMA = {
+    "data": {
+        "h36m_root": Key(Path),
+        "train_subjects": Key(list, item=int),
+        "validation_subject": Key(int),
+        "history": Key(int),
+        "future": Key(int),
+    },
+    "model": {
+        "context": Key(str, ("attention", "encoder")),
+        "embed_dim": Key(int),
+        "hidden_dim": Key(int),
+        "attention_dim": Key(int),
+    },
+    "loss": {
+        "mse_weight": Key(float),
+        "gram_weight": Key(float),
+    },
+    "train": {
+        "steps": Key(int),
+        "batch_size": Key(int),
+        "learning_rate": Key(float),
+        "momentum": Key(float),
+        "decay_every": Key(int),
+        "decay_rate": Key(float),
+        "clip_norm": Key(float),
+        "seed": Key(int),
+        "validate_every": Key(int),
+        "checkpoint_every": Key(int),
+        "threads": Key(int),
+    },
+}
+
+# Columns 0:6 are the root's per-frame translation and turn; the evaluation ignores them and they are
+# mostly mocap noise for a rotation model, so they are not modelled: the forecast repeats the last
+# observed value there. Of the 93 joint columns, those constant in the training data (std <= 1e-4, as the
+# protocol's test) are not modelled either.
+FIRST_JOINT_COLUMN = 6
+CONSTANT_STD = 1e-4
+
+
+def load_train_config(path):
+    return load_toml(path, TRAIN_SCHEMA)
+
+
+class ExpmapForecaster(nn.Module):
+    """Raw exp-map rows in, raw rows out: the column selection and [-1, 1] scaling live in the graph.
+
+    Scaling is min-max per modelled column over the training rows, x_n = 2 (x - lo) / (hi - lo) - 1: the
+    paper normalises "into the range of [-1, 1]". Selection and placement are 0/1 matrices so the exported
+    graph is matmuls only.
+    """
+
+    def __init__(self, predictor, columns, lo, hi, num_columns=99):
+        super().__init__()
+        self.predictor = predictor
+        select = torch.zeros(num_columns, len(columns))
+        select[torch.as_tensor(columns), torch.arange(len(columns))] = 1.0
+        self.register_buffer("select", select)
+        self.register_buffer("keep", 1.0 - select.sum(dim=1))
+        self.register_buffer("lo", torch.as_tensor(lo, dtype=torch.float32))
+        self.register_buffer("hi", torch.as_tensor(hi, dtype=torch.float32))
+
+    def normalise(self, rows):
+        return 2.0 * (rows @ self.select - self.lo) / (self.hi - self.lo) - 1.0
+
+    def denormalise(self, poses):
+        return (poses + 1.0) / 2.0 * (self.hi - self.lo) + self.lo
+
+    def forward(self, history, steps: int = 25):
+        predicted = self.denormalise(self.predictor(self.normalise(history), steps))
+        return history[:, -1:, :] * self.keep + predicted @ self.select.T
+
+
+def normalisation_stats(sequences):
+    rows = np.concatenate(sequences)
+    joint = np.arange(FIRST_JOINT_COLUMN, rows.shape[1])
+    columns = joint[rows[:, joint].std(axis=0) > CONSTANT_STD]
+    return columns, rows[:, columns].min(axis=0), rows[:, columns].max(axis=0)
+
+
+def build_forecaster(config, columns, lo, hi):
+    m = config["model"]
+    predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"])
+    return ExpmapForecaster(predictor, columns, lo, hi)
+
+
+def training_loss(forecaster, windows, config):
+    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space."""
+    history_len = config["data"]["history"]
+    poses = forecaster.normalise(windows)
+    history, target = poses[:, :history_len], poses[:, history_len:]
+    predicted = forecaster.predictor(history, target.shape[1])
+    weights = config["loss"]
+    loss = torch.zeros(())
+    if weights["mse_weight"]:
+        loss = loss + weights["mse_weight"] * mse_loss(predicted, target)
+    if weights["gram_weight"]:
+        loss = loss + weights["gram_weight"] * gram_loss(predicted, target, history[:, -1])
+    return loss
+
+
+def validate(forecaster, config):
+    """Subject-11 Euler error (8 protocol windows per action) of the forecaster, as evaluate() returns it."""
+    forecaster.eval()
+
+    def predict(history):
+        with torch.no_grad():
+            return forecaster(torch.from_numpy(history)).numpy()
+
+    result = evaluate(predict, config["data"]["h36m_root"], config["data"]["validation_subject"])
+    forecaster.train()
+    return result
+
+
+class Trainer:
+    def __init__(self, config, run_dir):
+        self.config, self.run_dir = config, Path(run_dir)
+        train = config["train"]
+        torch.manual_seed(train["seed"])
+        torch.set_num_threads(train["threads"])
+        sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
+        self.sequences = list(sequences.values())
+        columns, lo, hi = normalisation_stats(self.sequences)
+        self.forecaster = build_forecaster(config, columns, lo, hi)
+        self.optimizer = torch.optim.SGD(self.forecaster.parameters(), lr=train["learning_rate"],
+                                         momentum=train["momentum"])
+        self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
+        self.rng = np.random.default_rng(train["seed"])
+        self.step = 0
+
+    @property
+    def checkpoint_path(self):
+        return self.run_dir / "checkpoint.pt"
+
+    def save(self):
+        state = {
+            "step": self.step,
+            "forecaster": self.forecaster.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "schedule": self.schedule.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "config": json.loads(json.dumps(self.config, default=str)),
+        }
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        tmp.replace(self.checkpoint_path)
+
+    def resume(self):
+        state = torch.load(self.checkpoint_path, weights_only=False)
+        self.forecaster.load_state_dict(state["forecaster"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.rng.bit_generator.state = state["rng"]
+        self.step = state["step"]
+
+    def train_step(self):
+        data, train = self.config["data"], self.config["train"]
+        windows, _ = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
+        loss = training_loss(self.forecaster, torch.from_numpy(windows), self.config)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.forecaster.parameters(), train["clip_norm"])
+        self.optimizer.step()
+        self.schedule.step()
+        self.step += 1
+        return loss.item(), grad_norm.item()
+
+    def run(self, steps=None, log_every=50):
+        """Train until `steps` (default: the config's); returns the last validation result."""
+        train = self.config["train"]
+        target = train["steps"] if steps is None else steps
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.json").write_text(json.dumps(self.config, indent=2, default=str))
+        metrics = open(self.run_dir / "metrics.jsonl", "a")
+        started, result, latest = time.perf_counter(), None, "n/a"
+        bar = tqdm(total=target, initial=self.step, desc=self.run_dir.name, dynamic_ncols=True)
+        losses = []
+        while self.step < target:
+            loss, grad_norm = self.train_step()
+            if not math.isfinite(loss):
+                raise FloatingPointError(f"training loss became {loss} at step {self.step}")
+            losses.append(loss)
+            record = None
+            if self.step % log_every == 0:
+                record = {"step": self.step, "loss": float(np.mean(losses)), "grad_norm": grad_norm,
+                          "lr": self.schedule.get_last_lr()[0], "seconds": time.perf_counter() - started}
+                losses = []
+            if self.step % train["validate_every"] == 0 or self.step == target:
+                result = validate(self.forecaster, self.config)
+                latest = " ".join(f"{e:.3f}" for e in result["mean"]["model"])
+                record = (record or {"step": self.step}) | {"validation_euler": result["mean"]["model"]}
+            if record:
+                metrics.write(json.dumps(record) + "\n")
+                metrics.flush()
+            if self.step % train["checkpoint_every"] == 0 or self.step == target:
+                self.save()
+            bar.set_postfix_str(f"loss {loss:.4f} val {latest}")
+            bar.update(1)
+        bar.close()
+        metrics.close()
+        return result

@@ -1,0 +1,92 @@
+"""The MHU model (model/mhu.py): each equation on small hand-checkable inputs."""
+
+import torch
+
+from model.mhu import MHU, EncoderContext, MotionContext, MotionPredictor, SkeletonEmbedding, gram_loss, mse_loss
+
+torch.manual_seed(0)
+
+
+def test_skeleton_embedding_is_the_papers_formula():
+    emb = SkeletonEmbedding(pose_dim=4, embed_dim=3)
+    x = torch.randn(5, 4)
+    h1 = x @ emb.first.weight.T + emb.first.bias
+    expected = torch.cat([h1, h1.clamp(min=0)], dim=-1) @ emb.second.weight.T + emb.second.bias
+    torch.testing.assert_close(emb(x), expected)
+
+
+def test_attention_weights_sum_to_one_and_pick_the_matching_frame():
+    attention = MotionContext(pose_dim=2, embed_dim=3, attention_dim=4)
+    embeddings = torch.randn(6, 30, 3)
+    context, alpha = attention(torch.randn(6, 2), embeddings, attention.prepare(embeddings))
+    assert alpha.shape == (6, 30) and (alpha >= 0).all()
+    torch.testing.assert_close(alpha.sum(dim=1), torch.ones(6))
+    torch.testing.assert_close(context, torch.einsum("nt,nte->ne", alpha, embeddings))
+    # A score that is large for one frame puts (almost) all the weight there: context = that embedding.
+    with torch.no_grad():
+        attention.query.weight.zero_()
+        attention.key.weight.copy_(torch.eye(4, 3))
+        attention.key.bias.zero_()
+        attention.score.weight.copy_(torch.tensor([[50.0, 0.0, 0.0, 0.0]]))
+    embeddings = torch.zeros(1, 30, 3)
+    embeddings[0, 17] = torch.tensor([1.0, 2.0, 3.0])
+    context, alpha = attention(torch.zeros(1, 2), embeddings, attention.prepare(embeddings))
+    assert alpha[0].argmax() == 17 and alpha[0, 17] > 0.99
+    torch.testing.assert_close(context[0], embeddings[0, 17], atol=0.05, rtol=0)
+
+
+def test_encoder_context_is_the_same_at_every_step():
+    encoder = EncoderContext(embed_dim=5)
+    embeddings = torch.randn(2, 30, 5)
+    last = encoder.prepare(embeddings)
+    torch.testing.assert_close(last, encoder.gru(embeddings)[0][:, -1])
+    torch.testing.assert_close(encoder(torch.randn(2, 3), embeddings, last)[0], last)
+
+
+def test_mhu_gate_in_unit_interval_and_highway_update():
+    mhu = MHU(pose_dim=4, context_dim=3, hidden_dim=8)
+    x, h = torch.randn(7, 4) * 10, torch.randn(7, 3)
+    out, z = mhu(x, h)
+    assert ((z >= 0) & (z <= 1)).all()
+    v = mhu.context_out(torch.relu(mhu.context_in(h))) + mhu.pose_skip(x)
+    torch.testing.assert_close(out, (1 - z) * v + z * x)
+    with torch.no_grad():
+        mhu.gate_out.bias.fill_(40.0)  # gate closed: the pose is carried over unchanged
+    torch.testing.assert_close(mhu(x, h)[0], x)
+
+
+def test_gram_loss_zero_for_identical_and_matches_direct_computation():
+    pred, target, last = torch.randn(3, 5, 4), torch.randn(3, 5, 4), torch.randn(3, 4)
+    assert gram_loss(target, target, last).item() == 0.0
+    full_pred = torch.cat([last[:, None], pred], dim=1)
+    full_true = torch.cat([last[:, None], target], dim=1)
+    total = 0.0
+    for n in range(3):
+        for t in range(1, 6):
+            a = torch.cat([full_pred[n, t], full_pred[n, t - 1]])
+            b = torch.cat([full_true[n, t], full_true[n, t - 1]])
+            total += ((torch.outer(a, a) - torch.outer(b, b)) ** 2).sum()
+    torch.testing.assert_close(gram_loss(pred, target, last), total / 15)
+
+
+def test_gram_loss_ignores_a_global_sign_flip_only():
+    target, last = torch.randn(2, 4, 3), torch.zeros(2, 3)
+    # With the last observed frame at 0 the Gram matrices cannot tell x from -x...
+    assert gram_loss(-target, target, last).item() < 1e-9
+    # ...but a change of one frame's magnitude is seen.
+    assert gram_loss(target * torch.tensor([1.0, 1.5, 1.0, 1.0])[None, :, None], target, last).item() > 0.1
+
+
+def test_mse_loss_sums_over_dimensions():
+    torch.testing.assert_close(mse_loss(torch.ones(2, 3, 4), torch.zeros(2, 3, 4)), torch.tensor(4.0))
+
+
+def test_predictor_shapes_and_first_step_uses_the_last_observed_pose():
+    for context in ("attention", "encoder"):
+        model = MotionPredictor(pose_dim=6, embed_dim=8, hidden_dim=8, attention_dim=8, context=context)
+        history = torch.randn(3, 30, 6)
+        out = model(history, steps=25)
+        assert out.shape == (3, 25, 6)
+        embeddings = model.embedding(history)
+        context_vector, _ = model.context(history[:, -1], embeddings, model.context.prepare(embeddings))
+        torch.testing.assert_close(out[:, 0], model.mhu(history[:, -1], context_vector)[0])

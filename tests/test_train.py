@@ -1,0 +1,98 @@
+"""The trainer, checkpoints and ONNX export on real Human3.6M windows (small models, a few steps)."""
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.data import sample_windows
+from model.export import export_onnx, load_checkpoint
+from model.runtime import OnnxForecaster
+from model.tomlconfig import ConfigError
+from model.train import Trainer, load_train_config, training_loss
+
+CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
+
+
+def small_config(h36m_root, name="mhu_full.toml", **train):
+    config = load_train_config(CONFIGS / name)
+    config["data"]["h36m_root"] = h36m_root
+    config["model"].update(embed_dim=32, hidden_dim=32, attention_dim=32)
+    config["train"].update(batch_size=16, validate_every=10_000, checkpoint_every=5, threads=1, **train)
+    return config
+
+
+def losses(run_dir):
+    return [r["loss"] for r in map(json.loads, (run_dir / "metrics.jsonl").read_text().splitlines()) if "loss" in r]
+
+
+def test_shipped_training_configs_load():
+    for name in ("mhu_full.toml", "mhu_mse.toml", "mhu_gram.toml"):
+        config = load_train_config(CONFIGS / name)
+        assert config["train"]["steps"] == 20000 and config["train"]["batch_size"] == 80
+        assert config["data"]["train_subjects"] == [1, 6, 7, 8, 9]
+    assert load_train_config(CONFIGS / "mhu_mse.toml")["loss"]["gram_weight"] == 0.0
+
+
+def test_training_config_errors_name_the_key(tmp_path):
+    text = (CONFIGS / "mhu_full.toml").read_text().replace("train_subjects = [1, 6, 7, 8, 9]",
+                                                           'train_subjects = [1, "six"]')
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"\[data\] train_subjects\[1\] must be int"):
+        load_train_config(path)
+
+
+@pytest.mark.parametrize("name", ["mhu_full.toml", "mhu_mse.toml", "mhu_gram.toml"])
+def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name):
+    config = small_config(h36m_root, name, learning_rate=0.05)
+    trainer = Trainer(config, tmp_path / "run")
+    fixed = torch.from_numpy(sample_windows(trainer.sequences, 40, 64, np.random.default_rng(99))[0])
+    with torch.no_grad():
+        before = training_loss(trainer.forecaster, fixed, config).item()
+    for _ in range(30):
+        trainer.train_step()
+    with torch.no_grad():
+        after = training_loss(trainer.forecaster, fixed, config).item()
+    assert after < 0.9 * before, (before, after)
+
+
+def test_resume_continues_exactly(h36m_root, tmp_path):
+    config = small_config(h36m_root)
+    straight = Trainer(copy.deepcopy(config), tmp_path / "straight")
+    straight.run(steps=20, log_every=1)
+    first = Trainer(copy.deepcopy(config), tmp_path / "resumed")
+    first.run(steps=10, log_every=1)
+    second = Trainer(copy.deepcopy(config), tmp_path / "resumed")
+    second.resume()
+    assert second.step == 10
+    second.run(steps=20, log_every=1)
+    assert losses(tmp_path / "resumed") == losses(tmp_path / "straight")
+    for a, b in zip(straight.forecaster.state_dict().values(), second.forecaster.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_export_matches_torch_on_real_windows(h36m_root, tmp_path):
+    config = small_config(h36m_root)
+    trainer = Trainer(config, tmp_path / "run")
+    trainer.run(steps=5)
+    out = tmp_path / "model.onnx"
+    metadata = export_onnx(trainer.checkpoint_path, out, validation={"mean": {"model": [0.1]}})
+    forecaster, _ = load_checkpoint(trainer.checkpoint_path)
+    onnx_model = OnnxForecaster(out)
+    windows = np.stack([s[100:130] for s in trainer.sequences[:7]])  # N = 7: the batch axis is dynamic
+    with torch.no_grad():
+        expected = forecaster(torch.from_numpy(windows)).numpy()
+    got = onnx_model(windows)
+    assert got.shape == (7, 25, 99) and got.dtype == np.float32
+    assert np.abs(got - expected).max() < 1e-4
+    for key in ("representation", "fps", "history", "horizon", "trained_on", "training_config", "git_commit",
+                "validation"):
+        assert onnx_model.metadata[key] == metadata[key]
+    assert onnx_model.metadata_json("validation") == {"mean": {"model": [0.1]}}
+    assert json.loads(onnx_model.metadata["training_config"])["model"]["embed_dim"] == 32
+    # The unmodelled root channels repeat the last observed frame.
+    np.testing.assert_array_equal(got[:, :, :6], np.repeat(windows[:, -1:, :6], 25, axis=1))

@@ -157,3 +157,27 @@ def format_table(result):
     if result["skipped"]:
         lines.append("skipped (a subaction is missing): " + ", ".join(result["skipped"]))
     return "\n".join(lines)
+
+
+def markdown_tables(named_results, actions, decimals=3):
+    """Markdown tables of several `evaluate` results on the same windows: the mean, then each of `actions`.
+
+    `named_results` maps a row label to a result; zero-velocity is taken from the first result (the
+    windows are the same for all). A row's cell is bold where it beats zero-velocity.
+    """
+    first = next(iter(named_results.values()))
+    header = "| | " + " | ".join(f"{ms} ms" for ms in first["horizons_ms"]) + " |"
+    rule = "|---" * (len(first["horizons_ms"]) + 1) + "|"
+
+    def table(pick):
+        baseline = pick(first)["zero_velocity"]
+        lines = [header, rule, "| zero-velocity | " + " | ".join(f"{v:.{decimals}f}" for v in baseline) + " |"]
+        for label, result in named_results.items():
+            values = pick(result)["model"]
+            cells = [f"**{v:.{decimals}f}**" if v < z else f"{v:.{decimals}f}" for v, z in zip(values, baseline)]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+    sections = [f"Mean over {len(first['actions'])} actions\n\n" + table(lambda r: r["mean"])]
+    sections += [f"{action}\n\n" + table(lambda r, a=action: r["actions"][a]) for action in actions]
+    return "\n\n".join(sections)

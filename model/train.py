@@ -1,7 +1,8 @@
 """Training the MHU on Human3.6M exp-maps: `skelcast train --config model/configs/mhu_full.toml`.
 
 A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
-logged step, validation lines carry the subject-11 Euler error) and checkpoint.pt (model, optimiser,
+logged step with the loss and the training seconds so far; validation lines carry the subject-11 Euler
+error) and checkpoint.pt (model, optimiser,
 schedule, sampler state), written every `checkpoint_every` steps; `--resume` continues from it exactly.
 """
 
@@ -60,6 +61,7 @@ TRAIN_SCHEMA = {
 # mostly mocap noise for a rotation model, so they are not modelled: the forecast repeats the last
 # observed value there. Of the 93 joint columns, those constant in the training data (std <= 1e-4, as the
 # protocol's test) are not modelled either.
+CHECKPOINT_NAME = "checkpoint.pt"
 FIRST_JOINT_COLUMN = 6
 CONSTANT_STD = 1e-4
 
@@ -153,14 +155,16 @@ class Trainer:
         self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
         self.rng = np.random.default_rng(train["seed"])
         self.step = 0
+        self.elapsed = 0.0  # training seconds over all sessions of this run
 
     @property
     def checkpoint_path(self):
-        return self.run_dir / "checkpoint.pt"
+        return self.run_dir / CHECKPOINT_NAME
 
     def save(self):
         state = {
             "step": self.step,
+            "elapsed": self.elapsed,
             "forecaster": self.forecaster.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
@@ -178,6 +182,7 @@ class Trainer:
         self.schedule.load_state_dict(state["schedule"])
         self.rng.bit_generator.state = state["rng"]
         self.step = state["step"]
+        self.elapsed = state["elapsed"]
 
     def train_step(self):
         data, train = self.config["data"], self.config["train"]
@@ -198,18 +203,19 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(self.config, indent=2, default=str))
         metrics = open(self.run_dir / "metrics.jsonl", "a")
-        started, result, latest = time.perf_counter(), None, "n/a"
+        started, result, latest = time.perf_counter() - self.elapsed, None, "n/a"
         bar = tqdm(total=target, initial=self.step, desc=self.run_dir.name, dynamic_ncols=True)
         losses = []
         while self.step < target:
             loss, grad_norm = self.train_step()
+            self.elapsed = time.perf_counter() - started
             if not math.isfinite(loss):
                 raise FloatingPointError(f"training loss became {loss} at step {self.step}")
             losses.append(loss)
             record = None
             if self.step % log_every == 0:
                 record = {"step": self.step, "loss": float(np.mean(losses)), "grad_norm": grad_norm,
-                          "lr": self.schedule.get_last_lr()[0], "seconds": time.perf_counter() - started}
+                          "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed}
                 losses = []
             if self.step % train["validate_every"] == 0 or self.step == target:
                 result = validate(self.forecaster, self.config)

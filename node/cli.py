@@ -12,13 +12,17 @@ import numpy as np
 from model.data import (CMU_FPS, MODEL_FPS, DataFormatError, cmu_files, cmu_positions, h36m_positions,
                         load_cmu, load_h36m_subjects, walking_gait)
 from model.demo_clip import DEMO_CLIP, build_demo_clip
-from model.evaluate import METRICS, evaluate, format_table
+from model.evaluate import METRICS, evaluate, format_table, markdown_tables
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
 from node.config import ConfigError, load_config
 
 log = logging.getLogger("skelcast")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+
+class CommandError(Exception):
+    """A command that cannot do what was asked; main() logs it and exits 2."""
 
 
 def cmd_info(args):
@@ -90,20 +94,21 @@ def cmd_config(args):
 
 def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
-    from model.train import Trainer, load_train_config  # torch: only for this command
+    from model.train import CHECKPOINT_NAME, Trainer, load_train_config  # torch: only for this command
 
     config = load_train_config(args.config)
     if args.threads:
         config["train"]["threads"] = args.threads
     run_dir = args.run_dir or Path("runs") / Path(args.config).stem
+    checkpoint = run_dir / CHECKPOINT_NAME
+    if args.resume and not checkpoint.exists():
+        raise CommandError(f"nothing to resume: {checkpoint} does not exist")
+    if not args.resume and checkpoint.exists():
+        raise CommandError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
     trainer = Trainer(config, run_dir)
     if args.resume:
-        if not trainer.checkpoint_path.exists():
-            raise FileNotFoundError(f"nothing to resume: {trainer.checkpoint_path} does not exist")
         trainer.resume()
         log.info("resumed %s at step %d", run_dir, trainer.step)
-    elif trainer.checkpoint_path.exists():
-        raise FileExistsError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
     trainer.run(args.steps)
     print(f"run {run_dir}: step {trainer.step}, checkpoint {trainer.checkpoint_path}")
     return 0
@@ -127,12 +132,27 @@ def load_predictor(path, threads):
     return OnnxForecaster(path, threads=threads)
 
 
+def training_info(path):
+    """{"steps", "seconds"} of the run that made a model file or checkpoint."""
+    path = Path(path)
+    if path.suffix == ".pt":
+        import torch
+
+        from model.export import training_seconds
+
+        return {"steps": torch.load(path, weights_only=False)["step"], "seconds": training_seconds(path)}
+    model = OnnxForecaster(path)
+    return {"steps": int(model.metadata.get("training_steps", -1)),
+            "seconds": json.loads(model.metadata.get("training_seconds", "null"))}
+
+
 def cmd_evaluate(args):
     """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it."""
     h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
     predict = load_predictor(args.model, args.threads) if args.model else None
     result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows)
     result["model"] = str(args.model) if args.model else None
+    result["training"] = training_info(args.model) if args.model else None
     print(format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -151,6 +171,19 @@ def cmd_export(args):
     exported = evaluate(OnnxForecaster(args.out), h36m_root, 11)
     print(format_table(exported))
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    return 0
+
+
+def cmd_report(args):
+    """Print markdown tables of evaluate --json results (same subject, metric and windows)."""
+    named = {}
+    for item in args.results:
+        label, _, path = item.partition("=")
+        named[label] = json.loads(Path(path).read_text())
+    keys = {(r["subject"], r["metric"], r["num_windows"]) for r in named.values()}
+    if len(keys) != 1:
+        raise CommandError(f"results from different evaluations cannot share a table: {sorted(keys)}")
+    print(markdown_tables(named, args.actions, decimals=3 if next(iter(keys))[1] == "euler" else 1))
     return 0
 
 
@@ -200,6 +233,11 @@ def build_parser():
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
     p.add_argument("--threads", type=int, default=2)
 
+    p = add("report", cmd_report, "markdown tables of evaluate --json results")
+    p.add_argument("results", nargs="+", metavar="LABEL=JSON")
+    p.add_argument("--actions", nargs="*", default=["walking", "greeting", "walkingdog", "discussion", "posing",
+                                                     "takingphoto"], help="per-action tables (default: Table 2's)")
+
     p = add("config", cmd_config, "check a config file and print its resolved values")
     p.add_argument("--config", default="config.toml")
     return parser
@@ -210,7 +248,7 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (ConfigError, DataFormatError, RecordingError, ModelFileError, FileNotFoundError, FileExistsError) as exc:
+    except (CommandError, ConfigError, DataFormatError, RecordingError, ModelFileError, FileNotFoundError) as exc:
         log.error("%s", exc)
         return 2
 

@@ -1,5 +1,6 @@
 """node/cli.py: the `skelcast` command and its subcommands."""
 
+import json
 import logging
 import re
 import subprocess
@@ -14,7 +15,7 @@ from model.recording import read_metadata, read_recording
 from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "config"]
 
 
 @pytest.fixture(scope="module")
@@ -153,3 +154,43 @@ def test_console_entry_point_exits_2_on_a_bad_file(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "ERROR skelcast" in result.stderr and str(path) in result.stderr
+
+
+def fake_result(model, zero, metric="euler"):
+    per_action = {"model": model, "zero_velocity": zero}
+    return {"subject": 11, "metric": metric, "units": "rad", "num_windows": 8, "horizons_ms": [80, 160],
+            "actions": {"walking": per_action}, "mean": per_action, "skipped": []}
+
+
+def test_report_renders_markdown_and_marks_wins(tmp_path, capsys):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(fake_result([0.25, 0.6], [0.3, 0.5])))
+    b.write_text(json.dumps(fake_result([0.35, 0.4], [0.3, 0.5])))
+    assert main(["report", f"full={a}", f"mse={b}", "--actions", "walking"]) == 0
+    out = capsys.readouterr().out
+    assert "| zero-velocity | 0.300 | 0.500 |" in out
+    assert "| full | **0.250** | 0.600 |" in out and "| mse | 0.350 | **0.400** |" in out
+    assert out.count("| 80 ms | 160 ms |") == 2  # the mean and walking
+
+
+def test_report_refuses_results_of_different_evaluations(tmp_path, caplog):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(fake_result([0.25, 0.6], [0.3, 0.5])))
+    b.write_text(json.dumps(fake_result([0.25, 0.6], [0.3, 0.5], metric="mpjpe")))
+    assert main(["report", f"a={a}", f"b={b}"]) == 2
+    assert "different evaluations" in " ".join(error_messages(caplog))
+
+
+def test_train_refuses_to_overwrite_or_resume_nothing(tmp_path, caplog):
+    run = tmp_path / "run"
+    assert main(["train", "--config", "model/configs/mhu_full.toml", "--run-dir", str(run), "--resume"]) == 2
+    assert "nothing to resume" in " ".join(error_messages(caplog))
+
+
+def test_evaluate_reports_a_missing_or_corrupt_model(tmp_path, caplog):
+    garbage = tmp_path / "model.onnx"
+    garbage.write_bytes(b"not a model")
+    assert main(["evaluate", "--model", str(tmp_path / "absent.onnx")]) == 2
+    assert main(["evaluate", "--model", str(garbage)]) == 2
+    messages = " ".join(error_messages(caplog))
+    assert "model file not found" in messages and "not a loadable ONNX model" in messages

@@ -6,7 +6,7 @@ One module per equation, read top to bottom:
     EncoderContext     (variants) the conventional encoder-decoder context: last hidden state of a GRU
     MHU                eq. 6-8    v = W_v relu(U_vh h_mc + b_v) + U_vx x + b_vh, z = sigmoid(W_z relu(U_zx x + b_z) + b_zx),
                                   x_next = (1 - z) * v + z * x
-    gram_loss          eq. 9-10   mean || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2,  G(a, b) = [a; b][a; b]^T
+    gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2,  G(a, b) = [a; b][a; b]^T
     MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
 
 Choices the paper leaves open (each decided here, with the reason):
@@ -20,13 +20,13 @@ Choices the paper leaves open (each decided here, with the reason):
   argues against.
 - Loss scale: eq. 9 as written, the squared Frobenius norm summed over Gram entries, averaged over the
   T frame pairs and the batch; the MSE likewise sums over the pose dimensions. Averaging over entries
-  instead shrinks the gradients by (2D)^2 and SGD at the paper's learning rate barely moved (measured:
-  subject-11 Euler error 1.87 at 80 ms after 300 steps); with sums, the paper's clipping at norm 5 does the
-  scaling. The first pair is (first predicted frame, last observed frame), so all T predicted frames enter.
-  ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
-- Initialisation: the gate bias b_zx starts at GATE_BIAS = 2 (z = 0.88), so an untrained MHU mostly
-  carries the pose over (eq. 8) and training starts near the zero-velocity baseline instead of from a
-  random pose; highway networks bias their gates this way for the same reason.
+  instead shrinks the gradients by (2D)^2 and SGD at the paper's learning rate barely moves (see
+  docs/results.md); with sums, the paper's clipping at norm 5 does the scaling. The first pair is
+  (first predicted frame, last observed frame), so all T predicted frames enter. ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
+- Initialisation: U_vx starts as the identity (b_vh = 0) and the gate bias b_zx at GATE_BIAS = 2 (z = 0.88),
+  so an untrained MHU mostly carries the pose over (eq. 8) and v is the pose plus a context term: training
+  starts near the zero-velocity baseline instead of from a random pose, as highway networks bias their
+  gates for the same reason (the short runs that chose this are in docs/results.md).
 """
 
 import torch
@@ -92,6 +92,8 @@ class MHU(nn.Module):
         self.pose_skip = nn.Linear(pose_dim, pose_dim)  # U_vx, b_vh
         self.gate_in = nn.Linear(pose_dim, hidden_dim)  # U_zx, b_z
         self.gate_out = nn.Linear(hidden_dim, pose_dim)  # W_z, b_zx
+        nn.init.eye_(self.pose_skip.weight)  # v starts as x plus the context term
+        nn.init.zeros_(self.pose_skip.bias)
         nn.init.constant_(self.gate_out.bias, GATE_BIAS)
 
     def forward(self, pose, context):

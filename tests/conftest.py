@@ -2,6 +2,11 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Timing deadlines make property tests flaky on a loaded machine (CI shares it with training runs).
+settings.register_profile("skelcast", deadline=None)
+settings.load_profile("skelcast")
 
 
 @pytest.fixture(scope="session")

@@ -34,6 +34,7 @@ TRAIN_SCHEMA = {
     },
     "model": {
         "context": Key(str, ("attention", "encoder")),
+        "scaling": Key(str, ("minmax", "sigma3")),
         "embed_dim": Key(int),
         "hidden_dim": Key(int),
         "attention_dim": Key(int),
@@ -73,9 +74,8 @@ def load_train_config(path):
 class ExpmapForecaster(nn.Module):
     """Raw exp-map rows in, raw rows out: the column selection and [-1, 1] scaling live in the graph.
 
-    Scaling is min-max per modelled column over the training rows, x_n = 2 (x - lo) / (hi - lo) - 1: the
-    paper normalises "into the range of [-1, 1]". Selection and placement are 0/1 matrices so the exported
-    graph is matmuls only.
+    Scaling is x_n = 2 (x - lo) / (hi - lo) - 1 per modelled column (see `normalisation_stats`).
+    Selection and placement are 0/1 matrices so the exported graph is matmuls only.
     """
 
     def __init__(self, predictor, columns, lo, hi, num_columns=99):
@@ -99,11 +99,20 @@ class ExpmapForecaster(nn.Module):
         return history[:, -1:, :] * self.keep + predicted @ self.select.T
 
 
-def normalisation_stats(sequences):
+def normalisation_stats(sequences, scaling):
+    """Modelled columns and the (lo, hi) each maps to -1 and +1.
+
+    "minmax" is the paper's literal [-1, 1] over the training rows; "sigma3" maps mean -+ 3 std to -+1, so
+    the few outlier frames (angle wraps, mocap glitches) that stretch a column's range do not shrink its
+    ordinary motion: the median normalised per-frame change is 0.003 with minmax.
+    """
     rows = np.concatenate(sequences)
     joint = np.arange(FIRST_JOINT_COLUMN, rows.shape[1])
     columns = joint[rows[:, joint].std(axis=0) > CONSTANT_STD]
-    return columns, rows[:, columns].min(axis=0), rows[:, columns].max(axis=0)
+    if scaling == "minmax":
+        return columns, rows[:, columns].min(axis=0), rows[:, columns].max(axis=0)
+    mean, spread = rows[:, columns].mean(axis=0), 3.0 * rows[:, columns].std(axis=0)
+    return columns, mean - spread, mean + spread
 
 
 def build_forecaster(config, columns, lo, hi):
@@ -148,7 +157,7 @@ class Trainer:
         torch.set_num_threads(train["threads"])
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
-        columns, lo, hi = normalisation_stats(self.sequences)
+        columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.forecaster = build_forecaster(config, columns, lo, hi)
         self.optimizer = torch.optim.SGD(self.forecaster.parameters(), lr=train["learning_rate"],
                                          momentum=train["momentum"])

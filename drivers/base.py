@@ -1,0 +1,64 @@
+"""The one small interface every skeleton source implements, and the sensor-to-world transform.
+
+A driver yields `SkeletonFrame`s (model/recording.py): capture time in epoch ns (when the sensor saw
+the pose, not when it arrived), canonical 17 joints float32 (17, 3) in metres in the driver's own frame
+(NaN = missing joint), per-joint confidence, a track id and the source name. The node moves positions
+into its world frame with the configured `SensorTransform` and asks `health()` for its status line.
+"""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass
+class DriverHealth:
+    connected: bool = False
+    frames: int = 0  # frames yielded
+    errors: int = 0  # bad input dropped (corrupt messages, lost device, ...)
+    state: str = "stopped"  # a word: stopped, running, reconnecting, finished, failed
+    last_error: str = ""
+
+
+class Driver(ABC):
+    """A source of skeleton frames. `frames()` blocks and yields until `stop()` or the source ends."""
+
+    name = "driver"
+
+    def __init__(self):
+        self._health = DriverHealth()
+        self._stopping = False
+
+    @abstractmethod
+    def frames(self):
+        """Yield SkeletonFrames in the driver's frame until stopped or exhausted."""
+
+    def stop(self):
+        """Ask `frames()` to return soon; safe to call from another thread or a signal handler."""
+        self._stopping = True
+
+    def health(self):
+        return DriverHealth(**vars(self._health))
+
+
+@dataclass(frozen=True)
+class SensorTransform:
+    """p_world = R p_sensor + t: a rotation given as roll, pitch, yaw (degrees, extrinsic x-y-z) and metres."""
+
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+
+    @classmethod
+    def from_config(cls, rpy_deg, translation_m):
+        rotation = Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix()
+        return cls(rotation, np.asarray(translation_m, dtype=np.float64))
+
+    @classmethod
+    def identity(cls):
+        return cls(np.eye(3), np.zeros(3))
+
+    def apply(self, positions):
+        """(..., 3) sensor-frame points -> world frame; NaN stays NaN."""
+        return (np.asarray(positions, dtype=np.float64) @ self.rotation.T + self.translation).astype(np.float32)

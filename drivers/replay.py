@@ -1,0 +1,94 @@
+"""Replay driver: plays a recording (MCAP, docs/protocol.md) or a Human3.6M / CMU text file as a live source.
+
+Frames come out on the host clock: a frame recorded at t (relative to the first) is released, and
+stamped, at start + t / rate. rate = 0 releases frames as fast as they are read, stamped on the recording's
+own timeline from the start time (tests and benchmarks). With `loop`, each pass starts LOOP_GAP_NS after
+the previous one ended, longer than the node's interpolation limit, so a track is restarted rather than
+interpolated across the jump from the last pose back to the first.
+"""
+
+import dataclasses
+import gzip
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.base import Driver
+from model.data import MODEL_FPS, DataFormatError, cmu_positions, h36m_positions
+from model.skeleton import CMU, H36M
+from model.recording import SkeletonFrame, read_recording
+
+LOOP_GAP_NS = 200_000_000
+_FRAME_NS = 1_000_000_000 // MODEL_FPS
+
+
+def _text_frames(path):
+    """A Human3.6M or CMU exp-map text file as canonical world frames at 25 Hz (told apart by width)."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rt") as f:
+            width = len(f.readline().split(","))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: not a readable mocap text file ({exc})") from None
+    loaders = {H36M.num_columns: h36m_positions, CMU.num_columns: cmu_positions}
+    if width not in loaders:
+        raise DataFormatError(f"{path}:1: {width} values: neither Human3.6M (99) nor CMU (117) rows")
+    positions = loaders[width](path)
+    confidence = np.ones(positions.shape[1], dtype=np.float32)
+    return [SkeletonFrame(k * _FRAME_NS, pose, confidence, 0, path.name) for k, pose in enumerate(positions)]
+
+
+def load_frames(path):
+    """All frames of a replayable file, sorted by capture time."""
+    path = Path(path)
+    if path.suffix == ".mcap":
+        frames = list(read_recording(path))
+    else:
+        frames = _text_frames(path)
+    return sorted(frames, key=lambda f: f.capture_time_ns)
+
+
+class ReplayDriver(Driver):
+    name = "replay"
+
+    def __init__(self, path, rate=1.0, loop=False, clock=time.time_ns, sleep=time.sleep):
+        super().__init__()
+        if rate < 0:
+            raise ValueError(f"replay rate must be >= 0 (0 = as fast as possible), got {rate}")
+        self.path, self.rate, self.loop = Path(path), rate, loop
+        self._clock, self._sleep = clock, sleep
+        self._frames = load_frames(self.path)
+        if not self._frames:
+            raise ValueError(f"{self.path}: no frames to replay")
+        self._health.connected = True
+
+    def _wait_until(self, target_ns):
+        while not self._stopping:
+            remaining = target_ns - self._clock()
+            if remaining <= 0:
+                return
+            self._sleep(min(remaining, 50_000_000) / 1e9)
+
+    def frames(self):
+        first = self._frames[0].capture_time_ns
+        duration = self._frames[-1].capture_time_ns - first
+        start = self._clock()
+        offset = 0
+        self._health.state = "running"
+        while not self._stopping:
+            for frame in self._frames:
+                at = offset + frame.capture_time_ns - first
+                if self.rate > 0:
+                    stamp = start + int(at / self.rate)
+                    self._wait_until(stamp)
+                else:
+                    stamp = start + at
+                if self._stopping:
+                    break
+                self._health.frames += 1
+                yield dataclasses.replace(frame, capture_time_ns=stamp)
+            if not self.loop:
+                break
+            offset += duration + LOOP_GAP_NS
+        self._health.state = "stopped" if self._stopping else "finished"

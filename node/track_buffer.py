@@ -1,0 +1,179 @@
+"""Per-track ring buffer: one person's last WINDOW poses, resampled onto a 25 Hz grid of capture times.
+
+Why a grid. The forecaster was trained on 25 Hz clips, so it must see poses exactly 40 ms apart whatever
+the sensor does (30 fps cameras, 60 Hz mocap, jitter, drops). Grid ticks are multiples of GRID_NS in
+absolute epoch time, not offsets from a track's first frame: every track of every sensor is sampled at
+the same instants, so forecasts of different people line up, and a track that restarts lands on the
+same grid.
+
+Why linear interpolation, completed by the next frame. A tick is only produced once a frame at or after
+it has arrived, so nothing is extrapolated and the added latency is at most one sensor period. Between
+frames at most MAX_GAP_NS apart a joint's path is smooth: linear interpolation errs by at most
+a * h**2 / 8 for an acceleration a over a frame spacing h (0.7 mm for a hand accelerating at 5 m/s^2
+seen at 30 fps), and anything of higher order (splines) would need more future frames, hence more latency. A
+tick that falls on a frame's time is that frame, bit for bit, so 25 Hz input and recordings pass
+through unchanged.
+
+Why reset on a gap. Across more than MAX_GAP_NS (2.5 ticks) a straight line between two poses invents
+motion the person did not make; the model would forecast from fabricated history. The buffer is
+cleared instead and the track is ready again WINDOW ticks later. Late frames are dropped rather than
+reordered: their ticks have already been emitted and may have been forecast from.
+
+Why this imputation. The model needs all 17 joints. A joint that drops out (occlusion, detector miss)
+is carried forward from its last observation in the window and moved with the pelvis since then, so a
+hidden arm keeps travelling with a walking body instead of being left behind; with no pelvis to follow
+it simply stays. A joint not observed anywhere in the window is put on its parent (a zero-length bone):
+the least-wrong guess that keeps it on the body. Imputation runs once, when a tick is stored, from
+earlier ticks only, so a tick never changes after the model has seen it; `window_imputed` says which
+values are guesses, and ticks with too few real joints keep the track from being ready.
+"""
+
+from collections import deque
+from numbers import Integral
+from typing import NamedTuple
+
+import numpy as np
+
+from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
+
+GRID_NS = 40_000_000  # 25 Hz, the rate the forecaster was trained at
+WINDOW = 30  # ticks the forecaster reads (1.2 s)
+MAX_GAP_NS = 100_000_000  # never interpolate across a longer hole between frames
+# 12 of 17: a side view hides the far arm (3 joints) and a couple more; past that, over a third of the
+# body would be guessed and the forecast would mostly extrapolate the imputation, not the person.
+MIN_JOINTS = 12
+
+_NUM_JOINTS = len(CANONICAL_JOINTS)
+_PELVIS = CANONICAL_PARENTS.index(-1)
+
+
+class _Tick(NamedTuple):
+    time_ns: int
+    positions: np.ndarray  # (17, 3) float64, imputed where `imputed`
+    imputed: np.ndarray  # (17,) bool: missing before imputation
+    confidence: np.ndarray  # (17,) float64, 0 where imputed
+
+
+class TrackBuffer:
+    """The last `window` grid ticks of one track; feed it frames with `add`."""
+
+    def __init__(self, track_id, window=WINDOW, grid_ns=GRID_NS, max_gap_ns=MAX_GAP_NS,
+                 min_joints=MIN_JOINTS):
+        self.track_id = track_id
+        self.window = window
+        self.grid_ns = grid_ns
+        self.max_gap_ns = max_gap_ns
+        self.min_joints = min_joints
+        self._ticks = deque(maxlen=window)
+        self._last = None  # (capture_time_ns, positions, confidence) of the last accepted frame
+        self.frames = 0  # accepted frames
+        self.rejected_out_of_order = 0
+        self.gaps = 0
+        self.rejected_nonfinite = 0
+
+    def __len__(self):
+        """Ticks held (at most `window`)."""
+        return len(self._ticks)
+
+    def add(self, frame):
+        """Take one frame of this track; return the grid ticks (int ns) it completed, oldest first."""
+        if frame.track_id != self.track_id:
+            raise ValueError(f"frame of track {frame.track_id} given to the buffer of track {self.track_id}")
+        positions = np.array(frame.positions, dtype=np.float64)
+        confidence = np.array(frame.confidence, dtype=np.float64)
+        if positions.shape != (_NUM_JOINTS, 3) or confidence.shape != (_NUM_JOINTS,):
+            raise ValueError(f"positions must be ({_NUM_JOINTS}, 3) and confidence ({_NUM_JOINTS},), "
+                             f"got {positions.shape} and {confidence.shape}")
+        time_ns = frame.capture_time_ns
+        missing = np.isnan(positions).any(axis=1)
+        if (not isinstance(time_ns, Integral) or isinstance(time_ns, bool) or np.isinf(positions).any()
+                or not np.isfinite(confidence[~missing]).all()):
+            self.rejected_nonfinite += 1
+            return []
+        time_ns = int(time_ns)
+        if self._last is not None and time_ns <= self._last[0]:
+            self.rejected_out_of_order += 1
+            return []
+        positions[missing] = np.nan
+        current = (time_ns, positions, confidence)
+        previous, self._last = self._last, current
+        self.frames += 1
+
+        if previous is not None and time_ns - previous[0] > self.max_gap_ns:
+            self.gaps += 1
+            self._ticks.clear()
+            previous = None
+        # Ticks up to the previous frame were completed by it; alone, a frame completes only its own time.
+        after = time_ns - 1 if previous is None else previous[0]
+        first = (after // self.grid_ns + 1) * self.grid_ns
+        completed = list(range(first, time_ns + 1, self.grid_ns))
+        for tick_ns in completed:
+            self._store(tick_ns, *self._interpolate(tick_ns, previous, current))
+        return completed
+
+    @staticmethod
+    def _interpolate(tick_ns, previous, current):
+        time_ns, positions, confidence = current
+        if tick_ns == time_ns:
+            return positions, confidence
+        before_ns, before_positions, before_confidence = previous
+        w = (tick_ns - before_ns) / (time_ns - before_ns)
+        # A joint missing in either frame comes out NaN; _store zeroes its confidence.
+        return (1 - w) * before_positions + w * positions, (1 - w) * before_confidence + w * confidence
+
+    def _store(self, tick_ns, positions, confidence):
+        missing = np.isnan(positions[:, 0])
+        tick = _Tick(tick_ns, positions.copy(), missing, np.where(missing, 0.0, confidence))
+        self._ticks.append(tick)
+        if missing.any():
+            earlier = list(self._ticks)[:-1]  # the ticks that share the window with this one
+            for joint in np.flatnonzero(missing):  # parents first: CANONICAL_PARENTS lists them so
+                tick.positions[joint] = self._impute(joint, tick, earlier)
+
+    @staticmethod
+    def _impute(joint, tick, earlier):
+        for past in reversed(earlier):
+            if not past.imputed[joint]:
+                if tick.imputed[_PELVIS] or past.imputed[_PELVIS]:
+                    return past.positions[joint]
+                return past.positions[joint] + tick.positions[_PELVIS] - past.positions[_PELVIS]
+        parent = CANONICAL_PARENTS[joint]
+        if parent >= 0:
+            return tick.positions[parent]  # already final: present, carried forward or its own parent's
+        present = ~tick.imputed  # a pelvis never seen: the centre of what is seen, if anything is
+        return tick.positions[present].mean(axis=0) if present.any() else np.zeros(3)
+
+    @property
+    def ready(self):
+        """True when `window` consecutive ticks are held, each with at least `min_joints` real joints."""
+        return len(self._ticks) == self.window and all(
+            _NUM_JOINTS - tick.imputed.sum() >= self.min_joints for tick in self._ticks)
+
+    @property
+    def last_tick_ns(self):
+        return self._ticks[-1].time_ns if self._ticks else None
+
+    @property
+    def last_frame_ns(self):
+        return self._last[0] if self._last else None
+
+    def _stack(self, field, dtype):
+        if len(self._ticks) < self.window:
+            raise ValueError(f"track {self.track_id} holds {len(self._ticks)} of {self.window} ticks")
+        return np.array([getattr(tick, field) for tick in self._ticks], dtype=dtype)
+
+    def window_ticks(self):
+        """(window,) int64 tick times, oldest first."""
+        return self._stack("time_ns", np.int64)
+
+    def window_positions(self):
+        """(window, 17, 3) float32 metres, oldest first, imputed (no NaN)."""
+        return self._stack("positions", np.float32)
+
+    def window_imputed(self):
+        """(window, 17) bool: True where the joint was missing and its position is imputed."""
+        return self._stack("imputed", bool)
+
+    def window_confidence(self):
+        """(window, 17) float32, interpolated like the positions; 0 for imputed joints."""
+        return self._stack("confidence", np.float32)

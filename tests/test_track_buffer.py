@@ -1,0 +1,304 @@
+"""node/track_buffer.py: resampling frames onto the 25 Hz grid, gaps, rejections, imputation, readiness."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from model.recording import SkeletonFrame
+from model.skeleton import CANONICAL_JOINTS
+from node.track_buffer import GRID_NS, MAX_GAP_NS, MIN_JOINTS, WINDOW, TrackBuffer
+
+J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
+MS = 1_000_000
+T0 = 1_767_225_600_000_000_000  # epoch ns, a multiple of GRID_NS
+OFFSET = 7_654_321  # puts a stream's first frame off the grid
+
+_rng = np.random.default_rng(0)
+BASE = _rng.uniform(-1, 1, (17, 3))  # m
+VELOCITY = _rng.uniform(-1, 1, (17, 3))  # m/s
+PHASE = _rng.uniform(0, 2 * np.pi, (17, 3))
+FREQ_HZ = 1.0
+
+
+def motion(times_ns, amplitude=0.0):
+    """The true pose (..., 17, 3) at int ns times: linear per joint plus a 1 Hz sine of `amplitude` m."""
+    s = (np.asarray(times_ns, dtype=np.int64) - T0)[..., None, None] / 1e9
+    return BASE + VELOCITY * s + amplitude * np.sin(2 * np.pi * FREQ_HZ * s + PHASE)
+
+
+def make_frame(time_ns, positions, confidence=None, track_id=0):
+    confidence = np.ones(17) if confidence is None else confidence
+    return SkeletonFrame(time_ns, np.asarray(positions, dtype=np.float32),
+                         np.asarray(confidence, dtype=np.float32), track_id=track_id, source="test")
+
+
+def stream_times(rate_hz, count, jitter_ns=0, seed=1):
+    times = T0 + OFFSET + np.round(np.arange(count) * 1e9 / rate_hz).astype(np.int64)
+    return times + np.random.default_rng(seed).integers(-jitter_ns, jitter_ns + 1, count)
+
+
+def feed(buffer, frames):
+    return [tick for frame in frames for tick in buffer.add(frame)]
+
+
+def grid_between(first_ns, last_ns):
+    """The grid ticks in [first_ns, last_ns]."""
+    return list(range(-(-first_ns // GRID_NS) * GRID_NS, last_ns + 1, GRID_NS))
+
+
+def test_25hz_on_the_grid_passes_through_unchanged():
+    rng = np.random.default_rng(2)
+    frames = [make_frame(T0 + i * GRID_NS, rng.normal(size=(17, 3)), rng.uniform(size=17)) for i in range(40)]
+    buffer = TrackBuffer(0)
+    for i, frame in enumerate(frames):
+        assert buffer.add(frame) == [frame.capture_time_ns]
+        assert buffer.ready == (i >= WINDOW - 1)
+    last = frames[-WINDOW:]
+    assert buffer.window_positions().dtype == np.float32
+    assert buffer.window_positions().tobytes() == np.stack([f.positions for f in last]).tobytes()
+    assert buffer.window_confidence().tobytes() == np.stack([f.confidence for f in last]).tobytes()
+    assert not buffer.window_imputed().any()
+    assert buffer.window_ticks().tolist() == [f.capture_time_ns for f in last]
+    assert buffer.last_tick_ns == buffer.last_frame_ns == frames[-1].capture_time_ns
+    assert (buffer.frames, buffer.gaps) == (40, 0)
+    assert buffer.rejected_out_of_order == buffer.rejected_nonfinite == 0
+
+
+@pytest.mark.parametrize("rate_hz", [30, 60])
+@pytest.mark.parametrize("amplitude", [0.0, 0.1])
+def test_jittered_streams_are_resampled_onto_the_grid(rate_hz, amplitude):
+    times = stream_times(rate_hz, int(2.5 * rate_hz), jitter_ns=3 * MS)
+    buffer = TrackBuffer(0)
+    ticks = feed(buffer, [make_frame(int(t), motion(t, amplitude)) for t in times])
+
+    assert ticks == grid_between(int(times[0]), int(times[-1]))  # every tick, once, in order
+    assert buffer.ready and buffer.window_ticks().tolist() == ticks[-WINDOW:]
+    error = np.abs(buffer.window_positions() - motion(buffer.window_ticks(), amplitude)).max()
+    # Linear motion is interpolated exactly (up to float32 storage, ~5e-7 m at 4 m). A sine of
+    # amplitude A and angular frequency w has |x''| <= A w^2, and linear interpolation over a spacing h
+    # errs by at most |x''| h^2 / 8: with A = 0.1 m, 1 Hz and h <= 33.3 + 6 ms (30 fps, +-3 ms jitter)
+    # that is 0.77 mm. Sampling the nearest frame instead would be off by up to |v| h / 2 ~ 2 cm.
+    h = np.diff(times).max() / 1e9
+    bound = amplitude * (2 * np.pi * FREQ_HZ) ** 2 * h**2 / 8 + 1e-5
+    assert error <= bound
+
+
+def test_dropped_frames_are_bridged():
+    times = stream_times(60, 180)
+    dropped = (np.arange(180) % 7 == 3) | np.isin(np.arange(180), [100, 101])  # singles and one pair (50 ms)
+    times = times[~dropped]
+    buffer = TrackBuffer(0)
+    ticks = feed(buffer, [make_frame(int(t), motion(t)) for t in times])
+    assert ticks == grid_between(int(times[0]), int(times[-1]))
+    assert buffer.gaps == 0 and buffer.ready
+    np.testing.assert_allclose(buffer.window_positions(), motion(buffer.window_ticks()), atol=1e-5)
+
+
+def test_a_150ms_hole_resets_the_track():
+    times = stream_times(60, 300)
+    hole_start = times[150]
+    times = times[(times <= hole_start) | (times >= hole_start + 150 * MS)]
+    before, after = int(hole_start), int(times[times > hole_start][0])
+    buffer = TrackBuffer(0)
+    ticks, new_ticks = [], 0
+    for t in times:
+        completed = buffer.add(make_frame(int(t), motion(t)))
+        ticks += completed
+        if t == before:
+            assert buffer.ready
+        if t >= after:
+            new_ticks += len(completed)
+            assert len(buffer) == min(new_ticks, WINDOW)
+            assert buffer.ready == (new_ticks >= WINDOW)
+    assert buffer.gaps == 1
+    assert not [tick for tick in ticks if before < tick < after]  # nothing invented inside the hole
+    assert ticks == grid_between(int(times[0]), before) + grid_between(after, int(times[-1]))
+    assert buffer.window_ticks()[0] >= after
+
+
+def test_gap_threshold_is_max_gap_ns():
+    buffer = TrackBuffer(0)
+    buffer.add(make_frame(T0 + 10 * MS, motion(T0)))
+    assert buffer.add(make_frame(T0 + 10 * MS + MAX_GAP_NS, motion(T0))) == [T0 + 40 * MS, T0 + 80 * MS]
+    assert buffer.gaps == 0
+    assert buffer.add(make_frame(T0 + 10 * MS + 2 * MAX_GAP_NS + 1, motion(T0))) == []  # 100 ms + 1 ns
+    assert buffer.gaps == 1 and len(buffer) == 0 and buffer.last_tick_ns is None
+
+
+def test_out_of_order_and_duplicate_frames_are_rejected():
+    p = np.random.default_rng(3).normal(size=(5, 17, 3)).astype(np.float32)
+    buffer = TrackBuffer(0, window=3)
+    feed(buffer, [make_frame(T0, p[0]), make_frame(T0 + 40 * MS, p[1])])
+    assert buffer.add(make_frame(T0 + 20 * MS, p[4])) == []  # older than the last accepted
+    assert buffer.add(make_frame(T0 + 40 * MS, p[4])) == []  # duplicate time
+    assert buffer.rejected_out_of_order == 2 and buffer.frames == 2
+    assert buffer.last_frame_ns == T0 + 40 * MS and len(buffer) == 2
+    assert buffer.add(make_frame(T0 + 60 * MS, p[2])) == []
+    assert buffer.add(make_frame(T0 + 100 * MS, p[3])) == [T0 + 80 * MS]
+    expected = np.stack([p[0], p[1], (p[2] + p[3]) / 2])  # interpolated from accepted frames only
+    np.testing.assert_allclose(buffer.window_positions(), expected, atol=1e-6)
+
+
+def test_nonfinite_and_badly_timed_frames_are_rejected():
+    buffer = TrackBuffer(0)
+    pose = motion(T0)
+    for bad in (np.inf, -np.inf):
+        positions = pose.copy()
+        positions[3, 1] = bad
+        assert buffer.add(make_frame(T0, positions)) == []
+    assert buffer.add(make_frame(float(T0), pose)) == []  # a float time has lost its last digits
+    assert buffer.add(make_frame(True, pose)) == []
+    confidence = np.ones(17)
+    confidence[2] = np.nan  # on a present joint
+    assert buffer.add(make_frame(T0, pose, confidence)) == []
+    assert buffer.rejected_nonfinite == 5
+    assert (buffer.frames, len(buffer), buffer.last_frame_ns) == (0, 0, None)
+
+    positions, confidence = pose.copy(), np.ones(17)
+    positions[2], confidence[2] = np.nan, np.nan  # NaN confidence on a missing joint is fine
+    assert buffer.add(make_frame(np.int64(T0), positions, confidence)) == [T0]
+    assert type(buffer.last_frame_ns) is int and buffer.rejected_nonfinite == 5
+
+
+def test_imputed_flags_are_exactly_the_missing_joints():
+    rng = np.random.default_rng(4)
+    frames = []
+    for i in range(35):
+        positions = rng.normal(size=(17, 3))
+        positions[rng.uniform(size=17) < 0.2] = np.nan
+        positions[rng.integers(17), rng.integers(3)] = np.nan  # one coordinate missing: the joint is missing
+        frames.append(make_frame(T0 + i * GRID_NS, positions, rng.uniform(size=17)))
+    buffer = TrackBuffer(0)
+    feed(buffer, frames)
+    source = np.stack([f.positions for f in frames[-WINDOW:]])
+    missing = np.isnan(source).any(axis=-1)
+    assert missing.any() and (buffer.window_imputed() == missing).all()
+    out = buffer.window_positions()
+    assert np.isfinite(out).all()
+    assert (out[~missing] == source[~missing]).all()
+    confidence = np.stack([f.confidence for f in frames[-WINDOW:]])
+    assert (buffer.window_confidence() == np.where(missing, 0, confidence)).all()
+
+
+def test_missing_joints_follow_the_pelvis_then_fall_back_to_their_parent():
+    wrist, elbow, pelvis = J["left_wrist"], J["left_elbow"], J["pelvis"]
+    poses = np.tile(motion(T0), (5, 1, 1))
+    poses[0, wrist], poses[0, pelvis] = (1, 2, 3), (0, 0, 0)
+    poses[1:, wrist] = np.nan
+    poses[1, pelvis] = (0.25, 0, 0)
+    poses[2, pelvis] = (0.5, 0.25, 0)
+    poses[3, pelvis] = np.nan
+    poses[4, pelvis] = (0.75, 0, 0)
+    buffer = TrackBuffer(0, window=4)
+    feed(buffer, [make_frame(T0 + i * GRID_NS, pose) for i, pose in enumerate(poses)])
+    got = buffer.window_positions()  # ticks 1 to 4
+    np.testing.assert_allclose(got[0, wrist], (1.25, 2, 3))  # moved by the pelvis since tick 0
+    np.testing.assert_allclose(got[1, wrist], (1.5, 2.25, 3))
+    np.testing.assert_allclose(got[2, wrist], (1, 2, 3))  # pelvis missing: plain carry-forward
+    np.testing.assert_allclose(got[2, pelvis], (0.5, 0.25, 0))  # the pelvis itself carried forward
+    # Tick 0 has left the 4-tick window: the wrist was never seen in it, so it sits on its elbow.
+    np.testing.assert_allclose(got[3, wrist], poses[4, elbow], atol=1e-6)
+    assert buffer.window_imputed()[:, wrist].all()
+    assert buffer.window_imputed()[:, pelvis].tolist() == [False, False, True, False]
+
+
+def test_never_seen_joints_sit_on_their_nearest_known_ancestor():
+    shoulder, elbow, wrist, knee = J["left_shoulder"], J["left_elbow"], J["left_wrist"], J["right_knee"]
+    pose = motion(T0)
+    poses = np.stack([pose, pose, pose + 0.1])  # the body moves 10 cm at the last tick
+    poses[0, [elbow, wrist, knee]] = np.nan
+    poses[1, wrist] = np.nan
+    poses[2, [elbow, wrist]] = np.nan
+    buffer = TrackBuffer(0, window=3)
+    feed(buffer, [make_frame(T0 + i * GRID_NS, p) for i, p in enumerate(poses)])
+    got = buffer.window_positions()
+    np.testing.assert_allclose(got[0, elbow], pose[shoulder], atol=1e-6)
+    np.testing.assert_allclose(got[0, wrist], pose[shoulder], atol=1e-6)  # up two levels
+    np.testing.assert_allclose(got[0, knee], pose[J["right_hip"]], atol=1e-6)
+    np.testing.assert_allclose(got[1, wrist], pose[elbow], atol=1e-6)
+    np.testing.assert_allclose(got[2, elbow], pose[elbow] + 0.1, atol=1e-6)  # carried along with the pelvis
+    np.testing.assert_allclose(got[2, wrist], got[2, elbow])  # on its elbow's imputed position
+
+    headless = pose.copy()
+    headless[[J["pelvis"], J["left_hip"]]] = np.nan  # a pelvis never seen: the centre of the rest
+    lost = TrackBuffer(0, window=1)
+    lost.add(make_frame(T0, headless))
+    centre = np.delete(pose, [J["pelvis"], J["left_hip"]], axis=0).mean(axis=0)
+    np.testing.assert_allclose(lost.window_positions()[0, J["pelvis"]], centre, atol=1e-6)
+    np.testing.assert_allclose(lost.window_positions()[0, J["left_hip"]], centre, atol=1e-6)
+
+
+def test_interpolated_tick_is_missing_where_either_frame_is():
+    knee, ankle = J["left_knee"], J["right_ankle"]
+    before, after = motion(T0), motion(T0 + GRID_NS)
+    before[knee] = np.nan
+    c_before, c_after = np.full(17, 0.2), np.full(17, 0.6)
+    buffer = TrackBuffer(0, window=1)
+    assert buffer.add(make_frame(T0 + 30 * MS, before, c_before)) == []
+    assert buffer.add(make_frame(T0 + 50 * MS, after, c_after)) == [T0 + 40 * MS]
+    assert np.flatnonzero(buffer.window_imputed()[0]).tolist() == [knee]
+    np.testing.assert_allclose(buffer.window_confidence()[0, ankle], 0.4, atol=1e-6)
+    assert buffer.window_confidence()[0, knee] == 0
+    midpoint = (before[ankle] + after[ankle]) / 2
+    np.testing.assert_allclose(buffer.window_positions()[0, ankle], midpoint, atol=1e-6)
+
+    # A tick on a frame's time is that frame alone: the earlier frame's missing knee does not matter.
+    assert buffer.add(make_frame(T0 + 80 * MS, after, c_after)) == [T0 + 80 * MS]
+    assert not buffer.window_imputed().any()
+
+
+def test_too_few_joints_keep_the_track_unready_for_a_window():
+    rng = np.random.default_rng(5)
+    buffer = TrackBuffer(0)
+
+    def add(i, num_missing):
+        positions = motion(T0 + i * GRID_NS)
+        positions[rng.choice(np.arange(1, 17), num_missing, replace=False)] = np.nan
+        buffer.add(make_frame(T0 + i * GRID_NS, positions))
+
+    for i in range(WINDOW):
+        add(i, 17 - MIN_JOINTS)  # exactly MIN_JOINTS present is enough
+    assert buffer.ready
+    add(WINDOW, 17 - MIN_JOINTS + 1)
+    for i in range(WINDOW + 1, 2 * WINDOW):
+        assert not buffer.ready
+        add(i, 0)
+    assert not buffer.ready  # the bad tick is still the oldest of the window
+    add(2 * WINDOW, 0)
+    assert buffer.ready
+
+
+def test_memory_is_bounded():
+    times = stream_times(60, 10_000, jitter_ns=3 * MS)
+    poses = motion(times).astype(np.float32)
+    buffer = TrackBuffer(0)
+    for t, pose in zip(times, poses):
+        buffer.add(make_frame(int(t), pose))
+        assert len(buffer) <= WINDOW
+    assert buffer.frames == 10_000 and len(buffer) == WINDOW and buffer.ready
+    assert buffer.window_positions().shape == (WINDOW, 17, 3)
+
+
+def test_wrong_track_and_short_window_raise():
+    buffer = TrackBuffer(7)
+    with pytest.raises(ValueError, match="track 3"):
+        buffer.add(make_frame(T0, motion(T0), track_id=3))
+    buffer.add(make_frame(T0, motion(T0), track_id=7))
+    with pytest.raises(ValueError, match="1 of 30"):
+        buffer.window_positions()
+
+
+@settings(max_examples=60)
+@given(st.lists(st.integers(1, 150 * MS), min_size=1, max_size=60), st.integers(0, GRID_NS - 1))
+def test_ticks_match_an_independent_oracle(intervals, start):
+    times = (T0 + start + np.cumsum([0] + intervals)).tolist()
+    buffer = TrackBuffer(0, window=5)
+    expected, gaps = grid_between(times[0], times[0]), 0
+    for previous, t in zip(times, times[1:]):
+        if t - previous > MAX_GAP_NS:
+            expected, gaps = expected + grid_between(t, t), gaps + 1
+        else:
+            expected += grid_between(previous + 1, t)
+    assert feed(buffer, [make_frame(t, motion(T0)) for t in times]) == expected
+    assert buffer.gaps == gaps and len(buffer) <= 5

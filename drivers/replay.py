@@ -16,8 +16,8 @@ import numpy as np
 
 from drivers.base import Driver
 from model.data import MODEL_FPS, DataFormatError, cmu_positions, h36m_positions
-from model.skeleton import CMU, H36M
 from model.recording import SkeletonFrame, read_recording
+from model.skeleton import CMU, H36M
 
 LOOP_GAP_NS = 200_000_000
 _FRAME_NS = 1_000_000_000 // MODEL_FPS

@@ -9,8 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
-from model.data import (CMU_FPS, MODEL_FPS, DataFormatError, cmu_files, cmu_positions, h36m_positions,
-                        load_cmu, load_h36m_subjects, walking_gait)
+from model.data import (
+    CMU_FPS,
+    MODEL_FPS,
+    DataFormatError,
+    cmu_files,
+    cmu_positions,
+    h36m_positions,
+    load_cmu,
+    load_h36m_subjects,
+    walking_gait,
+)
 from model.demo_clip import DEMO_CLIP, build_demo_clip
 from model.evaluate import METRICS, evaluate, format_table, markdown_tables
 from model.recording import RecordingError, read_metadata, read_recording
@@ -94,7 +103,11 @@ def cmd_config(args):
 
 def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
-    from model.train import CHECKPOINT_NAME, Trainer, load_train_config  # torch: only for this command
+    from model.train import (  # torch: only for this command
+        CHECKPOINT_NAME,
+        Trainer,
+        load_train_config,
+    )
 
     config = load_train_config(args.config)
     if args.threads:

@@ -5,9 +5,24 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from model.data import (CMU_FPS, DataFormatError, cmu_positions, h36m_path, h36m_positions, integrate_root,
-                        load_cmu, load_h36m, load_h36m_subjects, read_cmu_rows, read_h36m_rows, read_rows,
-                        resample_expmap, sample_windows, sliding_windows, walking_gait)
+from model.data import (
+    CMU_FPS,
+    DataFormatError,
+    cmu_positions,
+    h36m_path,
+    h36m_positions,
+    integrate_root,
+    load_cmu,
+    load_h36m,
+    load_h36m_subjects,
+    read_cmu_rows,
+    read_h36m_rows,
+    read_rows,
+    resample_expmap,
+    sample_windows,
+    sliding_windows,
+    walking_gait,
+)
 from model.skeleton import CANONICAL_JOINTS
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}

@@ -8,8 +8,16 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from model.data import load_h36m
-from model.evaluate import (HORIZON_FRAMES, HORIZONS_MS, euler_error, evaluate, format_table, mpjpe,
-                            protocol_windows, zero_velocity)
+from model.evaluate import (
+    HORIZON_FRAMES,
+    HORIZONS_MS,
+    euler_error,
+    evaluate,
+    format_table,
+    mpjpe,
+    protocol_windows,
+    zero_velocity,
+)
 
 # The six horizons of the protocol note's tables, as indices into HORIZONS_MS.
 PRINTED_MS = (80, 160, 320, 400, 560, 1000)

@@ -2,7 +2,15 @@
 
 import torch
 
-from model.mhu import MHU, EncoderContext, MotionContext, MotionPredictor, SkeletonEmbedding, gram_loss, mse_loss
+from model.mhu import (
+    MHU,
+    EncoderContext,
+    MotionContext,
+    MotionPredictor,
+    SkeletonEmbedding,
+    gram_loss,
+    mse_loss,
+)
 
 torch.manual_seed(0)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from model.wire import WireError
-from node.protocol import SCHEMA, encode, decode, topic_prefix
+from node.protocol import SCHEMA, decode, encode, topic_prefix
 
 
 def forecast_body():

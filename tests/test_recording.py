@@ -8,8 +8,17 @@ import pytest
 from mcap.writer import Writer
 
 from model.demo_clip import DEMO_CLIP, build_demo_clip
-from model.recording import (TOPIC, RecordingError, RecordingWriter, SkeletonFrame, decode_frame,
-                             encode_frame, read_metadata, read_recording, write_recording)
+from model.recording import (
+    TOPIC,
+    RecordingError,
+    RecordingWriter,
+    SkeletonFrame,
+    decode_frame,
+    encode_frame,
+    read_metadata,
+    read_recording,
+    write_recording,
+)
 from model.skeleton import CANONICAL_JOINTS
 from model.wire import WireError, encode_array
 

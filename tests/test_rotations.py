@@ -4,8 +4,17 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from model.rotations import (expmap_to_euler_h36m, expmap_to_matrix, expmap_to_quat, matrix_to_euler_h36m,
-                             matrix_to_expmap, matrix_to_quat, quat_to_expmap, quat_to_matrix, twist_angle)
+from model.rotations import (
+    expmap_to_euler_h36m,
+    expmap_to_matrix,
+    expmap_to_quat,
+    matrix_to_euler_h36m,
+    matrix_to_expmap,
+    matrix_to_quat,
+    quat_to_expmap,
+    quat_to_matrix,
+    twist_angle,
+)
 
 finite = st.floats(-10.0, 10.0, allow_nan=False, width=64)
 rotvecs = arrays(np.float64, (5, 3), elements=finite)

@@ -1,8 +1,15 @@
 import numpy as np
 import pytest
 
-from model.skeleton import (CANONICAL_JOINTS, CANONICAL_PARENTS, CMU, H36M, forward_kinematics,
-                            native_to_world, to_canonical)
+from model.skeleton import (
+    CANONICAL_JOINTS,
+    CANONICAL_PARENTS,
+    CMU,
+    H36M,
+    forward_kinematics,
+    native_to_world,
+    to_canonical,
+)
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 

@@ -6,7 +6,7 @@ One module per equation, read top to bottom:
     EncoderContext     (variants) the conventional encoder-decoder context: last hidden state of a GRU
     MHU                eq. 6-8    v = W_v relu(U_vh h_mc + b_v) + U_vx x + b_vh, z = sigmoid(W_z relu(U_zx x + b_z) + b_zx),
                                   x_next = (1 - z) * v + z * x
-    gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2,  G(a, b) = [a; b][a; b]^T
+    gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2 / (2D)^2,  G(a, b) = [a; b][a; b]^T
     MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
 
 Choices the paper leaves open (each decided here, with the reason):
@@ -18,11 +18,12 @@ Choices the paper leaves open (each decided here, with the reason):
 - MHU-MSE and MHU-Gram are "the encoder-decoder framework with MHU": their context is a GRU's last
   hidden state over the embeddings, fixed for all decoding steps (EncoderContext), the context the paper
   argues against.
-- Loss scale: eq. 9 as written, the squared Frobenius norm summed over Gram entries, averaged over the
-  T frame pairs and the batch; the MSE likewise sums over the pose dimensions. Averaging over entries
-  instead shrinks the gradients by (2D)^2 and SGD at the paper's learning rate barely moves (see
-  docs/results.md); with sums, the paper's clipping at norm 5 does the scaling. The first pair is
-  (first predicted frame, last observed frame), so all T predicted frames enter. ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
+- Loss scale: both losses are means, the MSE over elements and the gram loss over the (2D)^2 Gram
+  entries (eq. 9 sums them), averaged over the T frame pairs and the batch. Summed losses, with the paper's
+  learning rate, momentum and clipping, took steps large enough to leave the zero-velocity start for worse
+  and, for the gram loss (fourth order in the pose), to diverge; means kept training stable (short runs in
+  docs/results.md). The first pair is (first predicted frame, last observed frame), so all T predicted
+  frames enter. ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
 - Initialisation: U_vx starts as the identity (b_vh = 0) and the gate bias b_zx at GATE_BIAS = 2 (z = 0.88),
   so an untrained MHU mostly carries the pose over (eq. 8) and v is the pose plus a context term: training
   starts near the zero-velocity baseline instead of from a random pose, as highway networks bias their
@@ -103,18 +104,18 @@ class MHU(nn.Module):
 
 
 def gram_loss(predicted, target, last_observed):
-    """Eq. 9-10 over consecutive frames, (N, T, D) each: summed over Gram entries, mean over pairs and batch."""
+    """Eq. 9-10 over consecutive frames, (N, T, D) each: the mean over Gram entries, pairs and batch."""
     pred = torch.cat([last_observed.unsqueeze(1), predicted], dim=1)
     true = torch.cat([last_observed.unsqueeze(1), target], dim=1)
     a = torch.cat([pred[:, 1:], pred[:, :-1]], dim=-1)  # [x^_t; x^_{t-1}]
     b = torch.cat([true[:, 1:], true[:, :-1]], dim=-1)
     aa, bb, ab = (a * a).sum(-1), (b * b).sum(-1), (a * b).sum(-1)
-    return (aa ** 2 - 2 * ab ** 2 + bb ** 2).mean()
+    return ((aa ** 2 - 2 * ab ** 2 + bb ** 2) / a.shape[-1] ** 2).mean()
 
 
 def mse_loss(predicted, target):
-    """Squared error summed over pose dimensions, mean over frames and batch."""
-    return ((predicted - target) ** 2).sum(dim=-1).mean()
+    """Mean squared error over every element."""
+    return torch.mean((predicted - target) ** 2)
 
 
 class MotionPredictor(nn.Module):

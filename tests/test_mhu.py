@@ -74,7 +74,7 @@ def test_gram_loss_zero_for_identical_and_matches_direct_computation():
             a = torch.cat([full_pred[n, t], full_pred[n, t - 1]])
             b = torch.cat([full_true[n, t], full_true[n, t - 1]])
             total += ((torch.outer(a, a) - torch.outer(b, b)) ** 2).sum()
-    torch.testing.assert_close(gram_loss(pred, target, last), total / 15)
+    torch.testing.assert_close(gram_loss(pred, target, last), total / 15 / 8 ** 2)  # 15 pairs, (2D)^2 entries
 
 
 def test_gram_loss_ignores_a_global_sign_flip_only():
@@ -85,8 +85,11 @@ def test_gram_loss_ignores_a_global_sign_flip_only():
     assert gram_loss(target * torch.tensor([1.0, 1.5, 1.0, 1.0])[None, :, None], target, last).item() > 0.1
 
 
-def test_mse_loss_sums_over_dimensions():
-    torch.testing.assert_close(mse_loss(torch.ones(2, 3, 4), torch.zeros(2, 3, 4)), torch.tensor(4.0))
+def test_mse_loss_is_the_mean_over_elements():
+    target = torch.zeros(2, 3, 4)
+    predicted = target.clone()
+    predicted[0, 0, 0] = 2.0
+    torch.testing.assert_close(mse_loss(predicted, target), torch.tensor(4.0 / 24))
 
 
 def test_predictor_shapes_and_first_step_uses_the_last_observed_pose():

@@ -1,0 +1,72 @@
+"""ZeroMQ transport: the node's PUB socket (plus optional UDP copies) and a planner-side subscriber.
+
+The publisher never blocks: a slow or absent subscriber loses messages (PUB drops at the high-water
+mark), it never slows the node. The subscriber keeps only the newest message (CONFLATE), which is what a
+planner wants: the latest forecast, never a backlog.
+"""
+
+import socket
+
+import zmq
+
+from node.protocol import decode, topic_prefix
+
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+
+
+class Publisher:
+    def __init__(self, endpoint=DEFAULT_ENDPOINT, udp_targets=(), context=None):
+        self._context = context or zmq.Context.instance()
+        self._socket = self._context.socket(zmq.PUB)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.setsockopt(zmq.SNDHWM, 16)
+        try:
+            self._socket.bind(endpoint)
+        except zmq.ZMQError as exc:
+            self._socket.close()
+            raise OSError(f"cannot bind the publisher to {endpoint}: {exc}") from None
+        self.endpoint = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._udp_targets = [(host, int(port)) for host, port in udp_targets]
+        self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if self._udp_targets else None
+        self.sent = 0
+        self.udp_errors = 0
+
+    def send(self, message):
+        """Publish one message (bytes from node.protocol.encode); never blocks."""
+        try:
+            self._socket.send(message, zmq.NOBLOCK)
+        except zmq.Again:
+            pass  # no subscriber room: dropping is the contract
+        self.sent += 1
+        for target in self._udp_targets:
+            try:
+                self._udp.sendto(message, target)
+            except OSError:
+                self.udp_errors += 1
+
+    def close(self):
+        self._socket.close()
+        if self._udp:
+            self._udp.close()
+
+
+class Subscriber:
+    """Connects to a node and returns its newest message of one kind, decoded (arrays as numpy)."""
+
+    def __init__(self, endpoint=DEFAULT_ENDPOINT, kind="forecast", conflate=True, context=None):
+        self._context = context or zmq.Context.instance()
+        self._socket = self._context.socket(zmq.SUB)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        if conflate:
+            self._socket.setsockopt(zmq.CONFLATE, 1)  # set before connect: keep the newest message only
+        self._socket.setsockopt(zmq.SUBSCRIBE, topic_prefix(kind))
+        self._socket.connect(endpoint)
+
+    def receive(self, timeout_s=None):
+        """(kind, body) of the newest message, or None after timeout_s (None = wait for ever)."""
+        if timeout_s is not None and not self._socket.poll(int(timeout_s * 1000)):
+            return None
+        return decode(self._socket.recv())
+
+    def close(self):
+        self._socket.close()

@@ -73,7 +73,9 @@ class ReplayDriver(Driver):
     def frames(self):
         first = self._frames[0].capture_time_ns
         duration = self._frames[-1].capture_time_ns - first
-        start = self._clock()
+        # Start on the 25 Hz grid: a 25 Hz recording then lands on the node's grid ticks and passes through
+        # its resampling unchanged.
+        start = -(-self._clock() // _FRAME_NS) * _FRAME_NS
         offset = 0
         self._health.state = "running"
         while not self._stopping:

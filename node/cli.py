@@ -3,6 +3,7 @@
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -24,10 +25,9 @@ from model.demo_clip import DEMO_CLIP, build_demo_clip
 from model.evaluate import METRICS, evaluate, format_table, markdown_tables
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
-from node.config import ConfigError, load_config
+from node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 class CommandError(Exception):
@@ -200,9 +200,122 @@ def cmd_report(args):
     return 0
 
 
+def cmd_baseline(args):
+    """Build the constant-velocity positions model (ONNX) with its subject-11 error radii."""
+    from model.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
+
+    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    metadata = write_constant_velocity_onnx(args.out, h36m_root)
+    print(f"wrote {args.out}: {metadata['radius_definition']}")
+    return 0
+
+
+def build_node(config, driver_kind=None):
+    """The node of a config: driver, model, publisher (bound), transform."""
+    from drivers.base import SensorTransform
+    from drivers.replay import ReplayDriver
+    from node.forecaster import PositionsForecaster
+    from node.runner import Node
+    from node.transport import Publisher
+
+    d, n = config["driver"], config["node"]
+    kind = driver_kind or d["kind"]
+    if kind != "replay":
+        raise CommandError(f"unknown driver {kind!r}: this build has replay")
+    driver = ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"])
+    forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
+    targets = []
+    for target in config["publish"]["udp_targets"]:
+        host, _, port = target.rpartition(":")
+        if not host or not port.isdigit():
+            raise CommandError(f"[publish] udp_targets entry {target!r} is not host:port")
+        targets.append((host, int(port)))
+    publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
+    transform = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
+    node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
+                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"])
+    return node, publisher
+
+
+def cmd_run(args):
+    """Run the node: frames from the driver, forecasts published on ZeroMQ, until Ctrl-C or the end."""
+    config = load_config(args.config)
+    if args.print_config:
+        return cmd_config(args)
+    logging.getLogger().setLevel(args.log_level or config["logging"]["level"])
+    node, publisher = build_node(config, args.driver)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: node.stop_event.set())
+    log.info("publishing on %s, model %s, driver %s", publisher.endpoint, node.forecaster.name, node.driver.name)
+    try:
+        counters = node.run(status_every_s=config["node"]["status_every_s"])
+    finally:
+        publisher.close()
+    log.info("stopped: %s", counters)
+    return 0
+
+
+def _subscriber(args, kind):
+    from node.transport import Subscriber
+
+    return Subscriber(args.endpoint, kind, conflate=kind == "forecast" and not args.all)
+
+
+def cmd_echo(args):
+    """Print the node's messages readably (newest forecast first; --all for every message)."""
+    subscriber = _subscriber(args, args.kind)
+    try:
+        for _ in range(args.count) if args.count else iter(int, 1):
+            message = subscriber.receive(timeout_s=args.timeout)
+            if message is None:
+                raise CommandError(f"no {args.kind} message from {args.endpoint} within {args.timeout} s")
+            print(describe_message(*message))
+    finally:
+        subscriber.close()
+    return 0
+
+
+def describe_message(kind, body):
+    if kind != "forecast":
+        return f"{kind}: " + json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")},
+                                        default=str)
+    lines = [f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
+             f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}"]
+    for person in body["people"]:
+        pelvis_now, pelvis_end = person["observed"][0], person["forecast"][-1, 0]
+        lines.append(f"  track {person['track_id']} {person['state']}: pelvis "
+                     f"({pelvis_now[0]:.2f}, {pelvis_now[1]:.2f}, {pelvis_now[2]:.2f}) m -> "
+                     f"({pelvis_end[0]:.2f}, {pelvis_end[1]:.2f}, {pelvis_end[2]:.2f}) m at "
+                     f"+{body['horizon'] * body['dt_s']:.2f} s, radius up to {person['radius'][-1].max():.2f} m, "
+                     f"imputed {int(person['imputed'].sum())}")
+    return "\n".join(lines)
+
+
+def cmd_hz(args):
+    """Measure the forecast rate and capture-to-receive latency, like `ros2 topic hz`."""
+    args.all = True
+    subscriber = _subscriber(args, "forecast")
+    try:
+        arrivals, latencies, deadline = [], [], time.monotonic() + args.seconds
+        while time.monotonic() < deadline:
+            message = subscriber.receive(timeout_s=args.timeout)
+            if message is None:
+                raise CommandError(f"no forecast from {args.endpoint} within {args.timeout} s")
+            arrivals.append(time.monotonic())
+            latencies.append((time.time_ns() - message[1]["origin_ns"]) / 1e6)
+        gaps = np.diff(arrivals)
+        print(f"rate {1 / gaps.mean():.2f} Hz over {len(arrivals)} messages (min gap {gaps.min() * 1000:.1f} ms, "
+              f"max {gaps.max() * 1000:.1f} ms); capture-to-receive latency p50 {np.percentile(latencies, 50):.1f} ms, "
+              f"p99 {np.percentile(latencies, 99):.1f} ms")
+    finally:
+        subscriber.close()
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="skelcast", description="Live human-skeleton forecasting node.")
-    parser.add_argument("--log-level", choices=LOG_LEVELS, default="INFO")
+    parser.add_argument("--log-level", choices=LOG_LEVELS, help="default INFO, or the config's for run")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def add(name, func, help_text):
@@ -251,6 +364,28 @@ def build_parser():
     p.add_argument("--actions", nargs="*", default=["walking", "greeting", "walkingdog", "discussion", "posing",
                                                      "takingphoto"], help="per-action tables (default: Table 2's)")
 
+    p = add("run", cmd_run, "run the node (the main job)")
+    p.add_argument("--config", default="config.toml")
+    p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+
+    for name, func, text in (("echo", cmd_echo, "print the node's messages"),
+                             ("hz", cmd_hz, "forecast rate and latency")):
+        p = add(name, func, text)
+        p.add_argument("--endpoint", default="tcp://127.0.0.1:5555")
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a message")
+        if name == "echo":
+            p.add_argument("--kind", choices=("forecast", "meta", "status"), default="forecast")
+            p.add_argument("--count", type=int, default=0, help="stop after this many messages (0 = never)")
+            p.add_argument("--all", action="store_true", help="every message, not only the newest")
+        else:
+            p.add_argument("--seconds", type=float, default=5.0)
+
+    p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
+    p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))
+    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
+
     p = add("config", cmd_config, "check a config file and print its resolved values")
     p.add_argument("--config", default="config.toml")
     return parser
@@ -258,10 +393,10 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=args.log_level or "INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (CommandError, ConfigError, DataFormatError, RecordingError, ModelFileError, FileNotFoundError) as exc:
+    except (CommandError, ConfigError, DataFormatError, RecordingError, ModelFileError, OSError) as exc:
         log.error("%s", exc)
         return 2
 

@@ -15,7 +15,8 @@ from model.recording import read_metadata, read_recording
 from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "run", "echo", "hz",
+               "baseline", "config"]
 
 
 @pytest.fixture(scope="module")
@@ -104,12 +105,20 @@ def test_bad_usage_exits_2(capsys, argv):
     assert "usage: skelcast" in capsys.readouterr().err
 
 
+def shipped_config_with(h36m_root, cmu_root):
+    """The shipped config.toml's text with its two data paths replaced."""
+    lines = (REPO / "config.toml").read_text().splitlines()
+    swap = {"h36m_root": h36m_root, "cmu_root": cmu_root}
+    return "\n".join(next((f"{k} = {str(v)!r}" for k, v in swap.items() if line.startswith(f"{k} = ")), line)
+                     for line in lines) + "\n"
+
+
 def make_demo_argv(how, cmu_root, tmp_path):
     """make-demo arguments giving the CMU folder on the command line or through a config file."""
     if how == "cmu-root":
         return ["--cmu-root", str(cmu_root)]
     config = tmp_path / "config.toml"
-    config.write_text(f'[data]\nh36m_root = "h36m"\ncmu_root = {str(cmu_root)!r}\n')
+    config.write_text(shipped_config_with("h36m", cmu_root))
     return ["--config", str(config)]
 
 
@@ -134,7 +143,7 @@ def test_make_demo_without_the_data_returns_2_and_writes_nothing(tmp_path, caplo
 
 def test_datasets_with_a_missing_human36m_root_returns_2(tmp_path, caplog):
     config = tmp_path / "config.toml"
-    config.write_text('[data]\nh36m_root = "no-h36m"\ncmu_root = "no-cmu"\n')
+    config.write_text(shipped_config_with("no-h36m", "no-cmu"))
     assert main(["datasets", "--config", str(config)]) == 2
     [message] = error_messages(caplog)
     assert f"Human3.6M root not found: {tmp_path / 'no-h36m'}" in message
@@ -194,3 +203,17 @@ def test_evaluate_reports_a_missing_or_corrupt_model(tmp_path, caplog):
     assert main(["evaluate", "--model", str(garbage)]) == 2
     messages = " ".join(error_messages(caplog))
     assert "model file not found" in messages and "not a loadable ONNX model" in messages
+
+
+def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog):
+    garbage = tmp_path / "model.onnx"
+    garbage.write_bytes(b"\x00" * 100)
+    text = (REPO / "config.toml").read_text()
+    config = tmp_path / "config.toml"
+    config.write_text(text.replace('path = "model/weights/constant_velocity_xyz.onnx"', f'path = "{garbage}"')
+                      .replace('recording = "model/clips', f'recording = "{REPO}/model/clips'))
+    assert main(["run", "--config", str(config)]) == 2
+    config.write_text(text.replace("[node]", "[node]\nspeed = 2"))
+    assert main(["run", "--config", str(config)]) == 2
+    messages = " ".join(error_messages(caplog))
+    assert f"{garbage}: not a loadable ONNX model" in messages and "unknown key [node] speed" in messages

@@ -1,5 +1,6 @@
 """node/config.py (load_config against SCHEMA) and the shipped config.toml."""
 
+import re
 import shutil
 from pathlib import Path
 
@@ -21,6 +22,12 @@ def write_config(tmp_path):
         path.write_text(text)
         return path
     return write
+
+
+@pytest.fixture
+def data_only_schema(monkeypatch):
+    """The loader's rules tested on the [data] section alone (the node's sections are tested elsewhere)."""
+    monkeypatch.setattr(node.config, "SCHEMA", {"data": node.config.SCHEMA["data"]})
 
 
 def test_shipped_config_loads_with_absolute_resolved_paths():
@@ -59,6 +66,7 @@ def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_p
     ('[data]\nh36m_root = "unterminated\n', "not valid TOML: Illegal character '\\n' (at line 2"),
     ('[data]\nh36m_root = "a"\nh36m_root = "b"\n', "not valid TOML: Cannot overwrite a value (at line 3"),
 ])
+@pytest.mark.usefixtures("data_only_schema")
 def test_bad_config_names_the_file_and_the_key(write_config, text, fragment):
     path = write_config(text)
     with pytest.raises(ConfigError) as caught:
@@ -93,12 +101,13 @@ NODE = {"count": "3", "rate": "2.5", "enabled": "true", "mode": '"fast"'}  # TOM
 
 @pytest.fixture
 def node_schema(monkeypatch):
-    monkeypatch.setitem(node.config.SCHEMA, "node", {
+    """[data] plus a made-up [node] section with one key of each type."""
+    monkeypatch.setattr(node.config, "SCHEMA", {"data": node.config.SCHEMA["data"], "node": {
         "count": Key(int),
         "rate": Key(float),
         "enabled": Key(bool),
         "mode": Key(str, choices=("fast", "slow")),
-    })
+    }})
 
 
 def with_node(**values):
@@ -138,3 +147,17 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
         load_config(path)
     assert str(caught.value).startswith(f"{path}: ")
     assert fragment in str(caught.value)
+
+
+@pytest.mark.parametrize("old, new, fragment", [
+    ("rate = 1.0", 'rate = "fast"', "[driver] rate must be float, got str 'fast'"),
+    ("sensor_rpy_deg = [0.0, 0.0, 0.0]", 'sensor_rpy_deg = [0.0, "x", 0.0]', "[driver] sensor_rpy_deg[1] must be float"),
+    ("loop = true", "loop = 1", "[driver] loop must be bool, got int 1"),
+    ('level = "INFO"', 'level = "LOUD"', "[logging] level must be one of"),
+    ("threads = 1", "threads = 1\nthread = 2", "unknown key [model] thread (known: path, threads)"),
+])
+def test_node_sections_name_the_bad_key(write_config, old, new, fragment):
+    text = SHIPPED.read_text()
+    assert old in text
+    with pytest.raises(ConfigError, match=re.escape(fragment)):
+        load_config(write_config(text.replace(old, new, 1)))

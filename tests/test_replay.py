@@ -16,7 +16,7 @@ from model.recording import SkeletonFrame, write_recording
 class FakeClock:
     """A clock that only moves when the driver sleeps, so real-time pacing is checked exactly."""
 
-    def __init__(self, start=1_000_000_000_000):
+    def __init__(self, start=1_000_000_000_000):  # on the 40 ms grid
         self.now = start
         self.slept = []
 

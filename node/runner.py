@@ -1,0 +1,225 @@
+"""The streaming node: driver frames -> per-track 25 Hz buffers -> one batched forecast per tick -> messages.
+
+A reader thread pulls frames from the driver into a bounded queue (memory stays bounded; a full queue
+holds the driver back, and frames that waited too long are dropped as stale and counted). The main thread moves frames to the world frame, feeds the track buffers and, for every
+grid tick that completed a window, runs the model once for all tracks at that tick.
+
+Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
+without one (its last forecast is re-published on each grid period, flagged); `lost` after
+`lost_after_s` (published once, then forgotten).
+"""
+
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
+from node.protocol import encode
+from node.track_buffer import GRID_NS, TrackBuffer
+
+log = logging.getLogger(__name__)
+
+QUEUE_FRAMES = 256
+
+
+@dataclass
+class Track:
+    buffer: TrackBuffer
+    state: str = "tracked"
+    last_arrival_ns: int = 0  # host clock
+    person: dict = field(default_factory=dict)  # the last published entry, for coasting
+
+
+class Node:
+    def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
+                 max_age_s=0.5, clock=time.time_ns):
+        self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
+        self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
+        self.max_age_ns = int(max_age_s * 1e9)
+        self.clock = clock
+        self.session = uuid.uuid4().hex[:12]
+        self.tracks = {}
+        self.queue = queue.Queue(maxsize=QUEUE_FRAMES)
+        self.stop_event = threading.Event()
+        self.seq = 0
+        self.counters = {"frames_in": 0, "dropped_stale": 0, "published": 0, "errors": 0}
+        self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
+        self._window_counts = (0, 0)  # frames_in, published at the last status
+        self._last_status_ns = 0
+        self._reader = None
+
+    # --- frames in ------------------------------------------------------------------------------------
+    def _drain(self):
+        """Every frame waiting (None marks the driver's end), after waiting up to 10 ms for the first."""
+        try:
+            frames = [self.queue.get(timeout=0.01)]
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                frames.append(self.queue.get_nowait())
+            except queue.Empty:
+                return frames
+
+    def _read_driver(self):
+        try:
+            for frame in self.driver.frames():
+                while not self.stop_event.is_set():
+                    try:
+                        self.queue.put(frame, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self.stop_event.is_set():
+                    break
+        except Exception as exc:  # a driver failure must reach the status line, not kill the node silently
+            log.error("driver %s failed: %s", self.driver.name, exc)
+            self.counters["errors"] += 1
+        finally:
+            self.queue.put(None)  # end of stream
+
+    def _ingest(self, frame, now_ns):
+        """Buffer one frame; returns the grid ticks it completed for its track."""
+        self.counters["frames_in"] += 1
+        if now_ns - frame.capture_time_ns > self.max_age_ns:
+            self.counters["dropped_stale"] += 1
+            return []
+        track = self.tracks.get(frame.track_id)
+        if track is None:
+            track = self.tracks[frame.track_id] = Track(TrackBuffer(frame.track_id))
+        frame.positions = self.transform.apply(frame.positions)
+        track.last_arrival_ns, track.state = now_ns, "tracked"
+        try:
+            return track.buffer.add(frame)
+        except ValueError as exc:
+            log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
+            self.counters["errors"] += 1
+            return []
+
+    # --- forecasts out -------------------------------------------------------------------------------
+    @staticmethod
+    def _snapshot(track, frame):
+        buffer = track.buffer
+        return {"history": buffer.window_positions(), "confidence": buffer.window_confidence()[-1],
+                "imputed": buffer.window_imputed()[-1], "last_seen_ns": buffer.last_frame_ns,
+                "completed_by_ns": frame.capture_time_ns}
+
+    def _forecast_tick(self, tick_ns, entries):
+        """One model call for every track whose window ended at `tick_ns`, one message."""
+        forecast = self.forecaster(np.stack([snapshot["history"] for _, snapshot in entries]))
+        people = []
+        for (track, snapshot), predicted in zip(entries, forecast):
+            track.person = {
+                "track_id": track.buffer.track_id, "state": "tracked", "last_seen_ns": snapshot["last_seen_ns"],
+                "observed": snapshot["history"][-1], "confidence": snapshot["confidence"],
+                "imputed": snapshot["imputed"], "forecast": predicted, "radius": self.forecaster.radius,
+                "origin_ns": tick_ns,
+            }
+            people.append(track.person)
+        self._publish_forecast(tick_ns, people)
+        now = self.clock()
+        self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
+
+    def _publish_forecast(self, origin_ns, people):
+        self.publisher.send(encode("forecast", {
+            "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": self.clock(),
+            "session": self.session, "source": self.driver.name, "dt_s": GRID_NS / 1e9,
+            "horizon": self.forecaster.horizon, "joint_names": list(CANONICAL_JOINTS),
+            "model": self.forecaster.describe(), "people": people,
+        }))
+        self.seq += 1
+        self.counters["published"] += 1
+
+    def _update_lifecycle(self, now_ns, period_elapsed):
+        coasting, lost = [], []
+        for track_id, track in list(self.tracks.items()):
+            silent = now_ns - track.last_arrival_ns
+            if silent > self.lost_after_ns:
+                lost.append(track.person | {"state": "lost"} if track.person else None)
+                del self.tracks[track_id]
+            elif silent > self.coast_after_ns:
+                track.state = "coasting"
+                if track.person:
+                    coasting.append(track.person | {"state": "coasting"})
+        people = [p for p in lost if p] + (coasting if period_elapsed else [])
+        if people:
+            self._publish_forecast(max(p["origin_ns"] for p in people), people)
+
+    # --- status --------------------------------------------------------------------------------------
+    def meta(self):
+        return {"joint_names": list(CANONICAL_JOINTS), "parents": list(CANONICAL_PARENTS),
+                "edges": [list(e) for e in CANONICAL_EDGES], "frame_id": "world", "units": "m",
+                "input_rate_hz": 1e9 / GRID_NS, "horizon": self.forecaster.horizon, "dt_s": GRID_NS / 1e9,
+                "model": self.forecaster.describe()}
+
+    def status(self, now_ns):
+        seconds = max((now_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
+        frames, published = self._window_counts
+        latency = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        states = {}
+        for track in self.tracks.values():
+            states[track.state] = states.get(track.state, 0) + 1
+        body = {
+            "input_hz": (self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
+            "output_hz": (self.counters["published"] - published) / seconds if seconds else 0.0,
+            "latency_ms": {"p50": float(np.percentile(latency, 50)), "p95": float(np.percentile(latency, 95)),
+                           "p99": float(np.percentile(latency, 99)), "max": float(latency.max())},
+            "tracks": states, "driver": vars(self.driver.health()), **self.counters,
+        }
+        self._window_counts = (self.counters["frames_in"], self.counters["published"])
+        self._last_status_ns = now_ns
+        return body
+
+    def _send_status(self, now_ns):
+        body = self.status(now_ns)
+        self.publisher.send(encode("meta", self.meta()))
+        self.publisher.send(encode("status", body))
+        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d",
+                 body["input_hz"], body["output_hz"], body["latency_ms"]["p50"], body["latency_ms"]["p99"],
+                 body["tracks"], body["dropped_stale"], body["errors"])
+
+    # --- main loop -----------------------------------------------------------------------------------
+    def run(self, status_every_s=1.0):
+        """Run until stop() or the driver ends and its tracks are lost; returns the counters."""
+        self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
+        self._reader.start()
+        status_every_ns, next_status = int(status_every_s * 1e9), self.clock()
+        next_period = self.clock()
+        finished = False
+        while not self.stop_event.is_set():
+            frames = self._drain()
+            now = self.clock()
+            finished = finished or any(f is None for f in frames)
+            pending = {}  # tick -> [(track, window snapshot)], for one model call per tick
+            for frame in (f for f in frames if f is not None):
+                ticks = self._ingest(frame, now)
+                track = self.tracks.get(frame.track_id)
+                # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
+                if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
+                    pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
+            for tick in sorted(pending):
+                self._forecast_tick(tick, pending[tick])
+            period_elapsed = now >= next_period
+            if period_elapsed:
+                next_period = now + GRID_NS
+            self._update_lifecycle(now, period_elapsed)
+            if now >= next_status:
+                self._send_status(now)
+                next_status = now + status_every_ns
+            if finished and not self.tracks and self.queue.empty():
+                break
+        self.stop()
+        self._send_status(self.clock())
+        return dict(self.counters)
+
+    def stop(self):
+        self.stop_event.set()
+        self.driver.stop()
+        if self._reader and self._reader is not threading.current_thread():
+            self._reader.join(timeout=2)

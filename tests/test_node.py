@@ -1,0 +1,133 @@
+"""The node in-process: model contract checks, lifecycle (tracked, coasting, lost), batching, stale input."""
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from drivers.base import Driver, SensorTransform
+from model.baselines import constant_velocity
+from model.recording import SkeletonFrame
+from model.runtime import ModelFileError
+from node.forecaster import PositionsForecaster
+from node.protocol import decode
+from node.runner import Node
+
+MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
+
+
+def edited_model(tmp_path, **metadata):
+    model = onnx.load(str(MODEL))
+    props = {p.key: p.value for p in model.metadata_props}
+    props.update(metadata)
+    del model.metadata_props[:]
+    for key, value in props.items():
+        if value is not None:
+            entry = model.metadata_props.add()
+            entry.key, entry.value = key, value
+    path = tmp_path / "edited.onnx"
+    onnx.save(model, str(path))
+    return path
+
+
+def test_shipped_baseline_meets_the_contract_and_is_constant_velocity():
+    forecaster = PositionsForecaster(MODEL)
+    history = np.random.default_rng(0).normal(size=(3, 30, 17, 3)).astype(np.float32)
+    np.testing.assert_allclose(forecaster(history), constant_velocity(history), atol=1e-6)
+    assert forecaster.radius.shape == (10, 17) and (forecaster.radius > 0).all()
+    assert np.all(np.diff(forecaster.radius.mean(axis=1)) > 0)  # uncertainty grows with the horizon
+
+
+@pytest.mark.parametrize("metadata, fragment", [
+    ({"joint_names": json.dumps(["a"] * 17)}, "are not the canonical 17"),
+    ({"fps": "30"}, "metadata fps is '30', the node needs 25"),
+    ({"horizon": "ten"}, "metadata horizon 'ten' is not an int"),
+    ({"radius_m": json.dumps([[0.1] * 17] * 3)}, "radius_m is (3, 17), expected (10, 17)"),
+    ({"radius_m": None}, "metadata lacks 'radius_m'"),
+    ({"radius_m": "[1, 2"}, "metadata 'radius_m' is not JSON"),
+])
+def test_contract_breaks_are_refused_by_name(tmp_path, metadata, fragment):
+    with pytest.raises(ModelFileError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        PositionsForecaster(edited_model(tmp_path, **metadata))
+
+
+class ListDriver(Driver):
+    """Yields prepared frames, then waits until stopped (a sensor that went quiet)."""
+
+    name = "list"
+
+    def __init__(self, frames, then_wait=True):
+        super().__init__()
+        self._frames, self._then_wait = frames, then_wait
+
+    def frames(self):
+        yield from self._frames
+        while self._then_wait and not self._stopping:
+            threading.Event().wait(0.01)
+
+
+class Collect:
+    def __init__(self):
+        self.messages = []
+
+    def send(self, message):
+        self.messages.append(decode(message))
+
+    def kind(self, kind):
+        return [body for k, body in self.messages if k == kind]
+
+
+def walking_frames(track_id, count, start_ns, step_ns=40_000_000, speed=1.0):
+    frames = []
+    for k in range(count):
+        pose = np.zeros((17, 3), np.float32)
+        pose[:, 0] = speed * k * step_ns / 1e9
+        pose[:, 2] = np.linspace(0.1, 1.6, 17)
+        frames.append(SkeletonFrame(start_ns + k * step_ns, pose, np.ones(17, np.float32), track_id, "t"))
+    return frames
+
+
+class FakeClock:
+    """The host clock of the node: 1 ms after the newest frame handed out, then advancing on request."""
+
+    def __init__(self, now):
+        self.now = now
+
+    def __call__(self):
+        self.now += 1_000_000
+        return self.now
+
+
+def test_two_tracks_batched_per_tick_then_coasting_then_lost():
+    start = 1_000_000_000_000
+    frames = sorted(walking_frames(1, 40, start) + walking_frames(2, 40, start, speed=-0.5),
+                    key=lambda f: f.capture_time_ns)
+    clock = FakeClock(start)
+    out = Collect()
+    node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, SensorTransform.identity(),
+                coast_after_s=0.2, lost_after_s=1.0, max_age_s=10.0, clock=clock)
+    counters = node.run(status_every_s=0.5)
+    forecasts = out.kind("forecast")
+    live = [f for f in forecasts if all(p["state"] == "tracked" for p in f["people"])]
+    assert len(live) == 11  # ticks 29..39 of both tracks, one message each
+    assert all(sorted(p["track_id"] for p in f["people"]) == [1, 2] for f in live)
+    pelvis = live[0]["people"][0]
+    np.testing.assert_allclose(pelvis["forecast"][-1, 0, 0] - pelvis["observed"][0, 0], 0.4, atol=1e-5)
+    states = [p["state"] for f in forecasts for p in f["people"]]
+    assert "coasting" in states and states.count("lost") == 2 and states[-1] == "lost"
+    assert counters["errors"] == 0 and not node.tracks
+    assert out.kind("meta")[0]["joint_names"][0] == "pelvis" and out.kind("status")
+
+
+def test_stale_frames_are_dropped_and_counted():
+    start = 1_000_000_000_000
+    out = Collect()
+    clock = FakeClock(start + 5_000_000_000)  # every frame arrives 5 s after it was captured
+    node = Node(ListDriver(walking_frames(1, 40, start), then_wait=False), PositionsForecaster(MODEL), out,
+                SensorTransform.identity(), max_age_s=0.5, clock=clock)
+    counters = node.run()
+    assert counters["dropped_stale"] == 40 and not out.kind("forecast")
+    assert out.kind("status")[-1]["dropped_stale"] == 40

@@ -1,0 +1,109 @@
+"""The node end to end: `skelcast run` in its own process replaying the demo clip, subscribers here."""
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.replay import load_frames
+from model.demo_clip import DEMO_CLIP
+from node.forecaster import PositionsForecaster
+from node.transport import Subscriber
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "model" / "weights" / "constant_velocity_xyz.onnx"
+
+
+def node_config(tmp_path, port):
+    """The shipped config with absolute paths, a free port and a replay that ends."""
+    text = (REPO / "config.toml").read_text()
+    text = text.replace('h36m_root = "../shared/data', f'h36m_root = "{REPO.parent}/shared/data')
+    text = text.replace('cmu_root = "../shared/data', f'cmu_root = "{REPO.parent}/shared/data')
+    text = text.replace('recording = "model/clips', f'recording = "{REPO}/model/clips')
+    text = text.replace('path = "model/weights', f'path = "{REPO}/model/weights')
+    text = text.replace('endpoint = "tcp://127.0.0.1:5555"', f'endpoint = "tcp://127.0.0.1:{port}"')
+    text = text.replace("\nloop = true\n", "\nloop = false\n")
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    return path
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def node(tmp_path):
+    port = free_port()
+    config = node_config(tmp_path, port)
+    process = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--config", str(config)],
+                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    yield f"tcp://127.0.0.1:{port}", process
+    if process.poll() is None:
+        process.kill()
+        process.wait()
+
+
+def collect(subscriber, seconds):
+    out, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        message = subscriber.receive(timeout_s=2)
+        assert message is not None, "the node stopped publishing"
+        out.append((time.monotonic(), message))
+    return out
+
+
+def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
+    endpoint, process = node
+    every = Subscriber(endpoint, "forecast", conflate=False)
+    status = Subscriber(endpoint, "status", conflate=False)
+    try:
+        assert every.receive(timeout_s=10) is not None  # the track fills its 1.2 s window first
+        messages = collect(every, 10.5)
+        late = Subscriber(endpoint, "forecast")  # a late joiner gets the next message
+        assert late.receive(timeout_s=1)[0] == "forecast"
+        late.close()
+        slow = Subscriber(endpoint, "forecast")  # a 2 Hz reader with CONFLATE only ever sees fresh data
+        slow.receive(timeout_s=2)
+        ages = []
+        for _ in range(4):
+            time.sleep(0.5)
+            _, body = slow.receive(timeout_s=1)
+            ages.append((time.time_ns() - body["publish_ns"]) / 1e6)
+        slow.close()
+        kind, last_status = status.receive(timeout_s=3)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=10) == 0
+    finally:
+        every.close()
+        status.close()
+
+    times = np.array([t for t, _ in messages])
+    window = times[times <= times[0] + 10.0]
+    rate = (len(window) - 1) / (window[-1] - window[0])
+    assert abs(rate - 25.0) / 25.0 < 0.02, rate
+    assert max(ages) < 100, ages  # ms
+    bodies = [body for _, (_, body) in messages]
+    assert [b["seq"] for b in bodies] == list(range(bodies[0]["seq"], bodies[0]["seq"] + len(bodies)))
+    assert np.all(np.diff([b["origin_ns"] for b in bodies]) == 40_000_000)
+    for body in bodies:
+        assert body["frame_id"] == "world" and body["horizon"] == 10 and len(body["joint_names"]) == 17
+        (person,) = body["people"]
+        assert person["forecast"].shape == (10, 17, 3) and person["radius"].shape == (10, 17)
+        assert person["state"] == "tracked" and person["forecast"].dtype == np.float32
+    assert kind == "status" and last_status["tracks"] == {"tracked": 1} and last_status["errors"] == 0
+
+    # Replays start on the 25 Hz grid, so the window is 30 consecutive clip frames: find them by the
+    # published pose at the origin and run the model on them here.
+    clip = np.stack([f.positions for f in load_frames(DEMO_CLIP)])
+    person = bodies[5]["people"][0]
+    (k,) = np.flatnonzero((clip == person["observed"]).all(axis=(1, 2)))
+    expected = PositionsForecaster(MODEL)(clip[k - 29:k + 1][None])[0]
+    np.testing.assert_array_equal(person["forecast"], expected)

@@ -313,6 +313,15 @@ def cmd_hz(args):
     return 0
 
 
+def cmd_bench(args):
+    """Forecast and arrival-to-publish latency for 1, 4 and 16 tracks, the node's way and the naive way."""
+    from node.bench import format_rows, run_bench
+
+    model = args.model or load_config(args.config)["model"]["path"]
+    print(format_rows(run_bench(model, args.tracks, args.ticks, args.threads), model, args.threads))
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="skelcast", description="Live human-skeleton forecasting node.")
     parser.add_argument("--log-level", choices=LOG_LEVELS, help="default INFO, or the config's for run")
@@ -380,6 +389,13 @@ def build_parser():
             p.add_argument("--all", action="store_true", help="every message, not only the newest")
         else:
             p.add_argument("--seconds", type=float, default=5.0)
+
+    p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
+    p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")
+    p.add_argument("--config", default="config.toml")
+    p.add_argument("--tracks", type=int, nargs="+", default=[1, 4, 16])
+    p.add_argument("--ticks", type=int, default=200)
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (1 = one core)")
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))

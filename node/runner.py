@@ -103,6 +103,18 @@ class Node:
             return []
 
     # --- forecasts out -------------------------------------------------------------------------------
+    def process(self, frames, now_ns):
+        """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
+        pending = {}  # tick -> [(track, window snapshot)]
+        for frame in frames:
+            ticks = self._ingest(frame, now_ns)
+            track = self.tracks.get(frame.track_id)
+            # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
+            if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
+                pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
+        for tick in sorted(pending):
+            self._forecast_tick(tick, pending[tick])
+
     @staticmethod
     def _snapshot(track, frame):
         buffer = track.buffer
@@ -196,15 +208,7 @@ class Node:
             frames = self._drain()
             now = self.clock()
             finished = finished or any(f is None for f in frames)
-            pending = {}  # tick -> [(track, window snapshot)], for one model call per tick
-            for frame in (f for f in frames if f is not None):
-                ticks = self._ingest(frame, now)
-                track = self.tracks.get(frame.track_id)
-                # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
-                if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
-                    pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
-            for tick in sorted(pending):
-                self._forecast_tick(tick, pending[tick])
+            self.process([f for f in frames if f is not None], now)
             period_elapsed = now >= next_period
             if period_elapsed:
                 next_period = now + GRID_NS

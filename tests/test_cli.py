@@ -16,7 +16,7 @@ from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "run", "echo", "hz",
-               "baseline", "config"]
+               "bench", "baseline", "config"]
 
 
 @pytest.fixture(scope="module")
@@ -217,3 +217,11 @@ def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog)
     assert main(["run", "--config", str(config)]) == 2
     messages = " ".join(error_messages(caplog))
     assert f"{garbage}: not a loadable ONNX model" in messages and "unknown key [node] speed" in messages
+
+
+def test_bench_prints_both_ways_for_each_track_count(capsys):
+    assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in lines[2:]]
+    assert [(r[0], r[1]) for r in rows] == [("1", "node"), ("1", "naive"), ("3", "node"), ("3", "naive")]
+    assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 8  # the naive rows carry a ratio

@@ -225,3 +225,13 @@ def test_bench_prints_both_ways_for_each_track_count(capsys):
     rows = [line.split() for line in lines[2:]]
     assert [(r[0], r[1]) for r in rows] == [("1", "node"), ("1", "naive"), ("3", "node"), ("3", "naive")]
     assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 8  # the naive rows carry a ratio
+
+
+def test_run_names_a_bad_udp_target(tmp_path, caplog):
+    text = (REPO / "config.toml").read_text()
+    config = tmp_path / "config.toml"
+    config.write_text(text.replace("udp_targets = []", 'udp_targets = ["no-port-here"]')
+                      .replace('recording = "model/clips', f'recording = "{REPO}/model/clips')
+                      .replace('path = "model/weights', f'path = "{REPO}/model/weights'))
+    assert main(["run", "--config", str(config)]) == 2
+    assert "udp_targets entry 'no-port-here' is not host:port" in " ".join(error_messages(caplog))

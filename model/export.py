@@ -12,14 +12,13 @@ from model.train import build_forecaster
 HORIZON = 25  # 1 s at 25 Hz: the paper's tables reach 1000 ms
 
 
-def training_seconds(checkpoint):
-    """Wall seconds the run took to reach the checkpoint, from the metrics log beside it (None if absent)."""
-    state_step = torch.load(checkpoint, weights_only=False)["step"]
+def training_seconds(checkpoint, step):
+    """Wall seconds the run took to reach `step`, from the metrics log beside the checkpoint (None if absent)."""
     log = Path(checkpoint).with_name("metrics.jsonl")
     if not log.exists():
         return None
     records = [json.loads(line) for line in log.read_text().splitlines()]
-    seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= state_step]
+    seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= step]
     return seconds[-1] if seconds else None
 
 
@@ -68,7 +67,7 @@ def export_onnx(checkpoint, out, validation=None):
         "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
                       + " (non-commercial research licence)",
         "training_steps": str(state["step"]),
-        "training_seconds": json.dumps(training_seconds(checkpoint)),
+        "training_seconds": json.dumps(training_seconds(checkpoint, state["step"])),
         "training_config": json.dumps(config),
         "git_commit": git_commit(),
         "validation": json.dumps(validation) if validation is not None else "null",

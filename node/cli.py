@@ -92,12 +92,16 @@ def cmd_datasets(args):
     return 0
 
 
-def cmd_config(args):
-    """Check a config file and print its resolved values."""
-    for section, values in load_config(args.config).items():
+def print_config(config):
+    for section, values in config.items():
         print(f"[{section}]")
         for key, value in values.items():
             print(f"{key} = {str(value)!r}" if isinstance(value, Path) else f"{key} = {value!r}")
+
+
+def cmd_config(args):
+    """Check a config file and print its resolved values."""
+    print_config(load_config(args.config))
     return 0
 
 
@@ -153,7 +157,8 @@ def training_info(path):
 
         from model.export import training_seconds
 
-        return {"steps": torch.load(path, weights_only=False)["step"], "seconds": training_seconds(path)}
+        step = torch.load(path, weights_only=False)["step"]
+        return {"steps": step, "seconds": training_seconds(path, step)}
     model = OnnxForecaster(path)
     return {"steps": int(model.metadata.get("training_steps", -1)),
             "seconds": json.loads(model.metadata.get("training_seconds", "null"))}
@@ -242,7 +247,8 @@ def cmd_run(args):
     """Run the node: frames from the driver, forecasts published on ZeroMQ, until Ctrl-C or the end."""
     config = load_config(args.config)
     if args.print_config:
-        return cmd_config(args)
+        print_config(config)
+        return 0
     logging.getLogger().setLevel(args.log_level or config["logging"]["level"])
     node, publisher = build_node(config, args.driver)
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -15,7 +15,8 @@ import logging
 
 import numpy as np
 
-from model.data import H36M_ACTIONS, h36m_path, load_h36m
+from model.baselines import constant_velocity
+from model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
 from model.rotations import expmap_to_euler_h36m
 from model.skeleton import forward_kinematics
 
@@ -29,6 +30,13 @@ SEED = 1234567890
 HISTORY = 30  # observed frames given to the model
 HORIZON = 25  # predicted frames, 40 .. 1000 ms
 METRICS = ("euler", "mpjpe")
+
+# Positions mode: canonical 17-joint world positions, as the node's model forecasts them.
+POSITIONS_HORIZONS_MS = (80, 160, 240, 320, 400)
+POSITIONS_HORIZON = 10  # frames, 400 ms
+POSITIONS_WINDOWS = 256
+POSITIONS_FRAMES = ("world", "root_relative")
+POSITIONS_PREDICTORS = ("model", "zero_velocity", "constant_velocity")
 
 
 def protocol_windows(rows_sub1, rows_sub2, num_windows=8, history=HISTORY, horizon=HORIZON, seed=SEED):
@@ -181,3 +189,118 @@ def markdown_tables(named_results, actions, decimals=3):
     sections = [f"Mean over {len(first['actions'])} actions\n\n" + table(lambda r: r["mean"])]
     sections += [f"{action}\n\n" + table(lambda r, a=action: r["actions"][a]) for action in actions]
     return "\n\n".join(sections)
+
+
+def position_errors(predicted, true):
+    """{"world", "root_relative"}: mean per-joint error in mm, (n, frames) each, of (n, frames, 17, 3) metres.
+
+    Root-relative subtracts each frame's own pelvis (joint 0) from both, so it scores the pose alone.
+    """
+    world = np.linalg.norm(predicted - true, axis=-1)
+    local = np.linalg.norm((predicted - predicted[..., :1, :]) - (true - true[..., :1, :]), axis=-1)
+    return {"world": 1000.0 * world.mean(axis=-1), "root_relative": 1000.0 * local.mean(axis=-1)}
+
+
+def _positions_at_horizons(errors):
+    mean = errors.mean(axis=0)
+    return [float(mean[ms // FRAME_MS - 1]) for ms in POSITIONS_HORIZONS_MS]
+
+
+def score_positions(predict, history, future):
+    """{frame: {predictor: [mm per horizon]}} of one set of windows; predict None scores the baselines only."""
+    predictions = {"zero_velocity": np.repeat(history[:, -1:], POSITIONS_HORIZON, axis=1),
+                   "constant_velocity": constant_velocity(history, POSITIONS_HORIZON)}
+    if predict is not None:
+        predicted = np.asarray(predict(history.astype(np.float32)))
+        if (predicted.ndim != 4 or predicted.shape[0] != len(history) or predicted.shape[1] < POSITIONS_HORIZON
+                or predicted.shape[2:] != history.shape[2:]):
+            raise ValueError(f"predict must return ({len(history)}, >= {POSITIONS_HORIZON}, 17, 3) positions, "
+                             f"got {predicted.shape}")
+        predictions["model"] = predicted[:, :POSITIONS_HORIZON]
+    scores = {frame: {"model": None} for frame in POSITIONS_FRAMES}
+    for name, predicted in predictions.items():
+        for frame, errors in position_errors(predicted, future).items():
+            scores[frame][name] = _positions_at_horizons(errors)
+    return scores
+
+
+def _mean_scores(per_group):
+    groups = list(per_group.values())
+    return {frame: {name: None if not groups or groups[0][frame][name] is None else
+                    [float(v) for v in np.mean([g[frame][name] for g in groups], axis=0)]
+                    for name in POSITIONS_PREDICTORS} for frame in POSITIONS_FRAMES}
+
+
+def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOWS, actions=H36M_ACTIONS):
+    """MPJPE (mm) of a positions forecaster on one subject's protocol windows, baselines beside it.
+
+    The windows are the protocol's (same seed and starts as the Euler evaluation) on the canonical
+    world positions of `model.data.h36m_positions`. Returns
+        {"subject", "metric": "positions", "units": "mm", "num_windows", "horizons_ms",
+         "actions": {action: {frame: {predictor: [per horizon]}}}, "mean": {frame: {predictor: ...}}, "skipped"}
+    with frame in POSITIONS_FRAMES and predictor in POSITIONS_PREDICTORS (model None when predict is None).
+    """
+    result = {"subject": subject, "metric": "positions", "units": "mm", "num_windows": num_windows,
+              "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
+    for action in actions:
+        paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
+        if None in paths:
+            log.warning("skipping %s of S%s: a subaction file is missing", action, subject)
+            result["skipped"].append(action)
+            continue
+        history, future = protocol_windows(*(h36m_positions(p) for p in paths), num_windows=num_windows,
+                                           horizon=POSITIONS_HORIZON)
+        result["actions"][action] = score_positions(predict, history, future)
+    result["mean"] = _mean_scores(result["actions"])
+    return result
+
+
+CMU_WINDOWS = 64  # per action
+
+
+def evaluate_cmu_positions(predict, cmu_root, num_windows=CMU_WINDOWS):
+    """The positions scores on CMU files, the cross-dataset check: `num_windows` per action folder.
+
+    Window i of an action draws (RandomState(SEED), fresh per action) a file uniformly, then a start
+    uniformly among those leaving 30 + 10 frames. Same dict layout as `evaluate_positions`.
+    """
+    result = {"source": "CMU training files", "metric": "positions", "units": "mm", "num_windows": num_windows,
+              "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
+    by_action = {}
+    for path in cmu_files(cmu_root):
+        by_action.setdefault(path.parent.name, []).append(path)
+    length = HISTORY + POSITIONS_HORIZON
+    for action, paths in sorted(by_action.items()):
+        sequences = [s for s in map(cmu_positions, paths) if len(s) >= length]
+        if not sequences:
+            result["skipped"].append(action)
+            continue
+        rng = np.random.RandomState(SEED)
+        windows = []
+        for _ in range(num_windows):
+            sequence = sequences[rng.randint(len(sequences))]
+            start = rng.randint(len(sequence) - length + 1)
+            windows.append(sequence[start:start + length])
+        windows = np.stack(windows)
+        result["actions"][action] = score_positions(predict, windows[:, :HISTORY], windows[:, HISTORY:])
+    result["mean"] = _mean_scores(result["actions"])
+    return result
+
+
+def format_positions_table(result):
+    """The result of `evaluate_positions` (or `evaluate_cmu_positions`) as text, one block per frame."""
+    rows = list(result["actions"].items()) + [("mean", result["mean"])]
+    name_width = max(len(name) for name, _ in rows) + 2
+    horizons = "".join(f"{ms:>8}" for ms in result["horizons_ms"])
+    source = result["source"] if "source" in result else f"Human3.6M S{result['subject']}"
+    lines = [f"{source}, MPJPE (mm), {result['num_windows']} windows per action"]
+    for frame in POSITIONS_FRAMES:
+        lines += ["", f"{frame}:", "action".ljust(name_width) + "predictor".ljust(19) + horizons]
+        for name, scores in rows:
+            for predictor in POSITIONS_PREDICTORS:
+                if scores[frame][predictor] is not None:
+                    values = "".join(f"{v:>8.1f}" for v in scores[frame][predictor])
+                    lines.append(name.ljust(name_width) + predictor.replace("_", "-").ljust(19) + values)
+    if result["skipped"]:
+        lines.append("skipped (a subaction is missing): " + ", ".join(result["skipped"]))
+    return "\n".join(lines)

@@ -7,14 +7,20 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from model.data import load_h36m
+from model.data import h36m_positions, load_h36m
 from model.evaluate import (
     HORIZON_FRAMES,
     HORIZONS_MS,
+    POSITIONS_HORIZON,
+    POSITIONS_WINDOWS,
     euler_error,
     evaluate,
+    evaluate_cmu_positions,
+    evaluate_positions,
+    format_positions_table,
     format_table,
     mpjpe,
+    position_errors,
     protocol_windows,
     zero_velocity,
 )
@@ -280,3 +286,52 @@ def test_importing_the_module_does_not_import_torch():
 
     code = "import sys, model.evaluate; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# --- positions mode --------------------------------------------------------------------------------------
+
+def positions_oracle(root):
+    sub1, sub2 = (h36m_positions(root / "S11" / f"walking_{s}.txt") for s in (1, 2))
+    history, future = protocol_windows(sub1, sub2, num_windows=POSITIONS_WINDOWS, horizon=POSITIONS_HORIZON)
+    truth = {h.tobytes(): f for h, f in zip(history, future)}
+    return lambda batch: np.stack([truth[h.tobytes()] for h in batch])
+
+
+def test_positions_true_predictions_score_zero_beside_both_baselines(fake_root):
+    result = evaluate_positions(positions_oracle(fake_root), fake_root, 11, actions=("walking", "eating"))
+    assert result["skipped"] == ["eating"] and result["horizons_ms"] == [80, 160, 240, 320, 400]
+    walking = result["actions"]["walking"]
+    for frame in ("world", "root_relative"):
+        assert walking[frame]["model"] == [0.0] * 5
+        assert all(v > 0 for v in walking[frame]["zero_velocity"] + walking[frame]["constant_velocity"])
+    assert result["mean"] == walking
+    assert json.loads(json.dumps(result)) == result
+    table = format_positions_table(result)
+    assert "constant-velocity" in table and "root_relative" in table and "eating" in table
+
+
+def test_position_errors_by_hand():
+    true = np.zeros((1, 1, 17, 3))
+    shifted = true + [0.003, 0.0, 0.004]  # every joint 5 mm off, the same way
+    errors = position_errors(shifted, true)
+    np.testing.assert_allclose(errors["world"], [[5.0]])
+    np.testing.assert_allclose(errors["root_relative"], [[0.0]], atol=1e-12)  # a pure translation
+    bent = true.copy()
+    bent[..., 3, 2] = 0.017  # one joint of 17, 17 mm off
+    np.testing.assert_allclose(position_errors(bent, true)["root_relative"], [[1.0]])
+
+
+def test_positions_baselines_only_and_wrong_shape(fake_root):
+    result = evaluate_positions(None, fake_root, 11, num_windows=4, actions=("walking",))
+    assert result["mean"]["world"]["model"] is None and result["mean"]["world"]["zero_velocity"]
+    assert evaluate_positions(None, fake_root, 11, actions=("eating",))["mean"]["world"]["model"] is None
+    with pytest.raises(ValueError, match="predict must return"):
+        evaluate_positions(lambda h: h[:, :5], fake_root, 11, num_windows=4, actions=("walking",))
+
+
+def test_cmu_positions_windows_are_seeded(cmu_root):
+    first = evaluate_cmu_positions(None, cmu_root, num_windows=4)
+    assert first == evaluate_cmu_positions(None, cmu_root, num_windows=4)
+    assert "walking" in first["actions"] and first["skipped"] == []
+    world = first["mean"]["world"]
+    assert world["constant_velocity"][0] < world["zero_velocity"][0]  # people move: 80 ms

@@ -1,0 +1,75 @@
+"""Error radii of a positions forecaster (how far each joint's true position may be from its forecast),
+and the metadata contract of a positions model file.
+
+The node publishes, per horizon step and joint, the RADIUS_PERCENTILE of the validation error: the
+margin a planner inflates its safety envelope by. `radius_coverage` checks it on other windows.
+Numpy only.
+"""
+
+import json
+
+import numpy as np
+
+from model.data import (
+    H36M_VALIDATION_SUBJECT,
+    MODEL_FPS,
+    cmu_files,
+    cmu_positions,
+    h36m_positions,
+    load_h36m_subjects,
+    sliding_windows,
+)
+from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
+
+HISTORY = 30
+RADIUS_PERCENTILE = 95
+RADIUS_STRIDE = 5  # frames between validation windows: dense enough, far from the 9,000-window full set
+
+
+def h36m_windows(h36m_root, subject, horizon, stride=RADIUS_STRIDE):
+    """(n, 30 + horizon, 17, 3) sliding windows of one subject's canonical world positions."""
+    sequences = load_h36m_subjects(h36m_root, [subject], loader=h36m_positions).values()
+    return np.concatenate([sliding_windows(s, HISTORY + horizon, stride) for s in sequences])
+
+
+def cmu_windows(cmu_root, horizon, stride=RADIUS_STRIDE):
+    """The same from every CMU file under `cmu_root`."""
+    return np.concatenate([sliding_windows(cmu_positions(p), HISTORY + horizon, stride) for p in cmu_files(cmu_root)])
+
+
+def joint_errors(predict, windows):
+    """(n, horizon, 17) metres between the forecast and the truth of each window."""
+    horizon = windows.shape[1] - HISTORY
+    predicted = np.asarray(predict(windows[:, :HISTORY].astype(np.float32)))[:, :horizon]
+    return np.linalg.norm(predicted - windows[:, HISTORY:], axis=-1)
+
+
+def error_radius(predict, h36m_root, horizon, subject=H36M_VALIDATION_SUBJECT):
+    """((horizon, 17) metres, window count): the RADIUS_PERCENTILE of the per-joint error on a subject."""
+    windows = h36m_windows(h36m_root, subject, horizon)
+    return np.percentile(joint_errors(predict, windows), RADIUS_PERCENTILE, axis=0).astype(np.float32), len(windows)
+
+
+def radius_coverage(predict, windows, radius):
+    """Fraction of (window, step, joint) errors inside `radius`: overall and per horizon step."""
+    inside = joint_errors(predict, windows) <= radius
+    return {"overall": float(inside.mean()), "per_step": [float(v) for v in inside.mean(axis=(0, 2))],
+            "windows": len(windows)}
+
+
+def contract_metadata(name, horizon, radius, count, trained_on):
+    """The ONNX metadata every positions model carries for the node (node/forecaster.py checks it)."""
+    return {
+        "name": name,
+        "representation": "canonical-17 positions, metres, world frame (x forward, y left, z up)",
+        "joint_names": json.dumps(list(CANONICAL_JOINTS)),
+        "joint_parents": json.dumps(list(CANONICAL_PARENTS)),
+        "fps": str(MODEL_FPS),
+        "history": str(HISTORY),
+        "horizon": str(horizon),
+        "units": "m",
+        "radius_m": json.dumps(np.asarray(radius).round(5).tolist()),
+        "radius_definition": f"{RADIUS_PERCENTILE}th percentile of the per-joint error on {count} windows "
+                             f"(stride {RADIUS_STRIDE}) of Human3.6M subject {H36M_VALIDATION_SUBJECT}",
+        "trained_on": trained_on,
+    }

@@ -7,7 +7,9 @@ from pathlib import Path
 import onnx
 import torch
 
-from model.train import build_forecaster
+from model.evaluate import POSITIONS_HORIZON
+from model.radius import contract_metadata
+from model.train import build_forecaster, build_positions_forecaster
 
 HORIZON = 25  # 1 s at 25 Hz: the paper's tables reach 1000 ms
 
@@ -26,19 +28,23 @@ def load_checkpoint(path):
     """(forecaster in eval mode, checkpoint state) from a trainer checkpoint."""
     state = torch.load(path, weights_only=False)
     buffers = state["forecaster"]
-    columns = buffers["select"].argmax(dim=0).tolist()
-    forecaster = build_forecaster(state["config"], columns, buffers["lo"], buffers["hi"])
+    if state["config"]["model"]["representation"] == "positions":
+        forecaster = build_positions_forecaster(state["config"], buffers["predictor.feature_mean"],
+                                                buffers["predictor.feature_std"])
+    else:
+        columns = buffers["select"].argmax(dim=0).tolist()
+        forecaster = build_forecaster(state["config"], columns, buffers["lo"], buffers["hi"])
     forecaster.load_state_dict(buffers)
     return forecaster.eval(), state
 
 
 class _FixedHorizon(torch.nn.Module):
-    def __init__(self, forecaster):
+    def __init__(self, forecaster, horizon):
         super().__init__()
-        self.forecaster = forecaster
+        self.forecaster, self.horizon = forecaster, horizon
 
     def forward(self, history):
-        return self.forecaster(history, HORIZON)
+        return self.forecaster(history, self.horizon)
 
 
 def git_commit():
@@ -53,12 +59,7 @@ def export_onnx(checkpoint, out, validation=None):
     """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
-    example = torch.zeros(2, config["data"]["history"], 99)
-    program = torch.onnx.export(
-        _FixedHorizon(forecaster).eval(), (example,), input_names=["history"], output_names=["forecast"],
-        dynamo=True, dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, external_data=False)
-    program.save(str(out))
-    model = onnx.load(str(out))
+    _save_graph(forecaster, HORIZON, torch.zeros(2, config["data"]["history"], 99), out)
     metadata = {
         "representation": "h36m-expmap-99 (raw rows of the standard Human3.6M files)",
         "fps": "25",
@@ -72,8 +73,47 @@ def export_onnx(checkpoint, out, validation=None):
         "git_commit": git_commit(),
         "validation": json.dumps(validation) if validation is not None else "null",
     }
+    _add_metadata(out, metadata)
+    return metadata
+
+
+def _save_graph(forecaster, horizon, example, out):
+    program = torch.onnx.export(
+        _FixedHorizon(forecaster, horizon).eval(), (example,), input_names=["history"], output_names=["forecast"],
+        dynamo=True, dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, external_data=False)
+    program.save(str(out))
+
+
+def _add_metadata(path, metadata):
+    model = onnx.load(str(path))
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
-    onnx.save(model, str(out))
+    onnx.save(model, str(path))
+
+
+def export_positions_onnx(checkpoint, out, radius, radius_count, validation, calibration):
+    """Write the node's model `out` (history [N, 30, 17, 3] -> forecast [N, 10, 17, 3], world metres).
+
+    `radius` is the (10, 17) error radius from model/radius.py; `validation` and `calibration` are the
+    figures to carry in the metadata. Returns the metadata.
+    """
+    forecaster, state = load_checkpoint(checkpoint)
+    config = state["config"]
+    _save_graph(forecaster, POSITIONS_HORIZON, torch.zeros(2, config["data"]["history"], 17, 3), out)
+    metadata = contract_metadata(
+        Path(out).stem, POSITIONS_HORIZON, radius, radius_count,
+        "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
+        + " (non-commercial research licence)")
+    metadata |= {
+        "frame_convention": "REP-103 world frame: x forward, y left, z up; any origin and heading (the model "
+                            "canonicalises each window inside the graph)",
+        "training_steps": str(state["step"]),
+        "training_seconds": json.dumps(training_seconds(checkpoint, state["step"])),
+        "training_config": json.dumps(config),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation),
+        "radius_calibration": json.dumps(calibration),
+    }
+    _add_metadata(out, metadata)
     return metadata

@@ -84,23 +84,28 @@ GATE_BIAS = 2.0
 
 
 class MHU(nn.Module):
-    """Eq. 6-8: the modified highway unit."""
+    """Eq. 6-8: the modified highway unit.
 
-    def __init__(self, pose_dim, context_dim, hidden_dim):
+    The highway (eq. 8) carries the first `state_dim` entries of the input x (all of them by default,
+    the exp-map model); the positions model feeds x = [velocity; pose] and carries the velocity.
+    """
+
+    def __init__(self, pose_dim, context_dim, hidden_dim, state_dim=None):
         super().__init__()
+        self.state_dim = state_dim or pose_dim
         self.context_in = nn.Linear(context_dim, hidden_dim)  # U_vh, b_v
-        self.context_out = nn.Linear(hidden_dim, pose_dim, bias=False)  # W_v
-        self.pose_skip = nn.Linear(pose_dim, pose_dim)  # U_vx, b_vh
+        self.context_out = nn.Linear(hidden_dim, self.state_dim, bias=False)  # W_v
+        self.pose_skip = nn.Linear(pose_dim, self.state_dim)  # U_vx, b_vh
         self.gate_in = nn.Linear(pose_dim, hidden_dim)  # U_zx, b_z
-        self.gate_out = nn.Linear(hidden_dim, pose_dim)  # W_z, b_zx
-        nn.init.eye_(self.pose_skip.weight)  # v starts as x plus the context term
+        self.gate_out = nn.Linear(hidden_dim, self.state_dim)  # W_z, b_zx
+        nn.init.eye_(self.pose_skip.weight)  # v starts as the carried state plus the context term
         nn.init.zeros_(self.pose_skip.bias)
         nn.init.constant_(self.gate_out.bias, GATE_BIAS)
 
     def forward(self, pose, context):
         v = self.context_out(torch.relu(self.context_in(context))) + self.pose_skip(pose)  # eq. 6
         z = torch.sigmoid(self.gate_out(torch.relu(self.gate_in(pose))))  # eq. 7
-        return (1 - z) * v + z * pose, z  # eq. 8
+        return (1 - z) * v + z * pose[..., :self.state_dim], z  # eq. 8
 
 
 def gram_loss(predicted, target, last_observed):

@@ -10,6 +10,7 @@ import json
 import logging
 import math
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,22 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from model.data import H36M_ACTIONS, load_h36m_subjects, sample_windows
-from model.evaluate import evaluate
+from model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
+from model.evaluate import POSITIONS_HORIZON, evaluate, evaluate_positions
 from model.mhu import MotionPredictor, gram_loss, mse_loss
+from model.positions import (
+    PositionsForecaster,
+    PositionsPredictor,
+    augment,
+    canonical_windows,
+    feature_stats,
+    positions_loss,
+)
 from model.tomlconfig import Key, load_toml
 
 log = logging.getLogger(__name__)
 
+REPRESENTATIONS = ("expmap", "positions")
 TRAIN_SCHEMA = {
     "data": {
         "h36m_root": Key(Path),
@@ -33,6 +43,7 @@ TRAIN_SCHEMA = {
         "future": Key(int),
     },
     "model": {
+        "representation": Key(str, REPRESENTATIONS),
         "context": Key(str, ("attention", "encoder")),
         "scaling": Key(str, ("minmax", "sigma3")),
         "embed_dim": Key(int),
@@ -47,7 +58,8 @@ TRAIN_SCHEMA = {
         "steps": Key(int),
         "batch_size": Key(int),
         "learning_rate": Key(float),
-        "momentum": Key(float),
+        "optimizer": Key(str, ("sgd", "adam")),
+        "momentum": Key(float),  # SGD only
         "decay_every": Key(int),
         "decay_rate": Key(float),
         "clip_norm": Key(float),
@@ -65,10 +77,30 @@ TRAIN_SCHEMA = {
 CHECKPOINT_NAME = "checkpoint.pt"
 FIRST_JOINT_COLUMN = 6
 CONSTANT_STD = 1e-4
+STATS_STRIDE = 10  # frames between the windows the positions feature statistics are taken over
+
+
+POSITIONS_SCHEMA = {
+    "data": TRAIN_SCHEMA["data"],
+    "model": {name: key for name, key in TRAIN_SCHEMA["model"].items() if name not in ("context", "scaling")},
+    "loss": TRAIN_SCHEMA["loss"],
+    "augment": {
+        "noise_m": Key(float),
+        "missing_prob": Key(float),
+        "scale_min": Key(float),
+        "scale_max": Key(float),
+    },
+    "train": TRAIN_SCHEMA["train"],
+}
 
 
 def load_train_config(path):
-    return load_toml(path, TRAIN_SCHEMA)
+    """A training config, checked against the schema of its [model] representation."""
+    try:
+        representation = tomllib.loads(Path(path).read_text())["model"]["representation"]
+    except (OSError, ValueError, KeyError, TypeError):
+        representation = None  # load_toml names the problem
+    return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA)
 
 
 class ExpmapForecaster(nn.Module):
@@ -150,21 +182,39 @@ def validate(forecaster, config):
 
 
 class Trainer:
+    """The exp-map trainer; `PositionsTrainer` swaps the data, model, loss and validation hooks."""
+
     def __init__(self, config, run_dir):
         self.config, self.run_dir = config, Path(run_dir)
         train = config["train"]
         torch.manual_seed(train["seed"])
         torch.set_num_threads(train["threads"])
+        self.rng = np.random.default_rng(train["seed"])
+        self.setup()
+        if train["optimizer"] == "sgd":
+            self.optimizer = torch.optim.SGD(self.forecaster.parameters(), lr=train["learning_rate"],
+                                             momentum=train["momentum"])
+        else:
+            self.optimizer = torch.optim.Adam(self.forecaster.parameters(), lr=train["learning_rate"])
+        self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
+        self.step = 0
+        self.elapsed = 0.0  # training seconds over all sessions of this run
+
+    def setup(self):
+        """self.sequences (training data) and self.forecaster."""
+        config = self.config
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.forecaster = build_forecaster(config, columns, lo, hi)
-        self.optimizer = torch.optim.SGD(self.forecaster.parameters(), lr=train["learning_rate"],
-                                         momentum=train["momentum"])
-        self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
-        self.rng = np.random.default_rng(train["seed"])
-        self.step = 0
-        self.elapsed = 0.0  # training seconds over all sessions of this run
+
+    def batch_loss(self, windows):
+        return training_loss(self.forecaster, torch.from_numpy(windows), self.config)
+
+    def validate(self):
+        """(validation record for the metrics log, one-line summary for the progress bar)."""
+        result = validate(self.forecaster, self.config)
+        return {"validation_euler": result["mean"]["model"]}, " ".join(f"{e:.3f}" for e in result["mean"]["model"])
 
     @property
     def checkpoint_path(self):
@@ -196,7 +246,7 @@ class Trainer:
     def train_step(self):
         data, train = self.config["data"], self.config["train"]
         windows, _ = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
-        loss = training_loss(self.forecaster, torch.from_numpy(windows), self.config)
+        loss = self.batch_loss(windows)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.forecaster.parameters(), train["clip_norm"])
@@ -206,7 +256,7 @@ class Trainer:
         return loss.item(), grad_norm.item()
 
     def run(self, steps=None, log_every=50):
-        """Train until `steps` (default: the config's); returns the last validation result."""
+        """Train until `steps` (default: the config's); returns the last validation record."""
         train = self.config["train"]
         target = train["steps"] if steps is None else steps
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -227,9 +277,8 @@ class Trainer:
                           "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed}
                 losses = []
             if self.step % train["validate_every"] == 0 or self.step == target:
-                result = validate(self.forecaster, self.config)
-                latest = " ".join(f"{e:.3f}" for e in result["mean"]["model"])
-                record = (record or {"step": self.step}) | {"validation_euler": result["mean"]["model"]}
+                result, latest = self.validate()
+                record = (record or {"step": self.step}) | result
             if record:
                 metrics.write(json.dumps(record) + "\n")
                 metrics.flush()
@@ -240,3 +289,43 @@ class Trainer:
         bar.close()
         metrics.close()
         return result
+
+
+def build_positions_forecaster(config, feature_mean, feature_std):
+    m = config["model"]
+    predictor = PositionsPredictor(feature_mean, feature_std, m["embed_dim"], m["hidden_dim"], m["attention_dim"])
+    return PositionsForecaster(predictor)
+
+
+class PositionsTrainer(Trainer):
+    """The node's model: canonical 17-joint world positions (model/positions.py), validated by MPJPE."""
+
+    def setup(self):
+        data = self.config["data"]
+        sequences = load_h36m_subjects(data["h36m_root"], data["train_subjects"], H36M_ACTIONS,
+                                       loader=h36m_positions)
+        self.sequences = list(sequences.values())
+        windows = np.concatenate([sliding_windows(s, data["history"] + data["future"], STATS_STRIDE)
+                                  for s in self.sequences])
+        canonical = canonical_windows(torch.from_numpy(windows), data["history"])
+        self.forecaster = build_positions_forecaster(self.config, *feature_stats(canonical[:, :data["history"]]))
+
+    def batch_loss(self, windows):
+        data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]
+        windows = augment(windows, data["history"], self.rng, augmentation["noise_m"],
+                          augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]))
+        canonical = canonical_windows(torch.from_numpy(windows.astype(np.float32)), data["history"])
+        return positions_loss(self.forecaster.predictor, canonical, data["history"],
+                              weights["mse_weight"], weights["gram_weight"])
+
+    def validate(self):
+        self.forecaster.eval()
+
+        def predict(history):
+            with torch.no_grad():
+                return self.forecaster(torch.from_numpy(history), POSITIONS_HORIZON).numpy()
+
+        result = evaluate_positions(predict, self.config["data"]["h36m_root"], self.config["data"]["validation_subject"])
+        self.forecaster.train()
+        world = result["mean"]["world"]["model"]
+        return {"validation_mpjpe_mm": world}, " ".join(f"{e:.0f}" for e in world)

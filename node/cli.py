@@ -22,7 +22,17 @@ from model.data import (
     walking_gait,
 )
 from model.demo_clip import DEMO_CLIP, build_demo_clip
-from model.evaluate import METRICS, evaluate, format_table, markdown_tables
+from model.evaluate import (
+    METRICS,
+    POSITIONS_HORIZON,
+    POSITIONS_WINDOWS,
+    evaluate,
+    evaluate_cmu_positions,
+    evaluate_positions,
+    format_positions_table,
+    format_table,
+    markdown_tables,
+)
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
 from node.config import LOG_LEVELS, ConfigError, load_config
@@ -109,6 +119,7 @@ def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
     from model.train import (  # torch: only for this command
         CHECKPOINT_NAME,
+        PositionsTrainer,
         Trainer,
         load_train_config,
     )
@@ -122,7 +133,7 @@ def cmd_train(args):
         raise CommandError(f"nothing to resume: {checkpoint} does not exist")
     if not args.resume and checkpoint.exists():
         raise CommandError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
-    trainer = Trainer(config, run_dir)
+    trainer = (PositionsTrainer if config["model"]["representation"] == "positions" else Trainer)(config, run_dir)
     if args.resume:
         trainer.resume()
         log.info("resumed %s at step %d", run_dir, trainer.step)
@@ -165,13 +176,25 @@ def training_info(path):
 
 
 def cmd_evaluate(args):
-    """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it."""
+    """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it.
+
+    --metric positions scores a positions model (the node's) by MPJPE, world and root-relative, with
+    zero- and constant-velocity beside it; --cmu-root adds the cross-dataset check on CMU windows.
+    """
     h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
     predict = load_predictor(args.model, args.threads) if args.model else None
-    result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows)
+    if args.metric == "positions":
+        result = evaluate_positions(predict, h36m_root, args.subject, num_windows=args.windows or POSITIONS_WINDOWS)
+        print(format_positions_table(result))
+        if args.cmu_root:
+            result["cmu"] = evaluate_cmu_positions(predict, args.cmu_root)
+            print()
+            print(format_positions_table(result["cmu"]))
+    else:
+        result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows or 8)
+        print(format_table(result))
     result["model"] = str(args.model) if args.model else None
     result["training"] = training_info(args.model) if args.model else None
-    print(format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
@@ -179,15 +202,35 @@ def cmd_evaluate(args):
 
 
 def cmd_export(args):
-    """Export a trained checkpoint to a self-contained ONNX file, with its subject-11 figures."""
-    from model.export import export_onnx
+    """Export a trained checkpoint to a self-contained ONNX file, with its subject-11 figures.
 
-    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
-    validation = evaluate(load_predictor(args.checkpoint, args.threads), h36m_root, 11)
+    A positions checkpoint also gets its error radii (subject 11) and their coverage on CMU windows.
+    """
+    import torch
+
+    from model.export import export_onnx, export_positions_onnx
+
+    config = load_config(args.config)
+    h36m_root = args.h36m_root or config["data"]["h36m_root"]
+    predict = load_predictor(args.checkpoint, args.threads)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    metadata = export_onnx(args.checkpoint, args.out, validation)
-    exported = evaluate(OnnxForecaster(args.out), h36m_root, 11)
-    print(format_table(exported))
+    representation = torch.load(args.checkpoint, weights_only=False)["config"]["model"]["representation"]
+    if representation == "positions":
+        from model.radius import cmu_windows, error_radius, h36m_windows, radius_coverage
+
+        radius, count = error_radius(predict, h36m_root, POSITIONS_HORIZON)
+        calibration = {
+            "h36m_s11": radius_coverage(predict, h36m_windows(h36m_root, 11, POSITIONS_HORIZON), radius),
+            "cmu_train": radius_coverage(predict, cmu_windows(config["data"]["cmu_root"], POSITIONS_HORIZON), radius),
+        }
+        validation = evaluate_positions(predict, h36m_root, 11)
+        metadata = export_positions_onnx(args.checkpoint, args.out, radius, count, validation["mean"], calibration)
+        print(format_positions_table(evaluate_positions(OnnxForecaster(args.out), h36m_root, 11)))
+        print("radius coverage:", json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}))
+    else:
+        validation = evaluate(predict, h36m_root, 11)
+        metadata = export_onnx(args.checkpoint, args.out, validation)
+        print(format_table(evaluate(OnnxForecaster(args.out), h36m_root, 11)))
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
     return 0
 
@@ -360,8 +403,11 @@ def build_parser():
     p = add("evaluate", cmd_evaluate, "Human3.6M protocol errors of a model beside zero-velocity")
     p.add_argument("--model", help=".onnx file or trainer checkpoint .pt (omit: zero-velocity only)")
     p.add_argument("--subject", type=int, default=11)
-    p.add_argument("--metric", choices=METRICS, default="euler")
-    p.add_argument("--windows", type=int, default=8, help="8 (the seed paper) or 256 (the 3D literature)")
+    p.add_argument("--metric", choices=METRICS + ("positions",), default="euler",
+                   help="euler or mpjpe for exp-map models, positions for the node's models")
+    p.add_argument("--windows", type=int, help="per action: 8 (the seed paper; default) or 256 (the 3D "
+                                               "literature; the positions default)")
+    p.add_argument("--cmu-root", type=Path, help="positions: also score CMU windows from this folder")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")

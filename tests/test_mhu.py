@@ -78,7 +78,7 @@ def test_gram_loss_zero_for_identical_and_matches_direct_computation():
 
 
 def test_gram_loss_ignores_a_global_sign_flip_only():
-    target, last = torch.randn(2, 4, 3), torch.zeros(2, 3)
+    target, last = torch.randn(2, 4, 3, generator=torch.Generator().manual_seed(0)), torch.zeros(2, 3)
     # With the last observed frame at 0 the Gram matrices cannot tell x from -x...
     assert gram_loss(-target, target, last).item() < 1e-9
     # ...but a change of one frame's magnitude is seen.

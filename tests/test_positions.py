@@ -1,0 +1,167 @@
+"""The node's positions MHU (model/positions.py): canonical frame, invariances, augmentation, training, export."""
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.export import export_positions_onnx, load_checkpoint
+from model.positions import (
+    LEFT_HIP,
+    PELVIS,
+    RIGHT_HIP,
+    PositionsForecaster,
+    PositionsPredictor,
+    augment,
+    from_window_frame,
+    to_window_frame,
+    window_frame,
+)
+from model.train import PositionsTrainer, load_train_config
+from node.forecaster import PositionsForecaster as NodeForecaster
+
+CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
+
+
+def random_history(n=5, seed=0, frames=30):
+    rng = np.random.default_rng(seed)
+    body = rng.normal(scale=0.3, size=(n, 1, 17, 3))
+    drift = np.cumsum(rng.normal(scale=0.01, size=(n, frames, 17, 3)), axis=1)
+    return torch.from_numpy((body + drift + [0.0, 0.0, 1.0]).astype(np.float32))
+
+
+def small_forecaster(seed=0):
+    torch.manual_seed(seed)
+    predictor = PositionsPredictor(torch.zeros(102), torch.full((102,), 0.1), 16, 16, 16)
+    for p in predictor.parameters():  # a non-trivial model, far from its near-identity start
+        p.data.add_(0.1 * torch.randn_like(p))
+    return PositionsForecaster(predictor).eval()
+
+
+def turn_about_z(points, angle, shift):
+    c, s = math.cos(angle), math.sin(angle)
+    rotation = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return points @ rotation.T + torch.tensor(shift)
+
+
+def test_window_frame_puts_the_last_pelvis_at_the_origin_facing_x():
+    history = random_history()
+    frame = window_frame(history[:, -1])
+    canonical = to_window_frame(history, *frame)
+    last = canonical[:, -1]
+    torch.testing.assert_close(last[:, PELVIS], torch.zeros(5, 3), atol=1e-6, rtol=0)
+    hips = last[:, LEFT_HIP] - last[:, RIGHT_HIP]
+    torch.testing.assert_close(hips[:, 0], torch.zeros(5), atol=1e-6, rtol=0)  # hip line along +y
+    assert (hips[:, 1] > 0).all()
+    torch.testing.assert_close(from_window_frame(canonical, *frame), history, atol=1e-6, rtol=0)
+    # Distances are kept: it is a rigid motion.
+    torch.testing.assert_close(torch.cdist(canonical[0, 0], canonical[0, 0]),
+                               torch.cdist(history[0, 0], history[0, 0]), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("angle,shift", [(0.7, [2.0, -1.0, 0.0]), (-2.5, [0.0, 3.0, 0.2]), (math.pi, [0, 0, 0])])
+def test_forecast_moves_with_the_person(angle, shift):
+    forecaster, history = small_forecaster(), random_history()
+    with torch.no_grad():
+        forecast = forecaster(history, 10)
+        moved = forecaster(turn_about_z(history, angle, shift), 10)
+    assert forecast.shape == (5, 10, 17, 3)
+    assert (forecast - history[:, -1:]).abs().max() > 0.05  # it does forecast something
+    torch.testing.assert_close(moved, turn_about_z(forecast, angle, shift), atol=1e-4, rtol=1e-4)
+
+
+def test_augment_scales_adds_noise_and_imputes_like_the_node():
+    rng = np.random.default_rng(3)
+    windows = random_history(n=40, seed=1, frames=40).numpy()
+    out = augment(windows, 30, np.random.default_rng(5), noise_m=0.0, missing_prob=0.0, scale_range=(2.0, 2.0))
+    centre = windows[:, 29:30, PELVIS:PELVIS + 1]
+    np.testing.assert_allclose(out, centre + 2.0 * (windows - centre), rtol=0, atol=1e-5)
+    noisy = augment(windows, 30, rng, noise_m=0.01, missing_prob=0.0, scale_range=(1.0, 1.0))
+    assert 0.008 < (noisy[:, :30] - windows[:, :30]).std() < 0.012
+    np.testing.assert_allclose(noisy[:, 30:], windows[:, 30:], rtol=0, atol=1e-6)  # the targets stay clean
+    dropped = augment(windows, 30, rng, noise_m=0.0, missing_prob=1.0, scale_range=(1.0, 1.0))
+    changed = np.abs(dropped - windows).max(axis=(1, 3)) > 1e-6  # (window, joint)
+    assert (changed.sum(axis=1) == 1).all() and not changed[:, PELVIS].any()
+    for i in range(len(windows)):
+        joint = np.flatnonzero(changed[i])[0]
+        moved = np.abs(dropped[i, :, joint] - windows[i, :, joint]).max(axis=1) > 1e-6
+        start = np.flatnonzero(moved)[0]
+        offset = dropped[i, start:30, joint] - dropped[i, start:30, PELVIS]
+        np.testing.assert_allclose(offset, np.broadcast_to(offset[0], offset.shape), rtol=0, atol=1e-5)  # rides the pelvis
+        np.testing.assert_allclose(offset[0], windows[i, start - 1, joint] - windows[i, start - 1, PELVIS], rtol=0, atol=1e-5)
+
+
+def small_config(h36m_root, **train):
+    config = load_train_config(CONFIGS / "mhu_xyz.toml")
+    config["data"]["h36m_root"] = h36m_root
+    config["data"]["train_subjects"] = [1]
+    config["model"].update(embed_dim=32, hidden_dim=32, attention_dim=32)
+    config["train"].update(batch_size=16, validate_every=10_000, checkpoint_every=5, threads=1, **train)
+    return config
+
+
+def test_shipped_positions_config_loads():
+    config = load_train_config(CONFIGS / "mhu_xyz.toml")
+    assert config["model"]["representation"] == "positions" and config["augment"]["noise_m"] == 0.01
+    assert config["data"]["train_subjects"] == [1, 6, 7, 8, 9] and config["data"]["validation_subject"] == 11
+
+
+def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
+    trainer = PositionsTrainer(small_config(h36m_root, learning_rate=0.003), tmp_path / "run")
+    rng = np.random.default_rng(7)
+    fixed = np.stack([s[i:i + 40] for s in trainer.sequences[:8] for i in rng.integers(0, len(s) - 40, 8)])
+    augmentation = {"noise_m": 0.0, "missing_prob": 0.0, "scale_min": 1.0, "scale_max": 1.0}
+
+    def fixed_loss():
+        saved = trainer.config["augment"]
+        trainer.config["augment"] = augmentation
+        with torch.no_grad():
+            loss = trainer.batch_loss(fixed).item()
+        trainer.config["augment"] = saved
+        return loss
+
+    before = fixed_loss()
+    for _ in range(40):
+        trainer.train_step()
+    assert fixed_loss() < 0.9 * before
+
+
+def test_positions_resume_continues_exactly(h36m_root, tmp_path):
+    config = small_config(h36m_root)
+    straight = PositionsTrainer(copy.deepcopy(config), tmp_path / "straight")
+    straight.run(steps=10, log_every=1)
+    first = PositionsTrainer(copy.deepcopy(config), tmp_path / "resumed")
+    first.run(steps=5, log_every=1)
+    second = PositionsTrainer(copy.deepcopy(config), tmp_path / "resumed")
+    second.resume()
+    second.run(steps=10, log_every=1)
+    for a, b in zip(straight.forecaster.state_dict().values(), second.forecaster.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_path):
+    trainer = PositionsTrainer(small_config(h36m_root), tmp_path / "run")
+    trainer.run(steps=5)
+    out = tmp_path / "mhu_xyz.onnx"
+    radius = np.full((10, 17), 0.25, dtype=np.float32)
+    calibration = {"h36m_s11": {"overall": 0.95}}
+    metadata = export_positions_onnx(trainer.checkpoint_path, out, radius, 123, {"world": [1.0]}, calibration)
+    node_model = NodeForecaster(out)
+    forecaster, _ = load_checkpoint(trainer.checkpoint_path)
+    windows = np.stack([s[200:230] for s in trainer.sequences[:7]])  # world positions, N = 7
+    windows = turn_about_z(torch.from_numpy(windows), 1.0, [3.0, -2.0, 0.0]).numpy()
+    with torch.no_grad():
+        expected = forecaster(torch.from_numpy(windows)).numpy()
+    got = node_model(windows)
+    assert got.shape == (7, 10, 17, 3) and got.dtype == np.float32
+    assert np.abs(got - expected).max() < 1e-4
+    np.testing.assert_array_equal(node_model.radius, radius)
+    meta = node_model.model.metadata
+    for key in ("frame_convention", "training_config", "git_commit", "validation", "radius_calibration", "units"):
+        assert meta[key] == metadata[key]
+    assert json.loads(meta["radius_calibration"]) == calibration
+    assert meta["units"] == "m" and json.loads(meta["training_config"])["model"]["representation"] == "positions"

@@ -131,3 +131,52 @@ def test_stale_frames_are_dropped_and_counted():
     counters = node.run()
     assert counters["dropped_stale"] == 40 and not out.kind("forecast")
     assert out.kind("status")[-1]["dropped_stale"] == 40
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 60.0])
+def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(rate_hz):
+    """Forecasts come on the 25 Hz grid from any input rate; NaN joints are imputed and flagged; a
+    300 ms hole resets the track, which forecasts again once a full window has refilled."""
+    rng = np.random.default_rng(int(rate_hz))
+    start = 1_000_000_000_000  # on the grid
+    times = start + np.arange(0, 4.0, 1 / rate_hz) * 1e9 + rng.uniform(-3e6, 3e6, size=int(4.0 * rate_hz))
+    times = times[rng.random(len(times)) > 0.05]  # 5 % dropped
+    hole = (times > start + 2.0e9) & (times < start + 2.3e9)
+    times = np.sort(times[~hole]).astype(np.int64)
+    wrist = 13
+    frames = []
+    for t in times:
+        pose = np.zeros((17, 3), np.float32)
+        pose[:, 0] = (t - start) / 1e9  # walking at 1 m/s
+        pose[:, 2] = np.linspace(0.1, 1.6, 17)
+        if start + 1.5e9 < t < start + 1.7e9:
+            pose[wrist] = np.nan  # the wrist is hidden for 200 ms
+        frames.append(SkeletonFrame(int(t), pose, np.ones(17, np.float32), 7, "jitter"))
+    out = Collect()
+    node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, SensorTransform.identity(),
+                max_age_s=10.0, clock=FakeClock(start))
+    counters = node.run()
+    people = [(f["origin_ns"], p) for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
+    origins = np.array([o for o, _ in people])
+    assert counters["errors"] == 0
+    assert np.all((origins - start) % 40_000_000 == 0)
+    assert np.all(np.diff(origins) > 0)
+    before, after = origins[origins < start + 2.0e9], origins[origins > start + 2.3e9]
+    # The first window ends at tick 29 (1.16 s). A frame that completes two ticks after a drop is
+    # forecast once, from the newer tick: steps of 80 ms, never more (longer holes reset the track).
+    assert before[0] == start + 29 * 40_000_000
+    first_after = (int(times[times > start + 2.3e9][0]) - start + 39_999_999) // 40_000_000 * 40_000_000
+    assert after[0] == start + first_after + 29 * 40_000_000
+    for segment in (before, after):
+        steps = np.diff(segment)
+        assert set(steps) <= {40_000_000, 80_000_000} and np.mean(steps == 40_000_000) > 0.85
+    for origin, person in people:
+        assert np.isfinite(person["forecast"]).all()
+        hidden = start + 1.5e9 < origin < start + 1.7e9
+        assert person["imputed"][wrist] == hidden or abs(origin - start - 1.5e9) < 40e6 or abs(origin - start - 1.7e9) < 40e6
+        if hidden:
+            assert person["confidence"][wrist] == 0
+            assert not person["imputed"][np.arange(17) != wrist].any()
+            # Carried with the pelvis: the imputed wrist keeps its height and moves with the body.
+            np.testing.assert_allclose(person["observed"][wrist, 2], np.linspace(0.1, 1.6, 17)[wrist], atol=1e-6)
+            np.testing.assert_allclose(person["observed"][wrist, 0], person["observed"][0, 0], atol=1e-6)

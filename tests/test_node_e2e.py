@@ -4,6 +4,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -64,32 +65,39 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     endpoint, process = node
     every = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status", conflate=False)
+    slow = Subscriber(endpoint, "forecast")  # a 2 Hz reader with CONFLATE, connected all along
+    ages, stop = [], threading.Event()
+
+    def read_slowly():
+        while not stop.wait(0.5):
+            message = slow.receive(timeout_s=1)
+            if message is not None:
+                ages.append((time.time_ns() - message[1]["publish_ns"]) / 1e6)
+
+    reader = threading.Thread(target=read_slowly)
     try:
         assert every.receive(timeout_s=10) is not None  # the track fills its 1.2 s window first
-        messages = collect(every, 10.5)
+        reader.start()
+        messages = collect(every, 10.5)  # the rate, measured while the slow reader is connected
+        stop.set()
+        reader.join()
         late = Subscriber(endpoint, "forecast")  # a late joiner gets the next message
         assert late.receive(timeout_s=1)[0] == "forecast"
         late.close()
-        slow = Subscriber(endpoint, "forecast")  # a 2 Hz reader with CONFLATE only ever sees fresh data
-        slow.receive(timeout_s=2)
-        ages = []
-        for _ in range(4):
-            time.sleep(0.5)
-            _, body = slow.receive(timeout_s=1)
-            ages.append((time.time_ns() - body["publish_ns"]) / 1e6)
-        slow.close()
         kind, last_status = status.receive(timeout_s=3)
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=10) == 0
     finally:
+        stop.set()
         every.close()
         status.close()
+        slow.close()
 
     times = np.array([t for t, _ in messages])
     window = times[times <= times[0] + 10.0]
     rate = (len(window) - 1) / (window[-1] - window[0])
     assert abs(rate - 25.0) / 25.0 < 0.02, rate
-    assert max(ages) < 100, ages  # ms
+    assert len(ages) >= 18 and max(ages) < 100, ages  # ms
     bodies = [body for _, (_, body) in messages]
     assert [b["seq"] for b in bodies] == list(range(bodies[0]["seq"], bodies[0]["seq"] + len(bodies)))
     assert np.all(np.diff([b["origin_ns"] for b in bodies]) == 40_000_000)

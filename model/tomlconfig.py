@@ -2,13 +2,19 @@
 
 A schema maps section -> key -> Key. Every key is required and typed; an unknown, missing or mistyped
 key is a ConfigError naming the file and the key. Paths are resolved relative to the config file's
-folder, so a config works from any working directory. The node's schema is in node/config.py, the
+folder, so a config works from any working directory; a path written "package:<path>" is relative to
+the installed skelcast packages instead (the shipped model and demo clip), so it also works in a config
+copied anywhere. The node's schema is in node/config.py, the
 trainer's in model/train.py.
 """
 
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+
+
+PACKAGE_PREFIX = "package:"
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder holding the model, node and drivers packages
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,8 @@ def _check(path, section, name, key, value):
     if key.kind is Path:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a path string, got {type(value).__name__} {value!r}")
+        if value.startswith(PACKAGE_PREFIX):
+            return (PACKAGE_ROOT / value.removeprefix(PACKAGE_PREFIX)).resolve()
         return (path.parent / value).resolve()
     # bool is an int in Python but never a valid int or float here; an int is a valid float.
     ok = isinstance(value, key.kind) and not (isinstance(value, bool) and key.kind is not bool)

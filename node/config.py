@@ -35,11 +35,25 @@ SCHEMA = {
         "endpoint": Key(str),
         "udp_targets": Key(list, item=str),
     },
+    "record": {
+        "path": Key(str),
+    },
     "logging": {
         "level": Key(str, LOG_LEVELS),
     },
 }
 
 
-def load_config(path):
-    return load_toml(path, SCHEMA)
+# The shipped config.toml, installed with the package (a link to it in a checkout).
+PACKAGED_CONFIG = Path(__file__).with_name("default_config.toml")
+
+
+def default_config_path():
+    """./config.toml when there is one, else the packaged copy of the shipped config."""
+    local = Path("config.toml")
+    return local if local.is_file() else PACKAGED_CONFIG
+
+
+def load_config(path=None):
+    """The config at `path`, or at default_config_path() when None."""
+    return load_toml(default_config_path() if path is None else path, SCHEMA)

@@ -15,7 +15,7 @@ from model.recording import read_metadata, read_recording
 from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "run", "echo", "hz",
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "run", "echo", "hz",
                "bench", "baseline", "config"]
 
 
@@ -205,13 +205,19 @@ def test_evaluate_reports_a_missing_or_corrupt_model(tmp_path, caplog):
     assert "model file not found" in messages and "not a loadable ONNX model" in messages
 
 
+def edited(text, pattern, replacement):
+    """`text` with the one line matching `pattern` replaced (a test must not run the node by mistake)."""
+    out, count = re.subn(pattern, replacement, text, flags=re.M)
+    assert count == 1, pattern
+    return out
+
+
 def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog):
     garbage = tmp_path / "model.onnx"
     garbage.write_bytes(b"\x00" * 100)
     text = (REPO / "config.toml").read_text()
     config = tmp_path / "config.toml"
-    config.write_text(text.replace('path = "model/weights/constant_velocity_xyz.onnx"', f'path = "{garbage}"')
-                      .replace('recording = "model/clips', f'recording = "{REPO}/model/clips'))
+    config.write_text(edited(text, r'^path = "package:model/weights/\S+"', f'path = "{garbage}"'))
     assert main(["run", "--config", str(config)]) == 2
     config.write_text(text.replace("[node]", "[node]\nspeed = 2"))
     assert main(["run", "--config", str(config)]) == 2
@@ -230,8 +236,50 @@ def test_bench_prints_both_ways_for_each_track_count(capsys):
 def test_run_names_a_bad_udp_target(tmp_path, caplog):
     text = (REPO / "config.toml").read_text()
     config = tmp_path / "config.toml"
-    config.write_text(text.replace("udp_targets = []", 'udp_targets = ["no-port-here"]')
-                      .replace('recording = "model/clips', f'recording = "{REPO}/model/clips')
-                      .replace('path = "model/weights', f'path = "{REPO}/model/weights'))
+    config.write_text(edited(text, r"^udp_targets = \[\]", 'udp_targets = ["no-port-here"]'))
     assert main(["run", "--config", str(config)]) == 2
     assert "udp_targets entry 'no-port-here' is not host:port" in " ".join(error_messages(caplog))
+
+
+def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(tmp_path):
+    """No ./config.toml: the installed package's config, model and demo clip (CI installs non-editable)."""
+    import signal
+    import socket
+
+    from node.transport import Subscriber
+
+    printed = subprocess.run([sys.executable, "-m", "node.cli", "run", "--print-config"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120, check=True).stdout
+    paths = dict(re.findall(r"^(recording|path) = '(.+)'$", printed, re.M))
+    assert paths["recording"].endswith("cmu_walking.mcap") and paths["path"].endswith(".onnx")
+    assert all(Path(p).is_file() for p in paths.values())
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    process = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--endpoint", endpoint], cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    subscriber = Subscriber(endpoint, "forecast")
+    try:
+        kind, body = subscriber.receive(timeout_s=15)
+        assert kind == "forecast" and body["people"][0]["forecast"].shape[1:] == (17, 3)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=10) == 0
+    finally:
+        subscriber.close()
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_record_writes_the_drivers_frames_and_never_overwrites(tmp_path, demo_frames, caplog):
+    config = tmp_path / "config.toml"
+    text = (REPO / "config.toml").read_text().replace("\nrate = 1.0\n", "\nrate = 0.0\n")
+    config.write_text(text.replace("\nloop = true\n", "\nloop = false\n"))
+    out = tmp_path / "capture.mcap"
+    assert main(["record", "--config", str(config), "--out", str(out)]) == 0
+    recorded = list(read_recording(out))
+    assert len(recorded) == len(demo_frames)
+    np.testing.assert_array_equal(recorded[100].positions, demo_frames[100].positions)  # identity transform
+    assert read_metadata(out)["origin"].startswith("skelcast record")
+    assert main(["record", "--config", str(config), "--out", str(out)]) == 2
+    assert "never overwritten" in caplog.text

@@ -1,7 +1,9 @@
 """The recording format: skeleton frames in an MCAP file, msgpack-encoded (docs/protocol.md, "Recordings").
 
 One channel, topic `/skelcast/skeleton`, message encoding `msgpack` (schemaless, as the MCAP registry
-defines it); each message is one person's frame, logged at its capture time.
+defines it); each message is one person's frame, logged at its capture time. A node recording its own
+session adds the channel `/skelcast/forecast`: the forecast messages it published, as their msgpack
+payloads, logged at their publish time. Readers of frames ignore it.
 """
 
 import struct
@@ -18,6 +20,7 @@ from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 from model.wire import WireError, decode_array, encode_array
 
 TOPIC = "/skelcast/skeleton"
+FORECAST_TOPIC = "/skelcast/forecast"
 MESSAGE_SCHEMA = "skelcast/skeleton_frame"
 VERSION = 1
 
@@ -110,6 +113,7 @@ class RecordingWriter:
                 "units": "m",
             },
         )
+        self._forecast_channel = None
         self._sequence = 0
         if metadata:
             self._writer.add_metadata("skelcast.recording", {k: str(v) for k, v in metadata.items()})
@@ -119,6 +123,17 @@ class RecordingWriter:
         stamp = int(frame.capture_time_ns)
         self._writer.add_message(self._channel, log_time=stamp, data=encode_frame(frame),
                                  publish_time=stamp if publish_time_ns is None else int(publish_time_ns),
+                                 sequence=self._sequence)
+        self._sequence += 1
+
+    def write_forecast(self, payload, publish_time_ns):
+        """Log one published forecast message (its msgpack payload, docs/protocol.md) at its publish time."""
+        if self._forecast_channel is None:
+            self._forecast_channel = self._writer.register_channel(
+                topic=FORECAST_TOPIC, message_encoding="msgpack", schema_id=0,
+                metadata={"skelcast.schema": "skelcast/forecast_stream", "skelcast.version": "1"})
+        stamp = int(publish_time_ns)
+        self._writer.add_message(self._forecast_channel, log_time=stamp, data=payload, publish_time=stamp,
                                  sequence=self._sequence)
         self._sequence += 1
 
@@ -175,6 +190,16 @@ def read_recording(path):
                     raise RecordingError(f"{path}: message {index} (log time {message.log_time}): {exc}") from None
         except RecordingError:
             raise
+        except _READ_ERRORS as exc:
+            raise _unreadable(path, exc) from None
+
+
+def read_forecasts(path):
+    """Yield (publish_time_ns, msgpack payload bytes) of the forecasts a node recorded, in time order."""
+    with _open(path) as stream:
+        try:
+            for _, _, message in make_reader(stream).iter_messages(topics=[FORECAST_TOPIC]):
+                yield message.log_time, message.data
         except _READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
 

@@ -40,6 +40,9 @@ from node.config import LOG_LEVELS, ConfigError, load_config
 log = logging.getLogger("skelcast")
 
 
+CONFIG_HELP = " (default ./config.toml, else the packaged one)"
+
+
 class CommandError(Exception):
     """A command that cannot do what was asked; main() logs it and exits 2."""
 
@@ -259,19 +262,37 @@ def cmd_baseline(args):
     return 0
 
 
-def build_node(config, driver_kind=None):
-    """The node of a config: driver, model, publisher (bound), transform."""
+def build_driver(config, driver_kind=None):
+    """(driver, sensor-to-world transform) of a config's [driver] section."""
     from drivers.base import SensorTransform
     from drivers.replay import ReplayDriver
-    from node.forecaster import PositionsForecaster
-    from node.runner import Node
-    from node.transport import Publisher
 
-    d, n = config["driver"], config["node"]
+    d = config["driver"]
     kind = driver_kind or d["kind"]
     if kind != "replay":
         raise CommandError(f"unknown driver {kind!r}: this build has replay")
     driver = ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"])
+    return driver, SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
+
+
+def recording_path(template, start_ns):
+    """A new recording's path from a template ("{start}" = UTC start time); an existing file is refused."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(start_ns / 1e9))
+    path = Path(template.replace("{start}", stamp))
+    if path.exists():
+        raise CommandError(f"{path} exists: a recording is never overwritten")
+    return path
+
+
+def build_node(config, driver_kind=None):
+    """The node of a config: driver, model, publisher (bound), transform, recorder."""
+    from model.recording import RecordingWriter
+    from node.forecaster import PositionsForecaster
+    from node.runner import Node
+    from node.transport import Publisher
+
+    n = config["node"]
+    driver, transform = build_driver(config, driver_kind)
     forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
     targets = []
     for target in config["publish"]["udp_targets"]:
@@ -279,16 +300,45 @@ def build_node(config, driver_kind=None):
         if not host or not port.isdigit():
             raise CommandError(f"[publish] udp_targets entry {target!r} is not host:port")
         targets.append((host, int(port)))
+    recorder = None
+    if config["record"]["path"]:
+        path = recording_path(config["record"]["path"], time.time_ns())
+        recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}",
+                                          "model": forecaster.name, "model_sha256": forecaster.sha256})
+        log.info("recording input frames and forecasts to %s", path)
     publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
-    transform = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
-                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"])
+                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], recorder=recorder)
     return node, publisher
+
+
+def cmd_record(args):
+    """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
+    from model.recording import RecordingWriter
+
+    config = load_config(args.config)
+    driver, transform = build_driver(config, args.driver)
+    path = recording_path(str(args.out), time.time_ns())
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: driver.stop())
+    count, started = 0, time.monotonic()
+    with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}) as writer:
+        for frame in driver.frames():
+            frame.positions, frame.frame_id = transform.apply(frame.positions), "world"
+            writer.write(frame, publish_time_ns=time.time_ns())
+            count += 1
+            if args.seconds and time.monotonic() - started >= args.seconds:
+                driver.stop()
+                break
+    print(f"wrote {path}: {count} frames from {driver.name}")
+    return 0
 
 
 def cmd_run(args):
     """Run the node: frames from the driver, forecasts published on ZeroMQ, until Ctrl-C or the end."""
     config = load_config(args.config)
+    if args.endpoint:
+        config["publish"]["endpoint"] = args.endpoint
     if args.print_config:
         print_config(config)
         return 0
@@ -385,12 +435,12 @@ def build_parser():
     p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))
 
     p = add("make-demo", cmd_make_demo, "rebuild the demo clip from the CMU walking files")
-    p.add_argument("--config", default="config.toml", help="config file giving [data] cmu_root")
+    p.add_argument("--config", help="config file giving [data] cmu_root" + CONFIG_HELP)
     p.add_argument("--cmu-root", type=Path, help="CMU folder (overrides the config)")
     p.add_argument("--out", type=Path, default=DEMO_CLIP)
 
     p = add("datasets", cmd_datasets, "load all mocap data through the loaders, print sizes and time")
-    p.add_argument("--config", default="config.toml")
+    p.add_argument("--config", help="config file" + CONFIG_HELP)
     p.add_argument("--subjects", type=int, nargs="+", default=[1, 6, 7, 8, 9, 11])
 
     p = add("train", cmd_train, "train a forecasting model from a training config")
@@ -409,14 +459,14 @@ def build_parser():
                                                "literature; the positions default)")
     p.add_argument("--cmu-root", type=Path, help="positions: also score CMU windows from this folder")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
-    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
     p.add_argument("--threads", type=int, default=2)
 
     p = add("export", cmd_export, "export a trained checkpoint to ONNX")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
-    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
     p.add_argument("--threads", type=int, default=2)
 
@@ -425,9 +475,16 @@ def build_parser():
     p.add_argument("--actions", nargs="*", default=["walking", "greeting", "walkingdog", "discussion", "posing",
                                                      "takingphoto"], help="per-action tables (default: Table 2's)")
 
-    p = add("run", cmd_run, "run the node (the main job)")
-    p.add_argument("--config", default="config.toml")
+    p = add("record", cmd_record, "record a driver's frames to a recording (MCAP)")
+    p.add_argument("--out", type=Path, required=True, help='new file; "{start}" becomes the UTC start time')
+    p.add_argument("--config", help="config file" + CONFIG_HELP)
     p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C or the driver's end)")
+
+    p = add("run", cmd_run, "run the node (the main job)")
+    p.add_argument("--config", help="config file" + CONFIG_HELP)
+    p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--endpoint", help="ZeroMQ endpoint to bind (overrides [publish] endpoint)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
 
     for name, func, text in (("echo", cmd_echo, "print the node's messages"),
@@ -444,18 +501,18 @@ def build_parser():
 
     p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")
-    p.add_argument("--config", default="config.toml")
+    p.add_argument("--config", help="config file" + CONFIG_HELP)
     p.add_argument("--tracks", type=int, nargs="+", default=[1, 4, 16])
     p.add_argument("--ticks", type=int, default=200)
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (1 = one core)")
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))
-    p.add_argument("--config", default="config.toml", help="config giving [data] h36m_root")
+    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
 
     p = add("config", cmd_config, "check a config file and print its resolved values")
-    p.add_argument("--config", default="config.toml")
+    p.add_argument("--config", help="config file" + CONFIG_HELP)
     return parser
 
 

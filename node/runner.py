@@ -38,8 +38,9 @@ class Track:
 
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, clock=time.time_ns):
+                 max_age_s=0.5, clock=time.time_ns, recorder=None):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
+        self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
         self.clock = clock
@@ -87,13 +88,14 @@ class Node:
     def _ingest(self, frame, now_ns):
         """Buffer one frame; returns the grid ticks it completed for its track."""
         self.counters["frames_in"] += 1
+        frame.positions, frame.frame_id = self.transform.apply(frame.positions), "world"
+        self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
         if now_ns - frame.capture_time_ns > self.max_age_ns:
             self.counters["dropped_stale"] += 1
             return []
         track = self.tracks.get(frame.track_id)
         if track is None:
             track = self.tracks[frame.track_id] = Track(TrackBuffer(frame.track_id))
-        frame.positions = self.transform.apply(frame.positions)
         track.last_arrival_ns, track.state = now_ns, "tracked"
         try:
             return track.buffer.add(frame)
@@ -139,12 +141,15 @@ class Node:
         self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
 
     def _publish_forecast(self, origin_ns, people):
-        self.publisher.send(encode("forecast", {
-            "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": self.clock(),
+        publish_ns = self.clock()
+        message = encode("forecast", {
+            "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": publish_ns,
             "session": self.session, "source": self.driver.name, "dt_s": GRID_NS / 1e9,
             "horizon": self.forecaster.horizon, "joint_names": list(CANONICAL_JOINTS),
             "model": self.forecaster.describe(), "people": people,
-        }))
+        })
+        self.publisher.send(message)
+        self._record(lambda: self.recorder.write_forecast(message.partition(b" ")[2], publish_ns))
         self.seq += 1
         self.counters["published"] += 1
 
@@ -162,6 +167,17 @@ class Node:
         people = [p for p in lost if p] + (coasting if period_elapsed else [])
         if people:
             self._publish_forecast(max(p["origin_ns"] for p in people), people)
+
+    def _record(self, write):
+        """Run one recorder write; a failing recorder (disk full) is reported and switched off, the node goes on."""
+        if self.recorder is None:
+            return
+        try:
+            write()
+        except (OSError, ValueError) as exc:
+            log.error("recording to %s failed, recording stopped: %s", self.recorder.path, exc)
+            self.counters["errors"] += 1
+            self.recorder = None
 
     # --- status --------------------------------------------------------------------------------------
     def meta(self):
@@ -227,3 +243,6 @@ class Node:
         self.driver.stop()
         if self._reader and self._reader is not threading.current_thread():
             self._reader.join(timeout=2)
+        if self.recorder is not None:
+            self._record(self.recorder.close)
+            self.recorder = None

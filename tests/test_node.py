@@ -10,7 +10,7 @@ import pytest
 
 from drivers.base import Driver, SensorTransform
 from model.baselines import constant_velocity
-from model.recording import SkeletonFrame
+from model.recording import RecordingWriter, SkeletonFrame, read_forecasts, read_recording
 from model.runtime import ModelFileError
 from node.forecaster import PositionsForecaster
 from node.protocol import decode
@@ -180,3 +180,41 @@ def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(rate_hz):
             # Carried with the pelvis: the imputed wrist keeps its height and moves with the body.
             np.testing.assert_allclose(person["observed"][wrist, 2], np.linspace(0.1, 1.6, 17)[wrist], atol=1e-6)
             np.testing.assert_allclose(person["observed"][wrist, 0], person["observed"][0, 0], atol=1e-6)
+
+
+class BrokenRecorder:
+    path = "broken.mcap"
+
+    def write(self, frame, publish_time_ns=None):
+        raise OSError("No space left on device")
+
+
+def test_node_records_its_input_frames_and_forecasts(tmp_path):
+    start = 1_000_000_000_000
+    path = tmp_path / "session.mcap"
+    out = Collect()
+    shift = SensorTransform.from_config([0.0, 0.0, 90.0], [1.0, 2.0, 0.0])
+    frames = walking_frames(1, 40, start)
+    sent = [f.positions.copy() for f in frames]
+    with RecordingWriter(path) as recorder:
+        node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, shift,
+                    max_age_s=10.0, clock=FakeClock(start), recorder=recorder)
+        node.run()
+    recorded = list(read_recording(path))
+    assert [f.capture_time_ns for f in recorded] == [f.capture_time_ns for f in frames]
+    assert all(f.frame_id == "world" for f in recorded)
+    np.testing.assert_allclose(recorded[3].positions, shift.apply(sent[3]), atol=1e-6)  # in the world frame
+    published = [body for body in out.kind("forecast")]
+    replayed = [decode(b"skelcast/forecast " + payload)[1] for _, payload in read_forecasts(path)]
+    assert [b["seq"] for b in replayed] == [b["seq"] for b in published] and len(replayed) > 10
+    np.testing.assert_array_equal(replayed[0]["people"][0]["forecast"], published[0]["people"][0]["forecast"])
+
+
+def test_a_failing_recorder_is_reported_and_the_node_goes_on(caplog):
+    start = 1_000_000_000_000
+    out = Collect()
+    node = Node(ListDriver(walking_frames(1, 40, start), then_wait=False), PositionsForecaster(MODEL), out,
+                SensorTransform.identity(), max_age_s=10.0, clock=FakeClock(start), recorder=BrokenRecorder())
+    counters = node.run()
+    assert counters["errors"] == 1 and "No space left on device" in caplog.text and "broken.mcap" in caplog.text
+    assert len([f for f in out.kind("forecast") if f["people"][0]["state"] == "tracked"]) == 11

@@ -8,11 +8,13 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
 from drivers.replay import load_frames
 from model.demo_clip import DEMO_CLIP
+from model.recording import read_forecasts, read_recording
 from node.forecaster import PositionsForecaster
 from node.transport import Subscriber
 
@@ -29,6 +31,7 @@ def node_config(tmp_path, port):
     text = text.replace('path = "model/weights', f'path = "{REPO}/model/weights')
     text = text.replace('endpoint = "tcp://127.0.0.1:5555"', f'endpoint = "tcp://127.0.0.1:{port}"')
     text = text.replace("\nloop = true\n", "\nloop = false\n")
+    text = text.replace('\npath = ""\n', f'\npath = "{tmp_path}/session-{{start}}.mcap"\n')  # [record]
     path = tmp_path / "config.toml"
     path.write_text(text)
     return path
@@ -46,7 +49,7 @@ def node(tmp_path):
     config = node_config(tmp_path, port)
     process = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--config", str(config)],
                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    yield f"tcp://127.0.0.1:{port}", process
+    yield f"tcp://127.0.0.1:{port}", process, tmp_path
     if process.poll() is None:
         process.kill()
         process.wait()
@@ -62,7 +65,7 @@ def collect(subscriber, seconds):
 
 
 def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
-    endpoint, process = node
+    endpoint, process, folder = node
     every = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status", conflate=False)
     slow = Subscriber(endpoint, "forecast")  # a 2 Hz reader with CONFLATE, connected all along
@@ -92,6 +95,11 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
         every.close()
         status.close()
         slow.close()
+
+    (recording,) = folder.glob("session-*.mcap")  # [record]: the input frames and every forecast
+    assert len(list(read_recording(recording))) > 250
+    recorded = {msgpack.unpackb(payload)["seq"] for _, payload in read_forecasts(recording)}
+    assert {body["seq"] for _, (_, body) in messages} <= recorded
 
     times = np.array([t for t, _ in messages])
     window = times[times <= times[0] + 10.0]

@@ -231,17 +231,22 @@ def _mean_scores(per_group):
                     for name in POSITIONS_PREDICTORS} for frame in POSITIONS_FRAMES}
 
 
-def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOWS, actions=H36M_ACTIONS):
+def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOWS, actions=H36M_ACTIONS,
+                       noise_m=0.0):
     """MPJPE (mm) of a positions forecaster on one subject's protocol windows, baselines beside it.
 
     The windows are the protocol's (same seed and starts as the Euler evaluation) on the canonical
-    world positions of `model.data.h36m_positions`. Returns
-        {"subject", "metric": "positions", "units": "mm", "num_windows", "horizons_ms",
+    world positions of `model.data.h36m_positions`. `noise_m` > 0 adds Gaussian noise of that standard
+    deviation (metres, per coordinate, seeded) to the observed frames given to every predictor, as a
+    live keypoint detector would; the truth stays clean. Returns
+        {"subject", "metric": "positions", "units": "mm", "num_windows", "noise_m", "horizons_ms",
          "actions": {action: {frame: {predictor: [per horizon]}}}, "mean": {frame: {predictor: ...}}, "skipped"}
     with frame in POSITIONS_FRAMES and predictor in POSITIONS_PREDICTORS (model None when predict is None).
     """
     result = {"subject": subject, "metric": "positions", "units": "mm", "num_windows": num_windows,
-              "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
+              "noise_m": noise_m, "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None,
+              "skipped": []}
+    noise = np.random.RandomState(SEED + 1)
     for action in actions:
         paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
         if None in paths:
@@ -250,6 +255,8 @@ def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOW
             continue
         history, future = protocol_windows(*(h36m_positions(p) for p in paths), num_windows=num_windows,
                                            horizon=POSITIONS_HORIZON)
+        if noise_m:
+            history = history + noise.normal(0.0, noise_m, history.shape).astype(np.float32)
         result["actions"][action] = score_positions(predict, history, future)
     result["mean"] = _mean_scores(result["actions"])
     return result
@@ -293,7 +300,8 @@ def format_positions_table(result):
     name_width = max(len(name) for name, _ in rows) + 2
     horizons = "".join(f"{ms:>8}" for ms in result["horizons_ms"])
     source = result["source"] if "source" in result else f"Human3.6M S{result['subject']}"
-    lines = [f"{source}, MPJPE (mm), {result['num_windows']} windows per action"]
+    noise = f", observed frames with {result['noise_m'] * 1000:g} mm noise" if result.get("noise_m") else ""
+    lines = [f"{source}, MPJPE (mm), {result['num_windows']} windows per action{noise}"]
     for frame in POSITIONS_FRAMES:
         lines += ["", f"{frame}:", "action".ljust(name_width) + "predictor".ljust(19) + horizons]
         for name, scores in rows:

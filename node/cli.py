@@ -187,7 +187,8 @@ def cmd_evaluate(args):
     h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
     predict = load_predictor(args.model, args.threads) if args.model else None
     if args.metric == "positions":
-        result = evaluate_positions(predict, h36m_root, args.subject, num_windows=args.windows or POSITIONS_WINDOWS)
+        result = evaluate_positions(predict, h36m_root, args.subject, num_windows=args.windows or POSITIONS_WINDOWS,
+                                    noise_m=args.noise_m)
         print(format_positions_table(result))
         if args.cmu_root:
             result["cmu"] = evaluate_cmu_positions(predict, args.cmu_root)
@@ -458,6 +459,8 @@ def build_parser():
     p.add_argument("--windows", type=int, help="per action: 8 (the seed paper; default) or 256 (the 3D "
                                                "literature; the positions default)")
     p.add_argument("--cmu-root", type=Path, help="positions: also score CMU windows from this folder")
+    p.add_argument("--noise-m", type=float, default=0.0,
+                   help="positions: Gaussian noise (metres) added to the observed frames of every predictor")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
     p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")

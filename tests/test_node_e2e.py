@@ -19,7 +19,7 @@ from node.forecaster import PositionsForecaster
 from node.transport import Subscriber
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "model" / "weights" / "constant_velocity_xyz.onnx"
+MODEL = REPO / "model" / "weights" / "mhu_xyz.onnx"  # the shipped config's
 
 
 def node_config(tmp_path, port):

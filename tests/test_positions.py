@@ -165,3 +165,22 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
         assert meta[key] == metadata[key]
     assert json.loads(meta["radius_calibration"]) == calibration
     assert meta["units"] == "m" and json.loads(meta["training_config"])["model"]["representation"] == "positions"
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz.onnx"
+
+
+def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
+    from model.evaluate import evaluate_positions
+
+    model = NodeForecaster(SHIPPED)
+    meta = model.model.metadata
+    recorded = json.loads(meta["validation"])  # measured with the torch checkpoint at export
+    result = evaluate_positions(model, h36m_root, 11)
+    for frame in ("world", "root_relative"):
+        np.testing.assert_allclose(result["mean"][frame]["model"], recorded[frame]["model"], atol=0.05)
+        assert all(m < z for m, z in zip(result["mean"][frame]["model"], result["mean"][frame]["zero_velocity"]))
+    assert model.horizon == 10 and (model.radius > 0).all()
+    assert np.all(np.diff(model.radius[:, PELVIS]) > 0)  # the further ahead, the wider
+    assert abs(json.loads(meta["radius_calibration"])["h36m_s11"]["overall"] - 0.95) < 0.005
+    assert json.loads(meta["training_config"])["model"]["representation"] == "positions"

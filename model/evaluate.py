@@ -312,3 +312,35 @@ def format_positions_table(result):
     if result["skipped"]:
         lines.append("skipped (a subaction is missing): " + ", ".join(result["skipped"]))
     return "\n".join(lines)
+
+
+def markdown_positions_tables(named_results, actions):
+    """Markdown tables of `evaluate_positions` results: per frame, the mean then each of `actions`.
+
+    Rows: zero- and constant-velocity (from the first result), then each named model, with its ratio
+    to zero-velocity at 80 and 400 ms; bold where a model beats both baselines.
+    """
+    first = next(iter(named_results.values()))
+    horizons = first["horizons_ms"]
+    header = "| | " + " | ".join(f"{ms} ms" for ms in horizons) + " | ratio to zero-velocity, 80 / 400 ms |"
+    rule = "|---" * (len(horizons) + 2) + "|"
+
+    def table(pick):
+        zero, constant = pick(first)["zero_velocity"], pick(first)["constant_velocity"]
+        lines = [header, rule]
+        for label, values in (("zero-velocity", zero), ("constant-velocity", constant)):
+            lines.append(f"| {label} | " + " | ".join(f"{v:.1f}" for v in values) + " | |")
+        for label, result in named_results.items():
+            values = pick(result)["model"]
+            cells = [f"**{v:.1f}**" if v < min(z, c) else f"{v:.1f}" for v, z, c in zip(values, zero, constant)]
+            ratio = f"{values[0] / zero[0]:.2f} / {values[-1] / zero[-1]:.2f}"
+            lines.append(f"| {label} | " + " | ".join(cells) + f" | {ratio} |")
+        return "\n".join(lines)
+
+    sections = []
+    for frame in POSITIONS_FRAMES:
+        sections.append(f"{frame}, mean over {len(first['actions'])} actions\n\n"
+                        + table(lambda r, f=frame: r["mean"][f]))
+        sections += [f"{frame}, {action}\n\n" + table(lambda r, f=frame, a=action: r["actions"][a][f])
+                     for action in actions if action in first["actions"]]
+    return "\n\n".join(sections)

@@ -31,6 +31,7 @@ from model.evaluate import (
     evaluate_positions,
     format_positions_table,
     format_table,
+    markdown_positions_tables,
     markdown_tables,
 )
 from model.recording import RecordingError, read_metadata, read_recording
@@ -245,10 +246,14 @@ def cmd_report(args):
     for item in args.results:
         label, _, path = item.partition("=")
         named[label] = json.loads(Path(path).read_text())
-    keys = {(r["subject"], r["metric"], r["num_windows"]) for r in named.values()}
+    keys = {(r["subject"], r["metric"], r["num_windows"], r.get("noise_m", 0.0)) for r in named.values()}
     if len(keys) != 1:
         raise CommandError(f"results from different evaluations cannot share a table: {sorted(keys)}")
-    print(markdown_tables(named, args.actions, decimals=3 if next(iter(keys))[1] == "euler" else 1))
+    metric = next(iter(keys))[1]
+    if metric == "positions":
+        print(markdown_positions_tables(named, args.actions))
+    else:
+        print(markdown_tables(named, args.actions, decimals=3 if metric == "euler" else 1))
     return 0
 
 

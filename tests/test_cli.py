@@ -283,3 +283,17 @@ def test_record_writes_the_drivers_frames_and_never_overwrites(tmp_path, demo_fr
     assert read_metadata(out)["origin"].startswith("skelcast record")
     assert main(["record", "--config", str(config), "--out", str(out)]) == 2
     assert "never overwritten" in caplog.text
+
+
+def test_report_renders_positions_results_with_both_baselines(tmp_path, capsys):
+    scores = {"model": [10.0, 50.0], "zero_velocity": [20.0, 100.0], "constant_velocity": [5.0, 80.0]}
+    per_action = {"world": scores, "root_relative": scores}
+    result = {"subject": 11, "metric": "positions", "units": "mm", "num_windows": 256, "noise_m": 0.0,
+              "horizons_ms": [80, 400], "actions": {"walking": per_action}, "mean": per_action, "skipped": []}
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(result))
+    assert main(["report", f"MHU={path}", "--actions", "walking"]) == 0
+    out = capsys.readouterr().out
+    assert "| constant-velocity | 5.0 | 80.0 | |" in out
+    assert "| MHU | 10.0 | **50.0** | 0.50 / 0.50 |" in out  # bold only where both baselines are beaten
+    assert out.count("root_relative,") == 2

@@ -81,6 +81,8 @@ class EncoderContext(nn.Module):
 
 
 GATE_BIAS = 2.0
+FEATURES = ("pose", "pose_velocity")
+VELOCITY_SCALE = 10.0  # per-frame changes of normalised poses are ~0.01-0.1: brought near the poses' scale
 
 
 class MHU(nn.Module):
@@ -124,26 +126,43 @@ def mse_loss(predicted, target):
 
 
 class MotionPredictor(nn.Module):
-    """Fig. 2: embed the observed frames, then decode one frame per step with context + MHU."""
+    """Fig. 2: embed the observed frames, then decode one frame per step with context + MHU.
 
-    def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention"):
+    features="pose" feeds the normalised pose as the skeleton x, as the paper; "pose_velocity" feeds
+    [pose; VELOCITY_SCALE * (pose - previous pose)], the highway still carrying the pose: the attention
+    of eq. 3-5 sums embeddings without their order, so from poses alone the decoder cannot tell which way
+    the body is moving (docs/results.md measures both).
+    """
+
+    def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention",
+                 features="pose"):
         super().__init__()
-        self.embedding = SkeletonEmbedding(pose_dim, embed_dim)
+        if features not in FEATURES:
+            raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
+        self.with_velocity = features == "pose_velocity"
+        x_dim = 2 * pose_dim if self.with_velocity else pose_dim
+        self.embedding = SkeletonEmbedding(x_dim, embed_dim)
         if context == "attention":
-            self.context = MotionContext(pose_dim, embed_dim, attention_dim)
+            self.context = MotionContext(x_dim, embed_dim, attention_dim)
         elif context == "encoder":
             self.context = EncoderContext(embed_dim)
         else:
             raise ValueError(f"context must be 'attention' or 'encoder', got {context!r}")
-        self.mhu = MHU(pose_dim, embed_dim, hidden_dim)
+        self.mhu = MHU(x_dim, embed_dim, hidden_dim, state_dim=pose_dim)
+
+    def skeleton(self, pose, previous):
+        """The x of eq. 3-7 for a normalised pose and the one before it."""
+        return torch.cat([pose, VELOCITY_SCALE * (pose - previous)], dim=-1) if self.with_velocity else pose
 
     def forward(self, history, steps):
         """(N, T', D) normalised observed poses -> (N, steps, D) normalised predicted poses."""
-        embeddings = self.embedding(history)
+        observed = self.skeleton(history[:, 1:], history[:, :-1]) if self.with_velocity else history
+        embeddings = self.embedding(observed)
         prepared = self.context.prepare(embeddings)
-        pose, predictions = history[:, -1], []
+        pose, x, predictions = history[:, -1], observed[:, -1], []
         for _ in range(steps):
-            context, _ = self.context(pose, embeddings, prepared)
-            pose, _ = self.mhu(pose, context)
+            context, _ = self.context(x, embeddings, prepared)
+            new_pose, _ = self.mhu(x, context)
+            x, pose = self.skeleton(new_pose, pose), new_pose
             predictions.append(pose)
         return torch.stack(predictions, dim=1)

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from model.evaluate import POSITIONS_HORIZON, evaluate, evaluate_positions
-from model.mhu import MotionPredictor, gram_loss, mse_loss
+from model.mhu import FEATURES, MotionPredictor, gram_loss, mse_loss
 from model.positions import (
     PositionsForecaster,
     PositionsPredictor,
@@ -46,6 +46,7 @@ TRAIN_SCHEMA = {
         "representation": Key(str, REPRESENTATIONS),
         "context": Key(str, ("attention", "encoder")),
         "scaling": Key(str, ("minmax", "sigma3")),
+        "features": Key(str, FEATURES),
         "embed_dim": Key(int),
         "hidden_dim": Key(int),
         "attention_dim": Key(int),
@@ -82,7 +83,8 @@ STATS_STRIDE = 10  # frames between the windows the positions feature statistics
 
 POSITIONS_SCHEMA = {
     "data": TRAIN_SCHEMA["data"],
-    "model": {name: key for name, key in TRAIN_SCHEMA["model"].items() if name not in ("context", "scaling")},
+    "model": {name: key for name, key in TRAIN_SCHEMA["model"].items()
+              if name not in ("context", "scaling", "features")},
     "loss": TRAIN_SCHEMA["loss"],
     "augment": {
         "noise_m": Key(float),
@@ -149,7 +151,8 @@ def normalisation_stats(sequences, scaling):
 
 def build_forecaster(config, columns, lo, hi):
     m = config["model"]
-    predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"])
+    predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
+                                m["features"])
     return ExpmapForecaster(predictor, columns, lo, hi)
 
 

@@ -1,5 +1,6 @@
 """The MHU model (model/mhu.py): each equation on small hand-checkable inputs."""
 
+import pytest
 import torch
 
 from model.mhu import (
@@ -101,3 +102,15 @@ def test_predictor_shapes_and_first_step_uses_the_last_observed_pose():
         embeddings = model.embedding(history)
         context_vector, _ = model.context(history[:, -1], embeddings, model.context.prepare(embeddings))
         torch.testing.assert_close(out[:, 0], model.mhu(history[:, -1], context_vector)[0])
+
+
+def test_pose_attention_is_blind_to_frame_order_and_velocity_features_are_not():
+    torch.manual_seed(0)
+    history = torch.linspace(0, 1, 30).reshape(1, 30, 1).expand(1, 30, 6) * torch.arange(1.0, 7.0)
+    shuffled = torch.cat([history[:, :29].flip(1), history[:, 29:]], dim=1)  # same frames, same last one
+    blind = MotionPredictor(6, 16, 16, 16, features="pose")
+    torch.testing.assert_close(blind(history, 3), blind(shuffled, 3))  # eq. 3-5 sum without order
+    seeing = MotionPredictor(6, 16, 16, 16, features="pose_velocity")
+    assert (seeing(history, 3) - seeing(shuffled, 3)).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="features must be one of"):
+        MotionPredictor(6, 16, 16, 16, features="acceleration")

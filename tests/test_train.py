@@ -30,7 +30,7 @@ def losses(run_dir):
 
 
 def test_shipped_training_configs_load():
-    for name in ("mhu_full.toml", "mhu_mse.toml", "mhu_gram.toml"):
+    for name in ("mhu_full.toml", "mhu_mse.toml", "mhu_gram.toml", "mhu_full_velocity.toml"):
         config = load_train_config(CONFIGS / name)
         assert config["train"]["steps"] == 20000 and config["train"]["batch_size"] == 80
         assert config["data"]["train_subjects"] == [1, 6, 7, 8, 9]
@@ -46,9 +46,10 @@ def test_training_config_errors_name_the_key(tmp_path):
         load_train_config(path)
 
 
-@pytest.mark.parametrize("name", ["mhu_full.toml", "mhu_mse.toml", "mhu_gram.toml"])
-def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name):
-    config = small_config(h36m_root, name, learning_rate=0.05)
+@pytest.mark.parametrize("name,rate", [("mhu_full.toml", 0.05), ("mhu_mse.toml", 0.05), ("mhu_gram.toml", 0.05),
+                                       ("mhu_full_velocity.toml", 0.003)])
+def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name, rate):
+    config = small_config(h36m_root, name, learning_rate=rate)
     trainer = Trainer(config, tmp_path / "run")
     fixed = torch.from_numpy(sample_windows(trainer.sequences, 40, 64, np.random.default_rng(99))[0])
     with torch.no_grad():

@@ -114,6 +114,18 @@ def _predict(predict, history_rows):
     return pred[:, :HORIZON]
 
 
+def _actions_with_both_subactions(h36m_root, subject, actions, skipped):
+    """(action, [subaction 1 file, subaction 2 file]) of each action that has both; the others are
+    logged and appended to `skipped`."""
+    for action in actions:
+        paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
+        if None in paths:
+            log.warning("skipping %s of S%s: a subaction file is missing", action, subject)
+            skipped.append(action)
+            continue
+        yield action, paths
+
+
 def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions=H36M_ACTIONS):
     """Evaluate `predict` (or only zero-velocity, when it is None) on one subject's protocol windows.
 
@@ -131,12 +143,7 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
         "num_windows": num_windows, "horizons_ms": list(HORIZONS_MS),
         "actions": {}, "mean": {"model": None, "zero_velocity": None}, "skipped": [],
     }
-    for action in actions:
-        paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
-        if None in paths:
-            log.warning("skipping %s of S%s: a subaction file is missing", action, subject)
-            result["skipped"].append(action)
-            continue
+    for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
         history, future = protocol_windows(*(load_h36m(p) for p in paths), num_windows=num_windows)
         result["actions"][action] = {
             "model": None if predict is None else _at_horizons(error(_predict(predict, history), future)),
@@ -247,12 +254,7 @@ def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOW
               "noise_m": noise_m, "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None,
               "skipped": []}
     noise = np.random.RandomState(SEED + 1)
-    for action in actions:
-        paths = [h36m_path(h36m_root, subject, action, sub) for sub in (1, 2)]
-        if None in paths:
-            log.warning("skipping %s of S%s: a subaction file is missing", action, subject)
-            result["skipped"].append(action)
-            continue
+    for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
         history, future = protocol_windows(*(h36m_positions(p) for p in paths), num_windows=num_windows,
                                            horizon=POSITIONS_HORIZON)
         if noise_m:

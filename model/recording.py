@@ -138,6 +138,9 @@ class RecordingWriter:
         self._sequence += 1
 
     def close(self):
+        """Finish the file; closing again does nothing (the node closes its recorder when it stops)."""
+        if self._stream.closed:
+            return
         self._writer.finish()
         self._stream.close()
 

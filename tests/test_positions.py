@@ -81,7 +81,8 @@ def test_augment_scales_adds_noise_and_imputes_like_the_node():
     centre = windows[:, 29:30, PELVIS:PELVIS + 1]
     np.testing.assert_allclose(out, centre + 2.0 * (windows - centre), rtol=0, atol=1e-5)
     noisy = augment(windows, 30, rng, noise_m=0.01, missing_prob=0.0, scale_range=(1.0, 1.0))
-    assert 0.008 < (noisy[:, :30] - windows[:, :30]).std() < 0.012
+    per_window = (noisy[:, :30] - windows[:, :30]).std(axis=(1, 2, 3))  # each window's own noise level
+    assert per_window.max() < 0.0105 and per_window.min() < 0.003 and per_window.max() > 0.007
     np.testing.assert_allclose(noisy[:, 30:], windows[:, 30:], rtol=0, atol=1e-6)  # the targets stay clean
     dropped = augment(windows, 30, rng, noise_m=0.0, missing_prob=1.0, scale_range=(1.0, 1.0))
     changed = np.abs(dropped - windows).max(axis=(1, 3)) > 1e-6  # (window, joint)

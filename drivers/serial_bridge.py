@@ -1,0 +1,282 @@
+"""Serial mocap bridge: skeleton frames over a serial line (pyserial), wire format v1 of docs/protocol.md.
+
+Each frame on the wire is COBS(payload || crc16) || 0x00, CRC-16/CCITT-FALSE (binascii.crc_hqx with
+0xFFFF) over the payload, little-endian. This file holds the codec (used by `skelcast serial-send` too),
+the receiver that turns a byte stream into checked messages, the device-to-host clock mapping and the
+driver with reconnection. COBS is written here: the PyPI `cobs` package ships no wheel for this Python.
+"""
+
+import binascii
+import hashlib
+import struct
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import serial
+
+from drivers.base import Driver
+from model.recording import SkeletonFrame
+from model.skeleton import CANONICAL_JOINTS
+
+VERSION = 1
+SKELETON_F32, SKELETON_I16, HEARTBEAT, HELLO = 1, 2, 3, 4
+FLAG_CONFIDENCE = 0x01
+HEADER = struct.Struct("<BBHIBB")  # version, type, sequence, device time (us), joint count, flags
+HELLO_BODY = struct.Struct("<BIHH")  # joint count, joint-names hash, firmware version, nominal rate (Hz)
+MAX_JOINTS = 64
+# The largest legal frame (64 float32 joints with confidences) plus COBS overhead: a longer run without
+# a delimiter is noise and is discarded.
+MAX_FRAME_BYTES = 2 * (HEADER.size + MAX_JOINTS * 13 + 2)
+BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
+
+
+def joint_names_hash(names=CANONICAL_JOINTS):
+    """u32: the first 4 bytes (little-endian) of SHA-256 over the comma-joined joint names."""
+    return int.from_bytes(hashlib.sha256(",".join(names).encode()).digest()[:4], "little")
+
+
+def crc16(payload):
+    return binascii.crc_hqx(payload, 0xFFFF)
+
+
+def cobs_encode(data):
+    """Consistent overhead byte stuffing: `data` without any 0x00 byte (the delimiter is not appended)."""
+    out, block = bytearray(), bytearray()
+    for byte in data:
+        if byte == 0:
+            out += bytes([len(block) + 1]) + block
+            block.clear()
+        else:
+            block.append(byte)
+            if len(block) == 254:
+                out += b"\xff" + block
+                block.clear()
+    return bytes(out + bytes([len(block) + 1]) + block)
+
+
+def cobs_decode(data):
+    """The inverse of `cobs_encode`; ValueError for a malformed block."""
+    out, i, n = bytearray(), 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0 or i + code > n:
+            raise ValueError("malformed COBS block")
+        out += data[i + 1:i + code]
+        i += code
+        if code < 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def frame_bytes(payload):
+    """One wire frame: COBS(payload || crc16 LE) || 0x00."""
+    return cobs_encode(payload + struct.pack("<H", crc16(payload))) + b"\x00"
+
+
+def encode_skeleton(sequence, device_time_us, positions, confidence=None, millimetres=False):
+    """A skeleton frame: positions (J, 3) metres (NaN = missing), confidence (J,) in [0, 1] or None.
+
+    Message type 2 (int16 mm) sends a missing joint as -32768 on every axis.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    flags = FLAG_CONFIDENCE if confidence is not None else 0
+    kind = SKELETON_I16 if millimetres else SKELETON_F32
+    body = HEADER.pack(VERSION, kind, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, len(positions), flags)
+    if millimetres:
+        mm = np.where(np.isnan(positions), -32768, np.clip(np.round(positions * 1000), -32767, 32767))
+        body += mm.astype("<i2").tobytes()
+    else:
+        body += positions.astype("<f4").tobytes()
+    if confidence is not None:
+        body += np.round(np.clip(np.asarray(confidence), 0, 1) * 255).astype(np.uint8).tobytes()
+    return frame_bytes(body)
+
+
+def encode_heartbeat(sequence, device_time_us):
+    return frame_bytes(HEADER.pack(VERSION, HEARTBEAT, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0))
+
+
+def encode_hello(sequence, device_time_us, joint_count, names_hash, firmware_version, rate_hz):
+    header = HEADER.pack(VERSION, HELLO, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0)
+    return frame_bytes(header + HELLO_BODY.pack(joint_count, names_hash, firmware_version, rate_hz))
+
+
+@dataclass
+class Message:
+    kind: int
+    sequence: int
+    device_time_us: int
+    wire_bytes: int  # the frame's length on the wire, delimiter included
+    positions: np.ndarray = None  # (J, 3) float32 metres, NaN = missing (skeleton kinds)
+    confidence: np.ndarray = None  # (J,) float32 (ones when the frame carries none)
+    hello: tuple = None  # (joint count, names hash, firmware version, rate Hz)
+
+
+def parse_payload(payload, wire_bytes):
+    """A checked payload (CRC removed) -> Message; ValueError says what is wrong."""
+    if len(payload) < HEADER.size:
+        raise ValueError(f"payload of {len(payload)} bytes is shorter than the {HEADER.size}-byte header")
+    version, kind, sequence, device_us, joints, flags = HEADER.unpack_from(payload)
+    if version != VERSION:
+        raise ValueError(f"wire version {version}, this receiver knows {VERSION}")
+    body = payload[HEADER.size:]
+    if kind == HEARTBEAT and not body:
+        return Message(kind, sequence, device_us, wire_bytes)
+    if kind == HELLO and len(body) == HELLO_BODY.size:
+        return Message(kind, sequence, device_us, wire_bytes, hello=HELLO_BODY.unpack(body))
+    if kind not in (SKELETON_F32, SKELETON_I16):
+        raise ValueError(f"message type {kind} with {len(body)} body bytes is not a known message")
+    width = 4 if kind == SKELETON_F32 else 2
+    expected = joints * 3 * width + (joints if flags & FLAG_CONFIDENCE else 0)
+    if joints == 0 or joints > MAX_JOINTS or len(body) != expected:
+        raise ValueError(f"skeleton of {joints} joints needs {expected} body bytes, got {len(body)}")
+    raw = np.frombuffer(body, dtype="<f4" if width == 4 else "<i2", count=joints * 3).reshape(joints, 3)
+    if kind == SKELETON_F32:
+        positions = raw.astype(np.float32)
+    else:
+        positions = np.where(raw == -32768, np.nan, raw / 1000.0).astype(np.float32)
+    if flags & FLAG_CONFIDENCE:
+        confidence = np.frombuffer(body, dtype=np.uint8, offset=joints * 3 * width).astype(np.float32) / 255
+    else:
+        confidence = np.ones(joints, dtype=np.float32)
+    return Message(kind, sequence, device_us, wire_bytes, positions, confidence)
+
+
+class Receiver:
+    """Bytes in (any chunking), checked messages out; every rejected frame is counted by its reason."""
+
+    def __init__(self):
+        self._buffer = bytearray()
+        self.counts = {"messages": 0, "crc_errors": 0, "malformed": 0, "overflow": 0}
+
+    def feed(self, data):
+        """Messages completed by `data`, in order."""
+        self._buffer += data
+        messages = []
+        while True:
+            end = self._buffer.find(0)
+            if end < 0:
+                if len(self._buffer) > MAX_FRAME_BYTES:  # runaway input: no delimiter for too long
+                    self.counts["overflow"] += 1
+                    self._buffer.clear()
+                return messages
+            frame = bytes(self._buffer[:end])
+            del self._buffer[:end + 1]
+            if frame:
+                message = self._check(frame)
+                if message is not None:
+                    messages.append(message)
+
+    def _check(self, frame):
+        try:
+            decoded = cobs_decode(frame)
+        except ValueError:
+            self.counts["malformed"] += 1
+            return None
+        if len(decoded) < 3 or crc16(decoded[:-2]) != struct.unpack("<H", decoded[-2:])[0]:
+            self.counts["crc_errors"] += 1
+            return None
+        try:
+            message = parse_payload(decoded[:-2], len(frame) + 1)
+        except ValueError:
+            self.counts["malformed"] += 1
+            return None
+        self.counts["messages"] += 1
+        return message
+
+
+class DeviceClock:
+    """Device time (u32 us, wrapping) -> host capture time (epoch ns).
+
+    offset = running minimum of (host arrival - serialisation time - device time): the frame that
+    waited least in buffers bounds the offset from above, so the minimum is the best estimate; the
+    serialisation time (bytes x 10 bits at `baud`) is subtracted so arrival means the frame's first byte.
+    """
+
+    def __init__(self, baud):
+        self.baud = baud
+        self._last_us, self._wraps, self.offset_ns = None, 0, None
+
+    def unwrap(self, device_us):
+        if self._last_us is not None and device_us < self._last_us - (1 << 31):
+            self._wraps += 1
+        self._last_us = device_us
+        return device_us + (self._wraps << 32)
+
+    def capture_ns(self, device_us, arrival_ns, wire_bytes):
+        device_ns = self.unwrap(device_us) * 1000
+        sent_ns = arrival_ns - wire_bytes * BITS_PER_BYTE * 1_000_000_000 // self.baud
+        candidate = sent_ns - device_ns
+        self.offset_ns = candidate if self.offset_ns is None else min(self.offset_ns, candidate)
+        return device_ns + self.offset_ns
+
+
+def sequence_gap(previous, sequence):
+    """Messages lost between two u16 sequence numbers (0 when consecutive)."""
+    return 0 if previous is None else (sequence - previous - 1) & 0xFFFF
+
+
+class SerialBridgeDriver(Driver):
+    """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i."""
+
+    name = "serial"
+
+    def __init__(self, port, baud=460800, joint_map=None, track_id=0, reconnect_s=(0.1, 2.0)):
+        super().__init__()
+        self.port, self.baud, self.track_id = port, baud, track_id
+        self.joint_map = list(range(len(CANONICAL_JOINTS))) if joint_map is None else list(joint_map)
+        if len(self.joint_map) != len(CANONICAL_JOINTS):
+            raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(self.joint_map)}")
+        self.reconnect_s = reconnect_s
+        self.receiver = Receiver()
+        self.sequence_gaps = 0
+
+    def _open(self):
+        delay = self.reconnect_s[0]
+        while not self._stopping:
+            try:
+                return serial.Serial(self.port, self.baud, timeout=0.05)
+            except (serial.SerialException, OSError) as exc:
+                self._health.state, self._health.last_error = "reconnecting", f"{self.port}: {exc}"
+                time.sleep(delay)
+                delay = min(2 * delay, self.reconnect_s[1])
+        return None
+
+    def frames(self):
+        clock, previous = DeviceClock(self.baud), None
+        while not self._stopping:
+            port = self._open()
+            if port is None:
+                break
+            self._health.connected, self._health.state = True, "running"
+            try:
+                while not self._stopping:
+                    data = port.read(port.in_waiting or 1)
+                    arrival = time.time_ns()
+                    for message in self.receiver.feed(data):
+                        self.sequence_gaps += sequence_gap(previous, message.sequence)
+                        previous = message.sequence
+                        frame = self._frame(message, clock, arrival)
+                        if frame is not None:
+                            self._health.frames += 1
+                            yield frame
+                    self._health.errors = sum(v for k, v in self.receiver.counts.items() if k != "messages")
+            except (serial.SerialException, OSError) as exc:  # unplugged: report, then reconnect
+                self._health.connected, self._health.state = False, "reconnecting"
+                self._health.last_error = f"{self.port}: {exc}"
+            finally:
+                port.close()
+        self._health.connected, self._health.state = False, "stopped"
+
+    def _frame(self, message, clock, arrival_ns):
+        if message.positions is None:  # heartbeat or hello: keeps the clock honest
+            clock.capture_ns(message.device_time_us, arrival_ns, message.wire_bytes)
+            return None
+        if max(self.joint_map) >= len(message.positions):
+            self._health.errors += 1
+            self._health.last_error = f"frame of {len(message.positions)} joints, joint_map needs more"
+            return None
+        capture = clock.capture_ns(message.device_time_us, arrival_ns, message.wire_bytes)
+        return SkeletonFrame(capture, message.positions[self.joint_map], message.confidence[self.joint_map],
+                             self.track_id, f"serial:{self.port}")

@@ -268,16 +268,28 @@ def cmd_baseline(args):
     return 0
 
 
-def build_driver(config, driver_kind=None):
-    """(driver, sensor-to-world transform) of a config's [driver] section."""
+DRIVERS = ("replay", "serial")
+
+
+def build_driver(config, driver_kind=None, port=None):
+    """(driver, sensor-to-world transform) of a config's [driver] section; `port` overrides serial_port."""
     from drivers.base import SensorTransform
-    from drivers.replay import ReplayDriver
 
     d = config["driver"]
     kind = driver_kind or d["kind"]
-    if kind != "replay":
-        raise CommandError(f"unknown driver {kind!r}: this build has replay")
-    driver = ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"])
+    if kind == "replay":
+        from drivers.replay import ReplayDriver
+
+        driver = ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"])
+    elif kind == "serial":
+        from drivers.serial_bridge import SerialBridgeDriver
+
+        try:
+            driver = SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"])
+        except ValueError as exc:
+            raise CommandError(f"[driver] serial_joint_map: {exc}") from None
+    else:
+        raise CommandError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
     return driver, SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
 
 
@@ -290,7 +302,7 @@ def recording_path(template, start_ns):
     return path
 
 
-def build_node(config, driver_kind=None):
+def build_node(config, driver_kind=None, port=None):
     """The node of a config: driver, model, publisher (bound), transform, recorder."""
     from model.recording import RecordingWriter
     from node.forecaster import PositionsForecaster
@@ -298,7 +310,7 @@ def build_node(config, driver_kind=None):
     from node.transport import Publisher
 
     n = config["node"]
-    driver, transform = build_driver(config, driver_kind)
+    driver, transform = build_driver(config, driver_kind, port)
     forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
     targets = []
     for target in config["publish"]["udp_targets"]:
@@ -323,7 +335,7 @@ def cmd_record(args):
     from model.recording import RecordingWriter
 
     config = load_config(args.config)
-    driver, transform = build_driver(config, args.driver)
+    driver, transform = build_driver(config, args.driver, args.port)
     path = recording_path(str(args.out), time.time_ns())
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: driver.stop())
@@ -340,6 +352,31 @@ def cmd_record(args):
     return 0
 
 
+def cmd_serial_send(args):
+    """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
+    import serial
+
+    from drivers.replay import ReplayDriver
+    from drivers.serial_bridge import encode_hello, encode_skeleton, joint_names_hash
+
+    driver = ReplayDriver(args.recording, rate=1.0, loop=False)
+    try:
+        port = serial.Serial(args.port, args.baud)
+    except (serial.SerialException, OSError) as exc:
+        raise CommandError(f"cannot open {args.port}: {exc}") from None
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: driver.stop())
+    start, sent = time.monotonic_ns(), 0
+    with port:
+        port.write(b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, MODEL_FPS))  # 0x00: resync
+        for sequence, frame in enumerate(driver.frames(), start=1):
+            device_us = (time.monotonic_ns() - start) // 1000
+            port.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, args.millimetres))
+            sent += 1
+    print(f"sent {sent} frames of {args.recording} to {args.port}")
+    return 0
+
+
 def cmd_run(args):
     """Run the node: frames from the driver, forecasts published on ZeroMQ, until Ctrl-C or the end."""
     config = load_config(args.config)
@@ -349,7 +386,7 @@ def cmd_run(args):
         print_config(config)
         return 0
     logging.getLogger().setLevel(args.log_level or config["logging"]["level"])
-    node, publisher = build_node(config, args.driver)
+    node, publisher = build_node(config, args.driver, args.port)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: node.stop_event.set())
     log.info("publishing on %s, model %s, driver %s", publisher.endpoint, node.forecaster.name, node.driver.name)
@@ -489,9 +526,18 @@ def build_parser():
     p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
     p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C or the driver's end)")
 
+    p.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
+
+    p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")
+    p.add_argument("--port", required=True)
+    p.add_argument("--baud", type=int, default=460800)
+    p.add_argument("--millimetres", action="store_true", help="int16 mm frames (type 2) instead of float32")
+    p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))
+
     p = add("run", cmd_run, "run the node (the main job)")
     p.add_argument("--config", help="config file" + CONFIG_HELP)
     p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
     p.add_argument("--endpoint", help="ZeroMQ endpoint to bind (overrides [publish] endpoint)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
 

@@ -15,8 +15,8 @@ from model.recording import read_metadata, read_recording
 from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "run", "echo", "hz",
-               "bench", "baseline", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "serial-send",
+               "run", "echo", "hz", "bench", "baseline", "config"]
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,331 @@
+"""The serial mocap bridge (drivers/serial_bridge.py): codec, receiver, clock, and real pseudo-terminals."""
+
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drivers.serial_bridge import (
+    BITS_PER_BYTE,
+    HEARTBEAT,
+    HELLO,
+    MAX_FRAME_BYTES,
+    SKELETON_F32,
+    DeviceClock,
+    Receiver,
+    SerialBridgeDriver,
+    cobs_decode,
+    cobs_encode,
+    crc16,
+    encode_heartbeat,
+    encode_hello,
+    encode_skeleton,
+    joint_names_hash,
+    sequence_gap,
+)
+
+
+def pose(seed, joints=17):
+    return np.random.default_rng(seed).normal(scale=0.5, size=(joints, 3)).astype(np.float32)
+
+
+def test_crc_is_ccitt_false():
+    assert crc16(b"123456789") == 0x29B1
+
+
+@given(st.binary(max_size=700))
+def test_cobs_round_trip_has_no_zero_bytes(data):
+    encoded = cobs_encode(data)
+    assert 0 not in encoded and cobs_decode(encoded) == data
+    assert len(encoded) <= len(data) + 1 + len(data) // 254
+
+
+def test_skeleton_float32_and_int16_round_trip():
+    positions, confidence = pose(1), np.linspace(0, 1, 17)
+    positions[5] = np.nan
+    (f32,) = Receiver().feed(encode_skeleton(7, 123456, positions, confidence))
+    assert (f32.kind, f32.sequence, f32.device_time_us) == (SKELETON_F32, 7, 123456)
+    np.testing.assert_array_equal(f32.positions, positions)  # NaN = missing, bit for bit otherwise
+    np.testing.assert_allclose(f32.confidence, np.round(confidence * 255) / 255)
+    (i16,) = Receiver().feed(encode_skeleton(8, 0, positions, None, millimetres=True))
+    assert np.isnan(i16.positions[5]).all() and (i16.confidence == 1).all()
+    np.testing.assert_allclose(i16.positions[np.arange(17) != 5], positions[np.arange(17) != 5], atol=0.0005)
+
+
+def test_heartbeat_and_hello():
+    messages = Receiver().feed(encode_heartbeat(1, 10) + encode_hello(2, 20, 17, joint_names_hash(), 3, 25))
+    assert [m.kind for m in messages] == [HEARTBEAT, HELLO]
+    assert messages[1].hello == (17, joint_names_hash(), 3, 25)
+
+
+def test_documented_frame_sizes_and_minimum_baud():
+    # docs/protocol.md quotes these: bytes on the wire per 17-joint frame with confidences, and the
+    # least baud rate (8N1) for 25 and 60 Hz.
+    f32 = len(encode_skeleton(0, 0, pose(0), np.ones(17)))
+    i16 = len(encode_skeleton(0, 0, pose(0), np.ones(17), millimetres=True))
+    assert (f32, i16) == (235, 133)  # header 10 + joints + confidences 17 + CRC 2 + COBS 1 + delimiter 1
+    assert [f32 * BITS_PER_BYTE * hz for hz in (25, 60)] == [58_750, 141_000]
+    assert [i16 * BITS_PER_BYTE * hz for hz in (25, 60)] == [33_250, 79_800]
+
+
+@given(st.integers(0, 233), st.integers(0, 7), st.integers(0, 1000))
+def test_a_flipped_bit_is_never_accepted_and_the_next_frame_is(byte, bit, seed):
+    good, flipped = encode_skeleton(1, 5, pose(seed)), bytearray(encode_skeleton(2, 6, pose(seed + 1)))
+    byte = byte % (len(flipped) - 1)  # any byte but the delimiter
+    flipped[byte] ^= 1 << bit
+    receiver = Receiver()
+    messages = receiver.feed(bytes(flipped) + good)
+    assert [m.sequence for m in messages] == [1]
+    np.testing.assert_array_equal(messages[0].positions, pose(seed))
+    assert receiver.counts["crc_errors"] + receiver.counts["malformed"] >= 1
+
+
+def test_garbage_truncation_and_runaway_input_are_dropped_and_counted():
+    frames = [encode_skeleton(k, 1000 * k, pose(k)) for k in range(4)]
+    stream = (b"\x13\x37garbage before the first frame\x00" + frames[0] + frames[1][:50] + b"\x00"
+              + frames[2] + b"\xff" * (3 * MAX_FRAME_BYTES) + b"\x00" + frames[3])
+    receiver = Receiver()
+    messages = [m for i in range(0, len(stream), 7) for m in receiver.feed(stream[i:i + 7])]  # any chunking
+    assert [m.sequence for m in messages] == [0, 2, 3]
+    assert receiver.counts["overflow"] >= 1 and receiver.counts["crc_errors"] + receiver.counts["malformed"] >= 2
+    assert len(receiver._buffer) <= MAX_FRAME_BYTES
+
+
+def test_sequence_gaps_wrap():
+    assert sequence_gap(None, 5) == 0 and sequence_gap(4, 5) == 0 and sequence_gap(4, 7) == 2
+    assert sequence_gap(65535, 0) == 0 and sequence_gap(65534, 1) == 2
+
+
+def test_device_clock_unwraps_and_keeps_the_least_delay():
+    clock = DeviceClock(baud=1_000_000)
+    host0 = 1_700_000_000_000_000_000
+    near_wrap = (1 << 32) - 20_000  # us
+    # Frames every 10 ms across the u32 wrap, arriving 2 ms (first) then 0.5 ms after they were sent.
+    stamps = []
+    for k, delay_ms in enumerate([2.0, 0.5, 3.0, 0.5]):
+        device = (near_wrap + 10_000 * k) & 0xFFFFFFFF
+        arrival = host0 + k * 10_000_000 + int(delay_ms * 1e6) + 100 * BITS_PER_BYTE * 1000  # + 100 bytes on the wire
+        stamps.append(clock.capture_ns(device, arrival, 100))
+    # The first stamp used the offset known then (2 ms late); from the 0.5 ms frame on, the stamps are
+    # steady across the wrap (between frames 1 and 2).
+    assert stamps[1] - stamps[0] == 8_500_000 and np.all(np.diff(stamps[1:]) == 10_000_000)
+    # After the 0.5 ms frame the offset holds the least delay: stamps are 0.5 ms after the true send time.
+    assert stamps[3] - (host0 + 3 * 10_000_000) == 500_000
+
+
+# --- real pseudo-terminals --------------------------------------------------------------------------------
+
+class Pty:
+    """A pseudo-terminal pair: bytes written to `master` arrive on the serial port at `path`."""
+
+    def __init__(self, link=None):
+        # The slave stays open here too: a master reads EIO while no slave is open.
+        self.master, self._slave = os.openpty()
+        self.slave_name = os.ttyname(self._slave)
+        self.path = self.slave_name
+        if link is not None:
+            if os.path.lexists(link):
+                os.remove(link)
+            os.symlink(self.slave_name, link)
+            self.path = str(link)
+
+    def write_paced(self, data, baud):
+        for i in range(0, len(data), 64):
+            os.write(self.master, data[i:i + 64])
+            time.sleep(64 * BITS_PER_BYTE / baud)
+
+    def close(self):
+        os.close(self.master)
+        os.close(self._slave)
+
+
+def collect(driver, count, timeout_s=20):
+    frames, done = [], threading.Event()
+
+    def run():
+        for frame in driver.frames():
+            frames.append(frame)
+            if len(frames) >= count:
+                break
+        done.set()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return frames, done, thread
+
+
+def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
+    baud = 460800
+    link = tmp_path / "ttyBRIDGE"
+    first = Pty(link)
+    driver = SerialBridgeDriver(str(link), baud=baud, reconnect_s=(0.05, 0.2))
+    rng = np.random.default_rng(0)
+    intact, chunks = [], []
+    for k in range(40):
+        sequence, device_us = (65520 + k) & 0xFFFF, ((1 << 32) - 200_000 + 10_000 * k) & 0xFFFFFFFF
+        frame = encode_skeleton(sequence, device_us, pose(k), np.full(17, 0.5))
+        kind = k % 5
+        if kind == 1:  # a bit flip inside the frame: rejected
+            frame = bytearray(frame)
+            frame[rng.integers(0, len(frame) - 1)] ^= 1 << rng.integers(0, 8)
+            frame = bytes(frame)
+        elif kind == 3:  # truncated: rejected
+            frame = frame[:rng.integers(1, len(frame) - 1)] + b"\x00"
+        else:
+            intact.append(k)
+        noise = rng.integers(1, 256, size=rng.integers(0, 40)).astype(np.uint8).tobytes() + b"\x00"
+        chunks.append(noise + frame if kind == 4 else frame)  # noise bursts before some intact frames
+    first_half, second_half = b"".join(chunks[:20]), b"".join(chunks[20:])
+    expected = len(intact)
+    frames, done, thread = collect(driver, expected)
+    try:
+        time.sleep(0.3)  # the driver opens the port
+        first.write_paced(b"\x55\xaa startup garbage\x00", baud)  # a sender starts with a delimiter
+        first.write_paced(first_half, baud)
+        time.sleep(0.3)
+        first.close()  # unplugged
+        os.remove(link)
+        deadline = time.monotonic() + 5
+        while driver.health().state != "reconnecting" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert driver.health().state == "reconnecting" and not driver.health().connected
+        second = Pty(link)  # plugged back in (a new device node, the same configured path)
+        deadline = time.monotonic() + 5
+        while not driver.health().connected and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert driver.health().connected
+        second.write_paced(second_half, baud)
+        assert done.wait(10), f"got {len(frames)} of {expected} frames"
+        second.close()
+    finally:
+        driver.stop()
+        thread.join(timeout=3)
+    assert len(frames) == expected
+    for frame, k in zip(frames, intact):
+        np.testing.assert_array_equal(frame.positions, pose(k))
+    stamps = np.array([f.capture_time_ns for f in frames])
+    assert np.all(np.diff(stamps) > 0)  # across the u32 device-time wrap
+    counts = driver.receiver.counts
+    assert counts["crc_errors"] + counts["malformed"] >= 8 + 8  # every flipped and truncated frame
+    assert driver.health().errors >= 16
+
+
+def test_a_joint_map_reorders_a_bridge_layout():
+    reverse = list(range(16, -1, -1))
+    driver = SerialBridgeDriver("/dev/null-not-opened", joint_map=reverse)
+    (message,) = Receiver().feed(encode_skeleton(0, 0, pose(3)))
+    frame = driver._frame(message, DeviceClock(460800), time.time_ns())
+    np.testing.assert_array_equal(frame.positions, pose(3)[reverse])
+    with pytest.raises(ValueError, match="joint_map needs 17"):
+        SerialBridgeDriver("/dev/x", joint_map=[0, 1])
+
+
+def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
+    """serial-send -> pty A -> a relay that injects noise and bit flips -> pty B -> skelcast run --driver serial."""
+    import select
+    import signal
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from node.transport import Subscriber
+
+    repo = Path(__file__).resolve().parents[1]
+    sender_side, node_side = Pty(), Pty()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    config = tmp_path / "config.toml"
+    config.write_text((repo / "config.toml").read_text().replace('kind = "replay"', 'kind = "serial"'))
+    stop, relayed = threading.Event(), {"frames": 0, "corrupted": 0}
+    rng = np.random.default_rng(1)
+
+    def relay():
+        while not stop.is_set():
+            ready, _, _ = select.select([sender_side.master], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                data = bytearray(os.read(sender_side.master, 4096))
+            except OSError:
+                return
+            for end in [i for i, b in enumerate(data) if b == 0]:
+                relayed["frames"] += 1
+                if relayed["frames"] % 7 == 0 and end > 5:  # a flipped bit in this frame
+                    data[end - 3] ^= 0x10
+                    relayed["corrupted"] += 1
+            if rng.random() < 0.2:
+                data += rng.integers(1, 256, size=30).astype(np.uint8).tobytes() + b"\x00"  # a noise burst
+            os.write(node_side.master, bytes(data))
+
+    relay_thread = threading.Thread(target=relay, daemon=True)
+    relay_thread.start()
+    node = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--config", str(config), "--port",
+                             node_side.path, "--endpoint", endpoint], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(1.0)  # the node opens its port
+    sender = subprocess.Popen([sys.executable, "-m", "node.cli", "serial-send", "--port", sender_side.path],
+                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    forecasts = Subscriber(endpoint, "forecast", conflate=False)
+    status = Subscriber(endpoint, "status")  # the newest only
+    try:
+        assert forecasts.receive(timeout_s=10) is not None
+        start, count = time.monotonic(), 0
+        while time.monotonic() - start < 4.0:
+            kind, body = forecasts.receive(timeout_s=2)
+            assert np.isfinite(body["people"][0]["forecast"]).all()
+            count += 1
+        _, health = status.receive(timeout_s=3)
+        for process in (sender, node):
+            process.send_signal(signal.SIGTERM)
+            assert process.wait(timeout=10) == 0
+    finally:
+        stop.set()
+        forecasts.close()
+        status.close()
+        for process in (sender, node):
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+        sender_side.close()
+        node_side.close()
+    assert relayed["corrupted"] >= 5
+    # 25 Hz for 4 s less the corrupted frames: one in 7 is dropped, and the frame after a drop completes
+    # two ticks, forecast once (node/runner.py), so about 25 x 6/7 forecasts a second.
+    assert 80 <= count <= 105, count
+    assert health["driver"]["connected"] and health["driver"]["errors"] >= 1
+
+
+def test_record_captures_a_serial_bridge(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from model.recording import read_recording
+
+    repo = Path(__file__).resolve().parents[1]
+    bridge, out = Pty(), tmp_path / "bridge.mcap"
+    config = tmp_path / "config.toml"
+    config.write_text((repo / "config.toml").read_text())
+    recorder = subprocess.Popen([sys.executable, "-m", "node.cli", "record", "--config", str(config), "--driver",
+                                 "serial", "--port", bridge.path, "--seconds", "1.5", "--out", str(out)],
+                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(1.0)  # the recorder opens the port
+        for k in range(60):
+            os.write(bridge.master, encode_skeleton(k, 40_000 * k, pose(k)))
+            time.sleep(0.04)
+        output = recorder.communicate(timeout=10)[0]
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+        bridge.close()
+    assert recorder.returncode == 0, output
+    frames = list(read_recording(out))
+    assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
+    np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform

@@ -1,6 +1,6 @@
-"""Baseline forecasters of canonical positions, and the ONNX file the node runs until the MHU one exists.
+"""The constant-velocity forecaster of canonical positions, and an ONNX file of it with the node's contract.
 
-`constant_velocity` extrapolates the last observed velocity; `zero_velocity` repeats the last pose.
+`constant_velocity` extrapolates the last observed velocity (zero-velocity is `model.evaluate.zero_velocity`).
 `write_constant_velocity_onnx` builds the former as an ONNX graph with the node's model contract
 (input `history` float32 [N, 30, 17, 3] world metres at 25 Hz, output `forecast` [N, H, 17, 3]) and its
 metadata, including the per-step, per-joint 95th-percentile error radius measured on Human3.6M subject 11.
@@ -9,14 +9,10 @@ Building needs the `onnx` package (train extras); running it needs only onnxrunt
 
 import numpy as np
 
-from model.radius import HISTORY, contract_metadata, error_radius
+from model.radius import HISTORY, contract_metadata, error_radius, subject_errors
 from model.skeleton import CANONICAL_JOINTS
 
 HORIZON = 10  # 400 ms at 25 Hz
-
-
-def zero_velocity(history, horizon=HORIZON):
-    return np.repeat(history[:, -1:], horizon, axis=1)
 
 
 def constant_velocity(history, horizon=HORIZON):
@@ -29,7 +25,8 @@ def write_constant_velocity_onnx(path, h36m_root, horizon=HORIZON):
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    radius, count = error_radius(constant_velocity, h36m_root, horizon)
+    errors = subject_errors(constant_velocity, h36m_root, horizon)
+    radius, count = error_radius(errors), len(errors)
     steps = np.arange(1, horizon + 1, dtype=np.float32).reshape(1, horizon, 1, 1)
     constants = {"last_start": [HISTORY - 1], "prev_start": [HISTORY - 2], "end": [HISTORY], "axis": [1]}
     initializers = [numpy_helper.from_array(np.array(v, dtype=np.int64), k) for k, v in constants.items()]

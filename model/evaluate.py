@@ -94,15 +94,15 @@ def mpjpe(pred_rows, true_rows):
 
 
 def zero_velocity(history_rows, horizon=HORIZON):
-    """(n, horizon, 99): every future frame is the last observed frame."""
+    """(n, horizon, ...): every future frame is the last observed frame (exp-map rows or positions)."""
     history_rows = np.asarray(history_rows)
     return np.repeat(history_rows[:, -1:], horizon, axis=1)
 
 
-def _at_horizons(errors):
-    """(n, horizon) errors -> the mean over windows at each of HORIZONS_MS, as plain floats."""
+def _at_horizons(errors, horizons_ms=HORIZONS_MS):
+    """(n, horizon) errors -> the mean over windows at each of `horizons_ms`, as plain floats."""
     mean = errors.mean(axis=0)
-    return [float(mean[f]) for f in HORIZON_FRAMES]
+    return [float(mean[ms // FRAME_MS - 1]) for ms in horizons_ms]
 
 
 def _predict(predict, history_rows):
@@ -208,14 +208,9 @@ def position_errors(predicted, true):
     return {"world": 1000.0 * world.mean(axis=-1), "root_relative": 1000.0 * local.mean(axis=-1)}
 
 
-def _positions_at_horizons(errors):
-    mean = errors.mean(axis=0)
-    return [float(mean[ms // FRAME_MS - 1]) for ms in POSITIONS_HORIZONS_MS]
-
-
 def score_positions(predict, history, future):
     """{frame: {predictor: [mm per horizon]}} of one set of windows; predict None scores the baselines only."""
-    predictions = {"zero_velocity": np.repeat(history[:, -1:], POSITIONS_HORIZON, axis=1),
+    predictions = {"zero_velocity": zero_velocity(history, POSITIONS_HORIZON),
                    "constant_velocity": constant_velocity(history, POSITIONS_HORIZON)}
     if predict is not None:
         predicted = np.asarray(predict(history.astype(np.float32)))
@@ -227,7 +222,7 @@ def score_positions(predict, history, future):
     scores = {frame: {"model": None} for frame in POSITIONS_FRAMES}
     for name, predicted in predictions.items():
         for frame, errors in position_errors(predicted, future).items():
-            scores[frame][name] = _positions_at_horizons(errors)
+            scores[frame][name] = _at_horizons(errors, POSITIONS_HORIZONS_MS)
     return scores
 
 

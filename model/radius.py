@@ -44,17 +44,21 @@ def joint_errors(predict, windows):
     return np.linalg.norm(predicted - windows[:, HISTORY:], axis=-1)
 
 
-def error_radius(predict, h36m_root, horizon, subject=H36M_VALIDATION_SUBJECT):
-    """((horizon, 17) metres, window count): the RADIUS_PERCENTILE of the per-joint error on a subject."""
-    windows = h36m_windows(h36m_root, subject, horizon)
-    return np.percentile(joint_errors(predict, windows), RADIUS_PERCENTILE, axis=0).astype(np.float32), len(windows)
+def subject_errors(predict, h36m_root, horizon, subject=H36M_VALIDATION_SUBJECT):
+    """(n, horizon, 17) metres: `joint_errors` on a subject's sliding windows."""
+    return joint_errors(predict, h36m_windows(h36m_root, subject, horizon))
 
 
-def radius_coverage(predict, windows, radius):
+def error_radius(errors):
+    """(horizon, 17) metres: the RADIUS_PERCENTILE over windows of (n, horizon, 17) errors."""
+    return np.percentile(errors, RADIUS_PERCENTILE, axis=0).astype(np.float32)
+
+
+def radius_coverage(errors, radius):
     """Fraction of (window, step, joint) errors inside `radius`: overall and per horizon step."""
-    inside = joint_errors(predict, windows) <= radius
+    inside = errors <= radius
     return {"overall": float(inside.mean()), "per_step": [float(v) for v in inside.mean(axis=(0, 2))],
-            "windows": len(windows)}
+            "windows": len(errors)}
 
 
 def contract_metadata(name, horizon, radius, count, trained_on):

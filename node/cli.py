@@ -221,13 +221,12 @@ def cmd_export(args):
     args.out.parent.mkdir(parents=True, exist_ok=True)
     representation = torch.load(args.checkpoint, weights_only=False)["config"]["model"]["representation"]
     if representation == "positions":
-        from model.radius import cmu_windows, error_radius, h36m_windows, radius_coverage
+        from model.radius import cmu_windows, error_radius, joint_errors, radius_coverage, subject_errors
 
-        radius, count = error_radius(predict, h36m_root, POSITIONS_HORIZON)
-        calibration = {
-            "h36m_s11": radius_coverage(predict, h36m_windows(h36m_root, 11, POSITIONS_HORIZON), radius),
-            "cmu_train": radius_coverage(predict, cmu_windows(config["data"]["cmu_root"], POSITIONS_HORIZON), radius),
-        }
+        errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON)  # subject 11
+        radius, count = error_radius(errors), len(errors)
+        cmu_errors = joint_errors(predict, cmu_windows(config["data"]["cmu_root"], POSITIONS_HORIZON))
+        calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
         validation = evaluate_positions(predict, h36m_root, 11)
         metadata = export_positions_onnx(args.checkpoint, args.out, radius, count, validation["mean"], calibration)
         print(format_positions_table(evaluate_positions(OnnxForecaster(args.out), h36m_root, 11)))

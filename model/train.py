@@ -29,7 +29,7 @@ from model.positions import (
     feature_stats,
     positions_loss,
 )
-from model.tomlconfig import Key, load_toml
+from model.tomlconfig import ConfigError, Key, load_toml
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,10 @@ def load_train_config(path):
         representation = tomllib.loads(Path(path).read_text())["model"]["representation"]
     except (OSError, ValueError, KeyError, TypeError):
         representation = None  # load_toml names the problem
+    if isinstance(representation, str) and representation not in REPRESENTATIONS:
+        # Checked first: the schema it picks depends on it, and the other one would name other keys.
+        raise ConfigError(f"{Path(path).resolve()}: [model] representation must be one of "
+                          f"{list(REPRESENTATIONS)}, got {representation!r}")
     return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA)
 
 

@@ -186,7 +186,14 @@ def cmd_evaluate(args):
     zero- and constant-velocity beside it; --cmu-root adds the cross-dataset check on CMU windows.
     """
     h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
-    predict = load_predictor(args.model, args.threads) if args.model else None
+    if args.noise_m < 0:
+        raise CommandError(f"--noise-m must be >= 0, got {args.noise_m}")
+    if args.metric == "positions" and args.model and Path(args.model).suffix != ".pt":
+        from node.forecaster import PositionsForecaster
+
+        predict = PositionsForecaster(args.model, threads=args.threads)  # refuses a non-positions model by name
+    else:
+        predict = load_predictor(args.model, args.threads) if args.model else None
     if args.metric == "positions":
         result = evaluate_positions(predict, h36m_root, args.subject, num_windows=args.windows or POSITIONS_WINDOWS,
                                     noise_m=args.noise_m)

@@ -297,3 +297,32 @@ def test_report_renders_positions_results_with_both_baselines(tmp_path, capsys):
     assert "| constant-velocity | 5.0 | 80.0 | |" in out
     assert "| MHU | 10.0 | **50.0** | 0.50 / 0.50 |" in out  # bold only where both baselines are beaten
     assert out.count("root_relative,") == 2
+
+
+def test_positions_evaluate_refuses_a_model_without_the_positions_contract(tmp_path, caplog):
+    import onnx
+    from onnx import TensorProto, helper
+
+    expmap_like = tmp_path / "expmap.onnx"
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["history"], ["forecast"])], "g",
+        [helper.make_tensor_value_info("history", TensorProto.FLOAT, ["N", 30, 99])],
+        [helper.make_tensor_value_info("forecast", TensorProto.FLOAT, ["N", 30, 99])])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(expmap_like))
+    assert main(["evaluate", "--metric", "positions", "--model", str(expmap_like)]) == 2
+    assert main(["evaluate", "--metric", "positions", "--noise-m", "-0.01"]) == 2
+    messages = " ".join(error_messages(caplog))
+    assert f"{expmap_like}: metadata lacks 'joint_names'" in messages and "--noise-m must be >= 0" in messages
+
+
+def test_serial_config_and_port_errors_are_named(tmp_path, caplog):
+    config = tmp_path / "config.toml"
+    text = (REPO / "config.toml").read_text()
+    config.write_text(edited(text, r"^serial_joint_map = .*$", "serial_joint_map = [0, 1, 2]"))
+    assert main(["run", "--config", str(config), "--driver", "serial"]) == 2
+    assert main(["serial-send", "--port", str(tmp_path / "no-such-port")]) == 2
+    assert main(["run", "--driver", "camera"]) == 2
+    messages = " ".join(error_messages(caplog))
+    assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
+    assert f"cannot open {tmp_path / 'no-such-port'}" in messages
+    assert "unknown driver 'camera': this build has replay, serial" in messages

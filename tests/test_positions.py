@@ -185,3 +185,13 @@ def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
     assert np.all(np.diff(model.radius[:, PELVIS]) > 0)  # the further ahead, the wider
     assert abs(json.loads(meta["radius_calibration"])["h36m_s11"]["overall"] - 0.95) < 0.005
     assert json.loads(meta["training_config"])["model"]["representation"] == "positions"
+
+
+def test_a_bad_representation_is_named(tmp_path):
+    from model.tomlconfig import ConfigError
+
+    path = tmp_path / "bad.toml"
+    path.write_text((CONFIGS / "mhu_xyz.toml").read_text().replace('representation = "positions"',
+                                                                  'representation = "quaternions"'))
+    with pytest.raises(ConfigError, match=r"\[model\] representation must be one of \['expmap', 'positions'\]"):
+        load_train_config(path)

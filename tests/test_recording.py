@@ -15,6 +15,7 @@ from model.recording import (
     SkeletonFrame,
     decode_frame,
     encode_frame,
+    read_forecasts,
     read_metadata,
     read_recording,
     write_recording,
@@ -260,3 +261,10 @@ def test_demo_clip_regenerates_bit_for_bit(cmu_root, tmp_path, demo_frames):
     for actual, expected in zip(rebuilt, demo_frames):
         assert_same_frame(actual, expected)
     assert read_metadata(out) == read_metadata(DEMO_CLIP)
+
+
+def test_forecasts_of_a_corrupt_recording_are_a_clear_error(tmp_path):
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
+    with pytest.raises(RecordingError, match="not a readable MCAP recording"):
+        list(read_forecasts(path))

@@ -6,11 +6,16 @@ the pose, not when it arrived), canonical 17 joints float32 (17, 3) in metres in
 into its world frame with the configured `SensorTransform` and asks `health()` for its status line.
 """
 
+import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+
+class DriverError(RuntimeError):
+    """A driver set-up problem that retrying cannot fix (a missing model, an impossible setting)."""
 
 
 @dataclass
@@ -29,7 +34,7 @@ class Driver(ABC):
 
     def __init__(self):
         self._health = DriverHealth()
-        self._stopping = False
+        self._stop_requested = threading.Event()
 
     @abstractmethod
     def frames(self):
@@ -37,7 +42,15 @@ class Driver(ABC):
 
     def stop(self):
         """Ask `frames()` to return soon; safe to call from another thread or a signal handler."""
-        self._stopping = True
+        self._stop_requested.set()
+
+    @property
+    def _stopping(self):
+        return self._stop_requested.is_set()
+
+    def _pause(self, seconds):
+        """Sleep before a retry, cut short by stop()."""
+        self._stop_requested.wait(seconds)
 
     def health(self):
         return DriverHealth(**vars(self._health))
@@ -58,6 +71,10 @@ class SensorTransform:
     @classmethod
     def identity(cls):
         return cls(np.eye(3), np.zeros(3))
+
+    def then(self, outer):
+        """The transform that applies this one, then `outer`."""
+        return SensorTransform(outer.rotation @ self.rotation, outer.rotation @ self.translation + outer.translation)
 
     def apply(self, positions):
         """(..., 3) sensor-frame points -> world frame; NaN stays NaN."""

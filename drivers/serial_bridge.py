@@ -239,7 +239,7 @@ class SerialBridgeDriver(Driver):
                 return serial.Serial(self.port, self.baud, timeout=0.05)
             except (serial.SerialException, OSError) as exc:
                 self._health.state, self._health.last_error = "reconnecting", f"{self.port}: {exc}"
-                time.sleep(delay)
+                self._pause(delay)
                 delay = min(2 * delay, self.reconnect_s[1])
         return None
 

@@ -12,7 +12,6 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-
 PACKAGE_PREFIX = "package:"
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder holding the model, node and drivers packages
 
@@ -22,6 +21,7 @@ class Key:
     kind: type  # str, int, float, bool, list, or Path (a string resolved against the config's folder)
     choices: tuple = ()
     item: type = None  # the type of a list's items
+    optional: bool = False  # a Path that may be "" (read as None)
 
 
 class ConfigError(ValueError):
@@ -37,6 +37,10 @@ def _check(path, section, name, key, value):
     if key.kind is Path:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a path string, got {type(value).__name__} {value!r}")
+        if not value:
+            if key.optional:
+                return None
+            raise ConfigError(f"{where} must not be empty")
         if value.startswith(PACKAGE_PREFIX):
             return (PACKAGE_ROOT / value.removeprefix(PACKAGE_PREFIX)).resolve()
         return (path.parent / value).resolve()

@@ -5,11 +5,13 @@ import json
 import logging
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from drivers.base import DriverError
 from model.data import (
     CMU_FPS,
     MODEL_FPS,
@@ -274,7 +276,7 @@ def cmd_baseline(args):
     return 0
 
 
-DRIVERS = ("replay", "serial")
+DRIVERS = ("replay", "serial", "depthai")
 
 
 def build_driver(config, driver_kind=None, port=None):
@@ -283,20 +285,44 @@ def build_driver(config, driver_kind=None, port=None):
 
     d = config["driver"]
     kind = driver_kind or d["kind"]
+    placement = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
     if kind == "replay":
         from drivers.replay import ReplayDriver
 
-        driver = ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"])
-    elif kind == "serial":
+        return ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"]), placement
+    if kind == "serial":
         from drivers.serial_bridge import SerialBridgeDriver
 
         try:
-            driver = SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"])
+            return SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"]), placement
         except ValueError as exc:
             raise CommandError(f"[driver] serial_joint_map: {exc}") from None
-    else:
-        raise CommandError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
-    return driver, SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
+    if kind == "depthai":
+        return build_depthai_driver(d, placement)
+    raise CommandError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
+
+
+def build_depthai_driver(d, placement):
+    """The OAK driver of the [driver] depthai_* keys, and its optical-to-world transform."""
+    try:
+        from drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings, optical_to_level
+    except ImportError as exc:
+        raise CommandError(f"the depthai driver needs the depthai package ({exc}): pip install depthai") from None
+    if d["depthai_archive"] is not None and not d["depthai_archive"].is_file():
+        raise CommandError(f"[driver] depthai_archive: NN archive {d['depthai_archive']} does not exist")
+    if len(d["depthai_stereo_resolution"]) != 2:
+        raise CommandError(f"[driver] depthai_stereo_resolution must be [width, height], "
+                           f"got {d['depthai_stereo_resolution']}")
+    if not 0 <= d["depthai_depth_min_m"] < d["depthai_depth_max_m"]:
+        raise CommandError(f"[driver] depthai_depth_min_m ({d['depthai_depth_min_m']}) must be >= 0 and below "
+                           f"depthai_depth_max_m ({d['depthai_depth_max_m']})")
+    settings = DepthAISettings(
+        model=d["depthai_archive"] or d["depthai_model"], device_id=d["depthai_device_id"], fps=d["depthai_fps"],
+        stereo_resolution=tuple(d["depthai_stereo_resolution"]), depth_min_m=d["depthai_depth_min_m"],
+        depth_max_m=d["depthai_depth_max_m"], detection_confidence=d["depthai_detection_confidence"],
+        keypoint_confidence=d["depthai_keypoint_confidence"])
+    camera = optical_to_level(d["depthai_camera_height_m"], d["depthai_camera_pitch_deg"])
+    return DepthAIPoseDriver(settings), camera.then(placement)
 
 
 def recording_path(template, start_ns):
@@ -336,6 +362,20 @@ def build_node(config, driver_kind=None, port=None):
     return node, publisher
 
 
+def cmd_devices(args):
+    """List the attached OAK (DepthAI) devices: the ids [driver] depthai_device_id takes."""
+    try:
+        import depthai as dai
+    except ImportError as exc:
+        raise CommandError(f"listing OAK devices needs the depthai package ({exc}): pip install depthai") from None
+    devices = dai.Device.getAllAvailableDevices()
+    for info in devices:
+        print(f"{info.getDeviceId()}  name {info.name}  platform {info.platform.name}  state {info.state.name}")
+    if not devices:
+        print("no OAK device found (check the USB cable, and on Linux the udev rule in the README)")
+    return 0
+
+
 def cmd_record(args):
     """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
     from model.recording import RecordingWriter
@@ -345,16 +385,20 @@ def cmd_record(args):
     path = recording_path(str(args.out), time.time_ns())
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: driver.stop())
-    count, started = 0, time.monotonic()
+    if args.seconds:  # a timer, not a check per frame: a source that sends nothing must stop too
+        threading.Timer(args.seconds, driver.stop).start()
+    count = 0
     with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}) as writer:
         for frame in driver.frames():
             frame.positions, frame.frame_id = transform.apply(frame.positions), "world"
             writer.write(frame, publish_time_ns=time.time_ns())
             count += 1
-            if args.seconds and time.monotonic() - started >= args.seconds:
-                driver.stop()
-                break
     print(f"wrote {path}: {count} frames from {driver.name}")
+    if count == 0:
+        health = driver.health()
+        log.error("no frames recorded: driver %s %s%s", driver.name, health.state,
+                  f" ({health.last_error})" if health.last_error else "")
+        return 2
     return 0
 
 
@@ -401,7 +445,7 @@ def cmd_run(args):
     finally:
         publisher.close()
     log.info("stopped: %s", counters)
-    return 0
+    return 2 if node.driver_error else 0
 
 
 def _subscriber(args, kind):
@@ -529,10 +573,12 @@ def build_parser():
     p = add("record", cmd_record, "record a driver's frames to a recording (MCAP)")
     p.add_argument("--out", type=Path, required=True, help='new file; "{start}" becomes the UTC start time')
     p.add_argument("--config", help="config file" + CONFIG_HELP)
-    p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--driver", choices=DRIVERS, help="driver kind (overrides [driver] kind)")
     p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C or the driver's end)")
 
     p.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
+
+    add("devices", cmd_devices, "list the attached OAK (DepthAI) devices")
 
     p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")
     p.add_argument("--port", required=True)
@@ -542,7 +588,7 @@ def build_parser():
 
     p = add("run", cmd_run, "run the node (the main job)")
     p.add_argument("--config", help="config file" + CONFIG_HELP)
-    p.add_argument("--driver", help="driver kind (overrides [driver] kind)")
+    p.add_argument("--driver", choices=DRIVERS, help="driver kind (overrides [driver] kind)")
     p.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
     p.add_argument("--endpoint", help="ZeroMQ endpoint to bind (overrides [publish] endpoint)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
@@ -581,7 +627,7 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level or "INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (CommandError, ConfigError, DataFormatError, RecordingError, ModelFileError, OSError) as exc:
+    except (CommandError, ConfigError, DataFormatError, DriverError, RecordingError, ModelFileError, OSError) as exc:
         log.error("%s", exc)
         return 2
 

@@ -54,6 +54,7 @@ class Node:
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
         self._reader = None
+        self.driver_error = None  # why the driver stopped, when it failed
 
     # --- frames in ------------------------------------------------------------------------------------
     def _drain(self):
@@ -82,6 +83,7 @@ class Node:
         except Exception as exc:  # a driver failure must reach the status line, not kill the node silently
             log.error("driver %s failed: %s", self.driver.name, exc)
             self.counters["errors"] += 1
+            self.driver_error = f"driver {self.driver.name} failed: {exc}"
         finally:
             self.queue.put(None)  # end of stream
 
@@ -208,9 +210,11 @@ class Node:
         body = self.status(now_ns)
         self.publisher.send(encode("meta", self.meta()))
         self.publisher.send(encode("status", body))
-        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d",
-                 body["input_hz"], body["output_hz"], body["latency_ms"]["p50"], body["latency_ms"]["p99"],
-                 body["tracks"], body["dropped_stale"], body["errors"])
+        driver = body["driver"]
+        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d, "
+                 "driver %s%s", body["input_hz"], body["output_hz"], body["latency_ms"]["p50"],
+                 body["latency_ms"]["p99"], body["tracks"], body["dropped_stale"], body["errors"], driver["state"],
+                 f" ({driver['last_error']})" if driver["state"] != "running" and driver["last_error"] else "")
 
     # --- main loop -----------------------------------------------------------------------------------
     def run(self, status_every_s=1.0):

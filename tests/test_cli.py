@@ -15,8 +15,8 @@ from model.recording import read_metadata, read_recording
 from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "serial-send",
-               "run", "echo", "hz", "bench", "baseline", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "devices",
+               "serial-send", "run", "echo", "hz", "bench", "baseline", "config"]
 
 
 @pytest.fixture(scope="module")
@@ -315,14 +315,16 @@ def test_positions_evaluate_refuses_a_model_without_the_positions_contract(tmp_p
     assert f"{expmap_like}: metadata lacks 'joint_names'" in messages and "--noise-m must be >= 0" in messages
 
 
-def test_serial_config_and_port_errors_are_named(tmp_path, caplog):
+def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys):
     config = tmp_path / "config.toml"
     text = (REPO / "config.toml").read_text()
     config.write_text(edited(text, r"^serial_joint_map = .*$", "serial_joint_map = [0, 1, 2]"))
     assert main(["run", "--config", str(config), "--driver", "serial"]) == 2
     assert main(["serial-send", "--port", str(tmp_path / "no-such-port")]) == 2
-    assert main(["run", "--driver", "camera"]) == 2
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--driver", "camera"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'camera' (choose from 'replay', 'serial', 'depthai')" in capsys.readouterr().err
     messages = " ".join(error_messages(caplog))
     assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages
-    assert "unknown driver 'camera': this build has replay, serial" in messages

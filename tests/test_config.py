@@ -155,9 +155,19 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     ("loop = true", "loop = 1", "[driver] loop must be bool, got int 1"),
     ('level = "INFO"', 'level = "LOUD"', "[logging] level must be one of"),
     ("threads = 1", "threads = 1\nthread = 2", "unknown key [model] thread (known: path, threads)"),
+    ('path = "package:model/weights/mhu_xyz.onnx"', 'path = ""', "[model] path must not be empty"),
+    ('kind = "replay"', 'kind = "oak"', "[driver] kind must be one of ['replay', 'serial', 'depthai']"),
+    ("depthai_fps = 25.0", 'depthai_fps = "25"', "[driver] depthai_fps must be float"),
 ])
 def test_node_sections_name_the_bad_key(write_config, old, new, fragment):
     text = SHIPPED.read_text()
     assert old in text
     with pytest.raises(ConfigError, match=re.escape(fragment)):
         load_config(write_config(text.replace(old, new, 1)))
+
+
+def test_an_optional_path_may_be_empty_and_is_otherwise_resolved(write_config):
+    text = SHIPPED.read_text()
+    assert load_config(write_config(text))["driver"]["depthai_archive"] is None
+    path = write_config(text.replace('depthai_archive = ""', 'depthai_archive = "models/pose.tar.xz"'))
+    assert load_config(path)["driver"]["depthai_archive"] == path.parent / "models/pose.tar.xz"

@@ -1,0 +1,251 @@
+"""DepthAI (OAK camera) pose driver: YOLOv8-pose keypoints lifted to 3D by stereo depth (depthai 3.x).
+
+Device side (`build_pipeline`): the colour camera feeds a `SpatialDetectionNetwork` running a YOLOv8-pose
+NN archive (depthai's own DetectionParser decodes the boxes and 17 COCO keypoints) with `StereoDepth` as
+its depth source; its SpatialLocationCalculator looks up the depth around every keypoint and fills
+`SpatialKeypoint.spatialCoordinates`: millimetres in the camera's optical frame, x right, y down,
+z forward (tests/test_depthai_pose.py checks this against the pinhole formula through depthai's
+host-side calculator; depthai 2.x reported y up).
+
+Host side (no device needed, tested with real depthai objects): `people_from_detections` turns a
+`SpatialImgDetections` message into canonical 17-joint skeletons in metres, `NearestTracker` keeps track
+ids across frames, `capture_time_ns` maps the message's host-synced timestamp to epoch ns, and
+`optical_to_level` is the default sensor-to-world transform for a camera at a height and pitch.
+
+Failures are states, never hangs: no device -> "reconnecting" with backoff until one appears; a device
+lost mid-run -> "reconnecting", then the pipeline is rebuilt; a model that cannot be had (zoo download
+offline, archive missing) -> DepthAIError naming the model and the offline fix.
+"""
+
+import datetime
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import depthai as dai
+import numpy as np
+
+from drivers.base import Driver, DriverError, SensorTransform
+from model.recording import SkeletonFrame
+from model.skeleton import to_canonical
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MODEL = "luxonis/yolov8-nano-pose-estimation:coco-512x288"
+COCO_KEYPOINTS = 17
+OPTICAL_FRAME = "oak_optical"  # x right, y down, z forward, metres
+QUEUE_SIZE = 2  # newest detections only: a planner wants the latest pose, not a backlog
+POLL_S = 0.1  # how long one queue read waits, so stop() and a lost device are noticed promptly
+NO_MESSAGE_TIMEOUT_S = 5.0  # a running pipeline silent this long is treated as a lost device
+MATCH_DISTANCE_M = 0.5  # a person moves well under this between frames at >= 10 Hz
+FORGET_TRACK_S = 1.0  # the node's default lost_after_s: an id unseen this long is not reused
+
+# Optical (x right, y down, z forward) -> REP-103 body of a level camera (x forward, y left, z up).
+_OPTICAL_TO_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+class DepthAIError(DriverError):
+    """The NN model cannot be had (the zoo offline, a missing or unreadable archive)."""
+
+
+@dataclass(frozen=True)
+class DepthAISettings:
+    """The [driver] depthai_* keys of config.toml."""
+
+    model: str | Path = DEFAULT_MODEL  # a Luxonis zoo slug (str), or a local NN archive (Path) for offline use
+    device_id: str = ""  # "" = the first device found
+    fps: float = 25.0
+    stereo_resolution: tuple = (640, 400)  # width, height of the depth map
+    depth_min_m: float = 0.3
+    depth_max_m: float = 6.0
+    detection_confidence: float = 0.5
+    keypoint_confidence: float = 0.5
+    keypoint_radius_px: int = 5  # half-size of the depth window around each keypoint
+
+
+def optical_to_level(height_m, pitch_deg):
+    """Sensor transform of a camera `height_m` above the floor, pitched down by `pitch_deg`.
+
+    The world frame is the floor under the camera, x along the camera's heading, z up (REP-103).
+    """
+    theta = np.radians(pitch_deg)
+    # A positive rotation about y turns x toward -z: the camera looks down.
+    pitch = np.array([[np.cos(theta), 0.0, np.sin(theta)], [0.0, 1.0, 0.0], [-np.sin(theta), 0.0, np.cos(theta)]])
+    return SensorTransform(pitch @ _OPTICAL_TO_BODY, np.array([0.0, 0.0, height_m]))
+
+
+def people_from_detections(detections, keypoint_confidence):
+    """Skeletons of a SpatialImgDetections message: [(positions (17, 3) m, confidence (17,))], optical frame.
+
+    A keypoint with no depth (z <= 0: outside the depth thresholds or no stereo match), or below
+    `keypoint_confidence`, is missing (NaN, confidence 0). A canonical joint averages its COCO keypoints
+    (model/skeleton.py), its confidence the mean of theirs. Detections without 17 keypoints (a
+    non-pose model) are skipped; their count is returned second.
+    """
+    people, malformed = [], 0
+    for detection in detections.detections:
+        keypoints = detection.getKeypoints()
+        if len(keypoints) != COCO_KEYPOINTS:
+            malformed += 1
+            continue
+        xyz = np.array([[k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z]
+                        for k in keypoints], dtype=np.float64) / 1000.0
+        confidence = np.array([k.confidence for k in keypoints], dtype=np.float64)
+        missing = ~np.isfinite(xyz).all(axis=1) | (xyz[:, 2] <= 0.0) | ~(confidence >= keypoint_confidence)
+        xyz[missing] = np.nan
+        confidence[missing] = np.nan
+        positions = to_canonical(xyz, "coco")
+        joint_confidence = to_canonical(np.repeat(confidence[:, None], 3, axis=1), "coco")[:, 0]
+        people.append((positions.astype(np.float32), np.nan_to_num(joint_confidence).astype(np.float32)))
+    return people, malformed
+
+
+def capture_time_ns(timestamp, clock_now, epoch_now_ns):
+    """Epoch ns of a message timestamp (a timedelta on depthai's host-synced steady clock, dai.Clock)."""
+    age_ns = (clock_now - timestamp) // datetime.timedelta(microseconds=1) * 1000
+    return epoch_now_ns - age_ns
+
+
+class NearestTracker:
+    """Track ids across frames: each person goes to the nearest recent track, else to a new id.
+
+    Distance = between the centroids of the joints seen (robust to a missing pelvis); pairs are taken
+    closest first, each track and person at most once, within `max_distance_m`.
+    """
+
+    def __init__(self, max_distance_m=MATCH_DISTANCE_M, forget_after_s=FORGET_TRACK_S):
+        self.max_distance_m, self.forget_after_ns = max_distance_m, int(forget_after_s * 1e9)
+        self._tracks = {}  # id -> (centroid, last seen ns)
+        self._next_id = 0
+
+    def assign(self, people_positions, time_ns):
+        """Track ids for (17, 3) skeletons seen at `time_ns`, in their order."""
+        self._tracks = {i: t for i, t in self._tracks.items() if time_ns - t[1] <= self.forget_after_ns}
+        centroids = [np.nanmean(p, axis=0) if np.isfinite(p).any() else None for p in people_positions]
+        pairs = sorted((float(np.linalg.norm(c - track[0])), person, track_id)
+                       for person, c in enumerate(centroids) if c is not None
+                       for track_id, track in self._tracks.items())
+        ids, taken = [None] * len(people_positions), set()
+        for distance, person, track_id in pairs:
+            if distance <= self.max_distance_m and ids[person] is None and track_id not in taken:
+                ids[person] = track_id
+                taken.add(track_id)
+        for person, c in enumerate(centroids):
+            if ids[person] is None:
+                ids[person], self._next_id = self._next_id, self._next_id + 1
+            if c is not None:
+                self._tracks[ids[person]] = (c, time_ns)
+        return ids
+
+
+def resolve_model(model, platform="RVC2"):
+    """The NN archive of a zoo slug (str) or a local archive (Path); DepthAIError when it cannot be had."""
+    if isinstance(model, Path):
+        if not model.is_file():
+            raise DepthAIError(f"[driver] depthai_archive: NN archive {model} does not exist")
+        try:
+            return dai.NNArchive(str(model))
+        except RuntimeError as exc:
+            raise DepthAIError(f"[driver] depthai_archive: {model} is not a readable NN archive: {exc}") from None
+    try:
+        cached = dai.getModelFromZoo(dai.NNModelDescription(model, platform=platform))
+    except RuntimeError as exc:
+        raise DepthAIError(
+            f"[driver] depthai_model: cannot get {model!r} for {platform} from the Luxonis model zoo ({exc}). "
+            "Offline, download the archive once on a connected machine and set [driver] depthai_archive to "
+            "its .tar.xz path") from None
+    return dai.NNArchive(str(cached))
+
+
+def build_pipeline(pipeline, settings, archive):
+    """Camera + stereo depth + SpatialDetectionNetwork on `pipeline`; returns the detections queue."""
+    camera = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
+    stereo = pipeline.create(dai.node.StereoDepth).build(
+        autoCreateCameras=True, size=tuple(settings.stereo_resolution), fps=settings.fps)
+    stereo.setDepthAlign(dai.CameraBoardSocket.CAM_A)  # depth pixels under the colour keypoints
+    network = pipeline.create(dai.node.SpatialDetectionNetwork).build(camera, stereo, archive, fps=settings.fps)
+    network.setConfidenceThreshold(settings.detection_confidence)
+    network.input.setBlocking(False)
+    configure_keypoint_depth(network.spatialLocationCalculator.initialConfig, settings)
+    return network.out.createOutputQueue(maxSize=QUEUE_SIZE, blocking=False)
+
+
+def configure_keypoint_depth(config, settings):
+    """The SpatialLocationCalculatorConfig that gives each keypoint its depth (device and host alike)."""
+    config.setCalculateSpatialKeypoints(True)
+    config.setKeypointRadius(settings.keypoint_radius_px)
+    config.setDepthThresholds(round(settings.depth_min_m * 1000), round(settings.depth_max_m * 1000))
+    config.setCalculationAlgorithm(dai.SpatialLocationCalculatorAlgorithm.MEDIAN)  # robust to edge pixels
+    return config
+
+
+class DepthAIPoseDriver(Driver):
+    """Skeletons from an OAK camera, in its optical frame (frame_id "oak_optical"), one track per person."""
+
+    name = "depthai"
+
+    def __init__(self, settings=DepthAISettings(), reconnect_s=(0.5, 5.0)):
+        super().__init__()
+        self.settings, self.reconnect_s = settings, reconnect_s
+        self.tracker = NearestTracker()
+
+    def _wait(self, problem):
+        """Report `problem` as "reconnecting" and back off before the next try."""
+        self._health.connected, self._health.state, self._health.last_error = False, "reconnecting", problem
+        self._pause(self._delay)
+        self._delay = min(2 * self._delay, self.reconnect_s[1])
+
+    def _find_device(self):
+        """DeviceInfo of the configured device ("" = any), None when none is attached."""
+        wanted = self.settings.device_id
+        found = [d for d in dai.Device.getAllAvailableDevices() if not wanted or wanted in (d.getDeviceId(), d.name)]
+        return found[0] if found else None
+
+    def frames(self):
+        archive, self._delay = None, self.reconnect_s[0]
+        while not self._stopping:
+            info = self._find_device()
+            if info is None:
+                self._wait(f"OAK device {self.settings.device_id} not found" if self.settings.device_id
+                           else "no OAK device found")
+                continue
+            try:
+                with dai.Pipeline(dai.Device(info)) as pipeline:
+                    if archive is None:
+                        archive = resolve_model(self.settings.model, pipeline.getDefaultDevice().getPlatformAsString())
+                    queue = build_pipeline(pipeline, self.settings, archive)
+                    pipeline.start()
+                    self._health.connected, self._health.state = True, "running"
+                    yield from self._read(pipeline, queue)
+            except DepthAIError:
+                self._health.connected, self._health.state = False, "failed"
+                raise
+            except RuntimeError as exc:  # busy, unplugged or crashed: try again when it is back
+                self._health.errors += 1
+                log.warning("depthai: OAK device %s: %s; reconnecting", info.getDeviceId(), exc)
+                self._wait(f"OAK device {info.getDeviceId()}: {exc}")
+        self._health.connected, self._health.state = False, "stopped"
+
+    def _read(self, pipeline, queue):
+        last_message = time.monotonic()
+        while not self._stopping and pipeline.isRunning():
+            message = queue.get(datetime.timedelta(seconds=POLL_S))
+            if message is None:
+                if time.monotonic() - last_message > NO_MESSAGE_TIMEOUT_S:
+                    raise RuntimeError(f"no detections for {NO_MESSAGE_TIMEOUT_S:.0f} s")
+                continue
+            last_message, self._delay = time.monotonic(), self.reconnect_s[0]
+            yield from self.convert(message, dai.Clock.now(), time.time_ns())
+
+    def convert(self, message, clock_now, epoch_now_ns):
+        """SkeletonFrames of one SpatialImgDetections message (the host side of the driver)."""
+        people, malformed = people_from_detections(message, self.settings.keypoint_confidence)
+        if malformed:
+            self._health.errors += malformed
+            self._health.last_error = f"{malformed} detection(s) without {COCO_KEYPOINTS} keypoints: not a pose model?"
+        capture = capture_time_ns(message.getTimestamp(), clock_now, epoch_now_ns)
+        for (positions, confidence), track_id in zip(people, self.tracker.assign([p for p, _ in people], capture)):
+            self._health.frames += 1
+            yield SkeletonFrame(capture, positions, confidence, track_id, "depthai", OPTICAL_FRAME)
+

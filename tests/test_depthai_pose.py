@@ -1,0 +1,335 @@
+"""The DepthAI pose driver (drivers/depthai_pose.py) with real depthai objects, no OAK device needed.
+
+The host-only pipeline runs depthai's own SpatialLocationCalculator (the one the device's
+SpatialDetectionNetwork uses for keypoint depth) on a synthetic depth frame.
+"""
+
+import datetime
+import threading
+from pathlib import Path
+
+import depthai as dai
+import numpy as np
+import pytest
+
+from drivers.base import SensorTransform
+from drivers.depthai_pose import (
+    COCO_KEYPOINTS,
+    OPTICAL_FRAME,
+    DepthAIError,
+    DepthAIPoseDriver,
+    DepthAISettings,
+    NearestTracker,
+    capture_time_ns,
+    configure_keypoint_depth,
+    optical_to_level,
+    people_from_detections,
+    resolve_model,
+)
+from model.skeleton import CANONICAL_JOINTS
+from node.cli import CommandError, build_driver, main
+from node.config import load_config
+
+J = CANONICAL_JOINTS.index
+COCO_LEFT_HIP, COCO_RIGHT_HIP, COCO_NOSE, COCO_LEFT_EAR, COCO_RIGHT_EAR, COCO_LEFT_EYE, COCO_RIGHT_EYE = (
+    11, 12, 0, 3, 4, 1, 2)
+NO_DEVICE = not dai.Device.getAllAvailableDevices()
+
+
+def coco_person(seed, depth_mm=2500.0):
+    """17 plausible COCO keypoints (spatial mm, optical frame) around a person `depth_mm` away."""
+    rng = np.random.default_rng(seed)
+    xyz = np.column_stack([rng.uniform(-300, 300, COCO_KEYPOINTS), rng.uniform(-800, 800, COCO_KEYPOINTS),
+                           depth_mm + rng.uniform(-150, 150, COCO_KEYPOINTS)])
+    return xyz, np.full(COCO_KEYPOINTS, 0.9)
+
+
+def spatial_detections(people, timestamp=datetime.timedelta(seconds=10)):
+    message = dai.SpatialImgDetections()
+    detections = []
+    for xyz, confidence in people:
+        detection = dai.SpatialImgDetection()
+        detection.setKeypoints([dai.SpatialKeypoint(0.5, 0.5, 0.0, *p, float(c)) for p, c in zip(xyz, confidence)])
+        detection.confidence = 0.9
+        detections.append(detection)
+    message.detections = detections
+    message.setTimestamp(timestamp)
+    return message
+
+
+# --- conversion ----------------------------------------------------------------------------------------
+
+def test_keypoints_become_canonical_joints_in_metres():
+    xyz, confidence = coco_person(0)
+    [(positions, joint_confidence)], malformed = people_from_detections(spatial_detections([(xyz, confidence)]), 0.5)
+    assert malformed == 0 and positions.shape == (17, 3) and positions.dtype == np.float32
+    metres = xyz / 1000.0
+    np.testing.assert_allclose(positions[J("pelvis")], metres[[COCO_LEFT_HIP, COCO_RIGHT_HIP]].mean(axis=0), atol=1e-6)
+    np.testing.assert_allclose(positions[J("left_hip")], metres[COCO_LEFT_HIP], atol=1e-6)
+    np.testing.assert_allclose(positions[J("neck")], metres[COCO_NOSE], atol=1e-6)
+    np.testing.assert_allclose(positions[J("head")], metres[[COCO_LEFT_EAR, COCO_RIGHT_EAR]].mean(axis=0), atol=1e-6)
+    np.testing.assert_allclose(joint_confidence, 0.9, atol=1e-6)
+
+
+def test_zero_depth_and_low_confidence_keypoints_are_missing_joints():
+    xyz, confidence = coco_person(1)
+    xyz[COCO_LEFT_HIP] = 0.0  # no depth: outside the thresholds or no stereo match
+    confidence[COCO_RIGHT_EAR] = 0.2
+    [(positions, joint_confidence)], _ = people_from_detections(spatial_detections([(xyz, confidence)]), 0.5)
+    for joint in ("left_hip", "pelvis", "spine"):  # the hip and every joint averaged from it
+        assert np.isnan(positions[J(joint)]).all() and joint_confidence[J(joint)] == 0.0, joint
+    # head falls back to the eyes when an ear is missing
+    np.testing.assert_allclose(positions[J("head")], xyz[[COCO_LEFT_EYE, COCO_RIGHT_EYE]].mean(axis=0) / 1000.0,
+                               atol=1e-6)
+    assert np.isfinite(positions[J("right_hip")]).all() and joint_confidence[J("right_hip")] == pytest.approx(0.9)
+
+
+def test_detections_without_pose_keypoints_are_counted_not_converted():
+    message = spatial_detections([coco_person(2)])
+    box_only = dai.SpatialImgDetection()
+    box_only.setKeypoints([dai.SpatialKeypoint(0.5, 0.5, 0.0, 0.0, 0.0, 1000.0, 0.9)] * 5)
+    message.detections = [*message.detections, box_only]
+    people, malformed = people_from_detections(message, 0.5)
+    assert len(people) == 1 and malformed == 1
+
+    driver = DepthAIPoseDriver()
+    frames = list(driver.convert(message, datetime.timedelta(seconds=10), 10**18))
+    assert len(frames) == 1 and driver.health().errors == 1 and "17 keypoints" in driver.health().last_error
+
+
+def test_convert_gives_frames_with_tracks_and_capture_times():
+    driver = DepthAIPoseDriver()
+    near, far = coco_person(3, depth_mm=1500.0), coco_person(4, depth_mm=4000.0)
+    epoch_now = 1_700_000_000_000_000_000
+    first = list(driver.convert(spatial_detections([near, far], datetime.timedelta(seconds=100)),
+                                datetime.timedelta(seconds=100, milliseconds=60), epoch_now))
+    assert [f.track_id for f in first] == [0, 1]
+    assert all(f.capture_time_ns == epoch_now - 60_000_000 for f in first)
+    assert all(f.frame_id == OPTICAL_FRAME and f.source == "depthai" for f in first)
+    # next frame, the people listed the other way round and moved a little: the ids follow the people
+    moved = [(xyz + 30.0, c) for xyz, c in (far, near)]
+    second = list(driver.convert(spatial_detections(moved, datetime.timedelta(seconds=100, milliseconds=40)),
+                                 datetime.timedelta(seconds=100, milliseconds=60), epoch_now))
+    assert [f.track_id for f in second] == [1, 0]
+    assert driver.health().frames == 4
+
+
+# --- tracker, clock, transform ---------------------------------------------------------------------------
+
+def person_at(x, y=0.0, z=2.0):
+    return np.tile(np.array([x, y, z], dtype=np.float32), (17, 1))
+
+
+def test_tracker_keeps_ids_matches_nearest_and_forgets_old_tracks():
+    tracker = NearestTracker(max_distance_m=0.5, forget_after_s=1.0)
+    assert tracker.assign([person_at(0.0), person_at(1.0)], 0) == [0, 1]
+    assert tracker.assign([person_at(1.1), person_at(0.1)], 40_000_000) == [1, 0]
+    assert tracker.assign([person_at(3.0)], 80_000_000) == [2]  # too far from both: someone new
+    partial = person_at(0.15)
+    partial[:8] = np.nan  # half the joints missing: the centroid of the rest still matches
+    assert tracker.assign([partial], 120_000_000) == [0]
+    assert tracker.assign([person_at(1.1)], 2_000_000_000) == [3]  # track 1 unseen > 1 s: not reused
+    assert tracker.assign([np.full((17, 3), np.nan, np.float32)], 2_040_000_000) == [4]
+
+
+def test_capture_time_is_the_message_age_before_now():
+    now = datetime.timedelta(hours=5, microseconds=123_456)
+    assert capture_time_ns(now - datetime.timedelta(milliseconds=35), now, 10**18) == 10**18 - 35_000_000
+    assert capture_time_ns(now, now, 42) == 42
+
+
+def test_level_camera_turns_the_optical_frame_into_z_up():
+    camera = optical_to_level(height_m=1.2, pitch_deg=0.0)
+    ahead, right, below = camera.apply(np.array([[0.0, 0.0, 3.0], [0.5, 0.0, 3.0], [0.0, 0.4, 3.0]]))
+    np.testing.assert_allclose(ahead, [3.0, 0.0, 1.2], atol=1e-6)  # forward is +x, at the camera's height
+    np.testing.assert_allclose(right, [3.0, -0.5, 1.2], atol=1e-6)  # image right is -y (y is left)
+    np.testing.assert_allclose(below, [3.0, 0.0, 0.8], atol=1e-6)  # image down is -z
+    assert np.linalg.det(camera.rotation) == pytest.approx(1.0)  # a rotation: right-handed to right-handed
+
+
+def test_pitched_camera_looks_down_and_placement_composes():
+    camera = optical_to_level(height_m=2.0, pitch_deg=30.0)
+    np.testing.assert_allclose(camera.apply(np.array([0.0, 0.0, 2.0])), [np.sqrt(3.0), 0.0, 1.0], atol=1e-6)
+    placement = SensorTransform.from_config([0.0, 0.0, 90.0], [1.0, 2.0, 0.0])
+    point = np.array([0.3, -0.2, 2.5])
+    np.testing.assert_allclose(camera.then(placement).apply(point), placement.apply(camera.apply(point)),
+                               atol=1e-6)
+
+
+# --- the host-only pipeline: depthai's own keypoint depth on a synthetic depth frame --------------------
+
+FX, FY, CX, CY, W, H = 450.0, 455.0, 318.0, 204.0, 640, 400
+
+
+def run_host_calculator(depth, keypoints_px, settings):
+    """SpatialImgDetections of one person from depthai's SpatialLocationCalculator, on the host."""
+    pipeline = dai.Pipeline(createImplicitDevice=False)
+    calculator = pipeline.create(dai.node.SpatialLocationCalculator)
+    calculator.setRunOnHost(True)
+    configure_keypoint_depth(calculator.initialConfig, settings)
+    depth_in = calculator.inputDepth.createInputQueue()
+    detections_in = calculator.inputDetections.createInputQueue()
+    out = calculator.outputDetections.createOutputQueue()
+    transformation = dai.ImgTransformation(W, H, [[FX, 0.0, CX], [0.0, FY, CY], [0.0, 0.0, 1.0]])
+    frame = dai.ImgFrame()
+    frame.setFrame(depth)
+    frame.setWidth(W)
+    frame.setHeight(H)
+    frame.setType(dai.ImgFrame.Type.RAW16)
+    frame.setTransformation(transformation)
+    stamp = datetime.timedelta(seconds=7)
+    frame.setTimestamp(stamp)
+    detection = dai.ImgDetection()
+    detection.setBoundingBox(dai.RotatedRect(dai.Rect(dai.Point2f(0.1, 0.1), dai.Point2f(0.9, 0.9)), 0))
+    detection.setKeypoints([dai.Keypoint(dai.Point2f(u / W, v / H), 0.9) for u, v in keypoints_px])
+    detection.confidence = 0.9
+    message = dai.ImgDetections()
+    message.detections = [detection]
+    message.setTimestamp(stamp)
+    message.setTransformation(transformation)
+    pipeline.start()
+    try:
+        depth_in.send(frame)
+        detections_in.send(message)
+        result = out.get(datetime.timedelta(seconds=10))
+    finally:
+        pipeline.stop()
+    assert result is not None, "the host SpatialLocationCalculator produced nothing"
+    return result
+
+
+def synthetic_scene():
+    """Depth frame (mm) with a constant patch under each of 17 keypoints; keypoint 16's is 8 m away."""
+    rng = np.random.default_rng(5)
+    u = rng.integers(40, W - 40, COCO_KEYPOINTS)
+    v = rng.integers(30, H - 30, COCO_KEYPOINTS)
+    u[16], v[16] = 600, 380
+    depth_mm = rng.integers(1200, 4500, COCO_KEYPOINTS)
+    depth_mm[16] = 8000
+    depth = np.zeros((H, W), np.uint16)  # 0 = no depth everywhere else
+    for ui, vi, d in zip(u, v, depth_mm):
+        depth[vi - 8:vi + 9, ui - 8:ui + 9] = d
+    return depth, np.column_stack([u, v]).astype(float), depth_mm.astype(float)
+
+
+def test_host_pipeline_keypoints_match_the_pinhole_model_in_the_optical_frame():
+    depth, pixels, depth_mm = synthetic_scene()
+    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=6.0))
+    [detection] = message.detections
+    got = np.array([[k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z]
+                    for k in detection.getKeypoints()])
+    expected = np.column_stack([(pixels[:, 0] - CX) / FX * depth_mm, (pixels[:, 1] - CY) / FY * depth_mm, depth_mm])
+    # x right and y down (depthai 3.x; 2.x reported y up), millimetres
+    np.testing.assert_allclose(got[:16], expected[:16], atol=1.0)
+    assert got[16, 2] == 0.0  # beyond depth_max_m: no depth
+
+    frames = list(DepthAIPoseDriver().convert(message, datetime.timedelta(seconds=7), 10**18))
+    [frame] = frames
+    assert frame.capture_time_ns == 10**18
+    np.testing.assert_allclose(frame.positions[J("left_hip")], expected[COCO_LEFT_HIP] / 1000.0, atol=1e-3)
+    assert np.isnan(frame.positions[J("right_ankle")]).all() and frame.confidence[J("right_ankle")] == 0.0
+
+
+def test_host_pipeline_uses_the_configured_depth_range():
+    depth, pixels, depth_mm = synthetic_scene()
+    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=9.0))
+    far = message.detections[0].getKeypoints()[16]
+    assert far.spatialCoordinates.z == pytest.approx(8000.0, abs=1.0)
+    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=2.0, depth_max_m=9.0))
+    z = np.array([k.spatialCoordinates.z for k in message.detections[0].getKeypoints()])
+    assert (z[depth_mm < 2000] == 0).all() and (z[depth_mm >= 2000] > 0).all()
+
+
+# --- model, device and config errors ----------------------------------------------------------------
+
+def test_zoo_model_offline_is_a_clear_error(monkeypatch, tmp_path):
+    monkeypatch.setenv("DEPTHAI_ZOO_INTERNET_CHECK", "0")  # never download in a test
+    monkeypatch.setenv("DEPTHAI_ZOO_CACHE_PATH", str(tmp_path))
+    with pytest.raises(DepthAIError, match="depthai_archive"):
+        resolve_model("luxonis/yolov8-nano-pose-estimation:coco-512x288")
+
+
+def test_missing_or_corrupt_archive_is_a_clear_error(tmp_path):
+    with pytest.raises(DepthAIError, match="does not exist"):
+        resolve_model(tmp_path / "pose.tar.xz")
+    corrupt = tmp_path / "corrupt.tar.xz"
+    corrupt.write_bytes(b"not an archive at all")
+    with pytest.raises(DepthAIError, match="not a readable NN archive"):
+        resolve_model(corrupt)
+
+
+@pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")
+def test_no_device_is_a_reconnecting_state_and_stop_is_prompt():
+    driver = DepthAIPoseDriver(reconnect_s=(0.05, 0.2))
+    frames = []
+    reader = threading.Thread(target=lambda: frames.extend(driver.frames()))
+    reader.start()
+    deadline = threading.Event()
+    for _ in range(100):
+        if driver.health().state == "reconnecting":
+            break
+        deadline.wait(0.02)
+    health = driver.health()
+    assert health.state == "reconnecting" and not health.connected and health.last_error == "no OAK device found"
+    driver.stop()
+    reader.join(timeout=2)
+    assert not reader.is_alive() and frames == [] and driver.health().state == "stopped"
+
+
+def depthai_config(tmp_path, **changes):
+    text = (Path(__file__).parents[1] / "config.toml").read_text()
+    for key, value in changes.items():
+        line = next(line for line in text.splitlines() if line.startswith(f"{key} = "))
+        text = text.replace(line, f"{key} = {value}")
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    return load_config(path)
+
+
+def test_config_builds_the_driver_and_its_camera_transform(tmp_path):
+    config = depthai_config(tmp_path, kind='"depthai"', depthai_camera_height_m="1.5",
+                            depthai_camera_pitch_deg="20.0", depthai_keypoint_confidence="0.3",
+                            sensor_xyz_m="[1.0, 0.0, 0.0]")
+    driver, transform = build_driver(config)
+    assert isinstance(driver, DepthAIPoseDriver) and driver.settings.keypoint_confidence == 0.3
+    expected = optical_to_level(1.5, 20.0).then(SensorTransform.from_config([0, 0, 0], [1.0, 0.0, 0.0]))
+    point = np.array([0.1, 0.2, 3.0])
+    np.testing.assert_allclose(transform.apply(point), expected.apply(point), atol=1e-6)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"depthai_archive": '"missing.tar.xz"'}, "depthai_archive: NN archive .* does not exist"),
+    ({"depthai_stereo_resolution": "[640]"}, "depthai_stereo_resolution must be"),
+    ({"depthai_depth_min_m": "3.0", "depthai_depth_max_m": "1.0"}, "depthai_depth_min_m"),
+])
+def test_bad_depthai_settings_are_named(tmp_path, changes, message):
+    config = depthai_config(tmp_path, **changes)
+    with pytest.raises(CommandError, match=message):
+        build_driver(config, "depthai")
+
+
+@pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")
+def test_record_with_no_device_stops_on_time_and_says_why(tmp_path, caplog):
+    out = tmp_path / "oak.mcap"
+    assert main(["record", "--config", str(Path(__file__).parents[1] / "config.toml"), "--driver", "depthai",
+                 "--seconds", "0.5", "--out", str(out)]) == 2
+    assert "no OAK device found" in caplog.text and out.exists()
+
+
+# --- on a real device ---------------------------------------------------------------------------------
+
+@pytest.mark.skipif(NO_DEVICE, reason="no OAK device attached (dai.Device.getAllAvailableDevices() is empty)")
+def test_a_real_device_starts_the_pipeline():
+    """Needs the zoo model cached or the network; people in view are not required."""
+    driver = DepthAIPoseDriver()
+    reader = threading.Thread(target=lambda: [None for _ in driver.frames()], daemon=True)
+    reader.start()
+    waited = threading.Event()
+    for _ in range(300):
+        if driver.health().state in ("running", "failed"):
+            break
+        waited.wait(0.1)
+    state, error = driver.health().state, driver.health().last_error
+    driver.stop()
+    reader.join(timeout=5)
+    assert state == "running", error

@@ -20,6 +20,7 @@ from model.data import (
     cmu_positions,
     h36m_positions,
     load_cmu,
+    load_h36m,
     load_h36m_subjects,
     walking_gait,
 )
@@ -38,6 +39,7 @@ from model.evaluate import (
 )
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
+from model.skeleton import forward_kinematics, native_to_world, to_canonical
 from node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -376,6 +378,73 @@ def cmd_devices(args):
     return 0
 
 
+RENDER_FUTURE = 10  # frames of ground truth drawn when no model says otherwise
+
+
+def clip_motion(clip, model_path=None, start_s=0.0, track=None):
+    """(Motion, title) of a clip from `start_s`: 30 observed frames, the truth after them, a model's forecast.
+
+    A positions model (and no model) takes a recording or a Human3.6M / CMU text file in the world frame;
+    an exp-map model takes a Human3.6M file and is drawn root-relative, as the protocol scores it.
+    """
+    from drivers.replay import load_frames
+    from model.render import Motion
+
+    clip, start = Path(clip), round(start_s * MODEL_FPS)
+    model = OnnxForecaster(model_path) if model_path else None
+    expmap = model is not None and len(model.session.get_inputs()[0].shape) == 3
+    if expmap:
+        rows = load_h36m(clip)  # exp-map rows at 25 Hz; a file of another width is a DataFormatError
+        window = rows[start:start + 30]
+        forecast_rows = model(window[None])[0] if len(window) == 30 else None
+        sequence = rows
+    else:
+        frames = load_frames(clip)
+        tracks = sorted({f.track_id for f in frames})
+        chosen = tracks[0] if track is None and tracks else track
+        frames = [f for f in frames if f.track_id == chosen]
+        if not frames:
+            raise CommandError(f"{clip}: no frames of track {chosen} (tracks: {tracks})")
+        stamps = np.array([f.capture_time_ns for f in frames])
+        period_ms = float(np.median(np.diff(stamps))) / 1e6 if len(stamps) > 1 else 0.0
+        if abs(period_ms - 1000 / MODEL_FPS) > 4:
+            raise CommandError(f"{clip}: frames {period_ms:.1f} ms apart; render draws {MODEL_FPS} Hz clips")
+        sequence = np.stack([f.positions for f in frames])
+    observed = sequence[start:start + 30]
+    if len(observed) < 30:
+        raise CommandError(f"{clip}: {len(sequence)} frames; 30 observed frames from --start {start_s} s need "
+                           f"{start + 30}")
+    if expmap:
+        def positions(rows):
+            return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")
+
+        horizon = len(forecast_rows)
+        truth, forecast = sequence[start + 30:start + 30 + horizon], positions(forecast_rows)
+        observed, truth = positions(observed), positions(truth) if len(truth) else None
+    else:
+        if model is not None and np.isnan(observed).any():
+            raise CommandError(f"{clip}: joints missing in the observed window at --start {start_s} s: pick another")
+        forecast = model(observed[None])[0] if model is not None else None
+        horizon = len(forecast) if forecast is not None else RENDER_FUTURE
+        truth = sequence[start + 30:start + 30 + horizon]
+        truth = truth if len(truth) else None
+    title = f"{clip.name} from {start_s:.2f} s" + (f", {Path(model_path).name}" if model_path else "")
+    return Motion(observed, truth, forecast, 1.0 / MODEL_FPS), title
+
+
+def cmd_render(args):
+    """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
+    from model.render import RenderError, render
+
+    motion, title = clip_motion(args.clip, args.model, args.start, args.track)
+    try:
+        count = render(motion, args.out, title)
+    except RenderError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"wrote {args.out}: {count} frames")
+    return 0
+
+
 def cmd_record(args):
     """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
     from model.recording import RecordingWriter
@@ -579,6 +648,13 @@ def build_parser():
     p.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
 
     add("devices", cmd_devices, "list the attached OAK (DepthAI) devices")
+
+    p = add("render", cmd_render, "draw observed frames, ground truth and a forecast (PNG strip, GIF, MP4)")
+    p.add_argument("--clip", required=True, help="recording (.mcap) or Human3.6M / CMU text file")
+    p.add_argument("--model", help="ONNX model (positions or exp-map) whose forecast is drawn")
+    p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
+    p.add_argument("--track", type=int, help="recording: the track to draw (default: the lowest id)")
+    p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
 
     p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")
     p.add_argument("--port", required=True)

@@ -55,6 +55,9 @@ TRAIN_SCHEMA = {
         "mse_weight": Key(float),
         "gram_weight": Key(float),
     },
+    "augment": {
+        "pose_offset": Key(float),
+    },
     "train": {
         "steps": Key(int),
         "batch_size": Key(int),
@@ -160,10 +163,24 @@ def build_forecaster(config, columns, lo, hi):
     return ExpmapForecaster(predictor, columns, lo, hi)
 
 
-def training_loss(forecaster, windows, config):
-    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space."""
+def offset_poses(poses, rng, std):
+    """Each window's poses shifted by a constant per column, N(0, std) in normalised units.
+
+    The same motion from another starting pose: S11's posing holds joints outside the training range,
+    and a model that learned the future from the absolute pose let them drift (docs/results.md).
+    """
+    return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
+
+
+def training_loss(forecaster, windows, config, rng=None):
+    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
+
+    With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none).
+    """
     history_len = config["data"]["history"]
     poses = forecaster.normalise(windows)
+    if rng is not None and config["augment"]["pose_offset"]:
+        poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
     history, target = poses[:, :history_len], poses[:, history_len:]
     predicted = forecaster.predictor(history, target.shape[1])
     weights = config["loss"]
@@ -216,7 +233,7 @@ class Trainer:
         self.forecaster = build_forecaster(config, columns, lo, hi)
 
     def batch_loss(self, windows):
-        return training_loss(self.forecaster, torch.from_numpy(windows), self.config)
+        return training_loss(self.forecaster, torch.from_numpy(windows), self.config, self.rng)
 
     def validate(self):
         """(validation record for the metrics log, one-line summary for the progress bar)."""

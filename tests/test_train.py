@@ -12,7 +12,7 @@ from model.data import sample_windows
 from model.export import export_onnx, load_checkpoint
 from model.runtime import OnnxForecaster
 from model.tomlconfig import ConfigError
-from model.train import Trainer, load_train_config, training_loss
+from model.train import Trainer, load_train_config, offset_poses, training_loss
 
 CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
 
@@ -34,6 +34,7 @@ def test_shipped_training_configs_load():
         config = load_train_config(CONFIGS / name)
         assert config["train"]["steps"] == 20000 and config["train"]["batch_size"] == 80
         assert config["data"]["train_subjects"] == [1, 6, 7, 8, 9]
+        assert config["augment"]["pose_offset"] == 0.0  # the paper has no augmentation
     assert load_train_config(CONFIGS / "mhu_mse.toml")["loss"]["gram_weight"] == 0.0
 
 
@@ -97,3 +98,23 @@ def test_export_matches_torch_on_real_windows(h36m_root, tmp_path):
     assert json.loads(onnx_model.metadata["training_config"])["model"]["embed_dim"] == 32
     # The unmodelled root channels repeat the last observed frame.
     np.testing.assert_array_equal(got[:, :, :6], np.repeat(windows[:, -1:, :6], 25, axis=1))
+
+
+def test_pose_offset_shifts_each_window_by_a_constant_and_keeps_its_motion():
+    poses = torch.randn(4, 40, 6)
+    shifted = offset_poses(poses, np.random.default_rng(0), 0.3)
+    shift = shifted - poses
+    torch.testing.assert_close(shift, shift[:, :1].expand_as(shift))  # constant over time: same motion
+    assert shift[:, 0].std() > 0.1 and not torch.allclose(shift[0, 0], shift[1, 0])  # per window and column
+
+
+def test_pose_offset_applies_in_training_only(h36m_root):
+    config = small_config(h36m_root, "mhu_full_velocity.toml")
+    config["augment"]["pose_offset"] = 0.3
+    trainer = Trainer(config, "unused")
+    windows = torch.from_numpy(sample_windows(trainer.sequences, 40, 16, np.random.default_rng(1))[0])
+    with torch.no_grad():
+        plain = training_loss(trainer.forecaster, windows, config).item()
+        again = training_loss(trainer.forecaster, windows, config).item()
+        augmented = training_loss(trainer.forecaster, windows, config, np.random.default_rng(2)).item()
+    assert plain == again and augmented != plain

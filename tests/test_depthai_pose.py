@@ -333,3 +333,24 @@ def test_a_real_device_starts_the_pipeline():
     driver.stop()
     reader.join(timeout=5)
     assert state == "running", error
+
+
+def test_a_device_that_cannot_be_opened_is_counted_and_retried(monkeypatch):
+    """The path of a device that is listed but busy or gone (unplugged between listing and opening)."""
+    monkeypatch.setenv("DEPTHAI_SEARCH_TIMEOUT", "200")  # ms: fail the open fast
+    ghost = dai.DeviceInfo("14442C10D13EABCE00")
+    monkeypatch.setattr(dai.Device, "getAllAvailableDevices", staticmethod(lambda: [ghost]))
+    driver = DepthAIPoseDriver(DepthAISettings(device_id="14442C10D13EABCE00"), reconnect_s=(0.05, 0.1))
+    reader = threading.Thread(target=lambda: list(driver.frames()))
+    reader.start()
+    waited = threading.Event()
+    for _ in range(200):
+        if driver.health().errors >= 2:
+            break
+        waited.wait(0.05)
+    health = driver.health()
+    driver.stop()
+    reader.join(timeout=5)
+    assert health.errors >= 2 and health.state == "reconnecting" and not health.connected
+    assert health.last_error.startswith("OAK device 14442C10D13EABCE00:")
+    assert not reader.is_alive() and driver.health().state == "stopped"

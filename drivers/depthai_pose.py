@@ -218,6 +218,8 @@ class DepthAIPoseDriver(Driver):
                     pipeline.start()
                     self._health.connected, self._health.state = True, "running"
                     yield from self._read(pipeline, queue)
+                    if not self._stopping:
+                        raise RuntimeError("the pipeline stopped")
             except DepthAIError:
                 self._health.connected, self._health.state = False, "failed"
                 raise

@@ -55,8 +55,24 @@ def _check(path, section, name, key, value):
     return value
 
 
-def load_toml(path, schema):
-    """{section: {key: value}} from a TOML file, validated against `schema`."""
+def parse_override(text):
+    """"section.key=value" (value in TOML syntax, e.g. model.context="encoder") -> (section, key, value)."""
+    name, sep, value = text.partition("=")
+    section, dot, key = name.strip().partition(".")
+    if not sep or not dot or not section or not key:
+        raise ConfigError(f"override {text!r} is not section.key=value")
+    try:
+        return section, key, tomllib.loads(f"value = {value.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"override {text!r}: {value.strip()!r} is not a TOML value (quote strings)") from None
+
+
+def load_toml(path, schema, overrides=()):
+    """{section: {key: value}} from a TOML file, validated against `schema`.
+
+    `overrides` are (section, key, value) triples replacing keys of the file before it is checked, so an
+    override obeys the same rules (an unknown key is still an error, a path is still relative to the file).
+    """
     path = Path(path).resolve()
     try:
         with open(path, "rb") as f:
@@ -67,6 +83,10 @@ def load_toml(path, schema):
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the config file: {exc}") from None
+    for section, key, value in overrides:
+        if not isinstance(raw.get(section), dict) or key not in raw[section]:
+            raise ConfigError(f"{path}: override of [{section}] {key}: the file has no such key")
+        raw[section][key] = value
     unknown = sorted(set(raw) - set(schema))
     if unknown:
         raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(schema)})")

@@ -99,8 +99,9 @@ POSITIONS_SCHEMA = {
 }
 
 
-def load_train_config(path):
-    """A training config, checked against the schema of its [model] representation."""
+def load_train_config(path, overrides=()):
+    """A training config, checked against the schema of its [model] representation, with `overrides`
+    ((section, key, value) triples, model/tomlconfig.py) applied first."""
     try:
         representation = tomllib.loads(Path(path).read_text())["model"]["representation"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -109,7 +110,7 @@ def load_train_config(path):
         # Checked first: the schema it picks depends on it, and the other one would name other keys.
         raise ConfigError(f"{Path(path).resolve()}: [model] representation must be one of "
                           f"{list(REPRESENTATIONS)}, got {representation!r}")
-    return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA)
+    return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA, overrides)
 
 
 class ExpmapForecaster(nn.Module):
@@ -205,6 +206,13 @@ def validate(forecaster, config):
     return result
 
 
+def config_differences(saved, current):
+    """"[section] key: saved -> current" for each key that differs, threads aside (a machine setting)."""
+    return [f"[{section}] {key}: {saved[section].get(key)!r} -> {value!r}"
+            for section, keys in current.items() for key, value in keys.items()
+            if key != "threads" and saved.get(section, {}).get(key) != value]
+
+
 class Trainer:
     """The exp-map trainer; `PositionsTrainer` swaps the data, model, loss and validation hooks."""
 
@@ -260,6 +268,10 @@ class Trainer:
 
     def resume(self):
         state = torch.load(self.checkpoint_path, weights_only=False)
+        differs = config_differences(state["config"], json.loads(json.dumps(self.config, default=str)))
+        if differs:
+            raise ConfigError(f"{self.checkpoint_path} was trained with another config ({', '.join(differs)}): "
+                              "resume with the same config and --set overrides")
         self.forecaster.load_state_dict(state["forecaster"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.schedule.load_state_dict(state["schedule"])

@@ -40,6 +40,7 @@ from model.evaluate import (
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
 from model.skeleton import forward_kinematics, native_to_world, to_canonical
+from model.tomlconfig import parse_override
 from node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -132,7 +133,7 @@ def cmd_train(args):
         load_train_config,
     )
 
-    config = load_train_config(args.config)
+    config = load_train_config(args.config, [parse_override(text) for text in args.set])
     if args.threads:
         config["train"]["threads"] = args.threads
     run_dir = args.run_dir or Path("runs") / Path(args.config).stem
@@ -611,6 +612,9 @@ def build_parser():
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     p.add_argument("--steps", type=int, help="stop at this step (default: the config's steps)")
     p.add_argument("--threads", type=int, help="torch threads (overrides the config)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help='replace a key of the config, value in TOML syntax (e.g. --set model.context="encoder"); '
+                        "repeatable, checked like the file")
 
     p = add("evaluate", cmd_evaluate, "Human3.6M protocol errors of a model beside zero-velocity")
     p.add_argument("--model", help=".onnx file or trainer checkpoint .pt (omit: zero-velocity only)")

@@ -11,7 +11,7 @@ import torch
 from model.data import sample_windows
 from model.export import export_onnx, load_checkpoint
 from model.runtime import OnnxForecaster
-from model.tomlconfig import ConfigError
+from model.tomlconfig import ConfigError, parse_override
 from model.train import Trainer, load_train_config, offset_poses, training_loss
 
 CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
@@ -118,3 +118,28 @@ def test_pose_offset_applies_in_training_only(h36m_root):
         again = training_loss(trainer.forecaster, windows, config).item()
         augmented = training_loss(trainer.forecaster, windows, config, np.random.default_rng(2)).item()
     assert plain == again and augmented != plain
+
+
+def test_overrides_replace_keys_and_are_checked_like_the_file():
+    overrides = [parse_override('model.context="encoder"'), parse_override("loss.gram_weight=0"),
+                 parse_override("data.h36m_root='elsewhere'")]
+    config = load_train_config(CONFIGS / "mhu_full.toml", overrides)
+    assert config["model"]["context"] == "encoder" and config["loss"]["gram_weight"] == 0.0
+    assert config["data"]["h36m_root"] == (CONFIGS / "elsewhere").resolve()  # relative to the file, as in it
+    for text, message in [("model.contexts=1", r"override of \[model\] contexts: the file has no such key"),
+                          ('model.context="lstm"', r"\[model\] context must be one of"),
+                          ("model.context=encoder", "not a TOML value"),
+                          ("context=1", "not section.key=value")]:
+        with pytest.raises(ConfigError, match=message):
+            load_train_config(CONFIGS / "mhu_full.toml", [parse_override(text)])
+
+
+def test_resume_refuses_another_config(h36m_root, tmp_path):
+    config = small_config(h36m_root)
+    trainer = Trainer(copy.deepcopy(config), tmp_path / "run")
+    trainer.run(steps=2)
+    changed = copy.deepcopy(config)
+    changed["loss"]["gram_weight"] = 0.0
+    changed["train"]["threads"] = 2  # a machine setting: allowed to differ
+    with pytest.raises(ConfigError, match=r"\[loss\] gram_weight: 1.0 -> 0.0"):
+        Trainer(changed, tmp_path / "run").resume()

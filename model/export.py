@@ -9,7 +9,7 @@ import torch
 
 from model.evaluate import POSITIONS_HORIZON
 from model.radius import contract_metadata
-from model.train import build_forecaster, build_positions_forecaster
+from model.train import build_forecaster, build_positions_forecaster, load_state
 
 HORIZON = 25  # 1 s at 25 Hz: the paper's tables reach 1000 ms
 
@@ -26,7 +26,7 @@ def training_seconds(checkpoint, step):
 
 def load_checkpoint(path):
     """(forecaster in eval mode, checkpoint state) from a trainer checkpoint."""
-    state = torch.load(path, weights_only=False)
+    state = load_state(path)
     buffers = state["forecaster"]
     if state["config"]["model"]["representation"] == "positions":
         forecaster = build_positions_forecaster(state["config"], buffers["predictor.feature_mean"],

@@ -29,11 +29,13 @@ from model.positions import (
     feature_stats,
     positions_loss,
 )
+from model.rnn_baselines import BASELINES
 from model.tomlconfig import ConfigError, Key, load_toml
 
 log = logging.getLogger(__name__)
 
 REPRESENTATIONS = ("expmap", "positions")
+ARCHITECTURES = ("mhu", *BASELINES)  # the paper's model, or one of its competitors (model/rnn_baselines.py)
 TRAIN_SCHEMA = {
     "data": {
         "h36m_root": Key(Path),
@@ -44,6 +46,7 @@ TRAIN_SCHEMA = {
     },
     "model": {
         "representation": Key(str, REPRESENTATIONS),
+        "architecture": Key(str, ARCHITECTURES),
         "context": Key(str, ("attention", "encoder")),
         "scaling": Key(str, ("minmax", "sigma3")),
         "features": Key(str, FEATURES),
@@ -87,7 +90,7 @@ STATS_STRIDE = 10  # frames between the windows the positions feature statistics
 POSITIONS_SCHEMA = {
     "data": TRAIN_SCHEMA["data"],
     "model": {name: key for name, key in TRAIN_SCHEMA["model"].items()
-              if name not in ("context", "scaling", "features")},
+              if name not in ("architecture", "context", "scaling", "features")},
     "loss": TRAIN_SCHEMA["loss"],
     "augment": {
         "noise_m": Key(float),
@@ -159,8 +162,11 @@ def normalisation_stats(sequences, scaling):
 
 def build_forecaster(config, columns, lo, hi):
     m = config["model"]
-    predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
-                                m["features"])
+    if m["architecture"] == "mhu":
+        predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
+                                    m["features"])
+    else:  # a baseline reads hidden_dim only
+        predictor = BASELINES[m["architecture"]](len(columns), m["hidden_dim"])
     return ExpmapForecaster(predictor, columns, lo, hi)
 
 
@@ -204,6 +210,14 @@ def validate(forecaster, config):
     result = evaluate(predict, config["data"]["h36m_root"], config["data"]["validation_subject"])
     forecaster.train()
     return result
+
+
+def load_state(path):
+    """A trainer checkpoint, its config brought up to the current schema."""
+    state = torch.load(path, weights_only=False)
+    if state["config"]["model"]["representation"] == "expmap":
+        state["config"]["model"].setdefault("architecture", "mhu")  # written before baselines existed
+    return state
 
 
 def config_differences(saved, current):
@@ -267,7 +281,7 @@ class Trainer:
         tmp.replace(self.checkpoint_path)
 
     def resume(self):
-        state = torch.load(self.checkpoint_path, weights_only=False)
+        state = load_state(self.checkpoint_path)
         differs = config_differences(state["config"], json.loads(json.dumps(self.config, default=str)))
         if differs:
             raise ConfigError(f"{self.checkpoint_path} was trained with another config ({', '.join(differs)}): "

@@ -143,3 +143,40 @@ def test_resume_refuses_another_config(h36m_root, tmp_path):
     changed["train"]["threads"] = 2  # a machine setting: allowed to differ
     with pytest.raises(ConfigError, match=r"\[loss\] gram_weight: 1.0 -> 0.0"):
         Trainer(changed, tmp_path / "run").resume()
+
+
+@pytest.mark.parametrize("architecture", ["res_gru", "erd", "lstm3lr"])
+def test_each_baseline_trains_a_few_steps_and_lowers_its_loss(h36m_root, tmp_path, architecture):
+    config = small_config(h36m_root, "mhu_full.toml", learning_rate=0.003, optimizer="adam")
+    config["model"].update(architecture=architecture, hidden_dim=64)
+    config["loss"]["gram_weight"] = 0.0
+    trainer = Trainer(config, tmp_path / "run")
+    assert type(trainer.forecaster.predictor).__name__ == {"res_gru": "ResGRU", "erd": "ERD", "lstm3lr": "LSTM3LR"}[
+        architecture]
+    fixed = torch.from_numpy(sample_windows(trainer.sequences, 40, 64, np.random.default_rng(99))[0])
+    with torch.no_grad():
+        before = training_loss(trainer.forecaster, fixed, config).item()
+        assert trainer.forecaster(fixed[:, :30], 25).shape == (64, 25, 99)
+    for _ in range(30):
+        trainer.train_step()
+    with torch.no_grad():
+        after = training_loss(trainer.forecaster, fixed, config).item()
+    assert after < 0.9 * before, (before, after)
+
+
+def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(h36m_root, tmp_path):
+    from model.rnn_baselines import ResGRU
+
+    model = ResGRU(6, 16)
+    torch.nn.init.zeros_(model.out.weight)
+    torch.nn.init.zeros_(model.out.bias)
+    history = torch.randn(3, 30, 6)
+    torch.testing.assert_close(model(history, 5), history[:, -1:].expand(3, 5, 6))  # W h = 0: zero-velocity
+
+    trainer = Trainer(small_config(h36m_root), tmp_path / "run")
+    trainer.run(steps=1)
+    state = torch.load(trainer.checkpoint_path, weights_only=False)
+    del state["config"]["model"]["architecture"]  # as written before the key existed
+    torch.save(state, trainer.checkpoint_path)
+    forecaster, _ = load_checkpoint(trainer.checkpoint_path)
+    assert type(forecaster.predictor).__name__ == "MotionPredictor"

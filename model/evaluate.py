@@ -105,9 +105,16 @@ def _at_horizons(errors, horizons_ms=HORIZONS_MS):
     return [float(mean[ms // FRAME_MS - 1]) for ms in horizons_ms]
 
 
-def _predict(predict, history_rows):
-    """Call the model and check its answer: float32 (n, 30, 99) in, (n, >= HORIZON, 99) out."""
-    pred = np.asarray(predict(history_rows.astype(np.float32)))
+def _predict(predict, history_rows, action=None):
+    """Call the model and check its answer: float32 (n, 30, 99) in, (n, >= HORIZON, 99) out.
+
+    With `action` (a name), a label-conditioned model also gets its one-hot, `action` (n, 15).
+    """
+    history_rows = history_rows.astype(np.float32)
+    if action is None:
+        pred = np.asarray(predict(history_rows))
+    else:
+        pred = np.asarray(predict(history_rows, action=action_one_hot(action, len(history_rows))))
     n = len(history_rows)
     if pred.ndim != 3 or pred.shape[0] != n or pred.shape[1] < HORIZON or pred.shape[2] != 99:
         raise ValueError(f"predict must return ({n}, >= {HORIZON}, 99) rows, got {pred.shape}")
@@ -126,8 +133,17 @@ def _actions_with_both_subactions(h36m_root, subject, actions, skipped):
         yield action, paths
 
 
-def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions=H36M_ACTIONS):
+def action_one_hot(action, n):
+    """(n, 15) float32 one-hot rows of an action, in the protocol's action order (H36M_ACTIONS)."""
+    if action not in H36M_ACTIONS:
+        raise ValueError(f"unknown action {action!r}: one of {', '.join(H36M_ACTIONS)}")
+    return np.repeat(np.eye(len(H36M_ACTIONS), dtype=np.float32)[[H36M_ACTIONS.index(action)]], n, axis=0)
+
+
+def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions=H36M_ACTIONS, labelled=False):
     """Evaluate `predict` (or only zero-velocity, when it is None) on one subject's protocol windows.
+
+    `labelled`: `predict(history, action=one_hot)` is told each window's true activity (motion transfer).
 
     Returns a JSON-serialisable dict:
         {"subject", "metric", "units", "num_windows", "horizons_ms": [...],
@@ -146,7 +162,8 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
     for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
         history, future = protocol_windows(*(load_h36m(p) for p in paths), num_windows=num_windows)
         result["actions"][action] = {
-            "model": None if predict is None else _at_horizons(error(_predict(predict, history), future)),
+            "model": None if predict is None else _at_horizons(
+                error(_predict(predict, history, action if labelled else None), future)),
             "zero_velocity": _at_horizons(error(zero_velocity(history, HORIZON), future)),
         }
     evaluated = list(result["actions"].values())

@@ -7,6 +7,7 @@ from pathlib import Path
 import onnx
 import torch
 
+from model.data import H36M_ACTIONS
 from model.evaluate import POSITIONS_HORIZON
 from model.radius import contract_metadata
 from model.train import build_forecaster, build_positions_forecaster, load_state
@@ -43,8 +44,10 @@ class _FixedHorizon(torch.nn.Module):
         super().__init__()
         self.forecaster, self.horizon = forecaster, horizon
 
-    def forward(self, history):
-        return self.forecaster(history, self.horizon)
+    def forward(self, history, action=None):
+        if action is None:
+            return self.forecaster(history, self.horizon)
+        return self.forecaster(history, self.horizon, action)
 
 
 def git_commit():
@@ -59,9 +62,13 @@ def export_onnx(checkpoint, out, validation=None):
     """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
-    _save_graph(forecaster, HORIZON, torch.zeros(2, config["data"]["history"], 99), out)
+    examples = {"history": torch.zeros(2, config["data"]["history"], 99)}
+    if config["model"]["labels"]:
+        examples["action"] = torch.zeros(2, len(H36M_ACTIONS))
+    _save_graph(forecaster, HORIZON, examples, out)
     metadata = {
         "representation": "h36m-expmap-99 (raw rows of the standard Human3.6M files)",
+        "action_order": json.dumps(list(H36M_ACTIONS)) if config["model"]["labels"] else "null",
         "fps": "25",
         "history": str(config["data"]["history"]),
         "horizon": str(HORIZON),
@@ -77,10 +84,13 @@ def export_onnx(checkpoint, out, validation=None):
     return metadata
 
 
-def _save_graph(forecaster, horizon, example, out):
+def _save_graph(forecaster, horizon, examples, out):
+    """`examples`: {input name: example tensor}, batch first (dynamic in the file)."""
+    batch = torch.export.Dim("batch")
     program = torch.onnx.export(
-        _FixedHorizon(forecaster, horizon).eval(), (example,), input_names=["history"], output_names=["forecast"],
-        dynamo=True, dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, external_data=False)
+        _FixedHorizon(forecaster, horizon).eval(), tuple(examples.values()), input_names=list(examples),
+        output_names=["forecast"], dynamo=True, dynamic_shapes={name: {0: batch} for name in examples},
+        external_data=False)
     program.save(str(out))
 
 
@@ -100,7 +110,7 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     """
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
-    _save_graph(forecaster, POSITIONS_HORIZON, torch.zeros(2, config["data"]["history"], 17, 3), out)
+    _save_graph(forecaster, POSITIONS_HORIZON, {"history": torch.zeros(2, config["data"]["history"], 17, 3)}, out)
     metadata = contract_metadata(
         Path(out).stem, POSITIONS_HORIZON, radius, radius_count,
         "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))

@@ -6,6 +6,7 @@ One module per equation, read top to bottom:
     EncoderContext     (variants) the conventional encoder-decoder context: last hidden state of a GRU
     MHU                eq. 6-8    v = W_v relu(U_vh h_mc + b_v) + U_vx x + b_vh, z = sigmoid(W_z relu(U_zx x + b_z) + b_zx),
                                   x_next = (1 - z) * v + z * x
+    LabelContext       Sec. 4.3   the motion context concatenated with an embedded activity label, through a non-linear layer
     gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2 / (2D)^2,  G(a, b) = [a; b][a; b]^T
     MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
 
@@ -80,6 +81,22 @@ class EncoderContext(nn.Module):
         return last_hidden, None
 
 
+class LabelContext(nn.Module):
+    """Sec. 4.3 (motion transfer): h = ReLU(W [h_mc; E label] + b), the context the MHU decodes from.
+
+    `label` is a one-hot (N, num_labels) of the activity to produce; ReLU as the paper's other
+    non-linear layers (eq. 6-7), since the section does not name one.
+    """
+
+    def __init__(self, num_labels, context_dim):
+        super().__init__()
+        self.embed = nn.Linear(num_labels, context_dim, bias=False)  # E: one embedding per activity
+        self.fuse = nn.Linear(2 * context_dim, context_dim)  # W, b
+
+    def forward(self, context, label):
+        return torch.relu(self.fuse(torch.cat([context, self.embed(label)], dim=-1)))
+
+
 GATE_BIAS = 2.0
 FEATURES = ("pose", "pose_velocity")
 VELOCITY_SCALE = 10.0  # per-frame changes of normalised poses are ~0.01-0.1: brought near the poses' scale
@@ -135,7 +152,7 @@ class MotionPredictor(nn.Module):
     """
 
     def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention",
-                 features="pose"):
+                 features="pose", num_labels=0):
         super().__init__()
         if features not in FEATURES:
             raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
@@ -149,19 +166,30 @@ class MotionPredictor(nn.Module):
         else:
             raise ValueError(f"context must be 'attention' or 'encoder', got {context!r}")
         self.mhu = MHU(x_dim, embed_dim, hidden_dim, state_dim=pose_dim)
+        self.num_labels = num_labels
+        self.label_context = LabelContext(num_labels, embed_dim) if num_labels else None
 
     def skeleton(self, pose, previous):
         """The x of eq. 3-7 for a normalised pose and the one before it."""
         return torch.cat([pose, VELOCITY_SCALE * (pose - previous)], dim=-1) if self.with_velocity else pose
 
-    def forward(self, history, steps):
-        """(N, T', D) normalised observed poses -> (N, steps, D) normalised predicted poses."""
+    def forward(self, history, steps, label=None):
+        """(N, T', D) normalised observed poses -> (N, steps, D) normalised predicted poses.
+
+        A label-conditioned model (num_labels > 0) also takes `label`, a one-hot (N, num_labels).
+        """
+        if self.num_labels and (label is None or label.shape != (history.shape[0], self.num_labels)):
+            got = None if label is None else tuple(label.shape)
+            raise ValueError(f"this model needs an activity label of shape ({history.shape[0]}, "
+                             f"{self.num_labels}), got {got}")
         observed = self.skeleton(history[:, 1:], history[:, :-1]) if self.with_velocity else history
         embeddings = self.embedding(observed)
         prepared = self.context.prepare(embeddings)
         pose, x, predictions = history[:, -1], observed[:, -1], []
         for _ in range(steps):
             context, _ = self.context(x, embeddings, prepared)
+            if self.label_context is not None:
+                context = self.label_context(context, label)
             new_pose, _ = self.mhu(x, context)
             x, pose = self.skeleton(new_pose, pose), new_pose
             predictions.append(pose)

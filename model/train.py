@@ -50,6 +50,7 @@ TRAIN_SCHEMA = {
         "context": Key(str, ("attention", "encoder")),
         "scaling": Key(str, ("minmax", "sigma3")),
         "features": Key(str, FEATURES),
+        "labels": Key(bool),
         "embed_dim": Key(int),
         "hidden_dim": Key(int),
         "attention_dim": Key(int),
@@ -90,7 +91,7 @@ STATS_STRIDE = 10  # frames between the windows the positions feature statistics
 POSITIONS_SCHEMA = {
     "data": TRAIN_SCHEMA["data"],
     "model": {name: key for name, key in TRAIN_SCHEMA["model"].items()
-              if name not in ("architecture", "context", "scaling", "features")},
+              if name not in ("architecture", "context", "scaling", "features", "labels")},
     "loss": TRAIN_SCHEMA["loss"],
     "augment": {
         "noise_m": Key(float),
@@ -139,9 +140,11 @@ class ExpmapForecaster(nn.Module):
     def denormalise(self, poses):
         return (poses + 1.0) / 2.0 * (self.hi - self.lo) + self.lo
 
-    def forward(self, history, steps: int = 25):
-        predicted = self.denormalise(self.predictor(self.normalise(history), steps))
-        return history[:, -1:, :] * self.keep + predicted @ self.select.T
+    def forward(self, history, steps: int = 25, action=None):
+        """Raw rows (N, T', 99) -> (N, steps, 99); `action` (N, 15) one-hot for a label-conditioned model."""
+        poses = self.normalise(history)
+        predicted = self.predictor(poses, steps) if action is None else self.predictor(poses, steps, action)
+        return history[:, -1:, :] * self.keep + self.denormalise(predicted) @ self.select.T
 
 
 def normalisation_stats(sequences, scaling):
@@ -164,7 +167,9 @@ def build_forecaster(config, columns, lo, hi):
     m = config["model"]
     if m["architecture"] == "mhu":
         predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
-                                    m["features"])
+                                    m["features"], num_labels=len(H36M_ACTIONS) if m["labels"] else 0)
+    elif m["labels"]:
+        raise ConfigError(f"[model] labels: only the MHU takes activity labels, not {m['architecture']!r}")
     else:  # a baseline reads hidden_dim only
         predictor = BASELINES[m["architecture"]](len(columns), m["hidden_dim"])
     return ExpmapForecaster(predictor, columns, lo, hi)
@@ -179,17 +184,19 @@ def offset_poses(poses, rng, std):
     return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
 
 
-def training_loss(forecaster, windows, config, rng=None):
+def training_loss(forecaster, windows, config, rng=None, labels=None):
     """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
 
-    With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none).
+    With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none);
+    `labels` (N, 15) one-hot activities, for a label-conditioned model.
     """
     history_len = config["data"]["history"]
     poses = forecaster.normalise(windows)
     if rng is not None and config["augment"]["pose_offset"]:
         poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
     history, target = poses[:, :history_len], poses[:, history_len:]
-    predicted = forecaster.predictor(history, target.shape[1])
+    predicted = (forecaster.predictor(history, target.shape[1]) if labels is None
+                 else forecaster.predictor(history, target.shape[1], labels))
     weights = config["loss"]
     loss = torch.zeros(())
     if weights["mse_weight"]:
@@ -203,11 +210,13 @@ def validate(forecaster, config):
     """Subject-11 Euler error (8 protocol windows per action) of the forecaster, as evaluate() returns it."""
     forecaster.eval()
 
-    def predict(history):
+    def predict(history, action=None):
         with torch.no_grad():
-            return forecaster(torch.from_numpy(history)).numpy()
+            return forecaster(torch.from_numpy(history), action=None if action is None
+                              else torch.from_numpy(action)).numpy()
 
-    result = evaluate(predict, config["data"]["h36m_root"], config["data"]["validation_subject"])
+    result = evaluate(predict, config["data"]["h36m_root"], config["data"]["validation_subject"],
+                      labelled=config["model"]["labels"])
     forecaster.train()
     return result
 
@@ -217,6 +226,7 @@ def load_state(path):
     state = torch.load(path, weights_only=False)
     if state["config"]["model"]["representation"] == "expmap":
         state["config"]["model"].setdefault("architecture", "mhu")  # written before baselines existed
+        state["config"]["model"].setdefault("labels", False)  # ... and before label conditioning
     return state
 
 
@@ -251,11 +261,14 @@ class Trainer:
         config = self.config
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
+        actions = [H36M_ACTIONS.index(action) for _, action, _ in sequences]
+        self.labels = np.eye(len(H36M_ACTIONS), dtype=np.float32)[actions]  # one-hot per sequence
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.forecaster = build_forecaster(config, columns, lo, hi)
 
-    def batch_loss(self, windows):
-        return training_loss(self.forecaster, torch.from_numpy(windows), self.config, self.rng)
+    def batch_loss(self, windows, sequence_ids):
+        labels = torch.from_numpy(self.labels[sequence_ids]) if self.config["model"]["labels"] else None
+        return training_loss(self.forecaster, torch.from_numpy(windows), self.config, self.rng, labels)
 
     def validate(self):
         """(validation record for the metrics log, one-line summary for the progress bar)."""
@@ -295,8 +308,8 @@ class Trainer:
 
     def train_step(self):
         data, train = self.config["data"], self.config["train"]
-        windows, _ = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
-        loss = self.batch_loss(windows)
+        windows, picks = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
+        loss = self.batch_loss(windows, picks[:, 0])
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.forecaster.parameters(), train["clip_norm"])
@@ -360,7 +373,7 @@ class PositionsTrainer(Trainer):
         canonical = canonical_windows(torch.from_numpy(windows), data["history"])
         self.forecaster = build_positions_forecaster(self.config, *feature_stats(canonical[:, :data["history"]]))
 
-    def batch_loss(self, windows):
+    def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]
         windows = augment(windows, data["history"], self.rng, augmentation["noise_m"],
                           augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]))

@@ -14,6 +14,7 @@ import numpy as np
 from drivers.base import DriverError
 from model.data import (
     CMU_FPS,
+    H36M_ACTIONS,
     MODEL_FPS,
     DataFormatError,
     cmu_files,
@@ -29,6 +30,7 @@ from model.evaluate import (
     METRICS,
     POSITIONS_HORIZON,
     POSITIONS_WINDOWS,
+    action_one_hot,
     evaluate,
     evaluate_cmu_positions,
     evaluate_positions,
@@ -40,7 +42,7 @@ from model.evaluate import (
 from model.recording import RecordingError, read_metadata, read_recording
 from model.runtime import ModelFileError, OnnxForecaster
 from model.skeleton import forward_kinematics, native_to_world, to_canonical
-from model.tomlconfig import parse_override
+from model.tomlconfig import PACKAGE_ROOT, parse_override
 from node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -152,21 +154,28 @@ def cmd_train(args):
 
 
 def load_predictor(path, threads):
-    """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt)."""
+    """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt).
+
+    Its `labelled` attribute says whether it also takes `action`, an activity one-hot (motion transfer).
+    """
     path = Path(path)
     if path.suffix == ".pt":
         import torch
 
         from model.export import load_checkpoint
 
-        forecaster, _ = load_checkpoint(path)
+        forecaster, state = load_checkpoint(path)
         torch.set_num_threads(threads)
 
-        def predict(history):
+        def predict(history, action=None):
             with torch.no_grad():
-                return forecaster(torch.from_numpy(history)).numpy()
+                return forecaster(torch.from_numpy(history),
+                                  action=None if action is None else torch.from_numpy(action)).numpy()
+        predict.labelled = state["config"]["model"].get("labels", False)
         return predict
-    return OnnxForecaster(path, threads=threads)
+    model = OnnxForecaster(path, threads=threads)
+    model.labelled = "action" in [i.name for i in model.session.get_inputs()]
+    return model
 
 
 def training_info(path):
@@ -208,7 +217,8 @@ def cmd_evaluate(args):
             print()
             print(format_positions_table(result["cmu"]))
     else:
-        result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows or 8)
+        result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows or 8,
+                          labelled=getattr(predict, "labelled", False))
         print(format_table(result))
     result["model"] = str(args.model) if args.model else None
     result["training"] = training_info(args.model) if args.model else None
@@ -380,6 +390,12 @@ def cmd_devices(args):
 
 
 RENDER_FUTURE = 10  # frames of ground truth drawn when no model says otherwise
+LABEL_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_label.onnx"
+
+
+def expmap_positions(rows):
+    """Human3.6M exp-map rows -> canonical positions, root-relative (as the protocol scores them)."""
+    return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")
 
 
 def clip_motion(clip, model_path=None, start_s=0.0, track=None):
@@ -416,12 +432,9 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
         raise CommandError(f"{clip}: {len(sequence)} frames; 30 observed frames from --start {start_s} s need "
                            f"{start + 30}")
     if expmap:
-        def positions(rows):
-            return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")
-
         horizon = len(forecast_rows)
-        truth, forecast = sequence[start + 30:start + 30 + horizon], positions(forecast_rows)
-        observed, truth = positions(observed), positions(truth) if len(truth) else None
+        truth, forecast = sequence[start + 30:start + 30 + horizon], expmap_positions(forecast_rows)
+        observed, truth = expmap_positions(observed), expmap_positions(truth) if len(truth) else None
     else:
         if model is not None and np.isnan(observed).any():
             raise CommandError(f"{clip}: joints missing in the observed window at --start {start_s} s: pick another")
@@ -431,6 +444,36 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
         truth = truth if len(truth) else None
     title = f"{clip.name} from {start_s:.2f} s" + (f", {Path(model_path).name}" if model_path else "")
     return Motion(observed, truth, forecast, 1.0 / MODEL_FPS), title
+
+
+def cmd_transfer(args):
+    """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
+    from model.render import Motion, RenderError, render
+
+    model = OnnxForecaster(args.model)
+    if "action" not in [i.name for i in model.session.get_inputs()]:
+        raise CommandError(f"{args.model} takes no activity label: export a model trained with [model] labels = true")
+    try:
+        label = action_one_hot(args.to, 1)
+    except ValueError as exc:
+        raise CommandError(f"--to: {exc}") from None
+    rows, start = load_h36m(Path(args.clip)), round(args.start * MODEL_FPS)
+    history = observed = rows[start:start + 30]
+    if len(observed) < 30:
+        raise CommandError(f"{args.clip}: {len(rows)} frames; 30 observed frames from --start {args.start} s "
+                           f"need {start + 30}")
+    wanted, generated = round(args.seconds * MODEL_FPS), []
+    while sum(map(len, generated)) < wanted:  # each call forecasts 25 frames; the last 30 are observed next
+        generated.append(model(history[None], action=label)[0])
+        history = np.concatenate([history, generated[-1]])[-30:]
+    generated = np.concatenate(generated)[:wanted]
+    motion = Motion(expmap_positions(observed), None, expmap_positions(generated), 1.0 / MODEL_FPS)
+    try:
+        count = render(motion, args.out, f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
+    except RenderError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"wrote {args.out}: {count} frames ({len(generated)} generated)")
+    return 0
 
 
 def cmd_render(args):
@@ -658,6 +701,14 @@ def build_parser():
     p.add_argument("--model", help="ONNX model (positions or exp-map) whose forecast is drawn")
     p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
     p.add_argument("--track", type=int, help="recording: the track to draw (default: the lowest id)")
+    p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
+
+    p = add("transfer", cmd_transfer, "observe a clip, then generate another activity (motion transfer) and draw it")
+    p.add_argument("--clip", required=True, help="Human3.6M exp-map file whose frames are observed")
+    p.add_argument("--to", required=True, help="activity to generate: " + ", ".join(H36M_ACTIONS))
+    p.add_argument("--seconds", type=float, default=2.0, help="how long to generate")
+    p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
+    p.add_argument("--model", default=str(LABEL_MODEL), help="label-conditioned exp-map ONNX model")
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
 
     p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")

@@ -16,7 +16,7 @@ from node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "devices",
-               "serial-send", "run", "echo", "hz", "bench", "baseline", "config"]
+               "render", "transfer", "serial-send", "run", "echo", "hz", "bench", "baseline", "config"]
 
 
 @pytest.fixture(scope="module")

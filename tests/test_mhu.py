@@ -114,3 +114,16 @@ def test_pose_attention_is_blind_to_frame_order_and_velocity_features_are_not():
     assert (seeing(history, 3) - seeing(shuffled, 3)).abs().max() > 1e-3
     with pytest.raises(ValueError, match="features must be one of"):
         MotionPredictor(6, 16, 16, 16, features="acceleration")
+
+
+def test_the_label_changes_the_forecast_and_a_missing_or_wrong_label_is_named():
+    torch.manual_seed(0)
+    model = MotionPredictor(6, 16, 16, 16, features="pose_velocity", num_labels=15)
+    history = torch.randn(2, 30, 6)
+    walking, sitting = torch.eye(15)[[0, 0]], torch.eye(15)[[9, 9]]
+    assert not torch.allclose(model(history, 5, walking), model(history, 5, sitting))
+    torch.testing.assert_close(model(history, 5, walking), model(history, 5, walking.clone()))
+    with pytest.raises(ValueError, match=r"needs an activity label of shape \(2, 15\), got None"):
+        model(history, 5)
+    with pytest.raises(ValueError, match=r"got \(2, 14\)"):
+        model(history, 5, torch.zeros(2, 14))

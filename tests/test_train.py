@@ -180,3 +180,41 @@ def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(
     torch.save(state, trainer.checkpoint_path)
     forecaster, _ = load_checkpoint(trainer.checkpoint_path)
     assert type(forecaster.predictor).__name__ == "MotionPredictor"
+
+
+def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys):
+    from model.evaluate import action_one_hot, evaluate
+    from node.cli import main
+
+    config = small_config(h36m_root, "mhu_full_velocity.toml", learning_rate=0.003)
+    config["model"]["labels"] = True
+    trainer = Trainer(config, tmp_path / "run")
+    assert trainer.labels.shape == (len(trainer.sequences), 15) and (trainer.labels.sum(axis=1) == 1).all()
+    windows, picks = sample_windows(trainer.sequences, 40, 64, np.random.default_rng(99))
+    fixed, labels = torch.from_numpy(windows), torch.from_numpy(trainer.labels[picks[:, 0]])
+    with torch.no_grad():
+        before = training_loss(trainer.forecaster, fixed, config, labels=labels).item()
+    trainer.run(steps=30)
+    with torch.no_grad():
+        after = training_loss(trainer.forecaster, fixed, config, labels=labels).item()
+    assert after < 0.9 * before, (before, after)
+
+    out = tmp_path / "label.onnx"
+    export_onnx(trainer.checkpoint_path, out)
+    model = OnnxForecaster(out)
+    assert [i.name for i in model.session.get_inputs()] == ["history", "action"]
+    history = windows[:4, :30]
+    action = action_one_hot("sitting", 4)
+    with torch.no_grad():
+        expected = trainer.forecaster(torch.from_numpy(history), 25, torch.from_numpy(action)).numpy()
+    np.testing.assert_allclose(model(history, action=action), expected, atol=1e-4)
+    assert not np.allclose(model(history, action=action_one_hot("walking", 4)), expected, atol=1e-4)
+    result = evaluate(model, h36m_root, 11, actions=("walking",), labelled=True)
+    assert len(result["mean"]["model"]) == 8
+
+    gif = tmp_path / "transfer.gif"
+    clip = next((h36m_root / "S11").glob("walking_1.txt*"))
+    assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "2", "--model", str(out),
+                 "--out", str(gif)]) == 0
+    assert "80 frames (50 generated)" in capsys.readouterr().out
+    assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(gif)]) == 2

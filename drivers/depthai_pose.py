@@ -25,6 +25,7 @@ from pathlib import Path
 
 import depthai as dai
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from drivers.base import Driver, DriverError, SensorTransform
 from model.recording import SkeletonFrame
@@ -108,10 +109,10 @@ def capture_time_ns(timestamp, clock_now, epoch_now_ns):
 
 
 class NearestTracker:
-    """Track ids across frames: each person goes to the nearest recent track, else to a new id.
+    """Track ids across frames: people are matched to recent tracks at the least total distance.
 
-    Distance = between the centroids of the joints seen (robust to a missing pelvis); pairs are taken
-    closest first, each track and person at most once, within `max_distance_m`.
+    Distance = between the centroids of the joints seen (robust to a missing pelvis); the matching is
+    scipy's linear_sum_assignment, and a pair farther apart than `max_distance_m` is someone new.
     """
 
     def __init__(self, max_distance_m=MATCH_DISTANCE_M, forget_after_s=FORGET_TRACK_S):
@@ -123,14 +124,13 @@ class NearestTracker:
         """Track ids for (17, 3) skeletons seen at `time_ns`, in their order."""
         self._tracks = {i: t for i, t in self._tracks.items() if time_ns - t[1] <= self.forget_after_ns}
         centroids = [np.nanmean(p, axis=0) if np.isfinite(p).any() else None for p in people_positions]
-        pairs = sorted((float(np.linalg.norm(c - track[0])), person, track_id)
-                       for person, c in enumerate(centroids) if c is not None
-                       for track_id, track in self._tracks.items())
-        ids, taken = [None] * len(people_positions), set()
-        for distance, person, track_id in pairs:
-            if distance <= self.max_distance_m and ids[person] is None and track_id not in taken:
-                ids[person] = track_id
-                taken.add(track_id)
+        seen, track_ids = [i for i, c in enumerate(centroids) if c is not None], list(self._tracks)
+        ids = [None] * len(people_positions)
+        if seen and track_ids:
+            cost = np.array([[np.linalg.norm(centroids[i] - self._tracks[t][0]) for t in track_ids] for i in seen])
+            for row, column in zip(*linear_sum_assignment(cost)):
+                if cost[row, column] <= self.max_distance_m:
+                    ids[seen[row]] = track_ids[column]
         for person, c in enumerate(centroids):
             if ids[person] is None:
                 ids[person], self._next_id = self._next_id, self._next_id + 1

@@ -162,7 +162,12 @@ FX, FY, CX, CY, W, H = 450.0, 455.0, 318.0, 204.0, 640, 400
 
 
 def run_host_calculator(depth, keypoints_px, settings):
-    """SpatialImgDetections of one person from depthai's SpatialLocationCalculator, on the host."""
+    """One person through depthai's SpatialLocationCalculator on the host: the 17 keypoints' spatial
+    coordinates (mm) and the driver's frames of that message.
+
+    The pipeline runs as a context manager, which stops it and waits for its threads: a bare stop()
+    without wait() deadlocked now and then when the pipeline was freed (3 of 3 runs of 40 pipelines).
+    """
     pipeline = dai.Pipeline(createImplicitDevice=False)
     calculator = pipeline.create(dai.node.SpatialLocationCalculator)
     calculator.setRunOnHost(True)
@@ -187,15 +192,16 @@ def run_host_calculator(depth, keypoints_px, settings):
     message.detections = [detection]
     message.setTimestamp(stamp)
     message.setTransformation(transformation)
-    pipeline.start()
-    try:
+    with pipeline:
+        pipeline.start()
         depth_in.send(frame)
         detections_in.send(message)
         result = out.get(datetime.timedelta(seconds=10))
-    finally:
-        pipeline.stop()
-    assert result is not None, "the host SpatialLocationCalculator produced nothing"
-    return result
+        assert result is not None, "the host SpatialLocationCalculator produced nothing"
+        [detection] = result.detections
+        spatial = np.array([[k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z]
+                            for k in detection.getKeypoints()])
+        return spatial, list(DepthAIPoseDriver().convert(result, stamp, 10**18))
 
 
 def synthetic_scene():
@@ -214,16 +220,12 @@ def synthetic_scene():
 
 def test_host_pipeline_keypoints_match_the_pinhole_model_in_the_optical_frame():
     depth, pixels, depth_mm = synthetic_scene()
-    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=6.0))
-    [detection] = message.detections
-    got = np.array([[k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z]
-                    for k in detection.getKeypoints()])
+    got, frames = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=6.0))
     expected = np.column_stack([(pixels[:, 0] - CX) / FX * depth_mm, (pixels[:, 1] - CY) / FY * depth_mm, depth_mm])
     # x right and y down (depthai 3.x; 2.x reported y up), millimetres
     np.testing.assert_allclose(got[:16], expected[:16], atol=1.0)
     assert got[16, 2] == 0.0  # beyond depth_max_m: no depth
 
-    frames = list(DepthAIPoseDriver().convert(message, datetime.timedelta(seconds=7), 10**18))
     [frame] = frames
     assert frame.capture_time_ns == 10**18
     np.testing.assert_allclose(frame.positions[J("left_hip")], expected[COCO_LEFT_HIP] / 1000.0, atol=1e-3)
@@ -232,11 +234,10 @@ def test_host_pipeline_keypoints_match_the_pinhole_model_in_the_optical_frame():
 
 def test_host_pipeline_uses_the_configured_depth_range():
     depth, pixels, depth_mm = synthetic_scene()
-    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=9.0))
-    far = message.detections[0].getKeypoints()[16]
-    assert far.spatialCoordinates.z == pytest.approx(8000.0, abs=1.0)
-    message = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=2.0, depth_max_m=9.0))
-    z = np.array([k.spatialCoordinates.z for k in message.detections[0].getKeypoints()])
+    spatial, _ = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=9.0))
+    assert spatial[16, 2] == pytest.approx(8000.0, abs=1.0)
+    spatial, _ = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=2.0, depth_max_m=9.0))
+    z = spatial[:, 2]
     assert (z[depth_mm < 2000] == 0).all() and (z[depth_mm >= 2000] > 0).all()
 
 

@@ -83,6 +83,7 @@ TRAIN_SCHEMA = {
 # observed value there. Of the 93 joint columns, those constant in the training data (std <= 1e-4, as the
 # protocol's test) are not modelled either.
 CHECKPOINT_NAME = "checkpoint.pt"
+MAX_NONFINITE_IN_A_ROW = 10  # a single bad batch is skipped and logged; a run that keeps failing stops
 FIRST_JOINT_COLUMN = 6
 CONSTANT_STD = 1e-4
 STATS_STRIDE = 10  # frames between the windows the positions feature statistics are taken over
@@ -255,6 +256,7 @@ class Trainer:
         self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
         self.step = 0
         self.elapsed = 0.0  # training seconds over all sessions of this run
+        self.skipped_updates = 0  # batches whose loss was not finite: no update from them
 
     def setup(self):
         """self.sequences (training data) and self.forecaster."""
@@ -283,6 +285,7 @@ class Trainer:
         state = {
             "step": self.step,
             "elapsed": self.elapsed,
+            "skipped_updates": self.skipped_updates,
             "forecaster": self.forecaster.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
@@ -305,11 +308,20 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]
         self.step = state["step"]
         self.elapsed = state["elapsed"]
+        self.skipped_updates = state.get("skipped_updates", 0)  # absent in checkpoints of older runs
+        log_path = self.run_dir / "metrics.jsonl"
+        if log_path.exists():  # lines a stopped session wrote after its last checkpoint are redone
+            kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= self.step]
+            log_path.write_text("".join(line + "\n" for line in kept))
 
     def train_step(self):
         data, train = self.config["data"], self.config["train"]
         windows, picks = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
         loss = self.batch_loss(windows, picks[:, 0])
+        if not torch.isfinite(loss):  # no update from this batch; the schedule still counts it
+            self.schedule.step()
+            self.step += 1
+            return loss.item(), math.nan
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.forecaster.parameters(), train["clip_norm"])
@@ -327,17 +339,25 @@ class Trainer:
         metrics = open(self.run_dir / "metrics.jsonl", "a")
         started, result, latest = time.perf_counter() - self.elapsed, None, "n/a"
         bar = tqdm(total=target, initial=self.step, desc=self.run_dir.name, dynamic_ncols=True)
-        losses = []
+        losses, in_a_row = [], 0
         while self.step < target:
             loss, grad_norm = self.train_step()
             self.elapsed = time.perf_counter() - started
-            if not math.isfinite(loss):
-                raise FloatingPointError(f"training loss became {loss} at step {self.step}")
-            losses.append(loss)
+            if math.isfinite(loss):
+                losses.append(loss)
+                in_a_row = 0
+            else:
+                self.skipped_updates, in_a_row = self.skipped_updates + 1, in_a_row + 1
+                log.warning("step %d: training loss %s, update skipped (%d so far)", self.step, loss,
+                            self.skipped_updates)
+                if in_a_row >= MAX_NONFINITE_IN_A_ROW:
+                    raise FloatingPointError(f"training loss not finite for {in_a_row} steps in a row, up to "
+                                             f"step {self.step}: the run diverged")
             record = None
             if self.step % log_every == 0:
-                record = {"step": self.step, "loss": float(np.mean(losses)), "grad_norm": grad_norm,
-                          "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed}
+                record = {"step": self.step, "loss": float(np.mean(losses)) if losses else math.nan,
+                          "grad_norm": grad_norm, "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed,
+                          "skipped_updates": self.skipped_updates}
                 losses = []
             if self.step % train["validate_every"] == 0 or self.step == target:
                 result, latest = self.validate()

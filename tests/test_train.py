@@ -2,6 +2,7 @@
 
 import copy
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -218,3 +219,34 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
                  "--out", str(gif)]) == 0
     assert "80 frames (50 generated)" in capsys.readouterr().out
     assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(gif)]) == 2
+
+
+def test_a_non_finite_batch_is_skipped_and_logged_and_a_diverged_run_stops(h36m_root, tmp_path, caplog):
+    trainer = Trainer(small_config(h36m_root), tmp_path / "run")
+    honest = trainer.batch_loss
+    bad_steps = {3}
+    trainer.batch_loss = lambda *a: honest(*a) * (math.inf if trainer.step + 1 in bad_steps else 1.0)
+    trainer.run(steps=2)
+    before = copy.deepcopy(trainer.forecaster.state_dict())
+    trainer.run(steps=3)  # the step-3 batch: no update
+    after = trainer.forecaster.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert trainer.step == 3 and trainer.skipped_updates == 1 and "update skipped (1 so far)" in caplog.text
+    trainer.run(steps=5)
+    assert trainer.skipped_updates == 1 and json.loads(
+        (tmp_path / "run/metrics.jsonl").read_text().splitlines()[-1])["step"] == 5
+    bad_steps.update(range(6, 40))
+    with pytest.raises(FloatingPointError, match="not finite for 10 steps in a row"):
+        trainer.run(steps=40)
+
+
+def test_resume_drops_log_lines_written_after_the_checkpoint(h36m_root, tmp_path):
+    config = small_config(h36m_root)
+    Trainer(copy.deepcopy(config), tmp_path / "run").run(steps=4)
+    log_path = tmp_path / "run/metrics.jsonl"
+    with log_path.open("a") as log_file:  # what a session stopped between checkpoints leaves behind
+        log_file.write(json.dumps({"step": 7, "loss": 0.5}) + "\n")
+    resumed = Trainer(copy.deepcopy(config), tmp_path / "run")
+    resumed.resume()
+    steps = [json.loads(line)["step"] for line in log_path.read_text().splitlines()]
+    assert resumed.step == 4 and steps and max(steps) == 4

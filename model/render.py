@@ -76,8 +76,10 @@ def _legend(figure, motion):
 
 def render(motion, path, title=""):
     """Write `motion` to `path` (.png strip, .gif or .mp4 animation); returns the number of frames drawn."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        raise RenderError("drawing needs matplotlib, in the train extras: pip install 'skelcast[train]'") from None
     matplotlib.use("Agg")  # files only: no display needed
     from matplotlib import pyplot as plt
 

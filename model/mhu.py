@@ -6,7 +6,7 @@ One module per equation, read top to bottom:
     EncoderContext     (variants) the conventional encoder-decoder context: last hidden state of a GRU
     MHU                eq. 6-8    v = W_v relu(U_vh h_mc + b_v) + U_vx x + b_vh, z = sigmoid(W_z relu(U_zx x + b_z) + b_zx),
                                   x_next = (1 - z) * v + z * x
-    LabelContext       Sec. 4.3   the motion context concatenated with an embedded activity label, through a non-linear layer
+    LabelContext       Sec. 4.3   h = ReLU(W [h_mc; E label] + b): the context conditioned on an activity label
     gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2 / (2D)^2,  G(a, b) = [a; b][a; b]^T
     MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
 

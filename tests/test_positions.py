@@ -121,7 +121,7 @@ def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
         saved = trainer.config["augment"]
         trainer.config["augment"] = augmentation
         with torch.no_grad():
-            loss = trainer.batch_loss(fixed).item()
+            loss = trainer.batch_loss(fixed, None).item()  # the positions model ignores the sequence
         trainer.config["augment"] = saved
         return loss
 

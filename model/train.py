@@ -3,7 +3,8 @@
 A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
 logged step with the loss and the training seconds so far; validation lines carry the subject-11 Euler
 error) and checkpoint.pt (model, optimiser, schedule, sampler state), written every `checkpoint_every`
-steps; `--resume` continues from it exactly. A batch whose loss is not finite gives no update; it is
+steps; `--resume` continues from it exactly. With `[train] average_decay`, validation, the checkpoint's
+evaluated weights and so the export are an exponential moving average of the trained weights. A batch whose loss is not finite gives no update; it is
 logged and counted (`skipped_updates`), and MAX_NONFINITE_IN_A_ROW of them in a row stop the run.
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
@@ -72,6 +74,7 @@ TRAIN_SCHEMA = {
         "decay_every": Key(int),
         "decay_rate": Key(float),
         "clip_norm": Key(float),
+        "average_decay": Key(float),  # of the weights' moving average; 0 = validate and export the weights as trained
         "seed": Key(int),
         "validate_every": Key(int),
         "checkpoint_every": Key(int),
@@ -229,6 +232,7 @@ def load_state(path):
     if state["config"]["model"]["representation"] == "expmap":
         state["config"]["model"].setdefault("architecture", "mhu")  # written before baselines existed
         state["config"]["model"].setdefault("labels", False)  # ... and before label conditioning
+    state["config"]["train"].setdefault("average_decay", 0.0)  # ... and before weight averaging
     return state
 
 
@@ -255,6 +259,12 @@ class Trainer:
         else:
             self.optimizer = torch.optim.Adam(self.forecaster.parameters(), lr=train["learning_rate"])
         self.schedule = torch.optim.lr_scheduler.StepLR(self.optimizer, train["decay_every"], train["decay_rate"])
+        if not 0.0 <= train["average_decay"] < 1.0:
+            raise ConfigError(f"[train] average_decay must be in [0, 1), got {train['average_decay']}")
+        # The evaluated and exported weights: from one checkpoint to the next the validation error at
+        # 1000 ms moved by up to 0.1 (docs/results.md); an average of the recent weights is steadier.
+        self.average = (AveragedModel(self.forecaster, multi_avg_fn=get_ema_multi_avg_fn(train["average_decay"]))
+                        if train["average_decay"] else None)
         self.step = 0
         self.elapsed = 0.0  # training seconds over all sessions of this run
         self.skipped_updates = 0  # batches whose loss was not finite: no update from them
@@ -269,13 +279,18 @@ class Trainer:
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.forecaster = build_forecaster(config, columns, lo, hi)
 
+    @property
+    def evaluated(self):
+        """The forecaster that is validated and exported: the weights' moving average, if there is one."""
+        return self.forecaster if self.average is None else self.average.module
+
     def batch_loss(self, windows, sequence_ids):
         labels = torch.from_numpy(self.labels[sequence_ids]) if self.config["model"]["labels"] else None
         return training_loss(self.forecaster, torch.from_numpy(windows), self.config, self.rng, labels)
 
     def validate(self):
         """(validation record for the metrics log, one-line summary for the progress bar)."""
-        result = validate(self.forecaster, self.config)
+        result = validate(self.evaluated, self.config)
         return {"validation_euler": result["mean"]["model"]}, " ".join(f"{e:.3f}" for e in result["mean"]["model"])
 
     @property
@@ -287,12 +302,15 @@ class Trainer:
             "step": self.step,
             "elapsed": self.elapsed,
             "skipped_updates": self.skipped_updates,
-            "forecaster": self.forecaster.state_dict(),
+            "forecaster": self.evaluated.state_dict(),  # what evaluate and export load
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
             "rng": self.rng.bit_generator.state,
             "config": json.loads(json.dumps(self.config, default=str)),
         }
+        if self.average is not None:
+            state["trained_forecaster"] = self.forecaster.state_dict()
+            state["averaged_steps"] = self.average.n_averaged.item()
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path)
@@ -303,7 +321,12 @@ class Trainer:
         if differs:
             raise ConfigError(f"{self.checkpoint_path} was trained with another config ({', '.join(differs)}): "
                               "resume with the same config and --set overrides")
-        self.forecaster.load_state_dict(state["forecaster"])
+        if self.average is None:
+            self.forecaster.load_state_dict(state["forecaster"])
+        else:
+            self.forecaster.load_state_dict(state["trained_forecaster"])
+            self.average.module.load_state_dict(state["forecaster"])
+            self.average.n_averaged.fill_(state["averaged_steps"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.schedule.load_state_dict(state["schedule"])
         self.rng.bit_generator.state = state["rng"]
@@ -327,6 +350,8 @@ class Trainer:
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.forecaster.parameters(), train["clip_norm"])
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update_parameters(self.forecaster)
         self.schedule.step()
         self.step += 1
         return loss.item(), grad_norm.item()
@@ -403,13 +428,13 @@ class PositionsTrainer(Trainer):
                               weights["mse_weight"], weights["gram_weight"])
 
     def validate(self):
-        self.forecaster.eval()
+        forecaster = self.evaluated.eval()
 
         def predict(history):
             with torch.no_grad():
-                return self.forecaster(torch.from_numpy(history), POSITIONS_HORIZON).numpy()
+                return forecaster(torch.from_numpy(history), POSITIONS_HORIZON).numpy()
 
         result = evaluate_positions(predict, self.config["data"]["h36m_root"], self.config["data"]["validation_subject"])
-        self.forecaster.train()
+        forecaster.train()
         world = result["mean"]["world"]["model"]
         return {"validation_mpjpe_mm": world}, " ".join(f"{e:.0f}" for e in world)

@@ -250,3 +250,33 @@ def test_resume_drops_log_lines_written_after_the_checkpoint(h36m_root, tmp_path
     resumed.resume()
     steps = [json.loads(line)["step"] for line in log_path.read_text().splitlines()]
     assert resumed.step == 4 and steps and max(steps) == 4
+
+
+def test_weight_average_is_validated_exported_and_resumed_exactly(h36m_root, tmp_path):
+    config = small_config(h36m_root, average_decay=0.9)
+    straight = Trainer(copy.deepcopy(config), tmp_path / "straight")
+    straight.run(steps=12, log_every=1)
+    first = Trainer(copy.deepcopy(config), tmp_path / "resumed")
+    first.run(steps=6, log_every=1)
+    second = Trainer(copy.deepcopy(config), tmp_path / "resumed")
+    second.resume()
+    second.run(steps=12, log_every=1)
+    assert losses(tmp_path / "resumed") == losses(tmp_path / "straight")
+    for a, b in [(straight.forecaster, second.forecaster), (straight.evaluated, second.evaluated)]:
+        for x, y in zip(a.state_dict().values(), b.state_dict().values()):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+    name = "predictor.embedding.first.weight"
+    before = straight.evaluated.state_dict()[name].clone()
+    straight.train_step()
+    trained, averaged = straight.forecaster.state_dict()[name], straight.evaluated.state_dict()[name]
+    torch.testing.assert_close(averaged, 0.9 * before + 0.1 * trained)
+    assert not torch.equal(averaged, trained)
+
+    exported, _ = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")  # what evaluate and export use
+    for x, y in zip(exported.state_dict().values(), second.evaluated.state_dict().values()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+    config["train"]["average_decay"] = 1.0
+    with pytest.raises(ConfigError, match=r"\[train\] average_decay must be in \[0, 1\), got 1.0"):
+        Trainer(config, tmp_path / "bad")

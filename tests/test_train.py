@@ -10,12 +10,17 @@ import pytest
 import torch
 
 from model.data import sample_windows
+from model.evaluate import evaluate
 from model.export import export_onnx, load_checkpoint
 from model.runtime import OnnxForecaster
 from model.tomlconfig import ConfigError, parse_override
 from model.train import Trainer, load_train_config, offset_poses, training_loss
 
-CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "model" / "configs"
+SHIPPED = ROOT / "model" / "weights" / "mhu_h36m.onnx"
+# Issue 3's bar: the full model's relative margin over zero-velocity in the paper's Table 1 (subject 5).
+PAPER_MARGINS = {80: 0.025, 160: 0.042, 320: 0.056, 400: 0.058, 560: 0.056, 1000: 0.027}
 
 
 def small_config(h36m_root, name="mhu_full.toml", **train):
@@ -280,3 +285,20 @@ def test_weight_average_is_validated_exported_and_resumed_exactly(h36m_root, tmp
     config["train"]["average_decay"] = 1.0
     with pytest.raises(ConfigError, match=r"\[train\] average_decay must be in \[0, 1\), got 1.0"):
         Trainer(config, tmp_path / "bad")
+
+
+def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_the_papers_margins(h36m_root):
+    model = OnnxForecaster(SHIPPED)
+    result = evaluate(model, h36m_root, 11)
+    recorded = json.loads((ROOT / "docs" / "results" / "mhu_h36m_s11.json").read_text())
+    for action, errors in recorded["actions"].items():
+        np.testing.assert_allclose(result["actions"][action]["model"], errors["model"], atol=1e-5)
+    at_export = json.loads(model.metadata["validation"])  # measured through torch before the export
+    np.testing.assert_allclose(result["mean"]["model"], at_export["mean"]["model"], atol=1e-4)
+    for ms, error, zero in zip(result["horizons_ms"], result["mean"]["model"], result["mean"]["zero_velocity"]):
+        assert error < zero and (zero - error) / zero >= PAPER_MARGINS.get(ms, 0.0), (ms, error, zero)
+    shipped_config = json.loads(model.metadata["training_config"])
+    config = json.loads(json.dumps(load_train_config(CONFIGS / "mhu_full_offset.toml"), default=str))
+    shipped_config["data"]["h36m_root"] = config["data"]["h36m_root"]  # the exporting machine's path
+    assert shipped_config == config  # `skelcast train --config model/configs/mhu_full_offset.toml` retrains it
+    assert model.metadata["history"] == "30" and model.metadata["horizon"] == "25"

@@ -3,9 +3,10 @@
 A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
 logged step with the loss and the training seconds so far; validation lines carry the subject-11 Euler
 error) and checkpoint.pt (model, optimiser, schedule, sampler state), written every `checkpoint_every`
-steps; `--resume` continues from it exactly. With `[train] average_decay`, validation, the checkpoint's
-evaluated weights and so the export are an exponential moving average of the trained weights. A batch whose loss is not finite gives no update; it is
-logged and counted (`skipped_updates`), and MAX_NONFINITE_IN_A_ROW of them in a row stop the run.
+steps; `--resume` continues from it exactly. With `[train] average_decay`, what is validated, saved as
+the checkpoint's "forecaster" and so exported is an exponential moving average of the trained weights.
+A batch whose loss is not finite gives no update; it is logged and counted (`skipped_updates`), and
+MAX_NONFINITE_IN_A_ROW of them in a row stop the run.
 """
 
 import json

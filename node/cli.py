@@ -254,9 +254,10 @@ def cmd_export(args):
         print(format_positions_table(evaluate_positions(OnnxForecaster(args.out), h36m_root, 11)))
         print("radius coverage:", json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}))
     else:
-        validation = evaluate(predict, h36m_root, 11)
+        validation = evaluate(predict, h36m_root, 11, labelled=predict.labelled)
         metadata = export_onnx(args.checkpoint, args.out, validation)
-        print(format_table(evaluate(OnnxForecaster(args.out), h36m_root, 11)))
+        exported = load_predictor(args.out, args.threads)
+        print(format_table(evaluate(exported, h36m_root, 11, labelled=exported.labelled)))
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
     return 0
 

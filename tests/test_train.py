@@ -206,9 +206,12 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     assert after < 0.9 * before, (before, after)
 
     out = tmp_path / "label.onnx"
-    export_onnx(trainer.checkpoint_path, out)
+    assert main(["export", "--checkpoint", str(trainer.checkpoint_path), "--out", str(out),
+                 "--h36m-root", str(h36m_root)]) == 0
     model = OnnxForecaster(out)
     assert [i.name for i in model.session.get_inputs()] == ["history", "action"]
+    assert json.loads(model.metadata["action_order"])[0] == "walking"
+    assert len(json.loads(model.metadata["validation"])["mean"]["model"]) == 8  # measured with the true labels
     history = windows[:4, :30]
     action = action_one_hot("sitting", 4)
     with torch.no_grad():

@@ -454,27 +454,49 @@ def cmd_transfer(args):
     model = OnnxForecaster(args.model)
     if "action" not in [i.name for i in model.session.get_inputs()]:
         raise CommandError(f"{args.model} takes no activity label: export a model trained with [model] labels = true")
-    try:
-        label = action_one_hot(args.to, 1)
-    except ValueError as exc:
-        raise CommandError(f"--to: {exc}") from None
+    labels = {}
+    for option, action in (("--to", args.to), ("--against", args.against)):
+        try:
+            labels[option] = None if action is None else action_one_hot(action, 1)
+        except ValueError as exc:
+            raise CommandError(f"{option}: {exc}") from None
     rows, start = load_h36m(Path(args.clip)), round(args.start * MODEL_FPS)
-    history = observed = rows[start:start + 30]
-    if len(observed) < 30:
+    observed_rows = rows[start:start + 30]
+    if len(observed_rows) < 30:
         raise CommandError(f"{args.clip}: {len(rows)} frames; 30 observed frames from --start {args.start} s "
                            f"need {start + 30}")
-    wanted, generated = round(args.seconds * MODEL_FPS), []
-    while sum(map(len, generated)) < wanted:  # each call forecasts 25 frames; the last 30 are observed next
-        generated.append(model(history[None], action=label)[0])
-        history = np.concatenate([history, generated[-1]])[-30:]
-    generated = np.concatenate(generated)[:wanted]
-    motion = Motion(expmap_positions(observed), None, expmap_positions(generated), 1.0 / MODEL_FPS)
+    frames = round(args.seconds * MODEL_FPS)
+    generated = expmap_positions(generate_with_label(model, observed_rows, labels["--to"], frames))
+    observed = expmap_positions(observed_rows)
+    motion = Motion(observed, None, generated, 1.0 / MODEL_FPS)
     try:
         count = render(motion, args.out, f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
     except RenderError as exc:
         raise CommandError(str(exc)) from None
-    print(f"wrote {args.out}: {count} frames ({len(generated)} generated)")
+    print(f"wrote {args.out}: {count} frames ({frames} generated)")
+    print(f"mean joint speed: observed {mean_joint_speed(observed):.3f} m/s, "
+          f"generated {mean_joint_speed(generated):.3f} m/s")
+    if labels["--against"] is not None:  # the label's effect: the same observation generated as another activity
+        other = expmap_positions(generate_with_label(model, observed_rows, labels["--against"], frames))
+        distance = np.linalg.norm(generated - other, axis=-1).mean(axis=-1)
+        marks = [f"{s:g} s {distance[round(s * MODEL_FPS) - 1]:.3f} m" for s in (0.4, 1.0, 2.0, 4.0)
+                 if round(s * MODEL_FPS) <= frames]
+        print(f"mean joint distance from the {args.against} generation: " + ", ".join(marks))
     return 0
+
+
+def generate_with_label(model, observed_rows, label, frames):
+    """`frames` exp-map rows generated after `observed_rows` (30), 25 at a time, each call observing the last 30."""
+    history, generated = observed_rows, []
+    while sum(map(len, generated)) < frames:
+        generated.append(model(history[None], action=label)[0])
+        history = np.concatenate([history, generated[-1]])[-30:]
+    return np.concatenate(generated)[:frames]
+
+
+def mean_joint_speed(positions, fps=MODEL_FPS):
+    """Mean over frames and joints of |position change| x fps, in m/s (positions (T, joints, 3) in metres)."""
+    return float(np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean() * fps)
 
 
 def cmd_render(args):
@@ -711,6 +733,8 @@ def build_parser():
     p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
     p.add_argument("--model", default=str(LABEL_MODEL), help="label-conditioned exp-map ONNX model")
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
+    p.add_argument("--against", help="also generate this activity (e.g. the clip's own) and print how far "
+                                     "the two motions are apart: the label's effect")
 
     p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")
     p.add_argument("--port", required=True)

@@ -3,6 +3,7 @@
 import copy
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -224,8 +225,15 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     gif = tmp_path / "transfer.gif"
     clip = next((h36m_root / "S11").glob("walking_1.txt*"))
     assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "2", "--model", str(out),
-                 "--out", str(gif)]) == 0
-    assert "80 frames (50 generated)" in capsys.readouterr().out
+                 "--out", str(gif), "--against", "walking"]) == 0
+    printed = capsys.readouterr().out
+    assert "80 frames (50 generated)" in printed
+    assert re.search(r"mean joint speed: observed 0\.\d{3} m/s, generated \d\.\d{3} m/s", printed)
+    apart = re.search(r"from the walking generation: 0.4 s (\S+) m, 1 s (\S+) m, 2 s (\S+) m$", printed, re.M)
+    assert apart and all(float(d) > 0 for d in apart.groups()), printed
+    assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "1", "--model", str(out),
+                 "--out", str(tmp_path / "same.png"), "--against", "sitting"]) == 0
+    assert "from the sitting generation: 0.4 s 0.000 m, 1 s 0.000 m" in capsys.readouterr().out
     assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(gif)]) == 2
 
 

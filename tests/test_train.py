@@ -313,3 +313,18 @@ def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_
     shipped_config["data"]["h36m_root"] = config["data"]["h36m_root"]  # the exporting machine's path
     assert shipped_config == config  # `skelcast train --config model/configs/mhu_full_offset.toml` retrains it
     assert model.metadata["history"] == "30" and model.metadata["horizon"] == "25"
+
+
+def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):
+    from model.data import load_h36m
+    from model.evaluate import action_one_hot
+
+    model = OnnxForecaster(ROOT / "model" / "weights" / "mhu_h36m_label.onnx")
+    result = evaluate(model, h36m_root, 11, labelled=True)
+    recorded = json.loads((ROOT / "docs" / "results" / "mhu_h36m_label_s11.json").read_text())
+    for action, errors in recorded["actions"].items():
+        np.testing.assert_allclose(result["actions"][action]["model"], errors["model"], atol=1e-5)
+    assert json.loads(model.metadata["training_config"])["model"]["labels"] is True
+    history = load_h36m(next((h36m_root / "S11").glob("walking_1.txt*")))[None, 100:130]
+    walking, sitting = (model(history, action=action_one_hot(a, 1)) for a in ("walking", "sitting"))
+    assert np.abs(walking - sitting).max() > 0.01  # radians of some joint within the second

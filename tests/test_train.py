@@ -189,7 +189,7 @@ def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(
     assert type(forecaster.predictor).__name__ == "MotionPredictor"
 
 
-def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys):
+def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):
     from model.evaluate import action_one_hot, evaluate
     from node.cli import main
 
@@ -235,6 +235,9 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
                  "--out", str(tmp_path / "same.png"), "--against", "sitting"]) == 0
     assert "from the sitting generation: 0.4 s 0.000 m, 1 s 0.000 m" in capsys.readouterr().out
     assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(gif)]) == 2
+    assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--against", "dancing", "--model", str(out),
+                 "--out", str(gif)]) == 2
+    assert "--against: " in caplog.text
 
 
 def test_a_non_finite_batch_is_skipped_and_logged_and_a_diverged_run_stops(h36m_root, tmp_path, caplog):

@@ -39,3 +39,22 @@ def private_cache(tmp_path, monkeypatch):
     """Send the loaders' parse cache to a fresh folder for one test."""
     monkeypatch.setenv("SKELCAST_CACHE_DIR", str(tmp_path / "cache"))
     return tmp_path / "cache"
+
+
+@pytest.fixture
+def straight_and_resumed(tmp_path):
+    """run(trainer_class, config, stop, total) -> (straight, resumed): one run to `total` steps, one stopped at
+    `stop` and resumed from its checkpoint to `total`, logging every step."""
+    import copy
+
+    def run(trainer_class, config, stop, total):
+        straight = trainer_class(copy.deepcopy(config), tmp_path / "straight")
+        straight.run(steps=total, log_every=1)
+        trainer_class(copy.deepcopy(config), tmp_path / "resumed").run(steps=stop, log_every=1)
+        resumed = trainer_class(copy.deepcopy(config), tmp_path / "resumed")
+        resumed.resume()
+        assert resumed.step == stop
+        resumed.run(steps=total, log_every=1)
+        return straight, resumed
+
+    return run

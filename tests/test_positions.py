@@ -1,6 +1,5 @@
 """The node's positions MHU (model/positions.py): canonical frame, invariances, augmentation, training, export."""
 
-import copy
 import json
 import math
 from pathlib import Path
@@ -131,15 +130,8 @@ def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
     assert fixed_loss() < 0.9 * before
 
 
-def test_positions_resume_continues_exactly(h36m_root, tmp_path):
-    config = small_config(h36m_root)
-    straight = PositionsTrainer(copy.deepcopy(config), tmp_path / "straight")
-    straight.run(steps=10, log_every=1)
-    first = PositionsTrainer(copy.deepcopy(config), tmp_path / "resumed")
-    first.run(steps=5, log_every=1)
-    second = PositionsTrainer(copy.deepcopy(config), tmp_path / "resumed")
-    second.resume()
-    second.run(steps=10, log_every=1)
+def test_positions_resume_continues_exactly(h36m_root, straight_and_resumed):
+    straight, second = straight_and_resumed(PositionsTrainer, small_config(h36m_root), stop=5, total=10)
     for a, b in zip(straight.forecaster.state_dict().values(), second.forecaster.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 

@@ -69,16 +69,8 @@ def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name, rate
     assert after < 0.97 * before, (before, after)  # from a near-zero-velocity start the first gains are small
 
 
-def test_resume_continues_exactly(h36m_root, tmp_path):
-    config = small_config(h36m_root)
-    straight = Trainer(copy.deepcopy(config), tmp_path / "straight")
-    straight.run(steps=20, log_every=1)
-    first = Trainer(copy.deepcopy(config), tmp_path / "resumed")
-    first.run(steps=10, log_every=1)
-    second = Trainer(copy.deepcopy(config), tmp_path / "resumed")
-    second.resume()
-    assert second.step == 10
-    second.run(steps=20, log_every=1)
+def test_resume_continues_exactly(h36m_root, tmp_path, straight_and_resumed):
+    straight, second = straight_and_resumed(Trainer, small_config(h36m_root), stop=10, total=20)
     assert losses(tmp_path / "resumed") == losses(tmp_path / "straight")
     for a, b in zip(straight.forecaster.state_dict().values(), second.forecaster.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
@@ -271,15 +263,9 @@ def test_resume_drops_log_lines_written_after_the_checkpoint(h36m_root, tmp_path
     assert resumed.step == 4 and steps and max(steps) == 4
 
 
-def test_weight_average_is_validated_exported_and_resumed_exactly(h36m_root, tmp_path):
+def test_weight_average_is_validated_exported_and_resumed_exactly(h36m_root, tmp_path, straight_and_resumed):
     config = small_config(h36m_root, average_decay=0.9)
-    straight = Trainer(copy.deepcopy(config), tmp_path / "straight")
-    straight.run(steps=12, log_every=1)
-    first = Trainer(copy.deepcopy(config), tmp_path / "resumed")
-    first.run(steps=6, log_every=1)
-    second = Trainer(copy.deepcopy(config), tmp_path / "resumed")
-    second.resume()
-    second.run(steps=12, log_every=1)
+    straight, second = straight_and_resumed(Trainer, config, stop=6, total=12)
     assert losses(tmp_path / "resumed") == losses(tmp_path / "straight")
     for a, b in [(straight.forecaster, second.forecaster), (straight.evaluated, second.evaluated)]:
         for x, y in zip(a.state_dict().values(), b.state_dict().values()):

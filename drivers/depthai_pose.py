@@ -26,10 +26,9 @@ from pathlib import Path
 import depthai as dai
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-
-from drivers.base import Driver, DriverError, SensorTransform
-from model.recording import SkeletonFrame
-from model.skeleton import to_canonical
+from skelcast.drivers.base import Driver, DriverError, SensorTransform
+from skelcast.model.recording import SkeletonFrame
+from skelcast.model.skeleton import to_canonical
 
 log = logging.getLogger(__name__)
 

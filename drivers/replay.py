@@ -13,14 +13,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from drivers.base import Driver
-from model.data import MODEL_FPS, DataFormatError, cmu_positions, h36m_positions
-from model.recording import SkeletonFrame, read_recording
-from model.skeleton import CMU, H36M
+from skelcast.drivers.base import Driver
+from skelcast.model.contract import FPS
+from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
+from skelcast.model.recording import SkeletonFrame, read_recording
+from skelcast.model.skeleton import CMU, H36M
 
 LOOP_GAP_NS = 200_000_000
-_FRAME_NS = 1_000_000_000 // MODEL_FPS
+_FRAME_NS = 1_000_000_000 // FPS
 
 
 def _text_frames(path):

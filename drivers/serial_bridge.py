@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import serial
-
-from drivers.base import Driver
-from model.recording import SkeletonFrame
-from model.skeleton import CANONICAL_JOINTS
+from skelcast.drivers.base import Driver
+from skelcast.model.recording import SkeletonFrame
+from skelcast.model.skeleton import CANONICAL_JOINTS
 
 VERSION = 1
 SKELETON_F32, SKELETON_I16, HEARTBEAT, HELLO = 1, 2, 3, 4

@@ -8,20 +8,17 @@ Building needs the `onnx` package (train extras); running it needs only onnxrunt
 """
 
 import numpy as np
-
-from model.radius import HISTORY, contract_metadata, error_radius, subject_errors
-from model.skeleton import CANONICAL_JOINTS
-
-HORIZON = 10  # 400 ms at 25 Hz
+from skelcast.model.contract import HISTORY, JOINT_NAMES, POSITIONS_HORIZON
+from skelcast.model.radius import error_radius, positions_metadata, subject_errors
 
 
-def constant_velocity(history, horizon=HORIZON):
+def constant_velocity(history, horizon=POSITIONS_HORIZON):
     velocity = history[:, -1:] - history[:, -2:-1]
     steps = np.arange(1, horizon + 1, dtype=history.dtype).reshape(1, horizon, 1, 1)
     return history[:, -1:] + steps * velocity
 
 
-def write_constant_velocity_onnx(path, h36m_root, horizon=HORIZON):
+def write_constant_velocity_onnx(path, h36m_root, horizon=POSITIONS_HORIZON):
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -38,15 +35,14 @@ def write_constant_velocity_onnx(path, h36m_root, horizon=HORIZON):
         helper.make_node("Mul", ["steps", "velocity"], ["travel"]),
         helper.make_node("Add", ["last", "travel"], ["forecast"]),
     ]
-    joints = len(CANONICAL_JOINTS)
+    joints = len(JOINT_NAMES)
     graph = helper.make_graph(
         nodes, "constant_velocity",
         [helper.make_tensor_value_info("history", TensorProto.FLOAT, ["N", HISTORY, joints, 3])],
         [helper.make_tensor_value_info("forecast", TensorProto.FLOAT, ["N", horizon, joints, 3])],
         initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skelcast")
-    metadata = contract_metadata("constant_velocity_xyz", horizon, radius, count,
-                                 "nothing: extrapolates the last observed velocity")
+    metadata = positions_metadata("constant_velocity_xyz", radius, count, "nothing: extrapolates the last observed velocity")
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value

@@ -17,15 +17,14 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
-
-from model.rotations import twist_angle
-from model.skeleton import CMU, H36M, forward_kinematics, native_to_world, to_canonical
+from skelcast.model.contract import FPS
+from skelcast.model.rotations import twist_angle
+from skelcast.model.skeleton import CMU, H36M, forward_kinematics, native_to_world, to_canonical
 
 log = logging.getLogger(__name__)
 
 H36M_FPS = 50
 CMU_FPS = 120  # not in the files: derived from walking speed and stride, see docs/data.md
-MODEL_FPS = 25
 
 H36M_ACTIONS = (
     "walking", "eating", "smoking", "discussion", "directions", "greeting", "phoning", "posing",
@@ -129,7 +128,7 @@ def load_h36m(path):
     The root delta channels (0:6) of the kept rows still describe one 50 Hz step each; use
     `h36m_positions` for the body moving in the world.
     """
-    return read_h36m_rows(path)[:: H36M_FPS // MODEL_FPS].astype(np.float32)
+    return read_h36m_rows(path)[:: H36M_FPS // FPS].astype(np.float32)
 
 
 def _rot_about_y(angle):
@@ -174,7 +173,7 @@ def h36m_positions(path):
     height, so each frame is lowered or raised until its lowest joint (of all 32) touches z = 0: sitting
     then lowers the pelvis instead of lifting the feet.
     """
-    rows = integrate_root(read_h36m_rows(path), heading_only=True)[:: H36M_FPS // MODEL_FPS]
+    rows = integrate_root(read_h36m_rows(path), heading_only=True)[:: H36M_FPS // FPS]
     joints = native_to_world(forward_kinematics(rows, H36M, world=True))
     joints[..., 2] -= joints[..., 2].min(axis=1, keepdims=True)
     return to_canonical(joints, "h36m").astype(np.float32)
@@ -234,7 +233,7 @@ def resample_expmap(rows, src_fps, dst_fps):
 
 def load_cmu(path):
     """(N, 117) float32 exp-map rows at 25 Hz (slerp-resampled from the files' 120 Hz)."""
-    return resample_expmap(read_cmu_rows(path), CMU_FPS, MODEL_FPS).astype(np.float32)
+    return resample_expmap(read_cmu_rows(path), CMU_FPS, FPS).astype(np.float32)
 
 
 def cmu_positions(path):
@@ -244,7 +243,7 @@ def cmu_positions(path):
     Its height zero is not the floor (one skeleton serves subjects of all sizes), so the clip is shifted
     by one constant: the median over frames of the lowest joint (of all 38) goes to z = 0.
     """
-    rows = resample_expmap(read_cmu_rows(path), CMU_FPS, MODEL_FPS)
+    rows = resample_expmap(read_cmu_rows(path), CMU_FPS, FPS)
     joints = native_to_world(forward_kinematics(rows, CMU, world=True))
     joints[..., 2] -= np.median(joints[..., 2].min(axis=1))
     return to_canonical(joints, "cmu").astype(np.float32)

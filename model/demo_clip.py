@@ -11,10 +11,10 @@ joint jumps. Regenerate it with `skelcast make-demo`.
 from pathlib import Path
 
 import numpy as np
-
-from model.data import MODEL_FPS, cmu_positions
-from model.recording import SkeletonFrame, write_recording
-from model.skeleton import CANONICAL_JOINTS
+from skelcast.model.contract import FPS
+from skelcast.model.data import cmu_positions
+from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.skeleton import CANONICAL_JOINTS
 
 DEMO_CLIP = Path(__file__).parent / "clips" / "cmu_walking.mcap"
 DEMO_FILES = [f"walking/walking_{i}.txt.gz" for i in range(1, 6)]
@@ -78,7 +78,7 @@ def build_demo_positions(cmu_root):
 def build_demo_clip(cmu_root, out=DEMO_CLIP):
     positions = build_demo_positions(cmu_root)
     confidence = np.ones(len(CANONICAL_JOINTS), dtype=np.float32)
-    step_ns = 1_000_000_000 // MODEL_FPS
+    step_ns = 1_000_000_000 // FPS
     frames = (SkeletonFrame(DEMO_START_NS + k * step_ns, pose, confidence, track_id=0, source=DEMO_SOURCE)
               for k, pose in enumerate(positions))
     write_recording(out, frames, metadata={
@@ -87,6 +87,6 @@ def build_demo_clip(cmu_root, out=DEMO_CLIP):
         "licence": "CMU mocap: free to use and include in products, not to resell as data",
         "construction": f"{PASSES} passes, alternately toward and away from the origin along x, "
                         f"joined by {BLEND_FRAMES}-frame blends; see model/demo_clip.py",
-        "fps": str(MODEL_FPS),
+        "fps": str(FPS),
     })
     return Path(out), len(positions)

@@ -14,32 +14,29 @@ Rows are Human3.6M exp-map rows (99 columns) at 25 Hz, as `model.data.load_h36m`
 import logging
 
 import numpy as np
-
-from model.baselines import constant_velocity
-from model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
-from model.rotations import expmap_to_euler_h36m
-from model.skeleton import forward_kinematics
+from skelcast.model.baselines import constant_velocity
+from skelcast.model.contract import EXPMAP_HORIZON, FPS, HISTORY, POSITIONS_HORIZON
+from skelcast.model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
+from skelcast.model.rotations import expmap_to_euler_h36m
+from skelcast.model.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
 
-FRAME_MS = 40  # 25 Hz
+FRAME_MS = 1000 // FPS
 HORIZONS_MS = (80, 160, 320, 400, 560, 640, 720, 1000)
 HORIZON_FRAMES = tuple(ms // FRAME_MS - 1 for ms in HORIZONS_MS)  # (1, 3, 7, 9, 13, 15, 17, 24)
 
 SEED = 1234567890
-HISTORY = 30  # observed frames given to the model
-HORIZON = 25  # predicted frames, 40 .. 1000 ms
 METRICS = ("euler", "mpjpe")
 
 # Positions mode: canonical 17-joint world positions, as the node's model forecasts them.
 POSITIONS_HORIZONS_MS = (80, 160, 240, 320, 400)
-POSITIONS_HORIZON = 10  # frames, 400 ms
 POSITIONS_WINDOWS = 256
 POSITIONS_FRAMES = ("world", "root_relative")
 POSITIONS_PREDICTORS = ("model", "zero_velocity", "constant_velocity")
 
 
-def protocol_windows(rows_sub1, rows_sub2, num_windows=8, history=HISTORY, horizon=HORIZON, seed=SEED):
+def protocol_windows(rows_sub1, rows_sub2, num_windows=8, history=HISTORY, horizon=EXPMAP_HORIZON, seed=SEED):
     """The protocol's test windows of one action: (history rows (n, history, 99), future (n, horizon, 99)).
 
     A fresh RandomState(seed) per call; window i takes subaction (i % 2) + 1 and a start
@@ -93,7 +90,7 @@ def mpjpe(pred_rows, true_rows):
     return distance_mm.mean(axis=-1).reshape(shape)
 
 
-def zero_velocity(history_rows, horizon=HORIZON):
+def zero_velocity(history_rows, horizon=EXPMAP_HORIZON):
     """(n, horizon, ...): every future frame is the last observed frame (exp-map rows or positions)."""
     history_rows = np.asarray(history_rows)
     return np.repeat(history_rows[:, -1:], horizon, axis=1)
@@ -106,7 +103,7 @@ def _at_horizons(errors, horizons_ms=HORIZONS_MS):
 
 
 def _predict(predict, history_rows, action=None):
-    """Call the model and check its answer: float32 (n, 30, 99) in, (n, >= HORIZON, 99) out.
+    """Call the model and check its answer: float32 (n, 30, 99) in, (n, >= EXPMAP_HORIZON, 99) out.
 
     With `action` (a name), a label-conditioned model also gets its one-hot, `action` (n, 15).
     """
@@ -116,9 +113,9 @@ def _predict(predict, history_rows, action=None):
     else:
         pred = np.asarray(predict(history_rows, action=action_one_hot(action, len(history_rows))))
     n = len(history_rows)
-    if pred.ndim != 3 or pred.shape[0] != n or pred.shape[1] < HORIZON or pred.shape[2] != 99:
-        raise ValueError(f"predict must return ({n}, >= {HORIZON}, 99) rows, got {pred.shape}")
-    return pred[:, :HORIZON]
+    if pred.ndim != 3 or pred.shape[0] != n or pred.shape[1] < EXPMAP_HORIZON or pred.shape[2] != 99:
+        raise ValueError(f"predict must return ({n}, >= {EXPMAP_HORIZON}, 99) rows, got {pred.shape}")
+    return pred[:, :EXPMAP_HORIZON]
 
 
 def _actions_with_both_subactions(h36m_root, subject, actions, skipped):
@@ -164,7 +161,7 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
         result["actions"][action] = {
             "model": None if predict is None else _at_horizons(
                 error(_predict(predict, history, action if labelled else None), future)),
-            "zero_velocity": _at_horizons(error(zero_velocity(history, HORIZON), future)),
+            "zero_velocity": _at_horizons(error(zero_velocity(history, EXPMAP_HORIZON), future)),
         }
     evaluated = list(result["actions"].values())
     for key in ("model", "zero_velocity"):

@@ -6,13 +6,10 @@ from pathlib import Path
 
 import onnx
 import torch
-
-from model.data import H36M_ACTIONS
-from model.evaluate import POSITIONS_HORIZON
-from model.radius import contract_metadata
-from model.train import build_forecaster, build_positions_forecaster, load_state
-
-HORIZON = 25  # 1 s at 25 Hz: the paper's tables reach 1000 ms
+from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
+from skelcast.model.data import H36M_ACTIONS
+from skelcast.model.radius import positions_metadata
+from skelcast.model.train import build_forecaster, build_positions_forecaster, load_state
 
 
 def training_seconds(checkpoint, step):
@@ -62,16 +59,13 @@ def export_onnx(checkpoint, out, validation=None):
     """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
-    examples = {"history": torch.zeros(2, config["data"]["history"], 99)}
+    examples = {"history": torch.zeros(2, config["data"]["history"], EXPMAP_COLUMNS)}
     if config["model"]["labels"]:
         examples["action"] = torch.zeros(2, len(H36M_ACTIONS))
-    _save_graph(forecaster, HORIZON, examples, out)
-    metadata = {
-        "representation": "h36m-expmap-99 (raw rows of the standard Human3.6M files)",
-        "action_order": json.dumps(list(H36M_ACTIONS)) if config["model"]["labels"] else "null",
-        "fps": "25",
-        "history": str(config["data"]["history"]),
-        "horizon": str(HORIZON),
+    _save_graph(forecaster, EXPMAP_HORIZON, examples, out)
+    contract = Contract("expmap", EXPMAP_HORIZON, history=config["data"]["history"],
+                        action_order=tuple(H36M_ACTIONS) if config["model"]["labels"] else None)
+    metadata = contract.metadata() | {
         "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
                       + " (non-commercial research licence)",
         "training_steps": str(state["step"]),
@@ -111,8 +105,8 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
     _save_graph(forecaster, POSITIONS_HORIZON, {"history": torch.zeros(2, config["data"]["history"], 17, 3)}, out)
-    metadata = contract_metadata(
-        Path(out).stem, POSITIONS_HORIZON, radius, radius_count,
+    metadata = positions_metadata(
+        Path(out).stem, radius, radius_count,
         "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
         + " (non-commercial research licence)")
     metadata |= {

@@ -21,10 +21,9 @@ Choices, each with its reason:
 """
 
 import torch
+from skelcast.model.mhu import MHU, MotionContext, SkeletonEmbedding, gram_loss, mse_loss
+from skelcast.model.skeleton import CANONICAL_JOINTS
 from torch import nn
-
-from model.mhu import MHU, MotionContext, SkeletonEmbedding, gram_loss, mse_loss
-from model.skeleton import CANONICAL_JOINTS
 
 NUM_JOINTS = len(CANONICAL_JOINTS)
 PELVIS = CANONICAL_JOINTS.index("pelvis")

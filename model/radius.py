@@ -1,27 +1,21 @@
-"""Error radii of a positions forecaster (how far each joint's true position may be from its forecast),
-and the metadata contract of a positions model file.
+"""Error radii of a positions forecaster: how far each joint's true position may be from its forecast.
 
 The node publishes, per horizon step and joint, the RADIUS_PERCENTILE of the validation error: the
 margin a planner inflates its safety envelope by. `radius_coverage` checks it on other windows.
 Numpy only.
 """
 
-import json
-
 import numpy as np
-
-from model.data import (
+from skelcast.model.contract import HISTORY, Contract
+from skelcast.model.data import (
     H36M_VALIDATION_SUBJECT,
-    MODEL_FPS,
     cmu_files,
     cmu_positions,
     h36m_positions,
     load_h36m_subjects,
     sliding_windows,
 )
-from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
-HISTORY = 30
 RADIUS_PERCENTILE = 95
 RADIUS_STRIDE = 5  # frames between validation windows: dense enough, far from the 9,000-window full set
 
@@ -61,18 +55,11 @@ def radius_coverage(errors, radius):
             "windows": len(errors)}
 
 
-def contract_metadata(name, horizon, radius, count, trained_on):
-    """The ONNX metadata every positions model carries for the node (node/forecaster.py checks it)."""
-    return {
+def positions_metadata(name, radius, count, trained_on):
+    """The ONNX metadata of a positions model: the contract (model/contract.py, which the node checks) with
+    `radius` (horizon, 17) metres measured on `count` windows, a name and what it was trained on."""
+    return Contract("positions", len(radius), radius_m=np.asarray(radius)).metadata() | {
         "name": name,
-        "representation": "canonical-17 positions, metres, world frame (x forward, y left, z up)",
-        "joint_names": json.dumps(list(CANONICAL_JOINTS)),
-        "joint_parents": json.dumps(list(CANONICAL_PARENTS)),
-        "fps": str(MODEL_FPS),
-        "history": str(HISTORY),
-        "horizon": str(horizon),
-        "units": "m",
-        "radius_m": json.dumps(np.asarray(radius).round(5).tolist()),
         "radius_definition": f"{RADIUS_PERCENTILE}th percentile of the per-joint error on {count} windows "
                              f"(stride {RADIUS_STRIDE}) of Human3.6M subject {H36M_VALIDATION_SUBJECT}",
         "trained_on": trained_on,

@@ -15,9 +15,8 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
-
-from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
-from model.wire import WireError, decode_array, encode_array
+from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.model.wire import WireError, decode_array, encode_array
 
 TOPIC = "/skelcast/skeleton"
 FORECAST_TOPIC = "/skelcast/forecast"

@@ -5,10 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be used; the message names the file and what is wrong."""
+from skelcast.model.contract import Contract, ModelFileError
 
 
 class OnnxForecaster:
@@ -31,6 +28,10 @@ class OnnxForecaster:
         if inputs[:1] != ["history"] or outputs != ["forecast"]:
             raise ModelFileError(f"{self.path}: expected input 'history' and output 'forecast', "
                                  f"found inputs {inputs} and outputs {outputs}")
+
+    def contract(self):
+        """The file's model contract (model/contract.py); ModelFileError says what breaks it."""
+        return Contract.read(self.metadata, self.path)
 
     def metadata_json(self, key):
         try:

@@ -18,14 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-from tqdm import tqdm
-
-from model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
-from model.evaluate import POSITIONS_HORIZON, evaluate, evaluate_positions
-from model.mhu import FEATURES, MotionPredictor, gram_loss, mse_loss
-from model.positions import (
+from skelcast.model.contract import POSITIONS_HORIZON
+from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
+from skelcast.model.evaluate import evaluate, evaluate_positions
+from skelcast.model.mhu import FEATURES, MotionPredictor, gram_loss, mse_loss
+from skelcast.model.positions import (
     PositionsForecaster,
     PositionsPredictor,
     augment,
@@ -33,8 +30,11 @@ from model.positions import (
     feature_stats,
     positions_loss,
 )
-from model.rnn_baselines import BASELINES
-from model.tomlconfig import ConfigError, Key, load_toml
+from skelcast.model.rnn_baselines import BASELINES
+from skelcast.model.tomlconfig import ConfigError, Key, load_toml
+from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 

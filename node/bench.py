@@ -10,14 +10,14 @@ the sustained tick rate with no pacing (ticks per second the node could keep up 
 import time
 
 import numpy as np
-
-from drivers.base import SensorTransform
-from drivers.replay import load_frames
-from model.demo_clip import DEMO_CLIP
-from node.forecaster import PositionsForecaster
-from node.runner import Node
-from node.track_buffer import GRID_NS, WINDOW, TrackBuffer
-from node.transport import Publisher
+from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.replay import load_frames
+from skelcast.model.contract import FRAME_NS, HISTORY
+from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.runner import Node
+from skelcast.node.track_buffer import TrackBuffer
+from skelcast.node.transport import Publisher
 
 
 class _NoDriver:
@@ -29,14 +29,14 @@ class _NoDriver:
 
 def _ticks(tracks, ticks):
     """Per tick, the frames of every track (copies of the demo clip 1 m apart), on the 25 Hz grid."""
-    clip = load_frames(DEMO_CLIP)[: WINDOW + ticks]
-    start = -(-time.time_ns() // GRID_NS) * GRID_NS
+    clip = load_frames(DEMO_CLIP)[: HISTORY + ticks]
+    start = -(-time.time_ns() // FRAME_NS) * FRAME_NS
     out = []
     for k, frame in enumerate(clip):
         batch = []
         for track in range(tracks):
             positions = frame.positions + np.float32([0.0, track * 1.0, 0.0])
-            batch.append(type(frame)(start + k * GRID_NS, positions, frame.confidence, track, "bench"))
+            batch.append(type(frame)(start + k * FRAME_NS, positions, frame.confidence, track, "bench"))
         out.append(batch)
     return out
 
@@ -62,8 +62,8 @@ def _naive_way(batches, forecaster, publisher, node):
         for frame in batch:
             frames = recent.setdefault(frame.track_id, [])
             frames.append(frame)
-            del frames[:-WINDOW]
-            if len(frames) == WINDOW:
+            del frames[:-HISTORY]
+            if len(frames) == HISTORY:
                 buffer = TrackBuffer(frame.track_id)
                 for old in frames:
                     buffer.add(old)

@@ -10,12 +10,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from drivers.base import DriverError
-from model.data import (
+from skelcast.drivers.base import DriverError
+from skelcast.model.contract import FPS, POSITIONS_HORIZON, ModelFileError
+from skelcast.model.data import (
     CMU_FPS,
     H36M_ACTIONS,
-    MODEL_FPS,
     DataFormatError,
     cmu_files,
     cmu_positions,
@@ -25,10 +24,9 @@ from model.data import (
     load_h36m_subjects,
     walking_gait,
 )
-from model.demo_clip import DEMO_CLIP, build_demo_clip
-from model.evaluate import (
+from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
+from skelcast.model.evaluate import (
     METRICS,
-    POSITIONS_HORIZON,
     POSITIONS_WINDOWS,
     action_one_hot,
     evaluate,
@@ -39,11 +37,11 @@ from model.evaluate import (
     markdown_positions_tables,
     markdown_tables,
 )
-from model.recording import RecordingError, read_metadata, read_recording
-from model.runtime import ModelFileError, OnnxForecaster
-from model.skeleton import forward_kinematics, native_to_world, to_canonical
-from model.tomlconfig import PACKAGE_ROOT, parse_override
-from node.config import LOG_LEVELS, ConfigError, load_config
+from skelcast.model.recording import RecordingError, read_metadata, read_recording
+from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.skeleton import forward_kinematics, native_to_world, to_canonical
+from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
+from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
 
@@ -85,7 +83,7 @@ def cmd_make_demo(args):
     """Rebuild the demo clip from the CMU walking files."""
     cmu_root = args.cmu_root or load_config(args.config)["data"]["cmu_root"]
     out, count = build_demo_clip(cmu_root, args.out)
-    print(f"wrote {out}: {count} frames, {count / MODEL_FPS:.1f} s at {MODEL_FPS} Hz")
+    print(f"wrote {out}: {count} frames, {count / FPS:.1f} s at {FPS} Hz")
     return 0
 
 
@@ -99,13 +97,13 @@ def cmd_datasets(args):
     for subject in args.subjects:
         frames = sum(len(v) for (s, _, _), v in rows.items() if s == subject)
         files = sum(1 for s, _, _ in rows if s == subject)
-        print(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at 25 Hz ({frames / MODEL_FPS / 60:.1f} min)")
+        print(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at 25 Hz ({frames / FPS / 60:.1f} min)")
     start = time.perf_counter()
     print(f"H3.6M      canonical positions: {sum(len(p) for p in positions.values())} frames")
     cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(config["data"]["cmu_root"])}
     cmu_time = time.perf_counter() - start
     cmu_frames = sum(len(r) for r, _ in cmu.values())
-    print(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at 25 Hz ({cmu_frames / MODEL_FPS / 60:.1f} min)")
+    print(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at 25 Hz ({cmu_frames / FPS / 60:.1f} min)")
     for path in cmu_files(config["data"]["cmu_root"], actions=("walking",)):
         speed, stride = walking_gait(path)
         print(f"  {path.name}: at {CMU_FPS} Hz walks {speed:.2f} m/s with a {stride:.2f} s stride")
@@ -128,7 +126,7 @@ def cmd_config(args):
 
 def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
-    from model.train import (  # torch: only for this command
+    from skelcast.model.train import (  # torch: only for this command
         CHECKPOINT_NAME,
         PositionsTrainer,
         Trainer,
@@ -161,8 +159,7 @@ def load_predictor(path, threads):
     path = Path(path)
     if path.suffix == ".pt":
         import torch
-
-        from model.export import load_checkpoint
+        from skelcast.model.export import load_checkpoint
 
         forecaster, state = load_checkpoint(path)
         torch.set_num_threads(threads)
@@ -183,8 +180,7 @@ def training_info(path):
     path = Path(path)
     if path.suffix == ".pt":
         import torch
-
-        from model.export import training_seconds
+        from skelcast.model.export import training_seconds
 
         step = torch.load(path, weights_only=False)["step"]
         return {"steps": step, "seconds": training_seconds(path, step)}
@@ -203,7 +199,7 @@ def cmd_evaluate(args):
     if args.noise_m < 0:
         raise CommandError(f"--noise-m must be >= 0, got {args.noise_m}")
     if args.metric == "positions" and args.model and Path(args.model).suffix != ".pt":
-        from node.forecaster import PositionsForecaster
+        from skelcast.node.forecaster import PositionsForecaster
 
         predict = PositionsForecaster(args.model, threads=args.threads)  # refuses a non-positions model by name
     else:
@@ -234,8 +230,7 @@ def cmd_export(args):
     A positions checkpoint also gets its error radii (subject 11) and their coverage on CMU windows.
     """
     import torch
-
-    from model.export import export_onnx, export_positions_onnx
+    from skelcast.model.export import export_onnx, export_positions_onnx
 
     config = load_config(args.config)
     h36m_root = args.h36m_root or config["data"]["h36m_root"]
@@ -243,7 +238,7 @@ def cmd_export(args):
     args.out.parent.mkdir(parents=True, exist_ok=True)
     representation = torch.load(args.checkpoint, weights_only=False)["config"]["model"]["representation"]
     if representation == "positions":
-        from model.radius import cmu_windows, error_radius, joint_errors, radius_coverage, subject_errors
+        from skelcast.model.radius import cmu_windows, error_radius, joint_errors, radius_coverage, subject_errors
 
         errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON)  # subject 11
         radius, count = error_radius(errors), len(errors)
@@ -281,7 +276,7 @@ def cmd_report(args):
 
 def cmd_baseline(args):
     """Build the constant-velocity positions model (ONNX) with its subject-11 error radii."""
-    from model.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
+    from skelcast.model.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
 
     h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -295,17 +290,17 @@ DRIVERS = ("replay", "serial", "depthai")
 
 def build_driver(config, driver_kind=None, port=None):
     """(driver, sensor-to-world transform) of a config's [driver] section; `port` overrides serial_port."""
-    from drivers.base import SensorTransform
+    from skelcast.drivers.base import SensorTransform
 
     d = config["driver"]
     kind = driver_kind or d["kind"]
     placement = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
     if kind == "replay":
-        from drivers.replay import ReplayDriver
+        from skelcast.drivers.replay import ReplayDriver
 
         return ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"]), placement
     if kind == "serial":
-        from drivers.serial_bridge import SerialBridgeDriver
+        from skelcast.drivers.serial_bridge import SerialBridgeDriver
 
         try:
             return SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"]), placement
@@ -319,7 +314,7 @@ def build_driver(config, driver_kind=None, port=None):
 def build_depthai_driver(d, placement):
     """The OAK driver of the [driver] depthai_* keys, and its optical-to-world transform."""
     try:
-        from drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings, optical_to_level
+        from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings, optical_to_level
     except ImportError as exc:
         raise CommandError(f"the depthai driver needs the depthai package ({exc}): pip install depthai") from None
     if d["depthai_archive"] is not None and not d["depthai_archive"].is_file():
@@ -350,10 +345,10 @@ def recording_path(template, start_ns):
 
 def build_node(config, driver_kind=None, port=None):
     """The node of a config: driver, model, publisher (bound), transform, recorder."""
-    from model.recording import RecordingWriter
-    from node.forecaster import PositionsForecaster
-    from node.runner import Node
-    from node.transport import Publisher
+    from skelcast.model.recording import RecordingWriter
+    from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.runner import Node
+    from skelcast.node.transport import Publisher
 
     n = config["node"]
     driver, transform = build_driver(config, driver_kind, port)
@@ -405,10 +400,10 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
     A positions model (and no model) takes a recording or a Human3.6M / CMU text file in the world frame;
     an exp-map model takes a Human3.6M file and is drawn root-relative, as the protocol scores it.
     """
-    from drivers.replay import load_frames
-    from model.render import Motion
+    from skelcast.drivers.replay import load_frames
+    from skelcast.model.render import Motion
 
-    clip, start = Path(clip), round(start_s * MODEL_FPS)
+    clip, start = Path(clip), round(start_s * FPS)
     model = OnnxForecaster(model_path) if model_path else None
     expmap = model is not None and len(model.session.get_inputs()[0].shape) == 3
     if expmap:
@@ -425,8 +420,8 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
             raise CommandError(f"{clip}: no frames of track {chosen} (tracks: {tracks})")
         stamps = np.array([f.capture_time_ns for f in frames])
         period_ms = float(np.median(np.diff(stamps))) / 1e6 if len(stamps) > 1 else 0.0
-        if abs(period_ms - 1000 / MODEL_FPS) > 4:
-            raise CommandError(f"{clip}: frames {period_ms:.1f} ms apart; render draws {MODEL_FPS} Hz clips")
+        if abs(period_ms - 1000 / FPS) > 4:
+            raise CommandError(f"{clip}: frames {period_ms:.1f} ms apart; render draws {FPS} Hz clips")
         sequence = np.stack([f.positions for f in frames])
     observed = sequence[start:start + 30]
     if len(observed) < 30:
@@ -444,12 +439,12 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
         truth = sequence[start + 30:start + 30 + horizon]
         truth = truth if len(truth) else None
     title = f"{clip.name} from {start_s:.2f} s" + (f", {Path(model_path).name}" if model_path else "")
-    return Motion(observed, truth, forecast, 1.0 / MODEL_FPS), title
+    return Motion(observed, truth, forecast, 1.0 / FPS), title
 
 
 def cmd_transfer(args):
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
-    from model.render import Motion, RenderError, render
+    from skelcast.model.render import Motion, RenderError, render
 
     model = OnnxForecaster(args.model)
     if "action" not in [i.name for i in model.session.get_inputs()]:
@@ -460,15 +455,15 @@ def cmd_transfer(args):
             labels[option] = None if action is None else action_one_hot(action, 1)
         except ValueError as exc:
             raise CommandError(f"{option}: {exc}") from None
-    rows, start = load_h36m(Path(args.clip)), round(args.start * MODEL_FPS)
+    rows, start = load_h36m(Path(args.clip)), round(args.start * FPS)
     observed_rows = rows[start:start + 30]
     if len(observed_rows) < 30:
         raise CommandError(f"{args.clip}: {len(rows)} frames; 30 observed frames from --start {args.start} s "
                            f"need {start + 30}")
-    frames = round(args.seconds * MODEL_FPS)
+    frames = round(args.seconds * FPS)
     generated = expmap_positions(generate_with_label(model, observed_rows, labels["--to"], frames))
     observed = expmap_positions(observed_rows)
-    motion = Motion(observed, None, generated, 1.0 / MODEL_FPS)
+    motion = Motion(observed, None, generated, 1.0 / FPS)
     try:
         count = render(motion, args.out, f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
     except RenderError as exc:
@@ -479,8 +474,8 @@ def cmd_transfer(args):
     if labels["--against"] is not None:  # the label's effect: the same observation generated as another activity
         other = expmap_positions(generate_with_label(model, observed_rows, labels["--against"], frames))
         distance = np.linalg.norm(generated - other, axis=-1).mean(axis=-1)
-        marks = [f"{s:g} s {distance[round(s * MODEL_FPS) - 1]:.3f} m" for s in (0.4, 1.0, 2.0, 4.0)
-                 if round(s * MODEL_FPS) <= frames]
+        marks = [f"{s:g} s {distance[round(s * FPS) - 1]:.3f} m" for s in (0.4, 1.0, 2.0, 4.0)
+                 if round(s * FPS) <= frames]
         print(f"mean joint distance from the {args.against} generation: " + ", ".join(marks))
     return 0
 
@@ -494,14 +489,14 @@ def generate_with_label(model, observed_rows, label, frames):
     return np.concatenate(generated)[:frames]
 
 
-def mean_joint_speed(positions, fps=MODEL_FPS):
+def mean_joint_speed(positions, fps=FPS):
     """Mean over frames and joints of |position change| x fps, in m/s (positions (T, joints, 3) in metres)."""
     return float(np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean() * fps)
 
 
 def cmd_render(args):
     """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
-    from model.render import RenderError, render
+    from skelcast.model.render import RenderError, render
 
     motion, title = clip_motion(args.clip, args.model, args.start, args.track)
     try:
@@ -514,7 +509,7 @@ def cmd_render(args):
 
 def cmd_record(args):
     """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
-    from model.recording import RecordingWriter
+    from skelcast.model.recording import RecordingWriter
 
     config = load_config(args.config)
     driver, transform = build_driver(config, args.driver, args.port)
@@ -541,9 +536,8 @@ def cmd_record(args):
 def cmd_serial_send(args):
     """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
     import serial
-
-    from drivers.replay import ReplayDriver
-    from drivers.serial_bridge import encode_hello, encode_skeleton, joint_names_hash
+    from skelcast.drivers.replay import ReplayDriver
+    from skelcast.drivers.serial_bridge import encode_hello, encode_skeleton, joint_names_hash
 
     driver = ReplayDriver(args.recording, rate=1.0, loop=False)
     try:
@@ -554,7 +548,7 @@ def cmd_serial_send(args):
         signal.signal(signum, lambda *_: driver.stop())
     start, sent = time.monotonic_ns(), 0
     with port:
-        port.write(b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, MODEL_FPS))  # 0x00: resync
+        port.write(b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, FPS))  # 0x00: resync
         for sequence, frame in enumerate(driver.frames(), start=1):
             device_us = (time.monotonic_ns() - start) // 1000
             port.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, args.millimetres))
@@ -585,7 +579,7 @@ def cmd_run(args):
 
 
 def _subscriber(args, kind):
-    from node.transport import Subscriber
+    from skelcast.node.transport import Subscriber
 
     return Subscriber(args.endpoint, kind, conflate=kind == "forecast" and not args.all)
 
@@ -643,7 +637,7 @@ def cmd_hz(args):
 
 def cmd_bench(args):
     """Forecast and arrival-to-publish latency for 1, 4 and 16 tracks, the node's way and the naive way."""
-    from node.bench import format_rows, run_bench
+    from skelcast.node.bench import format_rows, run_bench
 
     model = args.model or load_config(args.config)["model"]["path"]
     print(format_rows(run_bench(model, args.tracks, args.ticks, args.threads), model, args.threads))

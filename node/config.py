@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from model.tomlconfig import ConfigError, Key, load_toml
+from skelcast.model.tomlconfig import ConfigError, Key, load_toml
 
 __all__ = ["SCHEMA", "ConfigError", "load_config"]
 

@@ -18,10 +18,10 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
-from node.protocol import encode
-from node.track_buffer import GRID_NS, TrackBuffer
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.node.protocol import encode
+from skelcast.node.track_buffer import TrackBuffer
 
 log = logging.getLogger(__name__)
 
@@ -146,7 +146,7 @@ class Node:
         publish_ns = self.clock()
         message = encode("forecast", {
             "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": publish_ns,
-            "session": self.session, "source": self.driver.name, "dt_s": GRID_NS / 1e9,
+            "session": self.session, "source": self.driver.name, "dt_s": FRAME_NS / 1e9,
             "horizon": self.forecaster.horizon, "joint_names": list(CANONICAL_JOINTS),
             "model": self.forecaster.describe(), "people": people,
         })
@@ -185,7 +185,7 @@ class Node:
     def meta(self):
         return {"joint_names": list(CANONICAL_JOINTS), "parents": list(CANONICAL_PARENTS),
                 "edges": [list(e) for e in CANONICAL_EDGES], "frame_id": "world", "units": "m",
-                "input_rate_hz": 1e9 / GRID_NS, "horizon": self.forecaster.horizon, "dt_s": GRID_NS / 1e9,
+                "input_rate_hz": 1e9 / FRAME_NS, "horizon": self.forecaster.horizon, "dt_s": FRAME_NS / 1e9,
                 "model": self.forecaster.describe()}
 
     def status(self, now_ns):
@@ -231,7 +231,7 @@ class Node:
             self.process([f for f in frames if f is not None], now)
             period_elapsed = now >= next_period
             if period_elapsed:
-                next_period = now + GRID_NS
+                next_period = now + FRAME_NS
             self._update_lifecycle(now, period_elapsed)
             if now >= next_status:
                 self._send_status(now)

@@ -1,7 +1,7 @@
-"""Per-track ring buffer: one person's last WINDOW poses, resampled onto a 25 Hz grid of capture times.
+"""Per-track ring buffer: one person's last HISTORY poses, resampled onto a 25 Hz grid of capture times.
 
 Why a grid. The forecaster was trained on 25 Hz clips, so it must see poses exactly 40 ms apart whatever
-the sensor does (30 fps cameras, 60 Hz mocap, jitter, drops). Grid ticks are multiples of GRID_NS in
+the sensor does (30 fps cameras, 60 Hz mocap, jitter, drops). Grid ticks are multiples of FRAME_NS in
 absolute epoch time, not offsets from a track's first frame: every track of every sensor is sampled at
 the same instants, so forecasts of different people line up, and a track that restarts lands on the
 same grid.
@@ -16,7 +16,7 @@ through unchanged.
 
 Why reset on a gap. Across more than MAX_GAP_NS (2.5 ticks) a straight line between two poses invents
 motion the person did not make; the model would forecast from fabricated history. The buffer is
-cleared instead and the track is ready again WINDOW ticks later. Late frames are dropped rather than
+cleared instead and the track is ready again HISTORY ticks later. Late frames are dropped rather than
 reordered: their ticks have already been emitted and may have been forecast from.
 
 Why this imputation. The model needs all 17 joints. A joint that drops out (occlusion, detector miss)
@@ -33,11 +33,9 @@ from numbers import Integral
 from typing import NamedTuple
 
 import numpy as np
+from skelcast.model.contract import FRAME_NS, HISTORY
+from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
-from model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
-
-GRID_NS = 40_000_000  # 25 Hz, the rate the forecaster was trained at
-WINDOW = 30  # ticks the forecaster reads (1.2 s)
 MAX_GAP_NS = 100_000_000  # never interpolate across a longer hole between frames
 # 12 of 17: a side view hides the far arm (3 joints) and a couple more; past that, over a third of the
 # body would be guessed and the forecast would mostly extrapolate the imputation, not the person.
@@ -57,7 +55,7 @@ class _Tick(NamedTuple):
 class TrackBuffer:
     """The last `window` grid ticks of one track; feed it frames with `add`."""
 
-    def __init__(self, track_id, window=WINDOW, grid_ns=GRID_NS, max_gap_ns=MAX_GAP_NS,
+    def __init__(self, track_id, window=HISTORY, grid_ns=FRAME_NS, max_gap_ns=MAX_GAP_NS,
                  min_joints=MIN_JOINTS):
         self.track_id = track_id
         self.window = window

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from model.demo_clip import DEMO_CLIP
-from model.recording import read_metadata, read_recording
-from node.cli import main
+from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.model.recording import read_metadata, read_recording
+from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "devices",
@@ -150,7 +149,7 @@ def test_datasets_with_a_missing_human36m_root_returns_2(tmp_path, caplog):
 
 
 def test_console_entry_point_runs_info_from_any_directory(tmp_path, demo_frames):
-    result = subprocess.run([sys.executable, "-m", "node.cli", "info"], cwd=tmp_path, capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "info"], cwd=tmp_path, capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert_demo_summary(result.stdout, len(demo_frames))
@@ -159,7 +158,7 @@ def test_console_entry_point_runs_info_from_any_directory(tmp_path, demo_frames)
 def test_console_entry_point_exits_2_on_a_bad_file(tmp_path):
     path = tmp_path / "bad.mcap"
     path.write_bytes(b"x" * 100)
-    result = subprocess.run([sys.executable, "-m", "node.cli", "info", str(path)], cwd=tmp_path,
+    result = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "info", str(path)], cwd=tmp_path,
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "ERROR skelcast" in result.stderr and str(path) in result.stderr
@@ -246,9 +245,9 @@ def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(tmp_path
     import signal
     import socket
 
-    from node.transport import Subscriber
+    from skelcast.node.transport import Subscriber
 
-    printed = subprocess.run([sys.executable, "-m", "node.cli", "run", "--print-config"], cwd=tmp_path,
+    printed = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "run", "--print-config"], cwd=tmp_path,
                              capture_output=True, text=True, timeout=120, check=True).stdout
     paths = dict(re.findall(r"^(recording|path) = '(.+)'$", printed, re.M))
     assert paths["recording"].endswith("cmu_walking.mcap") and paths["path"].endswith(".onnx")
@@ -256,7 +255,7 @@ def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(tmp_path
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    process = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--endpoint", endpoint], cwd=tmp_path,
+    process = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--endpoint", endpoint], cwd=tmp_path,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     subscriber = Subscriber(endpoint, "forecast")
     try:
@@ -312,7 +311,7 @@ def test_positions_evaluate_refuses_a_model_without_the_positions_contract(tmp_p
     assert main(["evaluate", "--metric", "positions", "--model", str(expmap_like)]) == 2
     assert main(["evaluate", "--metric", "positions", "--noise-m", "-0.01"]) == 2
     messages = " ".join(error_messages(caplog))
-    assert f"{expmap_like}: metadata lacks 'joint_names'" in messages and "--noise-m must be >= 0" in messages
+    assert f"{expmap_like}: metadata lacks 'representation'" in messages and "--noise-m must be >= 0" in messages
 
 
 def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys):

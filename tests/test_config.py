@@ -5,9 +5,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-import node.config
-from node.config import ConfigError, Key, load_config
+import skelcast.node.config as node_config
+from skelcast.node.config import ConfigError, Key, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "config.toml"
@@ -27,7 +26,7 @@ def write_config(tmp_path):
 @pytest.fixture
 def data_only_schema(monkeypatch):
     """The loader's rules tested on the [data] section alone (the node's sections are tested elsewhere)."""
-    monkeypatch.setattr(node.config, "SCHEMA", {"data": node.config.SCHEMA["data"]})
+    monkeypatch.setattr(node_config, "SCHEMA", {"data": node_config.SCHEMA["data"]})
 
 
 def test_shipped_config_loads_with_absolute_resolved_paths():
@@ -102,7 +101,7 @@ NODE = {"count": "3", "rate": "2.5", "enabled": "true", "mode": '"fast"'}  # TOM
 @pytest.fixture
 def node_schema(monkeypatch):
     """[data] plus a made-up [node] section with one key of each type."""
-    monkeypatch.setattr(node.config, "SCHEMA", {"data": node.config.SCHEMA["data"], "node": {
+    monkeypatch.setattr(node_config, "SCHEMA", {"data": node_config.SCHEMA["data"], "node": {
         "count": Key(int),
         "rate": Key(float),
         "enabled": Key(bool),

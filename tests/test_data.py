@@ -4,8 +4,7 @@ import logging
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from model.data import (
+from skelcast.model.data import (
     CMU_FPS,
     DataFormatError,
     cmu_positions,
@@ -23,7 +22,7 @@ from model.data import (
     sliding_windows,
     walking_gait,
 )
-from model.skeleton import CANONICAL_JOINTS
+from skelcast.model.skeleton import CANONICAL_JOINTS
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 

@@ -11,9 +11,8 @@ from pathlib import Path
 import depthai as dai
 import numpy as np
 import pytest
-
-from drivers.base import SensorTransform
-from drivers.depthai_pose import (
+from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.depthai_pose import (
     COCO_KEYPOINTS,
     OPTICAL_FRAME,
     DepthAIError,
@@ -26,9 +25,9 @@ from drivers.depthai_pose import (
     people_from_detections,
     resolve_model,
 )
-from model.skeleton import CANONICAL_JOINTS
-from node.cli import CommandError, build_driver, main
-from node.config import load_config
+from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.node.cli import CommandError, build_driver, main
+from skelcast.node.config import load_config
 
 J = CANONICAL_JOINTS.index
 COCO_LEFT_HIP, COCO_RIGHT_HIP, COCO_NOSE, COCO_LEFT_EAR, COCO_RIGHT_EAR, COCO_LEFT_EYE, COCO_RIGHT_EYE = (

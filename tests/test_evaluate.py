@@ -6,12 +6,11 @@ import logging
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from model.data import h36m_positions, load_h36m
-from model.evaluate import (
+from skelcast.model.contract import POSITIONS_HORIZON
+from skelcast.model.data import h36m_positions, load_h36m
+from skelcast.model.evaluate import (
     HORIZON_FRAMES,
     HORIZONS_MS,
-    POSITIONS_HORIZON,
     POSITIONS_WINDOWS,
     euler_error,
     evaluate,
@@ -246,7 +245,7 @@ def oracle(root):
 
 @pytest.mark.parametrize("metric", ["euler", "mpjpe"])
 def test_true_predictions_score_zero_and_missing_subaction_is_skipped(fake_root, caplog, metric):
-    with caplog.at_level(logging.WARNING, logger="model.evaluate"):
+    with caplog.at_level(logging.WARNING, logger="skelcast.model.evaluate"):
         result = evaluate(oracle(fake_root), fake_root, 11, metric=metric, actions=("walking", "eating"))
     assert result["skipped"] == ["eating"]
     assert "eating" in caplog.text

@@ -8,9 +8,8 @@ rotation code is used for it.
 
 import numpy as np
 import pytest
-
-from model.data import integrate_root, read_h36m_rows
-from model.skeleton import forward_kinematics
+from skelcast.model.data import integrate_root, read_h36m_rows
+from skelcast.model.skeleton import forward_kinematics
 
 PARENTS = [-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 9, 0, 11, 12, 13, 14, 12, 16, 17, 18, 19, 20, 19, 22, 12,
            24, 25, 26, 27, 28, 27, 30]

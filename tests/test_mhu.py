@@ -2,8 +2,7 @@
 
 import pytest
 import torch
-
-from model.mhu import (
+from skelcast.model.mhu import (
     MHU,
     EncoderContext,
     MotionContext,

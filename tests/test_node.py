@@ -7,14 +7,13 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-
-from drivers.base import Driver, SensorTransform
-from model.baselines import constant_velocity
-from model.recording import RecordingWriter, SkeletonFrame, read_forecasts, read_recording
-from model.runtime import ModelFileError
-from node.forecaster import PositionsForecaster
-from node.protocol import decode
-from node.runner import Node
+from skelcast.drivers.base import Driver, SensorTransform
+from skelcast.model.baselines import constant_velocity
+from skelcast.model.contract import ModelFileError
+from skelcast.model.recording import RecordingWriter, SkeletonFrame, read_forecasts, read_recording
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.protocol import decode
+from skelcast.node.runner import Node
 
 MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
 
@@ -43,9 +42,9 @@ def test_shipped_baseline_meets_the_contract_and_is_constant_velocity():
 
 @pytest.mark.parametrize("metadata, fragment", [
     ({"joint_names": json.dumps(["a"] * 17)}, "are not the canonical 17"),
-    ({"fps": "30"}, "metadata fps is '30', the node needs 25"),
+    ({"fps": "30"}, "metadata fps is '30', skelcast runs 25"),
     ({"horizon": "ten"}, "metadata horizon 'ten' is not an int"),
-    ({"radius_m": json.dumps([[0.1] * 17] * 3)}, "radius_m is (3, 17), expected (10, 17)"),
+    ({"radius_m": json.dumps([[0.1] * 17] * 3)}, "radius_m is (3, 17), expected (10, 17) metres"),
     ({"radius_m": None}, "metadata lacks 'radius_m'"),
     ({"radius_m": "[1, 2"}, "metadata 'radius_m' is not JSON"),
 ])

@@ -11,12 +11,11 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-
-from drivers.replay import load_frames
-from model.demo_clip import DEMO_CLIP
-from model.recording import read_forecasts, read_recording
-from node.forecaster import PositionsForecaster
-from node.transport import Subscriber
+from skelcast.drivers.replay import load_frames
+from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.model.recording import read_forecasts, read_recording
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.transport import Subscriber
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model" / "weights" / "mhu_xyz.onnx"  # the shipped config's
@@ -47,7 +46,7 @@ def free_port():
 def node(tmp_path):
     port = free_port()
     config = node_config(tmp_path, port)
-    process = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--config", str(config)],
+    process = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--config", str(config)],
                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     yield f"tcp://127.0.0.1:{port}", process, tmp_path
     if process.poll() is None:

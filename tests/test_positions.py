@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from model.export import export_positions_onnx, load_checkpoint
-from model.positions import (
+from skelcast.model.export import export_positions_onnx, load_checkpoint
+from skelcast.model.positions import (
     LEFT_HIP,
     PELVIS,
     RIGHT_HIP,
@@ -20,8 +19,8 @@ from model.positions import (
     to_window_frame,
     window_frame,
 )
-from model.train import PositionsTrainer, load_train_config
-from node.forecaster import PositionsForecaster as NodeForecaster
+from skelcast.model.train import PositionsTrainer, load_train_config
+from skelcast.node.forecaster import PositionsForecaster as NodeForecaster
 
 CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
 
@@ -164,7 +163,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz.o
 
 
 def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
-    from model.evaluate import evaluate_positions
+    from skelcast.model.evaluate import evaluate_positions
 
     model = NodeForecaster(SHIPPED)
     meta = model.model.metadata
@@ -180,7 +179,7 @@ def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
 
 
 def test_a_bad_representation_is_named(tmp_path):
-    from model.tomlconfig import ConfigError
+    from skelcast.model.tomlconfig import ConfigError
 
     path = tmp_path / "bad.toml"
     path.write_text((CONFIGS / "mhu_xyz.toml").read_text().replace('representation = "positions"',

@@ -3,9 +3,8 @@
 import msgpack
 import numpy as np
 import pytest
-
-from model.wire import WireError
-from node.protocol import SCHEMA, decode, encode, topic_prefix
+from skelcast.model.wire import WireError
+from skelcast.node.protocol import SCHEMA, decode, encode, topic_prefix
 
 
 def forecast_body():

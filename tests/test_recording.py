@@ -6,9 +6,8 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.writer import Writer
-
-from model.demo_clip import DEMO_CLIP, build_demo_clip
-from model.recording import (
+from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
+from skelcast.model.recording import (
     TOPIC,
     RecordingError,
     RecordingWriter,
@@ -20,8 +19,8 @@ from model.recording import (
     read_recording,
     write_recording,
 )
-from model.skeleton import CANONICAL_JOINTS
-from model.wire import WireError, encode_array
+from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.model.wire import WireError, encode_array
 
 REPO = Path(__file__).resolve().parents[1]
 STAMP = 1_767_225_600_123_456_789  # epoch ns: needs all 64 bits, a float would lose the last digits

@@ -8,10 +8,9 @@ import pytest
 from matplotlib import animation
 from onnx import TensorProto, helper
 from PIL import Image
-
-from model.recording import SkeletonFrame, write_recording
-from model.render import Motion, RenderError, render
-from node.cli import main
+from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.render import Motion, RenderError, render
+from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "model/clips/cmu_walking.mcap"

@@ -5,12 +5,11 @@ import threading
 
 import numpy as np
 import pytest
-
-from drivers.base import SensorTransform
-from drivers.replay import LOOP_GAP_NS, ReplayDriver, load_frames
-from model.data import DataFormatError
-from model.demo_clip import DEMO_CLIP
-from model.recording import SkeletonFrame, write_recording
+from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, load_frames
+from skelcast.model.data import DataFormatError
+from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.model.recording import SkeletonFrame, write_recording
 
 
 class FakeClock:

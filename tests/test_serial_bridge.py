@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from drivers.serial_bridge import (
+from skelcast.drivers.serial_bridge import (
     BITS_PER_BYTE,
     HEARTBEAT,
     HELLO,
@@ -233,7 +232,7 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
     import sys
     from pathlib import Path
 
-    from node.transport import Subscriber
+    from skelcast.node.transport import Subscriber
 
     repo = Path(__file__).resolve().parents[1]
     sender_side, node_side = Pty(), Pty()
@@ -265,11 +264,11 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
 
     relay_thread = threading.Thread(target=relay, daemon=True)
     relay_thread.start()
-    node = subprocess.Popen([sys.executable, "-m", "node.cli", "run", "--config", str(config), "--port",
+    node = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--config", str(config), "--port",
                              node_side.path, "--endpoint", endpoint], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     time.sleep(1.0)  # the node opens its port
-    sender = subprocess.Popen([sys.executable, "-m", "node.cli", "serial-send", "--port", sender_side.path],
+    sender = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "serial-send", "--port", sender_side.path],
                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     forecasts = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status")  # the newest only
@@ -306,13 +305,13 @@ def test_record_captures_a_serial_bridge(tmp_path):
     import sys
     from pathlib import Path
 
-    from model.recording import read_recording
+    from skelcast.model.recording import read_recording
 
     repo = Path(__file__).resolve().parents[1]
     bridge, out = Pty(), tmp_path / "bridge.mcap"
     config = tmp_path / "config.toml"
     config.write_text((repo / "config.toml").read_text())
-    recorder = subprocess.Popen([sys.executable, "-m", "node.cli", "record", "--config", str(config), "--driver",
+    recorder = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "record", "--config", str(config), "--driver",
                                  "serial", "--port", bridge.path, "--seconds", "1.5", "--out", str(out)],
                                 cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-
-from model.skeleton import (
+from skelcast.model.skeleton import (
     CANONICAL_JOINTS,
     CANONICAL_PARENTS,
     CMU,

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from model.recording import SkeletonFrame
-from model.skeleton import CANONICAL_JOINTS
-from node.track_buffer import GRID_NS, MAX_GAP_NS, MIN_JOINTS, WINDOW, TrackBuffer
+from skelcast.model.contract import FRAME_NS, HISTORY
+from skelcast.model.recording import SkeletonFrame
+from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.node.track_buffer import MAX_GAP_NS, MIN_JOINTS, TrackBuffer
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
 MS = 1_000_000
-T0 = 1_767_225_600_000_000_000  # epoch ns, a multiple of GRID_NS
+T0 = 1_767_225_600_000_000_000  # epoch ns, a multiple of FRAME_NS
 OFFSET = 7_654_321  # puts a stream's first frame off the grid
 
 _rng = np.random.default_rng(0)
@@ -44,17 +44,17 @@ def feed(buffer, frames):
 
 def grid_between(first_ns, last_ns):
     """The grid ticks in [first_ns, last_ns]."""
-    return list(range(-(-first_ns // GRID_NS) * GRID_NS, last_ns + 1, GRID_NS))
+    return list(range(-(-first_ns // FRAME_NS) * FRAME_NS, last_ns + 1, FRAME_NS))
 
 
 def test_25hz_on_the_grid_passes_through_unchanged():
     rng = np.random.default_rng(2)
-    frames = [make_frame(T0 + i * GRID_NS, rng.normal(size=(17, 3)), rng.uniform(size=17)) for i in range(40)]
+    frames = [make_frame(T0 + i * FRAME_NS, rng.normal(size=(17, 3)), rng.uniform(size=17)) for i in range(40)]
     buffer = TrackBuffer(0)
     for i, frame in enumerate(frames):
         assert buffer.add(frame) == [frame.capture_time_ns]
-        assert buffer.ready == (i >= WINDOW - 1)
-    last = frames[-WINDOW:]
+        assert buffer.ready == (i >= HISTORY - 1)
+    last = frames[-HISTORY:]
     assert buffer.window_positions().dtype == np.float32
     assert buffer.window_positions().tobytes() == np.stack([f.positions for f in last]).tobytes()
     assert buffer.window_confidence().tobytes() == np.stack([f.confidence for f in last]).tobytes()
@@ -73,7 +73,7 @@ def test_jittered_streams_are_resampled_onto_the_grid(rate_hz, amplitude):
     ticks = feed(buffer, [make_frame(int(t), motion(t, amplitude)) for t in times])
 
     assert ticks == grid_between(int(times[0]), int(times[-1]))  # every tick, once, in order
-    assert buffer.ready and buffer.window_ticks().tolist() == ticks[-WINDOW:]
+    assert buffer.ready and buffer.window_ticks().tolist() == ticks[-HISTORY:]
     error = np.abs(buffer.window_positions() - motion(buffer.window_ticks(), amplitude)).max()
     # Linear motion is interpolated exactly (up to float32 storage, ~5e-7 m at 4 m). A sine of
     # amplitude A and angular frequency w has |x''| <= A w^2, and linear interpolation over a spacing h
@@ -109,8 +109,8 @@ def test_a_150ms_hole_resets_the_track():
             assert buffer.ready
         if t >= after:
             new_ticks += len(completed)
-            assert len(buffer) == min(new_ticks, WINDOW)
-            assert buffer.ready == (new_ticks >= WINDOW)
+            assert len(buffer) == min(new_ticks, HISTORY)
+            assert buffer.ready == (new_ticks >= HISTORY)
     assert buffer.gaps == 1
     assert not [tick for tick in ticks if before < tick < after]  # nothing invented inside the hole
     assert ticks == grid_between(int(times[0]), before) + grid_between(after, int(times[-1]))
@@ -168,16 +168,16 @@ def test_imputed_flags_are_exactly_the_missing_joints():
         positions = rng.normal(size=(17, 3))
         positions[rng.uniform(size=17) < 0.2] = np.nan
         positions[rng.integers(17), rng.integers(3)] = np.nan  # one coordinate missing: the joint is missing
-        frames.append(make_frame(T0 + i * GRID_NS, positions, rng.uniform(size=17)))
+        frames.append(make_frame(T0 + i * FRAME_NS, positions, rng.uniform(size=17)))
     buffer = TrackBuffer(0)
     feed(buffer, frames)
-    source = np.stack([f.positions for f in frames[-WINDOW:]])
+    source = np.stack([f.positions for f in frames[-HISTORY:]])
     missing = np.isnan(source).any(axis=-1)
     assert missing.any() and (buffer.window_imputed() == missing).all()
     out = buffer.window_positions()
     assert np.isfinite(out).all()
     assert (out[~missing] == source[~missing]).all()
-    confidence = np.stack([f.confidence for f in frames[-WINDOW:]])
+    confidence = np.stack([f.confidence for f in frames[-HISTORY:]])
     assert (buffer.window_confidence() == np.where(missing, 0, confidence)).all()
 
 
@@ -191,7 +191,7 @@ def test_missing_joints_follow_the_pelvis_then_fall_back_to_their_parent():
     poses[3, pelvis] = np.nan
     poses[4, pelvis] = (0.75, 0, 0)
     buffer = TrackBuffer(0, window=4)
-    feed(buffer, [make_frame(T0 + i * GRID_NS, pose) for i, pose in enumerate(poses)])
+    feed(buffer, [make_frame(T0 + i * FRAME_NS, pose) for i, pose in enumerate(poses)])
     got = buffer.window_positions()  # ticks 1 to 4
     np.testing.assert_allclose(got[0, wrist], (1.25, 2, 3))  # moved by the pelvis since tick 0
     np.testing.assert_allclose(got[1, wrist], (1.5, 2.25, 3))
@@ -211,7 +211,7 @@ def test_never_seen_joints_sit_on_their_nearest_known_ancestor():
     poses[1, wrist] = np.nan
     poses[2, [elbow, wrist]] = np.nan
     buffer = TrackBuffer(0, window=3)
-    feed(buffer, [make_frame(T0 + i * GRID_NS, p) for i, p in enumerate(poses)])
+    feed(buffer, [make_frame(T0 + i * FRAME_NS, p) for i, p in enumerate(poses)])
     got = buffer.window_positions()
     np.testing.assert_allclose(got[0, elbow], pose[shoulder], atol=1e-6)
     np.testing.assert_allclose(got[0, wrist], pose[shoulder], atol=1e-6)  # up two levels
@@ -231,7 +231,7 @@ def test_never_seen_joints_sit_on_their_nearest_known_ancestor():
 
 def test_interpolated_tick_is_missing_where_either_frame_is():
     knee, ankle = J["left_knee"], J["right_ankle"]
-    before, after = motion(T0), motion(T0 + GRID_NS)
+    before, after = motion(T0), motion(T0 + FRAME_NS)
     before[knee] = np.nan
     c_before, c_after = np.full(17, 0.2), np.full(17, 0.6)
     buffer = TrackBuffer(0, window=1)
@@ -253,19 +253,19 @@ def test_too_few_joints_keep_the_track_unready_for_a_window():
     buffer = TrackBuffer(0)
 
     def add(i, num_missing):
-        positions = motion(T0 + i * GRID_NS)
+        positions = motion(T0 + i * FRAME_NS)
         positions[rng.choice(np.arange(1, 17), num_missing, replace=False)] = np.nan
-        buffer.add(make_frame(T0 + i * GRID_NS, positions))
+        buffer.add(make_frame(T0 + i * FRAME_NS, positions))
 
-    for i in range(WINDOW):
+    for i in range(HISTORY):
         add(i, 17 - MIN_JOINTS)  # exactly MIN_JOINTS present is enough
     assert buffer.ready
-    add(WINDOW, 17 - MIN_JOINTS + 1)
-    for i in range(WINDOW + 1, 2 * WINDOW):
+    add(HISTORY, 17 - MIN_JOINTS + 1)
+    for i in range(HISTORY + 1, 2 * HISTORY):
         assert not buffer.ready
         add(i, 0)
     assert not buffer.ready  # the bad tick is still the oldest of the window
-    add(2 * WINDOW, 0)
+    add(2 * HISTORY, 0)
     assert buffer.ready
 
 
@@ -275,9 +275,9 @@ def test_memory_is_bounded():
     buffer = TrackBuffer(0)
     for t, pose in zip(times, poses):
         buffer.add(make_frame(int(t), pose))
-        assert len(buffer) <= WINDOW
-    assert buffer.frames == 10_000 and len(buffer) == WINDOW and buffer.ready
-    assert buffer.window_positions().shape == (WINDOW, 17, 3)
+        assert len(buffer) <= HISTORY
+    assert buffer.frames == 10_000 and len(buffer) == HISTORY and buffer.ready
+    assert buffer.window_positions().shape == (HISTORY, 17, 3)
 
 
 def test_wrong_track_and_short_window_raise():
@@ -290,7 +290,7 @@ def test_wrong_track_and_short_window_raise():
 
 
 @settings(max_examples=60)
-@given(st.lists(st.integers(1, 150 * MS), min_size=1, max_size=60), st.integers(0, GRID_NS - 1))
+@given(st.lists(st.integers(1, 150 * MS), min_size=1, max_size=60), st.integers(0, FRAME_NS - 1))
 def test_ticks_match_an_independent_oracle(intervals, start):
     times = (T0 + start + np.cumsum([0] + intervals)).tolist()
     buffer = TrackBuffer(0, window=5)

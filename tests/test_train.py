@@ -9,13 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from model.data import sample_windows
-from model.evaluate import evaluate
-from model.export import export_onnx, load_checkpoint
-from model.runtime import OnnxForecaster
-from model.tomlconfig import ConfigError, parse_override
-from model.train import Trainer, load_train_config, offset_poses, training_loss
+from skelcast.model.data import sample_windows
+from skelcast.model.evaluate import evaluate
+from skelcast.model.export import export_onnx, load_checkpoint
+from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.tomlconfig import ConfigError, parse_override
+from skelcast.model.train import Trainer, load_train_config, offset_poses, training_loss
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "model" / "configs"
@@ -164,7 +163,7 @@ def test_each_baseline_trains_a_few_steps_and_lowers_its_loss(h36m_root, tmp_pat
 
 
 def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(h36m_root, tmp_path):
-    from model.rnn_baselines import ResGRU
+    from skelcast.model.rnn_baselines import ResGRU
 
     model = ResGRU(6, 16)
     torch.nn.init.zeros_(model.out.weight)
@@ -182,8 +181,8 @@ def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(
 
 
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):
-    from model.evaluate import action_one_hot, evaluate
-    from node.cli import main
+    from skelcast.model.evaluate import action_one_hot, evaluate
+    from skelcast.node.cli import main
 
     config = small_config(h36m_root, "mhu_full_velocity.toml", learning_rate=0.003)
     config["model"]["labels"] = True
@@ -305,8 +304,8 @@ def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_
 
 
 def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):
-    from model.data import load_h36m
-    from model.evaluate import action_one_hot
+    from skelcast.model.data import load_h36m
+    from skelcast.model.evaluate import action_one_hot
 
     model = OnnxForecaster(ROOT / "model" / "weights" / "mhu_h36m_label.onnx")
     result = evaluate(model, h36m_root, 11, labelled=True)

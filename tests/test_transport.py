@@ -5,9 +5,8 @@ import time
 
 import numpy as np
 import pytest
-
-from node.protocol import decode, encode
-from node.transport import Publisher, Subscriber
+from skelcast.node.protocol import decode, encode
+from skelcast.node.transport import Publisher, Subscriber
 
 
 def publish_until_received(publisher, subscriber, message, tries=50):

@@ -8,45 +8,14 @@ interpolated across the jump from the last pose back to the first.
 """
 
 import dataclasses
-import gzip
 import time
 from pathlib import Path
 
-import numpy as np
 from skelcast.drivers.base import Driver
-from skelcast.model.contract import FPS
-from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
-from skelcast.model.recording import SkeletonFrame, read_recording
-from skelcast.model.skeleton import CMU, H36M
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.recording import load_frames
 
 LOOP_GAP_NS = 200_000_000
-_FRAME_NS = 1_000_000_000 // FPS
-
-
-def _text_frames(path):
-    """A Human3.6M or CMU exp-map text file as canonical world frames at 25 Hz (told apart by width)."""
-    opener = gzip.open if path.suffix == ".gz" else open
-    try:
-        with opener(path, "rt") as f:
-            width = len(f.readline().split(","))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFormatError(f"{path}: not a readable mocap text file ({exc})") from None
-    loaders = {H36M.num_columns: h36m_positions, CMU.num_columns: cmu_positions}
-    if width not in loaders:
-        raise DataFormatError(f"{path}:1: {width} values: neither Human3.6M (99) nor CMU (117) rows")
-    positions = loaders[width](path)
-    confidence = np.ones(positions.shape[1], dtype=np.float32)
-    return [SkeletonFrame(k * _FRAME_NS, pose, confidence, 0, path.name) for k, pose in enumerate(positions)]
-
-
-def load_frames(path):
-    """All frames of a replayable file, sorted by capture time."""
-    path = Path(path)
-    if path.suffix == ".mcap":
-        frames = list(read_recording(path))
-    else:
-        frames = _text_frames(path)
-    return sorted(frames, key=lambda f: f.capture_time_ns)
 
 
 class ReplayDriver(Driver):
@@ -75,7 +44,7 @@ class ReplayDriver(Driver):
         duration = self._frames[-1].capture_time_ns - first
         # Start on the 25 Hz grid: a 25 Hz recording then lands on the node's grid ticks and passes through
         # its resampling unchanged.
-        start = -(-self._clock() // _FRAME_NS) * _FRAME_NS
+        start = -(-self._clock() // FRAME_NS) * FRAME_NS
         offset = 0
         self._health.state = "running"
         while not self._stopping:

@@ -6,6 +6,7 @@ session adds the channel `/skelcast/forecast`: the forecast messages it publishe
 payloads, logged at their publish time. Readers of frames ignore it.
 """
 
+import gzip
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,9 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
+from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS, CMU, H36M
 from skelcast.model.wire import WireError, decode_array, encode_array
 
 TOPIC = "/skelcast/skeleton"
@@ -216,3 +219,30 @@ def read_metadata(path):
         except _READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
     return {}
+
+
+def _text_frames(path):
+    """A Human3.6M or CMU exp-map text file as canonical world frames at 25 Hz (told apart by width)."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rt") as f:
+            width = len(f.readline().split(","))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: not a readable mocap text file ({exc})") from None
+    loaders = {H36M.num_columns: h36m_positions, CMU.num_columns: cmu_positions}
+    if width not in loaders:
+        raise DataFormatError(f"{path}:1: {width} values: neither Human3.6M (99) nor CMU (117) rows")
+    positions = loaders[width](path)
+    confidence = np.ones(positions.shape[1], dtype=np.float32)
+    return [SkeletonFrame(k * FRAME_NS, pose, confidence, 0, path.name) for k, pose in enumerate(positions)]
+
+
+def load_frames(path):
+    """All frames of a replayable file (a recording, or a Human3.6M / CMU exp-map text file), sorted by capture
+    time."""
+    path = Path(path)
+    if path.suffix == ".mcap":
+        frames = list(read_recording(path))
+    else:
+        frames = _text_frames(path)
+    return sorted(frames, key=lambda f: f.capture_time_ns)

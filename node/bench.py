@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.replay import load_frames
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.model.recording import load_frames
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node
 from skelcast.node.track_buffer import TrackBuffer

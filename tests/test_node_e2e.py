@@ -11,9 +11,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from skelcast.drivers.replay import load_frames
 from skelcast.model.demo_clip import DEMO_CLIP
-from skelcast.model.recording import read_forecasts, read_recording
+from skelcast.model.recording import load_frames, read_forecasts, read_recording
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.transport import Subscriber
 

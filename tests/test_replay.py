@@ -6,10 +6,10 @@ import threading
 import numpy as np
 import pytest
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, load_frames
+from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver
 from skelcast.model.data import DataFormatError
 from skelcast.model.demo_clip import DEMO_CLIP
-from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.recording import SkeletonFrame, load_frames, write_recording
 
 
 class FakeClock:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from skelcast.drivers.base import DriverError
+from skelcast.model.clips import ClipError
 from skelcast.model.contract import FPS, POSITIONS_HORIZON, ModelFileError
 from skelcast.model.data import (
     CMU_FPS,
@@ -39,7 +40,6 @@ from skelcast.model.evaluate import (
 )
 from skelcast.model.recording import RecordingError, read_metadata, read_recording
 from skelcast.model.runtime import OnnxForecaster
-from skelcast.model.skeleton import forward_kinematics, native_to_world, to_canonical
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
 
@@ -385,66 +385,14 @@ def cmd_devices(args):
     return 0
 
 
-RENDER_FUTURE = 10  # frames of ground truth drawn when no model says otherwise
 LABEL_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_label.onnx"
-
-
-def expmap_positions(rows):
-    """Human3.6M exp-map rows -> canonical positions, root-relative (as the protocol scores them)."""
-    return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")
-
-
-def clip_motion(clip, model_path=None, start_s=0.0, track=None):
-    """(Motion, title) of a clip from `start_s`: 30 observed frames, the truth after them, a model's forecast.
-
-    A positions model (and no model) takes a recording or a Human3.6M / CMU text file in the world frame;
-    an exp-map model takes a Human3.6M file and is drawn root-relative, as the protocol scores it.
-    """
-    from skelcast.drivers.replay import load_frames
-    from skelcast.model.render import Motion
-
-    clip, start = Path(clip), round(start_s * FPS)
-    model = OnnxForecaster(model_path) if model_path else None
-    expmap = model is not None and len(model.session.get_inputs()[0].shape) == 3
-    if expmap:
-        rows = load_h36m(clip)  # exp-map rows at 25 Hz; a file of another width is a DataFormatError
-        window = rows[start:start + 30]
-        forecast_rows = model(window[None])[0] if len(window) == 30 else None
-        sequence = rows
-    else:
-        frames = load_frames(clip)
-        tracks = sorted({f.track_id for f in frames})
-        chosen = tracks[0] if track is None and tracks else track
-        frames = [f for f in frames if f.track_id == chosen]
-        if not frames:
-            raise CommandError(f"{clip}: no frames of track {chosen} (tracks: {tracks})")
-        stamps = np.array([f.capture_time_ns for f in frames])
-        period_ms = float(np.median(np.diff(stamps))) / 1e6 if len(stamps) > 1 else 0.0
-        if abs(period_ms - 1000 / FPS) > 4:
-            raise CommandError(f"{clip}: frames {period_ms:.1f} ms apart; render draws {FPS} Hz clips")
-        sequence = np.stack([f.positions for f in frames])
-    observed = sequence[start:start + 30]
-    if len(observed) < 30:
-        raise CommandError(f"{clip}: {len(sequence)} frames; 30 observed frames from --start {start_s} s need "
-                           f"{start + 30}")
-    if expmap:
-        horizon = len(forecast_rows)
-        truth, forecast = sequence[start + 30:start + 30 + horizon], expmap_positions(forecast_rows)
-        observed, truth = expmap_positions(observed), expmap_positions(truth) if len(truth) else None
-    else:
-        if model is not None and np.isnan(observed).any():
-            raise CommandError(f"{clip}: joints missing in the observed window at --start {start_s} s: pick another")
-        forecast = model(observed[None])[0] if model is not None else None
-        horizon = len(forecast) if forecast is not None else RENDER_FUTURE
-        truth = sequence[start + 30:start + 30 + horizon]
-        truth = truth if len(truth) else None
-    title = f"{clip.name} from {start_s:.2f} s" + (f", {Path(model_path).name}" if model_path else "")
-    return Motion(observed, truth, forecast, 1.0 / FPS), title
 
 
 def cmd_transfer(args):
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
+    from skelcast.model.clips import observed_window
     from skelcast.model.render import Motion, RenderError, render
+    from skelcast.model.transfer import mean_joint_speed, transfer
 
     model = OnnxForecaster(args.model)
     if "action" not in [i.name for i in model.session.get_inputs()]:
@@ -455,47 +403,26 @@ def cmd_transfer(args):
             labels[option] = None if action is None else action_one_hot(action, 1)
         except ValueError as exc:
             raise CommandError(f"{option}: {exc}") from None
-    rows, start = load_h36m(Path(args.clip)), round(args.start * FPS)
-    observed_rows = rows[start:start + 30]
-    if len(observed_rows) < 30:
-        raise CommandError(f"{args.clip}: {len(rows)} frames; 30 observed frames from --start {args.start} s "
-                           f"need {start + 30}")
+    observed_rows = observed_window(load_h36m(Path(args.clip)), args.start, args.clip)
     frames = round(args.seconds * FPS)
-    generated = expmap_positions(generate_with_label(model, observed_rows, labels["--to"], frames))
-    observed = expmap_positions(observed_rows)
-    motion = Motion(observed, None, generated, 1.0 / FPS)
+    result = transfer(model, observed_rows, labels["--to"], frames, labels["--against"])
     try:
-        count = render(motion, args.out, f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
+        count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), args.out,
+                       f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
     except RenderError as exc:
         raise CommandError(str(exc)) from None
     print(f"wrote {args.out}: {count} frames ({frames} generated)")
-    print(f"mean joint speed: observed {mean_joint_speed(observed):.3f} m/s, "
-          f"generated {mean_joint_speed(generated):.3f} m/s")
-    if labels["--against"] is not None:  # the label's effect: the same observation generated as another activity
-        other = expmap_positions(generate_with_label(model, observed_rows, labels["--against"], frames))
-        distance = np.linalg.norm(generated - other, axis=-1).mean(axis=-1)
-        marks = [f"{s:g} s {distance[round(s * FPS) - 1]:.3f} m" for s in (0.4, 1.0, 2.0, 4.0)
-                 if round(s * FPS) <= frames]
-        print(f"mean joint distance from the {args.against} generation: " + ", ".join(marks))
+    print(f"mean joint speed: observed {mean_joint_speed(result.observed):.3f} m/s, "
+          f"generated {mean_joint_speed(result.generated):.3f} m/s")
+    if result.distance_from_against is not None:
+        print(f"mean joint distance from the {args.against} generation: "
+              + ", ".join(f"{s:g} s {d:.3f} m" for s, d in result.distance_from_against.items()))
     return 0
-
-
-def generate_with_label(model, observed_rows, label, frames):
-    """`frames` exp-map rows generated after `observed_rows` (30), 25 at a time, each call observing the last 30."""
-    history, generated = observed_rows, []
-    while sum(map(len, generated)) < frames:
-        generated.append(model(history[None], action=label)[0])
-        history = np.concatenate([history, generated[-1]])[-30:]
-    return np.concatenate(generated)[:frames]
-
-
-def mean_joint_speed(positions, fps=FPS):
-    """Mean over frames and joints of |position change| x fps, in m/s (positions (T, joints, 3) in metres)."""
-    return float(np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean() * fps)
 
 
 def cmd_render(args):
     """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
+    from skelcast.model.clips import clip_motion
     from skelcast.model.render import RenderError, render
 
     motion, title = clip_motion(args.clip, args.model, args.start, args.track)
@@ -777,7 +704,8 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level or "INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (CommandError, ConfigError, DataFormatError, DriverError, RecordingError, ModelFileError, OSError) as exc:
+    except (CommandError, ConfigError, DataFormatError, DriverError, RecordingError, ModelFileError, ClipError,
+            OSError) as exc:
         log.error("%s", exc)
         return 2
 

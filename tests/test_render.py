@@ -8,6 +8,7 @@ import pytest
 from matplotlib import animation
 from onnx import TensorProto, helper
 from PIL import Image
+from skelcast.model.contract import Contract
 from skelcast.model.recording import SkeletonFrame, write_recording
 from skelcast.model.render import Motion, RenderError, render
 from skelcast.node.cli import main
@@ -75,7 +76,11 @@ def zero_velocity_expmap_onnx(path):
         [helper.make_tensor("start", TensorProto.INT64, [1], [29]), helper.make_tensor("end", TensorProto.INT64, [1], [30]),
          helper.make_tensor("axis", TensorProto.INT64, [1], [1]),
          helper.make_tensor("repeats", TensorProto.INT64, [3], [1, 25, 1])])
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    for key, value in Contract("expmap", 25).metadata().items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save(model, str(path))
 
 
 def test_render_command_draws_an_expmap_model_root_relative(tmp_path, h36m_root, capsys):

@@ -13,6 +13,7 @@ import hashlib
 import io
 import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -298,3 +299,28 @@ def sample_windows(sequences, length, batch, rng):
     starts = np.array([rng.integers(0, len(sequences[i]) - length + 1) for i in picks])
     windows = np.stack([sequences[i][s:s + length] for i, s in zip(picks, starts)])
     return windows, np.stack([picks, starts], axis=1)
+
+
+def describe_datasets(h36m_root, cmu_root, subjects):
+    """Every Human3.6M subject and CMU file loaded through the loaders: sizes, load times, the CMU gait check."""
+    lines, start = [], time.perf_counter()
+    rows = load_h36m_subjects(h36m_root, subjects)
+    positions = load_h36m_subjects(h36m_root, subjects, loader=h36m_positions)
+    h36m_time = time.perf_counter() - start
+    for subject in subjects:
+        frames = sum(len(v) for (s, _, _), v in rows.items() if s == subject)
+        files = sum(1 for s, _, _ in rows if s == subject)
+        lines.append(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at {FPS} Hz "
+                     f"({frames / FPS / 60:.1f} min)")
+    start = time.perf_counter()
+    lines.append(f"H3.6M      canonical positions: {sum(len(p) for p in positions.values())} frames")
+    cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(cmu_root)}
+    cmu_time = time.perf_counter() - start
+    cmu_frames = sum(len(r) for r, _ in cmu.values())
+    lines.append(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at {FPS} Hz ({cmu_frames / FPS / 60:.1f} min)")
+    for path in cmu_files(cmu_root, actions=("walking",)):
+        speed, stride = walking_gait(path)
+        lines.append(f"  {path.name}: at {CMU_FPS} Hz walks {speed:.2f} m/s with a {stride:.2f} s stride")
+    lines.append(f"loaded in {h36m_time:.2f} s (H3.6M rows and positions) + {cmu_time:.2f} s "
+                 "(CMU rows and positions)")
+    return "\n".join(lines)

@@ -246,3 +246,28 @@ def load_frames(path):
     else:
         frames = _text_frames(path)
     return sorted(frames, key=lambda f: f.capture_time_ns)
+
+
+def describe_recording(path):
+    """A few lines summing up a recording: metadata, frames, tracks, duration and rate, extent, body size."""
+    path = Path(path)
+    frames = list(read_recording(path))
+    if not frames:
+        return f"{path}: no frames"
+    stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
+    positions = np.stack([f.positions for f in frames])
+    duration = (stamps[-1] - stamps[0]) / 1e9
+    heights = np.nanmax(positions[..., 2], axis=1) - np.nanmin(positions[..., 2], axis=1)
+    lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
+    return "\n".join([
+        f"recording  {path}",
+        *(f"  {key}: {value}" for key, value in read_metadata(path).items()),
+        f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
+        f"tracks {sorted({f.track_id for f in frames})}",
+        f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
+        else "duration   0 s",
+        f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
+        f" (frame {frames[0].frame_id})",
+        f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
+        f"missing joints {int(np.isnan(positions).any(axis=2).sum())}",
+    ])

@@ -14,16 +14,10 @@ from skelcast.drivers.base import DriverError
 from skelcast.model.clips import ClipError
 from skelcast.model.contract import FPS, POSITIONS_HORIZON, ModelFileError
 from skelcast.model.data import (
-    CMU_FPS,
     H36M_ACTIONS,
     DataFormatError,
-    cmu_files,
-    cmu_positions,
-    h36m_positions,
-    load_cmu,
+    describe_datasets,
     load_h36m,
-    load_h36m_subjects,
-    walking_gait,
 )
 from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
 from skelcast.model.evaluate import (
@@ -38,7 +32,7 @@ from skelcast.model.evaluate import (
     markdown_positions_tables,
     markdown_tables,
 )
-from skelcast.model.recording import RecordingError, read_metadata, read_recording
+from skelcast.model.recording import RecordingError
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
@@ -55,27 +49,9 @@ class CommandError(Exception):
 
 def cmd_info(args):
     """Summarise a recording (default: the shipped demo clip)."""
-    path = Path(args.recording)
-    frames = list(read_recording(path))
-    if not frames:
-        print(f"{path}: no frames")
-        return 0
-    stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
-    positions = np.stack([f.positions for f in frames])
-    duration = (stamps[-1] - stamps[0]) / 1e9
-    heights = np.nanmax(positions[..., 2], axis=1) - np.nanmin(positions[..., 2], axis=1)
-    lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
-    print(f"recording  {path}")
-    for key, value in read_metadata(path).items():
-        print(f"  {key}: {value}")
-    print(f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
-          f"tracks {sorted({f.track_id for f in frames})}")
-    print(f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
-          else "duration   0 s")
-    print(f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
-          f" (frame {frames[0].frame_id})")
-    print(f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
-          f"missing joints {int(np.isnan(positions).any(axis=2).sum())}")
+    from skelcast.model.recording import describe_recording
+
+    print(describe_recording(args.recording))
     return 0
 
 
@@ -90,24 +66,7 @@ def cmd_make_demo(args):
 def cmd_datasets(args):
     """Load every Human3.6M subject and CMU file through the loaders; print sizes and time taken."""
     config = load_config(args.config)
-    start = time.perf_counter()
-    rows = load_h36m_subjects(config["data"]["h36m_root"], args.subjects)
-    positions = load_h36m_subjects(config["data"]["h36m_root"], args.subjects, loader=h36m_positions)
-    h36m_time = time.perf_counter() - start
-    for subject in args.subjects:
-        frames = sum(len(v) for (s, _, _), v in rows.items() if s == subject)
-        files = sum(1 for s, _, _ in rows if s == subject)
-        print(f"H3.6M S{subject:<3} {files:3d} files, {frames:7d} frames at 25 Hz ({frames / FPS / 60:.1f} min)")
-    start = time.perf_counter()
-    print(f"H3.6M      canonical positions: {sum(len(p) for p in positions.values())} frames")
-    cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(config["data"]["cmu_root"])}
-    cmu_time = time.perf_counter() - start
-    cmu_frames = sum(len(r) for r, _ in cmu.values())
-    print(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at 25 Hz ({cmu_frames / FPS / 60:.1f} min)")
-    for path in cmu_files(config["data"]["cmu_root"], actions=("walking",)):
-        speed, stride = walking_gait(path)
-        print(f"  {path.name}: at {CMU_FPS} Hz walks {speed:.2f} m/s with a {stride:.2f} s stride")
-    print(f"loaded in {h36m_time:.2f} s (H3.6M rows and positions) + {cmu_time:.2f} s (CMU rows and positions)")
+    print(describe_datasets(config["data"]["h36m_root"], config["data"]["cmu_root"], args.subjects))
     return 0
 
 

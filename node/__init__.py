@@ -1,1 +1,1 @@
-"""The streaming node: configuration, command line, and (later) ring buffers, forecasting, publishing."""
+"""The streaming node: per-track 25 Hz buffers, the forecaster, messages and ZeroMQ, its assembly and the CLI."""

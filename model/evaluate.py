@@ -18,6 +18,7 @@ from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import EXPMAP_HORIZON, FPS, HISTORY, POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
 from skelcast.model.rotations import expmap_to_euler_h36m
+from skelcast.model.sensor import observe
 from skelcast.model.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -248,26 +249,29 @@ def _mean_scores(per_group):
 
 
 def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOWS, actions=H36M_ACTIONS,
-                       noise_m=0.0):
+                       noise_m=0.0, camera=None):
     """MPJPE (mm) of a positions forecaster on one subject's protocol windows, baselines beside it.
 
     The windows are the protocol's (same seed and starts as the Euler evaluation) on the canonical
     world positions of `model.data.h36m_positions`. `noise_m` > 0 adds Gaussian noise of that standard
-    deviation (metres, per coordinate, seeded) to the observed frames given to every predictor, as a
-    live keypoint detector would; the truth stays clean. Returns
-        {"subject", "metric": "positions", "units": "mm", "num_windows", "noise_m", "horizons_ms",
+    deviation (metres, per coordinate, seeded) to the observed frames given to every predictor; a
+    `camera` (model/sensor.py) shows them to every predictor as that camera would (seeded). The truth
+    stays clean. Returns
+        {"subject", "metric": "positions", "units": "mm", "num_windows", "noise_m", "camera", "horizons_ms",
          "actions": {action: {frame: {predictor: [per horizon]}}}, "mean": {frame: {predictor: ...}}, "skipped"}
     with frame in POSITIONS_FRAMES and predictor in POSITIONS_PREDICTORS (model None when predict is None).
     """
     result = {"subject": subject, "metric": "positions", "units": "mm", "num_windows": num_windows,
-              "noise_m": noise_m, "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None,
-              "skipped": []}
-    noise = np.random.RandomState(SEED + 1)
+              "noise_m": noise_m, "camera": vars(camera) if camera else None,
+              "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
+    noise, camera_rng = np.random.RandomState(SEED + 1), np.random.default_rng(SEED + 2)
     for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
         history, future = protocol_windows(*(h36m_positions(p) for p in paths), num_windows=num_windows,
                                            horizon=POSITIONS_HORIZON)
         if noise_m:
             history = history + noise.normal(0.0, noise_m, history.shape).astype(np.float32)
+        if camera:
+            history = observe(history, camera_rng, camera)
         result["actions"][action] = score_positions(predict, history, future)
     result["mean"] = _mean_scores(result["actions"])
     return result
@@ -276,14 +280,16 @@ def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOW
 CMU_WINDOWS = 64  # per action
 
 
-def evaluate_cmu_positions(predict, cmu_root, num_windows=CMU_WINDOWS):
+def evaluate_cmu_positions(predict, cmu_root, num_windows=CMU_WINDOWS, camera=None):
     """The positions scores on CMU files, the cross-dataset check: `num_windows` per action folder.
 
     Window i of an action draws (RandomState(SEED), fresh per action) a file uniformly, then a start
-    uniformly among those leaving 30 + 10 frames. Same dict layout as `evaluate_positions`.
+    uniformly among those leaving 30 + 10 frames; `camera` as in `evaluate_positions`. Same dict layout.
     """
     result = {"source": "CMU training files", "metric": "positions", "units": "mm", "num_windows": num_windows,
-              "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
+              "camera": vars(camera) if camera else None, "horizons_ms": list(POSITIONS_HORIZONS_MS),
+              "actions": {}, "mean": None, "skipped": []}
+    camera_rng = np.random.default_rng(SEED + 2)
     by_action = {}
     for path in cmu_files(cmu_root):
         by_action.setdefault(path.parent.name, []).append(path)
@@ -300,7 +306,8 @@ def evaluate_cmu_positions(predict, cmu_root, num_windows=CMU_WINDOWS):
             start = rng.randint(len(sequence) - length + 1)
             windows.append(sequence[start:start + length])
         windows = np.stack(windows)
-        result["actions"][action] = score_positions(predict, windows[:, :HISTORY], windows[:, HISTORY:])
+        history = observe(windows[:, :HISTORY], camera_rng, camera) if camera else windows[:, :HISTORY]
+        result["actions"][action] = score_positions(predict, history, windows[:, HISTORY:])
     result["mean"] = _mean_scores(result["actions"])
     return result
 
@@ -312,6 +319,9 @@ def format_positions_table(result):
     horizons = "".join(f"{ms:>8}" for ms in result["horizons_ms"])
     source = result["source"] if "source" in result else f"Human3.6M S{result['subject']}"
     noise = f", observed frames with {result['noise_m'] * 1000:g} mm noise" if result.get("noise_m") else ""
+    if result.get("camera"):
+        noise += (f", seen by a camera at {result['camera']['distance_m']:g} m with "
+                  f"{result['camera']['depth_noise'] * 100:g} % depth noise")
     lines = [f"{source}, MPJPE (mm), {result['num_windows']} windows per action{noise}"]
     for frame in POSITIONS_FRAMES:
         lines += ["", f"{frame}:", "action".ljust(name_width) + "predictor".ljust(19) + horizons]

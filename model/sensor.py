@@ -1,0 +1,186 @@
+"""What a stereo camera's pose pipeline makes of a person: clean mocap windows in, camera-like keypoints out.
+
+The node's camera driver (drivers/depthai_pose.py) runs YOLOv8-pose on the colour image and takes each
+keypoint's depth from the stereo depth map. Each effect below is one function, applied in the camera's
+optical frame (x right, y down, z forward) by `observe`; numpy only, seeded by the caller's Generator.
+
+- Depth error along the ray (`depth_along_ray`). Stereo depth is focal x baseline / disparity, so a
+  disparity error moves a point along its camera ray. Luxonis gives below 2 % absolute depth error below
+  4 m for OAK-D (800P, 75 mm baseline, subpixel, textured target; below 2 % below 3 m for OAK-D Lite) and
+  people are not textured boards, so the default is 2 % of the distance (one standard deviation). The
+  error of one keypoint is correlated from frame to frame (the depth map's spatial and temporal filtering
+  and the same patch of clothing): an AR(1) process with DEPTH_CORRELATION per 40-ms frame.
+- Lateral error (`lateral_pixels`): the keypoint detector's pixel error, LATERAL_PX pixels in the network's
+  512 x 288 input, i.e. LATERAL_PX x depth / focal metres across the ray: about 1 cm at 3 m.
+- Edge outliers (`edge_outliers`): a keypoint on a limb's silhouette (wrists, elbows, ankles, knees, head)
+  whose depth window straddles the edge takes the background's depth: pushed away from the camera along
+  its ray by 0.3-1.5 m, with probability EDGE_OUTLIER_PROB per keypoint and frame.
+- Keypoint dropouts (`dropouts`): a keypoint below the driver's confidence threshold is missing (NaN).
+  The far arm and leg are hidden behind the body in a side view: each of their joints is missing with
+  probability FAR_SIDE_DROP x |cos| of the angle between the hip line and the camera ray (1 = side-on);
+  every keypoint also drops at random with KEYPOINT_DROP.
+- Missed detections (`missed_frames`): the detector loses the whole person for bursts of frames, a
+  two-state (Gilbert) chain: a burst starts with MISS_START per frame and lasts MISS_MEAN_FRAMES on average.
+- Frame-time jitter (`jittered`): the pose is the one at the stamped time plus N(0, JITTER_MS) (USB
+  transfer and host-sync error), so a moving joint is off by its velocity times the jitter.
+- Keypoint definitions (`keypoint_offsets`): COCO keypoints are surface landmarks and the canonical
+  joints made from them (model/skeleton.py COCO_TO_CANONICAL: pelvis = mid hips, head = mid ears, ...)
+  are not Human3.6M's joint centres. The offsets are not measured here: they are modelled as a constant
+  offset per window and joint, KEYPOINT_OFFSET_M per axis (one standard deviation), in the person's frame.
+
+The camera stands `distance_m` from the person's last observed pelvis, at a random bearing, at
+CAMERA_HEIGHT_M, looking level at the person (the driver's level frame; its pitch only turns the rays).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.skeleton import CANONICAL_JOINTS
+
+DEPTH_NOISE = 0.02
+DEPTH_CORRELATION = 0.5
+LATERAL_PX = 1.5
+FOCAL_PX = 373.0  # 512-px-wide network input over the OAK-D colour camera's 69 degree horizontal field
+EDGE_OUTLIER_PROB = 0.01
+EDGE_OUTLIER_M = (0.3, 1.5)
+FAR_SIDE_DROP = 0.5
+KEYPOINT_DROP = 0.02
+MISS_START = 0.02
+MISS_MEAN_FRAMES = 3.0
+JITTER_MS = 3.0
+KEYPOINT_OFFSET_M = 0.02
+CAMERA_HEIGHT_M = 1.2
+DISTANCE_M = 3.0
+
+_J = {name: k for k, name in enumerate(CANONICAL_JOINTS)}
+EDGE_JOINTS = [_J[n] for n in ("head", "left_elbow", "left_wrist", "right_elbow", "right_wrist",
+                               "left_knee", "left_ankle", "right_knee", "right_ankle")]
+LEFT_LIMBS = [_J[n] for n in ("left_elbow", "left_wrist", "left_knee", "left_ankle")]
+RIGHT_LIMBS = [_J[n] for n in ("right_elbow", "right_wrist", "right_knee", "right_ankle")]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The effects' strengths; `Camera(depth_noise=0.0, ...)` switches one off. Defaults: see the module."""
+
+    depth_noise: float = DEPTH_NOISE
+    depth_correlation: float = DEPTH_CORRELATION
+    lateral_px: float = LATERAL_PX
+    focal_px: float = FOCAL_PX
+    edge_outlier_prob: float = EDGE_OUTLIER_PROB
+    far_side_drop: float = FAR_SIDE_DROP
+    keypoint_drop: float = KEYPOINT_DROP
+    miss_start: float = MISS_START
+    miss_mean_frames: float = MISS_MEAN_FRAMES
+    jitter_ms: float = JITTER_MS
+    keypoint_offset_m: float = KEYPOINT_OFFSET_M
+    distance_m: float = DISTANCE_M
+    camera_height_m: float = CAMERA_HEIGHT_M
+
+
+def camera_poses(last_pelvis, distance_m, height_m, rng):
+    """(R, t) per window: world -> optical p_cam = R (p - t), cameras at a random bearing around the pelvis."""
+    bearing = rng.uniform(0, 2 * np.pi, len(last_pelvis))
+    forward = -np.stack([np.cos(bearing), np.sin(bearing), np.zeros_like(bearing)], axis=-1)  # toward the person
+    position = last_pelvis.copy()
+    position[:, :2] -= distance_m * forward[:, :2]
+    position[:, 2] = height_m
+    up = np.array([0.0, 0.0, 1.0])
+    right = np.cross(forward, up)
+    rotation = np.stack([right, -np.broadcast_to(up, right.shape), forward], axis=1)  # rows: x right, y down, z fwd
+    return rotation, position
+
+
+def depth_along_ray(points, relative_std, correlation, rng):
+    """Each point moved along its ray by an AR(1) fraction of its distance: p (1 + e_t), e ~ N(0, std)."""
+    n, frames, joints, _ = points.shape
+    innovation = rng.normal(0.0, relative_std, (n, frames, joints))
+    error = np.empty_like(innovation)
+    error[:, 0] = innovation[:, 0]
+    for t in range(1, frames):
+        error[:, t] = correlation * error[:, t - 1] + np.sqrt(1 - correlation ** 2) * innovation[:, t]
+    return points * (1.0 + error[..., None])
+
+
+def lateral_pixels(points, pixel_std, focal_px, rng):
+    """Pixel noise of the detector: x and y moved by N(0, pixel_std) px x depth / focal."""
+    scale = pixel_std * points[..., 2:3] / focal_px
+    shift = rng.normal(0.0, 1.0, points.shape[:-1] + (2,)) * scale
+    return np.concatenate([points[..., :2] + shift, points[..., 2:]], axis=-1)
+
+
+def edge_outliers(points, probability, rng):
+    """Edge keypoints that took the background's depth: pushed away along their ray by EDGE_OUTLIER_M."""
+    hit = np.zeros(points.shape[:-1], dtype=bool)
+    hit[..., EDGE_JOINTS] = rng.random(points.shape[:-2] + (len(EDGE_JOINTS),)) < probability
+    extra = rng.uniform(*EDGE_OUTLIER_M, points.shape[:-1])
+    distance = np.linalg.norm(points, axis=-1)
+    return points * np.where(hit, 1.0 + extra / distance, 1.0)[..., None]
+
+
+def dropouts(points, far_side_drop, keypoint_drop, rng):
+    """(n, T, 17) bool: keypoints missing to self-occlusion of the far limbs and to low confidence."""
+    rays = points[..., _J["pelvis"], :] / np.linalg.norm(points[..., _J["pelvis"], :], axis=-1, keepdims=True)
+    hips = points[..., _J["left_hip"], :] - points[..., _J["right_hip"], :]  # right to left
+    hips = hips / np.maximum(np.linalg.norm(hips, axis=-1, keepdims=True), 1e-6)
+    toward_left = (hips * rays).sum(axis=-1)  # > 0: the left hip is further from the camera
+    side_on = np.abs(toward_left)
+    missing = rng.random(points.shape[:-1]) < keypoint_drop
+    far = np.zeros_like(missing)
+    far[..., LEFT_LIMBS] = (toward_left > 0)[..., None]
+    far[..., RIGHT_LIMBS] = (toward_left < 0)[..., None]
+    return missing | (far & (rng.random(points.shape[:-1]) < far_side_drop * side_on[..., None]))
+
+
+def missed_frames(n, frames, start_prob, mean_frames, rng):
+    """(n, T) bool: frames in which the detector lost the person (Gilbert chain, geometric bursts)."""
+    missed = np.zeros((n, frames), dtype=bool)
+    state = rng.random(n) < start_prob
+    for t in range(frames):
+        missed[:, t] = state
+        state = np.where(state, rng.random(n) >= 1.0 / mean_frames, rng.random(n) < start_prob)
+    return missed
+
+
+def jittered(windows, jitter_ms, rng):
+    """Each frame's pose taken at its stamp plus N(0, jitter): linear interpolation between the frames."""
+    n, frames = windows.shape[:2]
+    at = np.clip(np.arange(frames) + rng.normal(0.0, jitter_ms * 1e6 / FRAME_NS, (n, frames)), 0, frames - 1)
+    lo = np.floor(at).astype(int).clip(max=frames - 2)
+    w = (at - lo)[..., None, None]
+    rows = np.arange(n)[:, None]
+    return (1 - w) * windows[rows, lo] + w * windows[rows, lo + 1]
+
+
+def keypoint_offsets(windows, offset_std, rng):
+    """A constant offset per window and joint in the person's heading frame (x forward, y left, z up)."""
+    hips = windows[:, -1, _J["left_hip"], :2] - windows[:, -1, _J["right_hip"], :2]
+    left = hips / np.maximum(np.linalg.norm(hips, axis=-1, keepdims=True), 1e-6)
+    forward = np.stack([left[:, 1], -left[:, 0]], axis=-1)
+    local = rng.normal(0.0, offset_std, (len(windows), windows.shape[2], 3))
+    world = local[..., :1] * np.pad(forward, ((0, 0), (0, 1)))[:, None] \
+        + local[..., 1:2] * np.pad(left, ((0, 0), (0, 1)))[:, None] + local[..., 2:] * np.array([0, 0, 1.0])
+    return windows + world[:, None]
+
+
+def observe(windows, rng, camera=Camera()):
+    """Camera-like keypoints of clean world windows (n, T, 17, 3) metres: same shape, NaN = missing.
+
+    The camera of each window is placed from its last frame's pelvis (`camera_poses`); the effects are
+    applied in the order light and the pipeline meet them (definition, timing, depth, pixels, outliers,
+    then what the detector drops).
+    """
+    windows = np.asarray(windows, dtype=np.float64)
+    rotation, position = camera_poses(windows[:, -1, _J["pelvis"]], camera.distance_m, camera.camera_height_m, rng)
+    seen = keypoint_offsets(windows, camera.keypoint_offset_m, rng) if camera.keypoint_offset_m else windows
+    seen = jittered(seen, camera.jitter_ms, rng) if camera.jitter_ms else seen
+    optical = np.einsum("nij,ntkj->ntki", rotation, seen - position[:, None, None])
+    optical = depth_along_ray(optical, camera.depth_noise, camera.depth_correlation, rng)
+    optical = lateral_pixels(optical, camera.lateral_px, camera.focal_px, rng)
+    optical = edge_outliers(optical, camera.edge_outlier_prob, rng)
+    missing = dropouts(optical, camera.far_side_drop, camera.keypoint_drop, rng)
+    missing |= missed_frames(len(windows), windows.shape[1], camera.miss_start, camera.miss_mean_frames, rng)[..., None]
+    world = np.einsum("nji,ntkj->ntki", rotation, optical) + position[:, None, None]
+    world[missing] = np.nan
+    return world.astype(np.float32)

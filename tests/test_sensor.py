@@ -1,0 +1,71 @@
+"""The camera sensor model (model/sensor.py): each effect does what its physics says, and only that."""
+
+import numpy as np
+import pytest
+from skelcast.model.sensor import EDGE_JOINTS, LEFT_LIMBS, RIGHT_LIMBS, Camera, missed_frames, observe
+from skelcast.model.skeleton import CANONICAL_JOINTS
+
+OFF = Camera(depth_noise=0.0, lateral_px=0.0, edge_outlier_prob=0.0, far_side_drop=0.0, keypoint_drop=0.0,
+             miss_start=0.0, jitter_ms=0.0, keypoint_offset_m=0.0)
+
+
+def standing_windows(n=400, frames=30, seed=0):
+    """A T-posed skeleton at random places and headings, 1 m tall-ish, still."""
+    rng = np.random.default_rng(seed)
+    body = rng.normal(0.0, 0.25, (17, 3)) + np.array([0.0, 0.0, 1.0])
+    body[CANONICAL_JOINTS.index("left_hip")] = [0.0, 0.12, 0.95]
+    body[CANONICAL_JOINTS.index("right_hip")] = [0.0, -0.12, 0.95]
+    body[0] = [0.0, 0.0, 0.95]
+    yaw = rng.uniform(0, 2 * np.pi, n)
+    turn = np.stack([np.cos(yaw), -np.sin(yaw), 0 * yaw, np.sin(yaw), np.cos(yaw), 0 * yaw,
+                     0 * yaw, 0 * yaw, 1 + 0 * yaw], axis=-1).reshape(n, 3, 3)
+    place = np.concatenate([rng.uniform(-3, 3, (n, 2)), np.zeros((n, 1))], axis=-1)
+    people = np.einsum("nij,kj->nki", turn, body) + place[:, None]
+    return np.repeat(people[:, None], frames, axis=1)
+
+
+def test_with_every_effect_off_the_camera_sees_the_truth():
+    windows = standing_windows(50)
+    np.testing.assert_allclose(observe(windows, np.random.default_rng(1), OFF), windows, atol=1e-5)
+
+
+@pytest.mark.parametrize("distance", [1.5, 3.0, 5.0])
+def test_depth_noise_is_along_the_ray_and_proportional_to_distance(distance):
+    windows = standing_windows()
+    camera = OFF.__class__(**{**vars(OFF), "depth_noise": 0.02, "distance_m": distance})
+    seen = observe(windows, np.random.default_rng(2), camera)
+    error = np.linalg.norm(seen - windows, axis=-1)
+    # a joint is about `distance` from the camera: the error's spread is 2 % of that (within sampling error)
+    assert 0.017 * distance < np.sqrt((error ** 2).mean()) < 0.023 * distance
+
+
+def test_lateral_noise_is_about_a_centimetre_at_three_metres():
+    windows = standing_windows()
+    seen = observe(windows, np.random.default_rng(3), OFF.__class__(**{**vars(OFF), "lateral_px": 1.5}))
+    rms = np.sqrt((np.linalg.norm(seen - windows, axis=-1) ** 2).mean())
+    assert 0.008 < rms < 0.02
+
+
+def test_edge_outliers_push_only_edge_joints_away_from_the_camera():
+    windows = standing_windows()
+    seen = observe(windows, np.random.default_rng(4), OFF.__class__(**{**vars(OFF), "edge_outlier_prob": 0.1}))
+    moved = np.linalg.norm(seen - windows, axis=-1) > 1e-4
+    others = [j for j in range(17) if j not in EDGE_JOINTS]
+    assert not moved[..., others].any()
+    assert 0.07 < moved[..., EDGE_JOINTS].mean() < 0.13
+    assert np.linalg.norm(seen - windows, axis=-1)[moved].min() >= 0.3 - 1e-4
+
+
+def test_far_side_limbs_drop_more_than_near_ones_and_missed_frames_come_in_bursts():
+    windows = standing_windows()
+    seen = observe(windows, np.random.default_rng(5), OFF.__class__(**{**vars(OFF), "far_side_drop": 0.5}))
+    missing = np.isnan(seen).any(axis=-1)
+    assert not missing[..., [0, 7, 8]].any()  # pelvis, spine, thorax never hide behind the body
+    left, right = missing[..., LEFT_LIMBS].any(axis=-1), missing[..., RIGHT_LIMBS].any(axis=-1)
+    assert left.any() and right.any() and not (left & right).any()  # only the far side hides, never both
+    # 8 limb joints, half of them far, each missing with 0.5 x |cos| (mean 2 / pi over bearings)
+    assert abs(missing.mean() - 4 / 17 * 0.5 * 2 / np.pi) < 0.01
+    bursts = missed_frames(2000, 200, 0.02, 3.0, np.random.default_rng(6))
+    starts = (bursts[:, 1:] & ~bursts[:, :-1]).sum()
+    assert 2.5 < bursts[:, 1:].sum() / starts < 3.5  # mean burst length
+

@@ -15,12 +15,11 @@ import threading
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from skelcast.model.contract import FRAME_NS
-from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
-from skelcast.node.protocol import encode
+from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.track_buffer import TrackBuffer
 
 log = logging.getLogger(__name__)
@@ -33,7 +32,7 @@ class Track:
     buffer: TrackBuffer
     state: str = "tracked"
     last_arrival_ns: int = 0  # host clock
-    person: dict = field(default_factory=dict)  # the last published entry, for coasting
+    person: Person = None  # the last published entry, for coasting
 
 
 class Node:
@@ -131,12 +130,10 @@ class Node:
         forecast = self.forecaster(np.stack([snapshot["history"] for _, snapshot in entries]))
         people = []
         for (track, snapshot), predicted in zip(entries, forecast):
-            track.person = {
-                "track_id": track.buffer.track_id, "state": "tracked", "last_seen_ns": snapshot["last_seen_ns"],
-                "observed": snapshot["history"][-1], "confidence": snapshot["confidence"],
-                "imputed": snapshot["imputed"], "forecast": predicted, "radius": self.forecaster.radius,
-                "origin_ns": tick_ns,
-            }
+            track.person = Person(
+                track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
+                observed=snapshot["history"][-1], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
+                forecast=predicted, radius=self.forecaster.radius, origin_ns=tick_ns)
             people.append(track.person)
         self._publish_forecast(tick_ns, people)
         now = self.clock()
@@ -144,12 +141,9 @@ class Node:
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()
-        message = encode("forecast", {
-            "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": publish_ns,
-            "session": self.session, "source": self.driver.name, "dt_s": FRAME_NS / 1e9,
-            "horizon": self.forecaster.horizon, "joint_names": list(CANONICAL_JOINTS),
-            "model": self.forecaster.describe(), "people": people,
-        })
+        message = Forecast(origin_ns=origin_ns, seq=self.seq, publish_ns=publish_ns, session=self.session,
+                           source=self.driver.name, horizon=self.forecaster.horizon,
+                           model=self.forecaster.describe(), people=people).encode()
         self.publisher.send(message)
         self._record(lambda: self.recorder.write_forecast(message.partition(b" ")[2], publish_ns))
         self.seq += 1
@@ -160,15 +154,15 @@ class Node:
         for track_id, track in list(self.tracks.items()):
             silent = now_ns - track.last_arrival_ns
             if silent > self.lost_after_ns:
-                lost.append(track.person | {"state": "lost"} if track.person else None)
+                lost.append(track.person.with_state("lost") if track.person else None)
                 del self.tracks[track_id]
             elif silent > self.coast_after_ns:
                 track.state = "coasting"
                 if track.person:
-                    coasting.append(track.person | {"state": "coasting"})
+                    coasting.append(track.person.with_state("coasting"))
         people = [p for p in lost if p] + (coasting if period_elapsed else [])
         if people:
-            self._publish_forecast(max(p["origin_ns"] for p in people), people)
+            self._publish_forecast(max(p.origin_ns for p in people), people)
 
     def _record(self, write):
         """Run one recorder write; a failing recorder (disk full) is reported and switched off, the node goes on."""
@@ -183,38 +177,31 @@ class Node:
 
     # --- status --------------------------------------------------------------------------------------
     def meta(self):
-        return {"joint_names": list(CANONICAL_JOINTS), "parents": list(CANONICAL_PARENTS),
-                "edges": [list(e) for e in CANONICAL_EDGES], "frame_id": "world", "units": "m",
-                "input_rate_hz": 1e9 / FRAME_NS, "horizon": self.forecaster.horizon, "dt_s": FRAME_NS / 1e9,
-                "model": self.forecaster.describe()}
+        return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
 
     def status(self, now_ns):
         seconds = max((now_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
         frames, published = self._window_counts
-        latency = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         states = {}
         for track in self.tracks.values():
             states[track.state] = states.get(track.state, 0) + 1
-        body = {
-            "input_hz": (self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
-            "output_hz": (self.counters["published"] - published) / seconds if seconds else 0.0,
-            "latency_ms": {"p50": float(np.percentile(latency, 50)), "p95": float(np.percentile(latency, 95)),
-                           "p99": float(np.percentile(latency, 99)), "max": float(latency.max())},
-            "tracks": states, "driver": vars(self.driver.health()), **self.counters,
-        }
+        status = Status(
+            input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
+            output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
+            latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters)
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
-        return body
+        return status
 
     def _send_status(self, now_ns):
-        body = self.status(now_ns)
-        self.publisher.send(encode("meta", self.meta()))
-        self.publisher.send(encode("status", body))
-        driver = body["driver"]
+        status = self.status(now_ns)
+        self.publisher.send(self.meta().encode())
+        self.publisher.send(status.encode())
+        driver = status.driver
         log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d, "
-                 "driver %s%s", body["input_hz"], body["output_hz"], body["latency_ms"]["p50"],
-                 body["latency_ms"]["p99"], body["tracks"], body["dropped_stale"], body["errors"], driver["state"],
-                 f" ({driver['last_error']})" if driver["state"] != "running" and driver["last_error"] else "")
+                 "driver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50, status.latency_ms.p99,
+                 status.tracks, status.dropped_stale, status.errors, driver.state,
+                 f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 
     # --- main loop -----------------------------------------------------------------------------------
     def run(self, status_every_s=1.0):

@@ -1,0 +1,121 @@
+"""The node's published messages, schema v1, in code: one class per kind, the fields of docs/protocol.md.
+
+docs/protocol.md ("Forecast stream (ZeroMQ), version 1") is the schema in prose; these classes are the
+same schema in code, and tests/test_protocol.py checks the one against the other. A field's value goes
+on the wire as it is (numpy arrays as array maps, node/protocol.py), nested dataclasses as maps, and the
+fields' order here is their order in the msgpack map. `encode()` gives the bytes to publish, with the
+topic, `schema`, `version` and `kind` that node/protocol.py adds to every message.
+"""
+
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import ClassVar
+
+import numpy as np
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.node.protocol import encode
+
+FRAME_ID = "world"  # x forward, y left, z up, metres
+DT_S = FRAME_NS / 1e9  # the forecast step and the input grid period
+TRACK_STATES = ("tracked", "coasting", "lost")
+
+
+def wire_map(value):
+    """The msgpack map of a message or one of its parts: a dataclass's fields in order, maps kept."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return {f.name: wire_map(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, list):
+        return [wire_map(v) for v in value]
+    return value
+
+
+class _Message:
+    kind: ClassVar[str]
+
+    def body(self):
+        """The message's map, before node/protocol.py adds schema, version and kind."""
+        return wire_map(self)
+
+    def encode(self):
+        """Topic + msgpack: the bytes to publish."""
+        return encode(self.kind, self.body())
+
+
+@dataclass(frozen=True, eq=False)
+class Person:
+    """One track in a `forecast` message."""
+
+    track_id: int
+    state: str  # one of TRACK_STATES
+    last_seen_ns: int  # capture time of the track's newest frame
+    observed: np.ndarray  # <f4 (17, 3): the pose at the origin
+    confidence: np.ndarray  # <f4 (17,)
+    imputed: np.ndarray  # |b1 (17,)
+    forecast: np.ndarray  # <f4 (H, 17, 3) metres, step k at origin + (k + 1) dt
+    radius: np.ndarray  # <f4 (H, 17) metres
+    origin_ns: int  # the grid tick this forecast starts from (older than the message's while coasting)
+
+    def with_state(self, state):
+        return replace(self, state=state)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Forecast(_Message):
+    kind: ClassVar[str] = "forecast"
+
+    origin_ns: int
+    frame_id: str = FRAME_ID
+    seq: int
+    publish_ns: int
+    session: str
+    source: str
+    dt_s: float = DT_S
+    horizon: int
+    joint_names: list = field(default_factory=lambda: list(CANONICAL_JOINTS))
+    model: dict  # name, sha256 (PositionsForecaster.describe())
+    people: list  # Person entries (or maps with a Person's fields)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Meta(_Message):
+    kind: ClassVar[str] = "meta"
+
+    joint_names: list = field(default_factory=lambda: list(CANONICAL_JOINTS))
+    parents: list = field(default_factory=lambda: list(CANONICAL_PARENTS))
+    edges: list = field(default_factory=lambda: [list(e) for e in CANONICAL_EDGES])
+    frame_id: str = FRAME_ID
+    units: str = "m"
+    input_rate_hz: float = 1e9 / FRAME_NS
+    horizon: int
+    dt_s: float = DT_S
+    model: dict
+
+
+@dataclass(frozen=True)
+class Latency:
+    """Capture of the frame that completed a forecast's window to its publication, ms, over recent forecasts."""
+
+    p50: float
+    p95: float
+    p99: float
+    max: float
+
+    @classmethod
+    def of(cls, latencies_ms):
+        latency = np.array(latencies_ms) if len(latencies_ms) else np.zeros(1)
+        return cls(*(float(np.percentile(latency, q)) for q in (50, 95, 99)), float(latency.max()))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Status(_Message):
+    kind: ClassVar[str] = "status"
+
+    input_hz: float  # frames in per second since the previous status
+    output_hz: float  # forecasts out per second since the previous status
+    latency_ms: Latency
+    tracks: dict  # state -> count
+    driver: object  # the driver's DriverHealth (drivers/base.py)
+    frames_in: int
+    dropped_stale: int
+    published: int
+    errors: int

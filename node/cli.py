@@ -367,7 +367,8 @@ def build_node(config, driver_kind=None, port=None):
         log.info("recording input frames and forecasts to %s", path)
     publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
-                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], recorder=recorder)
+                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
+                recorder=recorder)
     return node, publisher
 
 
@@ -571,7 +572,7 @@ def cmd_run(args):
         signal.signal(signum, lambda *_: node.stop_event.set())
     log.info("publishing on %s, model %s, driver %s", publisher.endpoint, node.forecaster.name, node.driver.name)
     try:
-        counters = node.run(status_every_s=config["node"]["status_every_s"])
+        counters = node.run()
     finally:
         publisher.close()
     log.info("stopped: %s", counters)

@@ -1,8 +1,13 @@
 """The streaming node: driver frames -> per-track 25 Hz buffers -> one batched forecast per tick -> messages.
 
-A reader thread pulls frames from the driver into a bounded queue (memory stays bounded; a full queue
-holds the driver back, and frames that waited too long are dropped as stale and counted). The main thread moves frames to the world frame, feeds the track buffers and, for every
-grid tick that completed a window, runs the model once for all tracks at that tick.
+The node's logic is one method, `Node.step(frames, now_ns)`: it moves frames to the world frame, feeds the
+track buffers and, for every grid tick that completed a window, runs the model once for all tracks at
+that tick; then it moves silent tracks along their lifecycle and sends meta and status when they are
+due. It never waits and reads no clock but for the stamps it publishes, so a test drives it with a fake
+clock, frame by frame. `Node.run` is the pump around it: a reader thread pulls frames from the driver
+into a bounded queue (memory stays bounded; a full queue holds the driver back, and frames that waited
+too long are dropped as stale and counted), and the main thread hands what it finds there to `step`,
+waiting at most `queue_wait_s` for a frame when there is none.
 
 Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
 without one (its last forecast is re-published on each grid period, flagged); `lost` after
@@ -37,12 +42,14 @@ class Track:
 
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, clock=time.time_ns, recorder=None):
+                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
-        self.clock = clock
+        self.status_every_ns = int(status_every_s * 1e9)
+        self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
+        self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
         self.session = uuid.uuid4().hex[:12]
         self.tracks = {}
         self.queue = queue.Queue(maxsize=QUEUE_FRAMES)
@@ -52,39 +59,29 @@ class Node:
         self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
+        self._next_status_ns = self._next_period_ns = None  # set by the first step
         self._reader = None
         self.driver_error = None  # why the driver stopped, when it failed
 
-    # --- frames in ------------------------------------------------------------------------------------
-    def _drain(self):
-        """Every frame waiting (None marks the driver's end), after waiting up to 10 ms for the first."""
-        try:
-            frames = [self.queue.get(timeout=0.01)]
-        except queue.Empty:
-            return []
-        while True:
-            try:
-                frames.append(self.queue.get_nowait())
-            except queue.Empty:
-                return frames
+    # --- the node's logic: one step at a time -------------------------------------------------------
+    def step(self, frames, now_ns):
+        """Everything the node does at host time `now_ns`, given the frames that arrived since the last step.
 
-    def _read_driver(self):
-        try:
-            for frame in self.driver.frames():
-                while not self.stop_event.is_set():
-                    try:
-                        self.queue.put(frame, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if self.stop_event.is_set():
-                    break
-        except Exception as exc:  # a driver failure must reach the status line, not kill the node silently
-            log.error("driver %s failed: %s", self.driver.name, exc)
-            self.counters["errors"] += 1
-            self.driver_error = f"driver {self.driver.name} failed: {exc}"
-        finally:
-            self.queue.put(None)  # end of stream
+        Buffers `frames` and forecasts every tick they completed; tracks silent for `coast_after_s` are
+        coasting (their last forecast re-published once per grid period), for `lost_after_s` lost
+        (published once more, then forgotten); meta and status go out every `status_every_s`, from the
+        first step on. Never waits.
+        """
+        self.process(frames, now_ns)
+        if self._next_period_ns is None:
+            self._next_period_ns = self._next_status_ns = now_ns
+        period_elapsed = now_ns >= self._next_period_ns
+        if period_elapsed:
+            self._next_period_ns = now_ns + FRAME_NS
+        self._update_lifecycle(now_ns, period_elapsed)
+        if now_ns >= self._next_status_ns:
+            self.send_status(now_ns)
+            self._next_status_ns = now_ns + self.status_every_ns
 
     def _ingest(self, frame, now_ns):
         """Buffer one frame; returns the grid ticks it completed for its track."""
@@ -105,7 +102,6 @@ class Node:
             self.counters["errors"] += 1
             return []
 
-    # --- forecasts out -------------------------------------------------------------------------------
     def process(self, frames, now_ns):
         """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
         pending = {}  # tick -> [(track, window snapshot)]
@@ -175,7 +171,6 @@ class Node:
             self.counters["errors"] += 1
             self.recorder = None
 
-    # --- status --------------------------------------------------------------------------------------
     def meta(self):
         return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
 
@@ -193,7 +188,8 @@ class Node:
         self._last_status_ns = now_ns
         return status
 
-    def _send_status(self, now_ns):
+    def send_status(self, now_ns):
+        """Publish meta and status now (step() does when they are due; run() once more at the end)."""
         status = self.status(now_ns)
         self.publisher.send(self.meta().encode())
         self.publisher.send(status.encode())
@@ -203,30 +199,50 @@ class Node:
                  status.tracks, status.dropped_stale, status.errors, driver.state,
                  f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 
-    # --- main loop -----------------------------------------------------------------------------------
-    def run(self, status_every_s=1.0):
+    # --- the pump: a driver thread, a queue, and step() ---------------------------------------------
+    def _drain(self):
+        """Every frame waiting (None marks the driver's end), after waiting up to queue_wait_s for the first."""
+        try:
+            frames = [self.queue.get(timeout=self.queue_wait_s)]
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                frames.append(self.queue.get_nowait())
+            except queue.Empty:
+                return frames
+
+    def _read_driver(self):
+        try:
+            for frame in self.driver.frames():
+                while not self.stop_event.is_set():
+                    try:
+                        self.queue.put(frame, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self.stop_event.is_set():
+                    break
+        except Exception as exc:  # a driver failure must reach the status line, not kill the node silently
+            log.error("driver %s failed: %s", self.driver.name, exc)
+            self.counters["errors"] += 1
+            self.driver_error = f"driver {self.driver.name} failed: {exc}"
+        finally:
+            self.queue.put(None)  # end of stream
+
+    def run(self):
         """Run until stop() or the driver ends and its tracks are lost; returns the counters."""
         self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
         self._reader.start()
-        status_every_ns, next_status = int(status_every_s * 1e9), self.clock()
-        next_period = self.clock()
         finished = False
         while not self.stop_event.is_set():
             frames = self._drain()
-            now = self.clock()
             finished = finished or any(f is None for f in frames)
-            self.process([f for f in frames if f is not None], now)
-            period_elapsed = now >= next_period
-            if period_elapsed:
-                next_period = now + FRAME_NS
-            self._update_lifecycle(now, period_elapsed)
-            if now >= next_status:
-                self._send_status(now)
-                next_status = now + status_every_ns
+            self.step([f for f in frames if f is not None], self.clock())
             if finished and not self.tracks and self.queue.empty():
                 break
         self.stop()
-        self._send_status(self.clock())
+        self.send_status(self.clock())
         return dict(self.counters)
 
     def stop(self):

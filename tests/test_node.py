@@ -1,7 +1,13 @@
-"""The node in-process: model contract checks, lifecycle (tracked, coasting, lost), batching, stale input."""
+"""The node in-process: model contract checks, lifecycle (tracked, coasting, lost), batching, stale input.
+
+The node's logic is stepped by hand on a fake clock (Node.step: no threads, no waiting); the last tests
+run the real threaded pump around it (Node.run).
+"""
 
 import json
 import threading
+import time
+from itertools import groupby
 from pathlib import Path
 
 import numpy as np
@@ -90,7 +96,7 @@ def walking_frames(track_id, count, start_ns, step_ns=40_000_000, speed=1.0):
 
 
 class FakeClock:
-    """The host clock of the node: 1 ms after the newest frame handed out, then advancing on request."""
+    """The host clock of the node: every reading is 1 ms after the previous one."""
 
     def __init__(self, now):
         self.now = now
@@ -100,15 +106,42 @@ class FakeClock:
         return self.now
 
 
+START = 1_000_000_000_000  # epoch ns, on the 25 Hz grid
+
+
+def stepped_node(out, transform=SensorTransform.identity(), **settings):
+    """A node with the shipped baseline model, a fake clock at START and no driver thread: driven by step()."""
+    settings = {"max_age_s": 10.0} | settings
+    return Node(ListDriver([]), PositionsForecaster(MODEL), out, transform, clock=FakeClock(START), **settings)
+
+
+def drive(node, frames, delay_ns=0, idle_step_ns=10_000_000):
+    """What run() does with `frames`, stepped on the node's fake clock; returns the counters.
+
+    The frames of one capture time arrive together, `delay_ns` after it (plus the clock's 1 ms); then the
+    node steps with no frames every `idle_step_ns` until every track is lost, stops and sends its last status.
+    """
+    clock = node.clock
+    for capture_ns, batch in groupby(frames, key=lambda f: f.capture_time_ns):
+        clock.now = max(clock.now, capture_ns + delay_ns)
+        node.step(list(batch), clock())
+    for _ in range(10_000):
+        if not node.tracks:
+            break
+        clock.now += idle_step_ns
+        node.step([], clock())
+    assert not node.tracks, "the tracks were never lost"
+    node.stop()
+    node.send_status(clock())
+    return dict(node.counters)
+
+
 def test_two_tracks_batched_per_tick_then_coasting_then_lost():
-    start = 1_000_000_000_000
-    frames = sorted(walking_frames(1, 40, start) + walking_frames(2, 40, start, speed=-0.5),
+    frames = sorted(walking_frames(1, 40, START) + walking_frames(2, 40, START, speed=-0.5),
                     key=lambda f: f.capture_time_ns)
-    clock = FakeClock(start)
     out = Collect()
-    node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, SensorTransform.identity(),
-                coast_after_s=0.2, lost_after_s=1.0, max_age_s=10.0, clock=clock)
-    counters = node.run(status_every_s=0.5)
+    node = stepped_node(out, coast_after_s=0.2, lost_after_s=1.0, status_every_s=0.5)
+    counters = drive(node, frames)
     forecasts = out.kind("forecast")
     live = [f for f in forecasts if all(p["state"] == "tracked" for p in f["people"])]
     assert len(live) == 11  # ticks 29..39 of both tracks, one message each
@@ -117,17 +150,20 @@ def test_two_tracks_batched_per_tick_then_coasting_then_lost():
     np.testing.assert_allclose(pelvis["forecast"][-1, 0, 0] - pelvis["observed"][0, 0], 0.4, atol=1e-5)
     states = [p["state"] for f in forecasts for p in f["people"]]
     assert "coasting" in states and states.count("lost") == 2 and states[-1] == "lost"
+    # Coasting: the last forecast again, once per grid period, from 200 ms of silence until 1 s (lost).
+    coasting = [f for f in forecasts if f["people"][0]["state"] == "coasting"]
+    assert 18 <= len(coasting) <= 21 and all(f["origin_ns"] == live[-1]["origin_ns"] for f in coasting)
+    assert np.all(np.diff([f["publish_ns"] for f in coasting]) >= 40_000_000)
     assert counters["errors"] == 0 and not node.tracks
-    assert out.kind("meta")[0]["joint_names"][0] == "pelvis" and out.kind("status")
+    assert out.kind("meta")[0]["joint_names"][0] == "pelvis"
+    statuses = out.kind("status")  # every 0.5 s of the 2.6 s stepped, from the first step, and at the end
+    assert len(statuses) == 7 and statuses[-1]["frames_in"] == 80 and statuses[-1]["tracks"] == {}
 
 
 def test_stale_frames_are_dropped_and_counted():
-    start = 1_000_000_000_000
     out = Collect()
-    clock = FakeClock(start + 5_000_000_000)  # every frame arrives 5 s after it was captured
-    node = Node(ListDriver(walking_frames(1, 40, start), then_wait=False), PositionsForecaster(MODEL), out,
-                SensorTransform.identity(), max_age_s=0.5, clock=clock)
-    counters = node.run()
+    node = stepped_node(out, max_age_s=0.5)
+    counters = drive(node, walking_frames(1, 40, START), delay_ns=5_000_000_000)  # each 5 s after its capture
     assert counters["dropped_stale"] == 40 and not out.kind("forecast")
     assert out.kind("status")[-1]["dropped_stale"] == 40
 
@@ -137,7 +173,7 @@ def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(rate_hz):
     """Forecasts come on the 25 Hz grid from any input rate; NaN joints are imputed and flagged; a
     300 ms hole resets the track, which forecasts again once a full window has refilled."""
     rng = np.random.default_rng(int(rate_hz))
-    start = 1_000_000_000_000  # on the grid
+    start = START
     times = start + np.arange(0, 4.0, 1 / rate_hz) * 1e9 + rng.uniform(-3e6, 3e6, size=int(4.0 * rate_hz))
     times = times[rng.random(len(times)) > 0.05]  # 5 % dropped
     hole = (times > start + 2.0e9) & (times < start + 2.3e9)
@@ -152,9 +188,7 @@ def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(rate_hz):
             pose[wrist] = np.nan  # the wrist is hidden for 200 ms
         frames.append(SkeletonFrame(int(t), pose, np.ones(17, np.float32), 7, "jitter"))
     out = Collect()
-    node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, SensorTransform.identity(),
-                max_age_s=10.0, clock=FakeClock(start))
-    counters = node.run()
+    counters = drive(stepped_node(out), frames)
     people = [(f["origin_ns"], p) for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
     origins = np.array([o for o, _ in people])
     assert counters["errors"] == 0
@@ -189,16 +223,13 @@ class BrokenRecorder:
 
 
 def test_node_records_its_input_frames_and_forecasts(tmp_path):
-    start = 1_000_000_000_000
     path = tmp_path / "session.mcap"
     out = Collect()
     shift = SensorTransform.from_config([0.0, 0.0, 90.0], [1.0, 2.0, 0.0])
-    frames = walking_frames(1, 40, start)
+    frames = walking_frames(1, 40, START)
     sent = [f.positions.copy() for f in frames]
     with RecordingWriter(path) as recorder:
-        node = Node(ListDriver(frames, then_wait=False), PositionsForecaster(MODEL), out, shift,
-                    max_age_s=10.0, clock=FakeClock(start), recorder=recorder)
-        node.run()
+        drive(stepped_node(out, shift, recorder=recorder), frames)
     recorded = list(read_recording(path))
     assert [f.capture_time_ns for f in recorded] == [f.capture_time_ns for f in frames]
     assert all(f.frame_id == "world" for f in recorded)
@@ -210,10 +241,52 @@ def test_node_records_its_input_frames_and_forecasts(tmp_path):
 
 
 def test_a_failing_recorder_is_reported_and_the_node_goes_on(caplog):
-    start = 1_000_000_000_000
     out = Collect()
-    node = Node(ListDriver(walking_frames(1, 40, start), then_wait=False), PositionsForecaster(MODEL), out,
-                SensorTransform.identity(), max_age_s=10.0, clock=FakeClock(start), recorder=BrokenRecorder())
-    counters = node.run()
+    counters = drive(stepped_node(out, recorder=BrokenRecorder()), walking_frames(1, 40, START))
     assert counters["errors"] == 1 and "No space left on device" in caplog.text and "broken.mcap" in caplog.text
     assert len([f for f in out.kind("forecast") if f["people"][0]["state"] == "tracked"]) == 11
+
+
+# --- the threaded pump: Node.run -----------------------------------------------------------------------------
+
+def test_run_pumps_the_driver_thread_through_step_until_its_tracks_are_lost():
+    out = Collect()
+    node = Node(ListDriver(walking_frames(1, 40, START), then_wait=False), PositionsForecaster(MODEL), out,
+                SensorTransform.identity(), max_age_s=10.0, clock=FakeClock(START), queue_wait_s=0.0005)
+    counters = node.run()
+    assert not node._reader.is_alive() and not node.tracks
+    assert counters["frames_in"] == 40 and counters["errors"] == 0
+    forecasts = out.kind("forecast")
+    assert len([f for f in forecasts if f["people"][0]["state"] == "tracked"]) == 11
+    assert forecasts[-1]["people"][0]["state"] == "lost"
+    assert out.messages[-1][0] == "status" and out.messages[-1][1]["frames_in"] == 40  # the last word
+
+
+def test_stop_ends_a_run_whose_driver_went_quiet():
+    out = Collect()
+    frames = walking_frames(1, 40, time.time_ns() // 40_000_000 * 40_000_000 - 2_000_000_000)  # the last 2 s
+    driver = ListDriver(frames, then_wait=True)
+    node = Node(driver, PositionsForecaster(MODEL), out, SensorTransform.identity(), max_age_s=10.0)
+    threading.Timer(0.3, node.stop_event.set).start()  # as `skelcast run` does on SIGTERM
+    started = time.monotonic()
+    counters = node.run()
+    assert time.monotonic() - started < 3 and not node._reader.is_alive() and driver._stopping
+    assert counters["frames_in"] == 40 and len(out.kind("forecast")) >= 11
+
+
+class FailingDriver(Driver):
+    name = "failing"
+
+    def frames(self):
+        yield from walking_frames(1, 3, START)
+        raise OSError("device unplugged")
+
+
+def test_a_failing_driver_ends_the_run_and_is_reported():
+    out = Collect()
+    node = Node(FailingDriver(), PositionsForecaster(MODEL), out, SensorTransform.identity(), max_age_s=10.0,
+                lost_after_s=0.05, clock=FakeClock(START), queue_wait_s=0.0005)
+    counters = node.run()
+    assert node.driver_error == "driver failing failed: device unplugged"
+    assert counters["errors"] == 1 and counters["frames_in"] == 3
+    assert out.kind("status")[-1]["errors"] == 1

@@ -1,10 +1,20 @@
-"""node/protocol.py: the published messages, encoded and decoded (both ends of docs/protocol.md)."""
+"""node/protocol.py and node/messages.py: the published messages, encoded and decoded, against docs/protocol.md."""
+
+import dataclasses
+import re
+from dataclasses import dataclass
+from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
+from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
+from skelcast.model.recording import SkeletonFrame
 from skelcast.model.wire import WireError
-from skelcast.node.protocol import SCHEMA, decode, encode, topic_prefix
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
+from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
+from skelcast.node.runner import Node
 
 
 def forecast_body():
@@ -50,3 +60,200 @@ def test_unknown_kind_and_unpublishable_values_are_refused():
         encode("weather", {})
     with pytest.raises(TypeError, match="cannot publish a object"):
         encode("meta", {"x": object()})
+
+
+# --- docs/protocol.md's forecast stream, read here and held against what the node sends ----------------------
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
+TYPES = ("int", "str", "float", "map", "[str]", "[map]", "[int]", "[[int, int]]")
+
+
+@dataclass
+class Field:
+    """One field as the doc gives it: a type (or None: not given), an array's dtype and shape, the keys of a
+    map, the values a string may take, a number it equals."""
+
+    name: str
+    type: str = None
+    dtype: str = None
+    shape: tuple = None  # ints, "H" for the horizon
+    keys: tuple = None
+    choices: tuple = None
+    number: float = None
+
+
+def _split(text, separator):
+    """`text` split at `separator` outside parentheses and brackets."""
+    parts, depth, current = [], 0, ""
+    for char in text:
+        depth += (char in "([") - (char in ")]")
+        if char == separator and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += char
+    return [p.strip() for p in parts + [current] if p.strip()]
+
+
+def _field(name, type_text, description):
+    """A Field from a doc entry: `name`, then its type words, then what it means (a parenthetical in prose)."""
+    spec = Field(name)
+    array = re.search(r"`([<|][a-z]\d)` \[([^\]]*)\]", type_text)
+    words = type_text.split("(")[0].strip()
+    inner = description.strip()
+    inner = inner[1:-1] if inner.startswith("(") and inner.endswith(")") else inner
+    if array:
+        spec.type, spec.dtype = "array", array[1]
+        spec.shape = tuple(int(d) if d.strip().isdigit() else d.strip() for d in array[2].split(","))
+    elif words in TYPES:
+        spec.type = words
+    elif inner.startswith("[[parent, child]]"):
+        spec.type = "[[int, int]]"
+    elif inner.split(",")[0] in TYPES or inner.startswith("map"):
+        spec.type = "map" if inner.startswith("map") else inner.split(",")[0]
+    named = re.findall(r"`([^`]+)`", inner.split(";")[0])
+    if spec.type == "map" and named:
+        spec.keys = tuple(named)
+    elif spec.type in ("str", None) and named and not array:
+        spec.choices = tuple(named)
+    if re.match(r"^\d+\.\d+\b", inner):
+        spec.number = float(inner.split()[0])
+    return spec
+
+
+def _prose_fields(text, separator):
+    """Fields of a prose list: "`a` int; `b` str (...)" (separator ';') or "`a`, `b` (...)" (',')."""
+    fields = {}
+    for item in _split(" ".join(text.split()).rstrip("."), separator):
+        match = re.match(r"`(\w+)`\s*([^(]*)(\(.*\))?\s*$", item)
+        assert match, f"docs/protocol.md: cannot read the entry {item!r}"
+        name, type_text, description = match[1], match[2].strip(), match[3] or ""
+        if type_text.startswith("array"):
+            type_text = type_text[len("array"):].strip()
+        fields[name] = _field(name, type_text, description)
+    return fields
+
+
+def documented_stream():
+    """{"envelope", "forecast", "person", "meta", "status"} -> {name: Field}, read from docs/protocol.md."""
+    text = DOC.read_text()
+    start = text.index("## Forecast stream (ZeroMQ), version 1")
+    section = text[start:text.index("\n## ", start + 1)]
+    envelope = re.search(r"Every map carries (.*?)\.\s", section, re.S)[1]
+    doc = {"envelope": {m[1]: Field(m[1], choices=(m[2],) if m[2] else None)
+                        for m in re.finditer(r"`(\w+)`(?: = `([^`]+)`)?", envelope)}}
+    forecast = re.search(r"^### `forecast`.*?\n\n(\|.*?)\n\n", section, re.S | re.M)[1]
+    rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in forecast.splitlines()[2:]]
+    doc["forecast"] = {row[0].strip("`"): _field(row[0].strip("`"), row[1], row[2]) for row in rows}
+    person = re.search(r"^Each person: (.*?)\n\n", section, re.S | re.M)[1]
+    doc["person"] = _prose_fields(person, ";")
+    for kind in ("meta", "status"):
+        body = re.search(rf"^### `{kind}`[^\n]*\n(.*?)(?:\n\n|\Z)", section, re.S | re.M)[1]
+        doc[kind] = _prose_fields(body, ",")
+    for name, spec in doc["meta"].items():  # "as above": a meta field the forecast table has is typed there
+        if spec.type is None and name in doc["forecast"]:
+            doc["meta"][name] = doc["forecast"][name]
+    return doc
+
+
+def test_the_doc_reader_reads_the_forecast_stream_section():
+    doc = documented_stream()
+    assert set(doc["envelope"]) == {"schema", "version", "kind"}
+    assert doc["envelope"]["schema"].choices == ("skelcast/forecast_stream",)
+    assert doc["forecast"]["dt_s"].number == 0.04 and doc["forecast"]["model"].keys == ("name", "sha256")
+    assert doc["person"]["forecast"] == Field("forecast", "array", "<f4", ("H", 17, 3))
+    assert doc["person"]["imputed"].dtype == "|b1" and doc["person"]["state"].choices == ("tracked", "coasting",
+                                                                                          "lost")
+    assert doc["meta"]["edges"].type == "[[int, int]]" and doc["meta"]["units"].choices == ("m",)
+    assert doc["status"]["latency_ms"].keys == ("p50", "p95", "p99", "max") and doc["status"]["tracks"].keys is None
+    assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "state", "last_error")
+
+
+def _is(value, type_name):
+    checks = {"int": lambda v: type(v) is int, "str": lambda v: isinstance(v, str),
+              "float": lambda v: type(v) is float, "map": lambda v: isinstance(v, dict),
+              "[str]": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+              "[int]": lambda v: isinstance(v, list) and all(type(x) is int for x in v),
+              "[map]": lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+              "[[int, int]]": lambda v: isinstance(v, list) and all(
+                  isinstance(x, list) and len(x) == 2 and all(type(i) is int for i in x) for x in v)}
+    return checks[type_name](value)
+
+
+def assert_as_documented(body, documented, where, horizon):
+    assert set(body) == set(documented), f"{where}: sent {sorted(body)}, documented {sorted(documented)}"
+    for name, spec in documented.items():
+        value, at = body[name], f"{where}.{name}"
+        if spec.type == "array":
+            shape = tuple(horizon if d == "H" else d for d in spec.shape)
+            assert isinstance(value, np.ndarray) and value.dtype.str == spec.dtype and value.shape == shape, at
+        elif spec.type is not None:
+            assert _is(value, spec.type), f"{at}: {value!r} is not {spec.type}"
+        if spec.keys is not None:
+            assert set(value) == set(spec.keys), f"{at}: keys {sorted(value)}, documented {spec.keys}"
+        if spec.choices is not None:
+            assert str(value) in spec.choices, f"{at}: {value!r} not one of {spec.choices}"
+        if spec.number is not None:
+            assert value == pytest.approx(spec.number), at
+
+
+class RawPublisher:
+    def __init__(self):
+        self.messages = []
+
+    def send(self, message):
+        self.messages.append(message)
+
+
+class QuietDriver(Driver):
+    name = "quiet"
+
+    def frames(self):
+        return iter(())
+
+
+def node_messages():
+    """The bytes a node publishes for two walking tracks (one with a hidden wrist), stepped until both are lost."""
+    start, out = 1_000_000_000_000, RawPublisher()
+    now = iter(range(start, start + 10**12, 1_000_000))
+    node = Node(QuietDriver(), PositionsForecaster(MODEL), out, SensorTransform.identity(), max_age_s=10.0,
+                status_every_s=0.5, clock=lambda: next(now))
+    for k in range(40):
+        frames = []
+        for track, count in ((1, 40), (2, 35)):
+            if k < count:
+                pose = np.zeros((17, 3), np.float32)
+                pose[:, 0], pose[:, 2] = 0.04 * k * track, np.linspace(0.1, 1.6, 17)
+                pose[13] = np.nan if track == 2 and k > 32 else pose[13]
+                frames.append(SkeletonFrame(start + k * 40_000_000, pose, np.ones(17, np.float32), track, "t"))
+        node.step(frames, start + k * 40_000_000 + 1_000_000)
+    for k in range(40, 100):
+        node.step([], start + k * 40_000_000)
+    node.send_status(start + 100 * 40_000_000)
+    return out.messages
+
+
+def test_what_the_node_sends_is_what_docs_protocol_md_says():
+    """Every field of every message kind, by name, type, dtype and shape; decoded as a subscriber does."""
+    doc = documented_stream()
+    seen_kinds, seen_states = set(), set()
+    for message in node_messages():
+        kind, body = decode(message)
+        seen_kinds.add(kind)
+        envelope = {name: body.pop(name) for name in doc["envelope"]}
+        assert_as_documented(envelope, doc["envelope"], kind, None)
+        assert envelope["kind"] == kind
+        assert_as_documented(body, doc[kind], kind, body.get("horizon"))
+        for i, person in enumerate(body.get("people", []) if kind == "forecast" else []):
+            seen_states.add(person["state"])
+            assert_as_documented(person, doc["person"], f"forecast.people[{i}]", body["horizon"])
+    assert seen_kinds == set(TOPICS) and seen_states == {"tracked", "coasting", "lost"}
+
+
+def test_the_message_classes_have_the_documented_fields_in_order():
+    doc = documented_stream()
+    for cls, section in ((Forecast, "forecast"), (Person, "person"), (Meta, "meta"), (Status, "status")):
+        assert [f.name for f in dataclasses.fields(cls)] == list(doc[section]), cls.__name__
+    assert [f.name for f in dataclasses.fields(Latency)] == list(doc["status"]["latency_ms"].keys)
+    assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)

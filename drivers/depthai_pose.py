@@ -51,7 +51,7 @@ class DepthAIError(DriverError):
 
 @dataclass(frozen=True)
 class DepthAISettings:
-    """The [driver] depthai_* keys of config.toml."""
+    """The depthai_* keys of config.toml's [driver] section."""
 
     model: str | Path = DEFAULT_MODEL  # a Luxonis zoo slug (str), or a local NN archive (Path) for offline use
     device_id: str = ""  # "" = the first device found
@@ -62,6 +62,32 @@ class DepthAISettings:
     detection_confidence: float = 0.5
     keypoint_confidence: float = 0.5
     keypoint_radius_px: int = 5  # half-size of the depth window around each keypoint
+    camera_height_m: float = 1.2  # above the floor
+    camera_pitch_deg: float = 0.0  # positive = looking down
+
+    @classmethod
+    def from_config(cls, driver):
+        """The settings of a loaded config's [driver] section; DriverError names a bad key."""
+        archive = driver["depthai_archive"]
+        if archive is not None and not archive.is_file():
+            raise DepthAIError(f"[driver] depthai_archive: NN archive {archive} does not exist")
+        if len(driver["depthai_stereo_resolution"]) != 2:
+            raise DriverError(f"[driver] depthai_stereo_resolution must be [width, height], "
+                              f"got {driver['depthai_stereo_resolution']}")
+        if not 0 <= driver["depthai_depth_min_m"] < driver["depthai_depth_max_m"]:
+            raise DriverError(f"[driver] depthai_depth_min_m ({driver['depthai_depth_min_m']}) must be >= 0 and "
+                              f"below depthai_depth_max_m ({driver['depthai_depth_max_m']})")
+        return cls(model=archive or driver["depthai_model"], device_id=driver["depthai_device_id"],
+                   fps=driver["depthai_fps"], stereo_resolution=tuple(driver["depthai_stereo_resolution"]),
+                   depth_min_m=driver["depthai_depth_min_m"], depth_max_m=driver["depthai_depth_max_m"],
+                   detection_confidence=driver["depthai_detection_confidence"],
+                   keypoint_confidence=driver["depthai_keypoint_confidence"],
+                   camera_height_m=driver["depthai_camera_height_m"],
+                   camera_pitch_deg=driver["depthai_camera_pitch_deg"])
+
+    def camera_transform(self):
+        """The optical frame -> the level frame on the floor under the camera (optical_to_level)."""
+        return optical_to_level(self.camera_height_m, self.camera_pitch_deg)
 
 
 def optical_to_level(height_m, pitch_deg):

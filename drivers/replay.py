@@ -10,6 +10,7 @@ interpolated across the jump from the last pose back to the first.
 import dataclasses
 import gzip
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,20 @@ def load_frames(path):
     else:
         frames = _text_frames(path)
     return sorted(frames, key=lambda f: f.capture_time_ns)
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """The replay keys of config.toml's [driver] section."""
+
+    recording: Path  # a recording (MCAP) or a Human3.6M / CMU text file
+    rate: float = 1.0  # 1.0 = real time, 0 = as fast as frames can be read
+    loop: bool = False
+
+    @classmethod
+    def from_config(cls, driver):
+        """The settings of a loaded config's [driver] section (node/config.py has checked the types)."""
+        return cls(driver["recording"], rate=driver["rate"], loop=driver["loop"])
 
 
 class ReplayDriver(Driver):

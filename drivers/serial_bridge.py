@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import serial
-from skelcast.drivers.base import Driver
+from skelcast.drivers.base import Driver, DriverError
 from skelcast.model.recording import SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
@@ -216,6 +216,30 @@ def sequence_gap(previous, sequence):
     return 0 if previous is None else (sequence - previous - 1) & 0xFFFF
 
 
+def check_joint_map(joint_map):
+    """ValueError unless `joint_map` has one entry (a wire joint index) per canonical joint."""
+    if len(joint_map) != len(CANONICAL_JOINTS):
+        raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(joint_map)}")
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """The serial_* keys of config.toml's [driver] section."""
+
+    port: str = "/dev/ttyACM0"
+    baud: int = 460800
+    joint_map: tuple = tuple(range(len(CANONICAL_JOINTS)))  # entry i: the wire joint that is canonical joint i
+
+    @classmethod
+    def from_config(cls, driver):
+        """The settings of a loaded config's [driver] section; DriverError names a bad key."""
+        try:
+            check_joint_map(driver["serial_joint_map"])
+        except ValueError as exc:
+            raise DriverError(f"[driver] serial_joint_map: {exc}") from None
+        return cls(driver["serial_port"], driver["serial_baud"], tuple(driver["serial_joint_map"]))
+
+
 class SerialBridgeDriver(Driver):
     """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i."""
 
@@ -225,8 +249,7 @@ class SerialBridgeDriver(Driver):
         super().__init__()
         self.port, self.baud, self.track_id = port, baud, track_id
         self.joint_map = list(range(len(CANONICAL_JOINTS))) if joint_map is None else list(joint_map)
-        if len(self.joint_map) != len(CANONICAL_JOINTS):
-            raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(self.joint_map)}")
+        check_joint_map(self.joint_map)
         self.reconnect_s = reconnect_s
         self.receiver = Receiver()
         self.sequence_gaps = 0

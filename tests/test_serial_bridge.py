@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from skelcast.drivers.base import DriverError
 from skelcast.drivers.serial_bridge import (
     BITS_PER_BYTE,
     HEARTBEAT,
@@ -17,6 +18,7 @@ from skelcast.drivers.serial_bridge import (
     DeviceClock,
     Receiver,
     SerialBridgeDriver,
+    SerialSettings,
     cobs_decode,
     cobs_encode,
     crc16,
@@ -221,6 +223,13 @@ def test_a_joint_map_reorders_a_bridge_layout():
     np.testing.assert_array_equal(frame.positions, pose(3)[reverse])
     with pytest.raises(ValueError, match="joint_map needs 17"):
         SerialBridgeDriver("/dev/x", joint_map=[0, 1])
+
+
+def test_settings_name_a_bad_driver_key():
+    driver = {"serial_port": "/dev/ttyUSB3", "serial_baud": 115200, "serial_joint_map": list(range(17))}
+    assert SerialSettings.from_config(driver) == SerialSettings("/dev/ttyUSB3", 115200, tuple(range(17)))
+    with pytest.raises(DriverError, match=r"^\[driver\] serial_joint_map: joint_map needs 17 entries, got 3$"):
+        SerialSettings.from_config(driver | {"serial_joint_map": [0, 1, 2]})
 
 
 def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):

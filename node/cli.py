@@ -41,6 +41,7 @@ from skelcast.model.recording import RecordingError, read_metadata, read_recordi
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.skeleton import forward_kinematics, native_to_world, to_canonical
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
+from skelcast.node.assembly import DRIVERS, build_driver, build_node, recording_path
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -283,93 +284,6 @@ def cmd_baseline(args):
     metadata = write_constant_velocity_onnx(args.out, h36m_root)
     print(f"wrote {args.out}: {metadata['radius_definition']}")
     return 0
-
-
-DRIVERS = ("replay", "serial", "depthai")
-
-
-def build_driver(config, driver_kind=None, port=None):
-    """(driver, sensor-to-world transform) of a config's [driver] section; `port` overrides serial_port."""
-    from skelcast.drivers.base import SensorTransform
-
-    d = config["driver"]
-    kind = driver_kind or d["kind"]
-    placement = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
-    if kind == "replay":
-        from skelcast.drivers.replay import ReplayDriver
-
-        return ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"]), placement
-    if kind == "serial":
-        from skelcast.drivers.serial_bridge import SerialBridgeDriver
-
-        try:
-            return SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"]), placement
-        except ValueError as exc:
-            raise CommandError(f"[driver] serial_joint_map: {exc}") from None
-    if kind == "depthai":
-        return build_depthai_driver(d, placement)
-    raise CommandError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
-
-
-def build_depthai_driver(d, placement):
-    """The OAK driver of the [driver] depthai_* keys, and its optical-to-world transform."""
-    try:
-        from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings, optical_to_level
-    except ImportError as exc:
-        raise CommandError(f"the depthai driver needs the depthai package ({exc}): pip install depthai") from None
-    if d["depthai_archive"] is not None and not d["depthai_archive"].is_file():
-        raise CommandError(f"[driver] depthai_archive: NN archive {d['depthai_archive']} does not exist")
-    if len(d["depthai_stereo_resolution"]) != 2:
-        raise CommandError(f"[driver] depthai_stereo_resolution must be [width, height], "
-                           f"got {d['depthai_stereo_resolution']}")
-    if not 0 <= d["depthai_depth_min_m"] < d["depthai_depth_max_m"]:
-        raise CommandError(f"[driver] depthai_depth_min_m ({d['depthai_depth_min_m']}) must be >= 0 and below "
-                           f"depthai_depth_max_m ({d['depthai_depth_max_m']})")
-    settings = DepthAISettings(
-        model=d["depthai_archive"] or d["depthai_model"], device_id=d["depthai_device_id"], fps=d["depthai_fps"],
-        stereo_resolution=tuple(d["depthai_stereo_resolution"]), depth_min_m=d["depthai_depth_min_m"],
-        depth_max_m=d["depthai_depth_max_m"], detection_confidence=d["depthai_detection_confidence"],
-        keypoint_confidence=d["depthai_keypoint_confidence"])
-    camera = optical_to_level(d["depthai_camera_height_m"], d["depthai_camera_pitch_deg"])
-    return DepthAIPoseDriver(settings), camera.then(placement)
-
-
-def recording_path(template, start_ns):
-    """A new recording's path from a template ("{start}" = UTC start time); an existing file is refused."""
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(start_ns / 1e9))
-    path = Path(template.replace("{start}", stamp))
-    if path.exists():
-        raise CommandError(f"{path} exists: a recording is never overwritten")
-    return path
-
-
-def build_node(config, driver_kind=None, port=None):
-    """The node of a config: driver, model, publisher (bound), transform, recorder."""
-    from skelcast.model.recording import RecordingWriter
-    from skelcast.node.forecaster import PositionsForecaster
-    from skelcast.node.runner import Node
-    from skelcast.node.transport import Publisher
-
-    n = config["node"]
-    driver, transform = build_driver(config, driver_kind, port)
-    forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
-    targets = []
-    for target in config["publish"]["udp_targets"]:
-        host, _, port = target.rpartition(":")
-        if not host or not port.isdigit():
-            raise CommandError(f"[publish] udp_targets entry {target!r} is not host:port")
-        targets.append((host, int(port)))
-    recorder = None
-    if config["record"]["path"]:
-        path = recording_path(config["record"]["path"], time.time_ns())
-        recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}",
-                                          "model": forecaster.name, "model_sha256": forecaster.sha256})
-        log.info("recording input frames and forecasts to %s", path)
-    publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
-    node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
-                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
-                recorder=recorder)
-    return node, publisher
 
 
 def cmd_devices(args):

@@ -13,6 +13,14 @@ from skelcast.node.protocol import decode, topic_prefix
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 
 
+def parse_udp_target(text):
+    """(host, port) of a "host:port" UDP target ([publish] udp_targets); ValueError names a bad entry."""
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"udp_targets entry {text!r} is not host:port")
+    return host, int(port)
+
+
 class Publisher:
     def __init__(self, endpoint=DEFAULT_ENDPOINT, udp_targets=(), context=None):
         self._context = context or zmq.Context.instance()

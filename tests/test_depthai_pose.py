@@ -11,7 +11,7 @@ from pathlib import Path
 import depthai as dai
 import numpy as np
 import pytest
-from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.base import DriverError, SensorTransform
 from skelcast.drivers.depthai_pose import (
     COCO_KEYPOINTS,
     OPTICAL_FRAME,
@@ -26,7 +26,8 @@ from skelcast.drivers.depthai_pose import (
     resolve_model,
 )
 from skelcast.model.skeleton import CANONICAL_JOINTS
-from skelcast.node.cli import CommandError, build_driver, main
+from skelcast.node.assembly import build_driver
+from skelcast.node.cli import main
 from skelcast.node.config import load_config
 
 J = CANONICAL_JOINTS.index
@@ -291,7 +292,8 @@ def test_config_builds_the_driver_and_its_camera_transform(tmp_path):
                             depthai_camera_pitch_deg="20.0", depthai_keypoint_confidence="0.3",
                             sensor_xyz_m="[1.0, 0.0, 0.0]")
     driver, transform = build_driver(config)
-    assert isinstance(driver, DepthAIPoseDriver) and driver.settings.keypoint_confidence == 0.3
+    assert isinstance(driver, DepthAIPoseDriver) and driver.settings == DepthAISettings(
+        keypoint_confidence=0.3, camera_height_m=1.5, camera_pitch_deg=20.0)  # the rest: the shipped defaults
     expected = optical_to_level(1.5, 20.0).then(SensorTransform.from_config([0, 0, 0], [1.0, 0.0, 0.0]))
     point = np.array([0.1, 0.2, 3.0])
     np.testing.assert_allclose(transform.apply(point), expected.apply(point), atol=1e-6)
@@ -304,8 +306,10 @@ def test_config_builds_the_driver_and_its_camera_transform(tmp_path):
 ])
 def test_bad_depthai_settings_are_named(tmp_path, changes, message):
     config = depthai_config(tmp_path, **changes)
-    with pytest.raises(CommandError, match=message):
+    with pytest.raises(DriverError, match=message):
         build_driver(config, "depthai")
+    with pytest.raises(DriverError, match=message):  # the check is the settings' own
+        DepthAISettings.from_config(config["driver"])
 
 
 @pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")

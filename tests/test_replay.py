@@ -2,14 +2,17 @@
 
 import gzip
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, load_frames
+from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, ReplaySettings, load_frames
 from skelcast.model.data import DataFormatError
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.node.assembly import build_driver
+from skelcast.node.config import load_config
 
 
 class FakeClock:
@@ -107,3 +110,13 @@ def test_sensor_transform():
     out = transform.apply(points)
     np.testing.assert_allclose(out[0], [0.0, 1.0, 1.2], atol=1e-6)
     assert np.isnan(out[1]).all() and out.dtype == np.float32
+
+
+def test_settings_come_from_the_driver_section_and_build_the_driver(tmp_path):
+    config = load_config(Path(__file__).resolve().parents[1] / "config.toml")
+    settings = ReplaySettings.from_config(config["driver"])
+    assert settings == ReplaySettings(DEMO_CLIP.resolve(), rate=1.0, loop=True)  # the shipped config's
+    driver, transform = build_driver(config)
+    assert isinstance(driver, ReplayDriver) and (driver.path, driver.rate, driver.loop) == (
+        settings.recording, 1.0, True)
+    np.testing.assert_array_equal(transform.apply(np.ones((1, 3))), np.ones((1, 3)))  # identity placement

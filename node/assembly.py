@@ -1,0 +1,82 @@
+"""The node put together from a loaded config: driver, sensor transform, model, publisher, recorder.
+
+`skelcast run` and `skelcast record` build what they run here. Each driver's settings are a dataclass in
+the driver's own file (ReplaySettings, SerialSettings, DepthAISettings), built and checked from the
+[driver] section there; a driver module is imported only when its kind is asked for, so a node without
+depthai installed runs the other drivers. Problems are named by their config key: DriverError for a
+[driver] key, ConfigError for [publish], FileExistsError for a recording that would be overwritten.
+"""
+
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from skelcast.drivers.base import DriverError, SensorTransform
+from skelcast.node.config import ConfigError
+
+log = logging.getLogger("skelcast")
+
+DRIVERS = ("replay", "serial", "depthai")
+
+
+def build_driver(config, driver_kind=None, port=None):
+    """(driver, sensor-to-world transform) of a config's [driver] section; `port` overrides serial_port."""
+    d = config["driver"]
+    kind = driver_kind or d["kind"]
+    placement = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
+    if kind == "replay":
+        from skelcast.drivers.replay import ReplayDriver, ReplaySettings
+
+        settings = ReplaySettings.from_config(d)
+        return ReplayDriver(settings.recording, rate=settings.rate, loop=settings.loop), placement
+    if kind == "serial":
+        from skelcast.drivers.serial_bridge import SerialBridgeDriver, SerialSettings
+
+        settings = SerialSettings.from_config(d)
+        settings = replace(settings, port=port) if port else settings
+        return SerialBridgeDriver(settings.port, settings.baud, settings.joint_map), placement
+    if kind == "depthai":
+        try:
+            from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings
+        except ImportError as exc:
+            raise DriverError(f"the depthai driver needs the depthai package ({exc}): pip install depthai") from None
+        settings = DepthAISettings.from_config(d)
+        return DepthAIPoseDriver(settings), settings.camera_transform().then(placement)
+    raise DriverError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
+
+
+def recording_path(template, start_ns):
+    """A new recording's path from a template ("{start}" = UTC start time); an existing file is refused."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(start_ns / 1e9))
+    path = Path(template.replace("{start}", stamp))
+    if path.exists():
+        raise FileExistsError(f"{path} exists: a recording is never overwritten")
+    return path
+
+
+def build_node(config, driver_kind=None, port=None):
+    """(node, its publisher, bound) of a config: driver, model, publisher, transform, recorder."""
+    from skelcast.model.recording import RecordingWriter
+    from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.runner import Node
+    from skelcast.node.transport import Publisher, parse_udp_target
+
+    n = config["node"]
+    driver, transform = build_driver(config, driver_kind, port)
+    forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
+    try:
+        targets = [parse_udp_target(target) for target in config["publish"]["udp_targets"]]
+    except ValueError as exc:
+        raise ConfigError(f"[publish] {exc}") from None
+    recorder = None
+    if config["record"]["path"]:
+        path = recording_path(config["record"]["path"], time.time_ns())
+        recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}",
+                                          "model": forecaster.name, "model_sha256": forecaster.sha256})
+        log.info("recording input frames and forecasts to %s", path)
+    publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
+    node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
+                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
+                recorder=recorder)
+    return node, publisher

@@ -493,60 +493,19 @@ def cmd_run(args):
     return 2 if node.driver_error else 0
 
 
-def _subscriber(args, kind):
-    from skelcast.node.transport import Subscriber
-
-    return Subscriber(args.endpoint, kind, conflate=kind == "forecast" and not args.all)
-
-
 def cmd_echo(args):
     """Print the node's messages readably (newest forecast first; --all for every message)."""
-    subscriber = _subscriber(args, args.kind)
-    try:
-        for _ in range(args.count) if args.count else iter(int, 1):
-            message = subscriber.receive(timeout_s=args.timeout)
-            if message is None:
-                raise CommandError(f"no {args.kind} message from {args.endpoint} within {args.timeout} s")
-            print(describe_message(*message))
-    finally:
-        subscriber.close()
+    from skelcast.node.clients import echo
+
+    echo(args.endpoint, args.kind, count=args.count, timeout_s=args.timeout, every=args.all)
     return 0
-
-
-def describe_message(kind, body):
-    if kind != "forecast":
-        return f"{kind}: " + json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")},
-                                        default=str)
-    lines = [f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
-             f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}"]
-    for person in body["people"]:
-        pelvis_now, pelvis_end = person["observed"][0], person["forecast"][-1, 0]
-        lines.append(f"  track {person['track_id']} {person['state']}: pelvis "
-                     f"({pelvis_now[0]:.2f}, {pelvis_now[1]:.2f}, {pelvis_now[2]:.2f}) m -> "
-                     f"({pelvis_end[0]:.2f}, {pelvis_end[1]:.2f}, {pelvis_end[2]:.2f}) m at "
-                     f"+{body['horizon'] * body['dt_s']:.2f} s, radius up to {person['radius'][-1].max():.2f} m, "
-                     f"imputed {int(person['imputed'].sum())}")
-    return "\n".join(lines)
 
 
 def cmd_hz(args):
     """Measure the forecast rate and capture-to-receive latency, like `ros2 topic hz`."""
-    args.all = True
-    subscriber = _subscriber(args, "forecast")
-    try:
-        arrivals, latencies, deadline = [], [], time.monotonic() + args.seconds
-        while time.monotonic() < deadline:
-            message = subscriber.receive(timeout_s=args.timeout)
-            if message is None:
-                raise CommandError(f"no forecast from {args.endpoint} within {args.timeout} s")
-            arrivals.append(time.monotonic())
-            latencies.append((time.time_ns() - message[1]["origin_ns"]) / 1e6)
-        gaps = np.diff(arrivals)
-        print(f"rate {1 / gaps.mean():.2f} Hz over {len(arrivals)} messages (min gap {gaps.min() * 1000:.1f} ms, "
-              f"max {gaps.max() * 1000:.1f} ms); capture-to-receive latency p50 {np.percentile(latencies, 50):.1f} ms, "
-              f"p99 {np.percentile(latencies, 99):.1f} ms")
-    finally:
-        subscriber.close()
+    from skelcast.node.clients import measure_rate
+
+    print(measure_rate(args.endpoint, seconds=args.seconds, timeout_s=args.timeout))
     return 0
 
 

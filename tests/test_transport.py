@@ -1,10 +1,14 @@
-"""node/transport.py on loopback: publisher and subscriber in one process (threads of zmq)."""
+"""node/transport.py and node/clients.py on loopback: publisher and subscribers in one process."""
 
 import socket
+import threading
 import time
 
 import numpy as np
 import pytest
+from skelcast.node.cli import main
+from skelcast.node.clients import Rate, echo, measure_rate
+from skelcast.node.messages import Forecast, Meta, Person
 from skelcast.node.protocol import decode, encode
 from skelcast.node.transport import Publisher, Subscriber
 
@@ -80,3 +84,62 @@ def test_bind_failure_names_the_endpoint():
             Publisher(first.endpoint)
     finally:
         first.close()
+
+
+# --- the clients of `skelcast echo` and `skelcast hz` ------------------------------------------------------
+
+def a_forecast(seq):
+    person = Person(track_id=3, state="tracked", last_seen_ns=10, observed=np.zeros((17, 3), np.float32),
+                    confidence=np.ones(17, np.float32), imputed=np.eye(17, dtype=bool)[4],
+                    forecast=np.full((10, 17, 3), 0.5, np.float32), radius=np.full((10, 17), 0.25, np.float32),
+                    origin_ns=time.time_ns() - 20_000_000)
+    return Forecast(origin_ns=person.origin_ns, seq=seq, publish_ns=time.time_ns(), session="s", source="test",
+                    horizon=10, model={"name": "m", "sha256": "0"}, people=[person]).encode()
+
+
+@pytest.fixture
+def publishing():
+    """A publisher sending a forecast and a meta message every 10 ms from a thread; yields its endpoint."""
+    publisher, stop = Publisher("tcp://127.0.0.1:*"), threading.Event()
+
+    def send():
+        seq = 0
+        while not stop.wait(0.01):
+            publisher.send(a_forecast(seq))
+            publisher.send(Meta(horizon=10, model={"name": "m", "sha256": "0"}).encode())
+            seq += 1
+
+    thread = threading.Thread(target=send)
+    thread.start()
+    yield publisher.endpoint
+    stop.set()
+    thread.join()
+    publisher.close()
+
+
+def test_echo_describes_each_message(publishing):
+    lines = []
+    echo(publishing, "forecast", count=2, every=True, write=lines.append)
+    assert len(lines) == 2 and int(lines[1].split()[2]) == int(lines[0].split()[2]) + 1  # seq, every message
+    assert lines[0].splitlines()[1] == ("  track 3 tracked: pelvis (0.00, 0.00, 0.00) m -> (0.50, 0.50, 0.50) m at "
+                                        "+0.40 s, radius up to 0.25 m, imputed 1")
+    echo(publishing, "meta", count=1, write=lines.append)
+    assert lines[2].startswith('meta: {"joint_names": ["pelvis", ') and '"schema"' not in lines[2]
+
+
+def test_a_silent_endpoint_is_named_and_exits_2(caplog):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"  # nobody publishes there
+    assert main(["echo", "--endpoint", endpoint, "--timeout", "0.2", "--count", "1"]) == 2
+    assert main(["hz", "--endpoint", endpoint, "--timeout", "0.2", "--seconds", "1"]) == 2
+    assert f"no forecast message from {endpoint} within 0.2 s" in caplog.text
+    assert f"no forecast from {endpoint} within 0.2 s" in caplog.text
+
+
+def test_hz_measures_the_rate_and_latency(publishing):
+    rate = measure_rate(publishing, seconds=0.5, timeout_s=2)
+    assert len(rate.arrivals) >= 10 and all(0 < ms < 1000 for ms in rate.latencies_ms)
+    assert str(Rate((0.0, 0.04, 0.1), (10.0, 20.0, 30.0))) == (
+        "rate 20.00 Hz over 3 messages (min gap 40.0 ms, max 60.0 ms); capture-to-receive latency p50 20.0 ms, "
+        "p99 29.8 ms")

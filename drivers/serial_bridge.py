@@ -1,9 +1,9 @@
 """Serial mocap bridge: skeleton frames over a serial line (pyserial), wire format v1 of docs/protocol.md.
 
 Each frame on the wire is COBS(payload || crc16) || 0x00, CRC-16/CCITT-FALSE (binascii.crc_hqx with
-0xFFFF) over the payload, little-endian. This file holds the codec (used by `skelcast serial-send` too),
-the receiver that turns a byte stream into checked messages, the device-to-host clock mapping and the
-driver with reconnection. COBS is written here: the PyPI `cobs` package ships no wheel for this Python.
+0xFFFF) over the payload, little-endian. This file holds the codec, the sender of `skelcast serial-send`
+(`send_recording`), the receiver that turns a byte stream into checked messages, the device-to-host clock
+mapping and the driver with reconnection; it is the one module that imports pyserial. COBS is written here: the PyPI `cobs` package ships no wheel for this Python.
 """
 
 import binascii
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 from skelcast.drivers.base import Driver, DriverError
+from skelcast.model.contract import FPS
 from skelcast.model.recording import SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
@@ -99,6 +100,29 @@ def encode_heartbeat(sequence, device_time_us):
 def encode_hello(sequence, device_time_us, joint_count, names_hash, firmware_version, rate_hz):
     header = HEADER.pack(VERSION, HELLO, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0)
     return frame_bytes(header + HELLO_BODY.pack(joint_count, names_hash, firmware_version, rate_hz))
+
+
+def open_port(port, baud=460800):
+    """The serial port at `port` opened to send at `baud`; OSError names the port when it cannot be opened."""
+    try:
+        return serial.Serial(port, baud)
+    except (serial.SerialException, OSError) as exc:
+        raise OSError(f"cannot open {port}: {exc}") from None
+
+
+def send_recording(driver, link, millimetres=False, clock=time.monotonic_ns):
+    """Stream a driver's frames (for `skelcast serial-send`, a real-time replay) over an open serial `link`
+    as a bridge would: a 0x00 to resynchronise, the hello, then one skeleton frame per frame (int16 mm with
+    `millimetres`, else float32) stamped with the microseconds since the start. Closes the link when the
+    driver ends or is stopped, and returns the frames sent."""
+    start, sent = clock(), 0
+    with link:
+        link.write(b"\x00" + encode_hello(0, 0, len(CANONICAL_JOINTS), joint_names_hash(), 1, FPS))
+        for sequence, frame in enumerate(driver.frames(), start=1):
+            device_us = (clock() - start) // 1000
+            link.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, millimetres))
+            sent += 1
+    return sent
 
 
 @dataclass

@@ -289,12 +289,12 @@ def cmd_baseline(args):
 def cmd_devices(args):
     """List the attached OAK (DepthAI) devices: the ids [driver] depthai_device_id takes."""
     try:
-        import depthai as dai
+        from skelcast.drivers.depthai_pose import describe_devices
     except ImportError as exc:
         raise CommandError(f"listing OAK devices needs the depthai package ({exc}): pip install depthai") from None
-    devices = dai.Device.getAllAvailableDevices()
-    for info in devices:
-        print(f"{info.getDeviceId()}  name {info.name}  platform {info.platform.name}  state {info.state.name}")
+    devices = describe_devices()
+    for line in devices:
+        print(line)
     if not devices:
         print("no OAK device found (check the USB cable, and on Linux the udev rule in the README)")
     return 0
@@ -450,24 +450,14 @@ def cmd_record(args):
 
 def cmd_serial_send(args):
     """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
-    import serial
     from skelcast.drivers.replay import ReplayDriver
-    from skelcast.drivers.serial_bridge import encode_hello, encode_skeleton, joint_names_hash
+    from skelcast.drivers.serial_bridge import open_port, send_recording
 
     driver = ReplayDriver(args.recording, rate=1.0, loop=False)
-    try:
-        port = serial.Serial(args.port, args.baud)
-    except (serial.SerialException, OSError) as exc:
-        raise CommandError(f"cannot open {args.port}: {exc}") from None
+    link = open_port(args.port, args.baud)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: driver.stop())
-    start, sent = time.monotonic_ns(), 0
-    with port:
-        port.write(b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, FPS))  # 0x00: resync
-        for sequence, frame in enumerate(driver.frames(), start=1):
-            device_us = (time.monotonic_ns() - start) // 1000
-            port.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, args.millimetres))
-            sent += 1
+    sent = send_recording(driver, link, millimetres=args.millimetres)
     print(f"sent {sent} frames of {args.recording} to {args.port}")
     return 0
 

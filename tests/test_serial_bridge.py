@@ -1,6 +1,7 @@
 """The serial mocap bridge (drivers/serial_bridge.py): codec, receiver, clock, and real pseudo-terminals."""
 
 import os
+import select
 import threading
 import time
 
@@ -9,12 +10,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from skelcast.drivers.base import DriverError
+from skelcast.drivers.replay import ReplayDriver
 from skelcast.drivers.serial_bridge import (
     BITS_PER_BYTE,
     HEARTBEAT,
     HELLO,
     MAX_FRAME_BYTES,
     SKELETON_F32,
+    SKELETON_I16,
     DeviceClock,
     Receiver,
     SerialBridgeDriver,
@@ -26,8 +29,11 @@ from skelcast.drivers.serial_bridge import (
     encode_hello,
     encode_skeleton,
     joint_names_hash,
+    open_port,
+    send_recording,
     sequence_gap,
 )
+from skelcast.model.recording import SkeletonFrame, write_recording
 
 
 def pose(seed, joints=17):
@@ -230,6 +236,30 @@ def test_settings_name_a_bad_driver_key():
     assert SerialSettings.from_config(driver) == SerialSettings("/dev/ttyUSB3", 115200, tuple(range(17)))
     with pytest.raises(DriverError, match=r"^\[driver\] serial_joint_map: joint_map needs 17 entries, got 3$"):
         SerialSettings.from_config(driver | {"serial_joint_map": [0, 1, 2]})
+
+
+def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
+    clip = tmp_path / "clip.mcap"
+    write_recording(clip, [SkeletonFrame(k * 40_000_000, pose(k), np.full(17, 0.5, np.float32), 0, "t")
+                           for k in range(5)])
+    port = Pty()
+    try:
+        ticks = iter(range(0, 10**9, 40_000_000))  # the sender's clock: 40 ms a reading
+        sent = send_recording(ReplayDriver(clip, rate=0), open_port(port.path, 460800), millimetres=True,
+                              clock=lambda: next(ticks))
+        stream = b""
+        while select.select([port.master], [], [], 0.2)[0]:
+            stream += os.read(port.master, 4096)
+    finally:
+        port.close()
+    assert sent == 5 and stream.startswith(b"\x00")  # a receiver resynchronises on the first 0x00
+    hello, *skeletons = Receiver().feed(stream)
+    assert hello.kind == HELLO and hello.hello == (17, joint_names_hash(), 1, 25)
+    assert [m.kind for m in skeletons] == [SKELETON_I16] * 5 and [m.sequence for m in skeletons] == [1, 2, 3, 4, 5]
+    assert [m.device_time_us for m in skeletons] == [40_000, 80_000, 120_000, 160_000, 200_000]
+    np.testing.assert_allclose(skeletons[3].positions, pose(3), atol=0.0005)  # int16 millimetres
+    with pytest.raises(OSError, match=f"cannot open {tmp_path / 'absent'}: "):
+        open_port(str(tmp_path / "absent"))
 
 
 def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):

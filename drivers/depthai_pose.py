@@ -164,6 +164,12 @@ class NearestTracker:
         return ids
 
 
+def describe_devices():
+    """One line per attached OAK device (`skelcast devices`): its id, name, platform and state."""
+    return [f"{info.getDeviceId()}  name {info.name}  platform {info.platform.name}  state {info.state.name}"
+            for info in dai.Device.getAllAvailableDevices()]
+
+
 def resolve_model(model, platform="RVC2"):
     """The NN archive of a zoo slug (str) or a local archive (Path); DepthAIError when it cannot be had."""
     if isinstance(model, Path):

@@ -1,8 +1,17 @@
+import json
 import os
+import re
+import signal
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import settings
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED_CONFIG = REPO / "config.toml"
 
 # Timing deadlines make property tests flaky on a loaded machine (CI shares it with training runs).
 settings.register_profile("skelcast", deadline=None)
@@ -58,3 +67,137 @@ def straight_and_resumed(tmp_path):
         return straight, resumed
 
     return run
+
+
+# --- shared by the node's tests -------------------------------------------------------------------------------
+
+class FakeClock:
+    """A host clock (epoch ns) that moves only when told: each reading advances it by `tick_ns`, and
+    `sleep(seconds)` (a driver's pacing) by the time slept, which `slept` keeps."""
+
+    def __init__(self, now=1_000_000_000_000, tick_ns=0):  # the default start is on the 40 ms grid
+        self.now, self.tick_ns, self.slept = now, tick_ns, []
+
+    def __call__(self):
+        self.now += self.tick_ns
+        return self.now
+
+    def sleep(self, seconds):
+        self.slept.append(seconds)
+        self.now += int(seconds * 1e9)
+
+
+@pytest.fixture
+def fake_clock():
+    """The FakeClock class: fake_clock(now, tick_ns=...) makes one."""
+    return FakeClock
+
+
+@pytest.fixture(scope="session")
+def demo_frames():
+    """The frames of the shipped demo clip (read once; do not change them)."""
+    from skelcast.model.demo_clip import DEMO_CLIP
+    from skelcast.model.recording import read_recording
+
+    assert DEMO_CLIP.is_file(), f"demo clip missing: {DEMO_CLIP}"
+    return list(read_recording(DEMO_CLIP))
+
+
+def _toml(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return json.dumps(str(value))  # a str or Path: a TOML basic string
+
+
+def edit_config(text, edits=None, add=None):
+    """Config text with `edits` ({"section.key": value}, Python values) replacing those keys' lines, and
+    `add` ({"section.key": value}) inserted as new lines. An edit of a key the text does not have, or a
+    section it does not have, fails: an edit always changes what it says."""
+    lines = text.splitlines()
+    for where, value in (edits or {}).items():
+        section, key = where.split(".")
+        found, current = [], None
+        for i, line in enumerate(lines):
+            header = re.match(r"^\[(\w+)\]", line)
+            current = header[1] if header else current
+            if current == section and re.match(rf"^{re.escape(key)} = ", line):
+                found.append(i)
+        assert len(found) == 1, f"config.toml has {len(found)} [{section}] {key} lines, expected one"
+        lines[found[0]] = f"{key} = {_toml(value)}"
+    for where, value in (add or {}).items():
+        section, key = where.split(".")
+        assert f"[{section}]" in lines, f"config.toml has no [{section}] section"
+        lines.insert(lines.index(f"[{section}]") + 1, f"{key} = {_toml(value)}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture
+def shipped_config(tmp_path):
+    """write(edits=None, add=None, name="config.toml") -> the path of the shipped config.toml with
+    edit_config's edits, written in tmp_path (its relative paths then resolve there)."""
+    def write(edits=None, add=None, name="config.toml"):
+        path = tmp_path / name
+        path.write_text(edit_config(SHIPPED_CONFIG.read_text(), edits, add))
+        return path
+    return write
+
+
+@pytest.fixture
+def free_endpoint():
+    """A loopback TCP endpoint nothing listens on (the port was free a moment ago)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+class Processes:
+    """`skelcast` commands in their own processes; whatever still runs at the end of the test is killed."""
+
+    def __init__(self, folder):
+        self.folder, self._running = folder, []
+
+    def command(self, *args):
+        return [sys.executable, "-m", "skelcast.node.cli", *map(str, args)]
+
+    def run(self, *args, cwd=None, timeout=120, check=False):
+        """Run one command to its end: the CompletedProcess, output captured as text."""
+        return subprocess.run(self.command(*args), cwd=cwd or self.folder, capture_output=True, text=True,
+                              timeout=timeout, check=check)
+
+    def start(self, *args, cwd=None):
+        """Start one command; its stdout and stderr go to a log file (a pipe nobody reads could fill up)."""
+        log = self.folder / f"process-{len(self._running)}.log"
+        with open(log, "w") as out:
+            process = subprocess.Popen(self.command(*args), cwd=cwd or self.folder, stdout=out,
+                                       stderr=subprocess.STDOUT, text=True)
+        process.log = log
+        self._running.append(process)
+        return process
+
+    @staticmethod
+    def output(process):
+        return process.log.read_text()
+
+    @staticmethod
+    def stop(process, timeout=10):
+        """SIGTERM, as a service manager stops the node; the exit code."""
+        process.send_signal(signal.SIGTERM)
+        return process.wait(timeout=timeout)
+
+    def close(self):
+        for process in self._running:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+
+
+@pytest.fixture
+def skelcast(tmp_path):
+    """Processes running `skelcast` commands in tmp_path, killed at the end of the test if still running."""
+    processes = Processes(tmp_path)
+    yield processes
+    processes.close()

@@ -3,8 +3,6 @@
 import json
 import logging
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +14,6 @@ from skelcast.node.cli import main
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "devices",
                "render", "transfer", "serial-send", "run", "echo", "hz", "bench", "baseline", "config"]
-
-
-@pytest.fixture(scope="module")
-def demo_frames():
-    return list(read_recording(DEMO_CLIP))
 
 
 def error_messages(caplog):
@@ -104,27 +97,18 @@ def test_bad_usage_exits_2(capsys, argv):
     assert "usage: skelcast" in capsys.readouterr().err
 
 
-def shipped_config_with(h36m_root, cmu_root):
-    """The shipped config.toml's text with its two data paths replaced."""
-    lines = (REPO / "config.toml").read_text().splitlines()
-    swap = {"h36m_root": h36m_root, "cmu_root": cmu_root}
-    return "\n".join(next((f"{k} = {str(v)!r}" for k, v in swap.items() if line.startswith(f"{k} = ")), line)
-                     for line in lines) + "\n"
-
-
-def make_demo_argv(how, cmu_root, tmp_path):
+def make_demo_argv(how, cmu_root, shipped_config):
     """make-demo arguments giving the CMU folder on the command line or through a config file."""
     if how == "cmu-root":
         return ["--cmu-root", str(cmu_root)]
-    config = tmp_path / "config.toml"
-    config.write_text(shipped_config_with("h36m", cmu_root))
+    config = shipped_config({"data.h36m_root": "h36m", "data.cmu_root": cmu_root})
     return ["--config", str(config)]
 
 
 @pytest.mark.parametrize("how", ["cmu-root", "config"])
-def test_make_demo_writes_a_readable_clip(cmu_root, tmp_path, capsys, demo_frames, how):
+def test_make_demo_writes_a_readable_clip(cmu_root, tmp_path, capsys, demo_frames, how, shipped_config):
     out = tmp_path / "demo.mcap"
-    assert main(["make-demo", *make_demo_argv(how, cmu_root, tmp_path), "--out", str(out)]) == 0
+    assert main(["make-demo", *make_demo_argv(how, cmu_root, shipped_config), "--out", str(out)]) == 0
     assert capsys.readouterr().out.startswith(f"wrote {out}: {len(demo_frames)} frames")
     frames = list(read_recording(out))
     assert len(frames) == len(demo_frames)
@@ -140,26 +124,23 @@ def test_make_demo_without_the_data_returns_2_and_writes_nothing(tmp_path, caplo
     assert not out.exists()
 
 
-def test_datasets_with_a_missing_human36m_root_returns_2(tmp_path, caplog):
-    config = tmp_path / "config.toml"
-    config.write_text(shipped_config_with("no-h36m", "no-cmu"))
+def test_datasets_with_a_missing_human36m_root_returns_2(tmp_path, caplog, shipped_config):
+    config = shipped_config({"data.h36m_root": "no-h36m", "data.cmu_root": "no-cmu"})
     assert main(["datasets", "--config", str(config)]) == 2
     [message] = error_messages(caplog)
     assert f"Human3.6M root not found: {tmp_path / 'no-h36m'}" in message
 
 
-def test_console_entry_point_runs_info_from_any_directory(tmp_path, demo_frames):
-    result = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "info"], cwd=tmp_path, capture_output=True,
-                            text=True, timeout=120)
+def test_console_entry_point_runs_info_from_any_directory(demo_frames, skelcast):
+    result = skelcast.run("info")
     assert result.returncode == 0, result.stderr
     assert_demo_summary(result.stdout, len(demo_frames))
 
 
-def test_console_entry_point_exits_2_on_a_bad_file(tmp_path):
+def test_console_entry_point_exits_2_on_a_bad_file(tmp_path, skelcast):
     path = tmp_path / "bad.mcap"
     path.write_bytes(b"x" * 100)
-    result = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "info", str(path)], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=120)
+    result = skelcast.run("info", path)
     assert result.returncode == 2
     assert "ERROR skelcast" in result.stderr and str(path) in result.stderr
 
@@ -204,22 +185,11 @@ def test_evaluate_reports_a_missing_or_corrupt_model(tmp_path, caplog):
     assert "model file not found" in messages and "not a loadable ONNX model" in messages
 
 
-def edited(text, pattern, replacement):
-    """`text` with the one line matching `pattern` replaced (a test must not run the node by mistake)."""
-    out, count = re.subn(pattern, replacement, text, flags=re.M)
-    assert count == 1, pattern
-    return out
-
-
-def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog):
+def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog, shipped_config):
     garbage = tmp_path / "model.onnx"
     garbage.write_bytes(b"\x00" * 100)
-    text = (REPO / "config.toml").read_text()
-    config = tmp_path / "config.toml"
-    config.write_text(edited(text, r'^path = "package:model/weights/\S+"', f'path = "{garbage}"'))
-    assert main(["run", "--config", str(config)]) == 2
-    config.write_text(text.replace("[node]", "[node]\nspeed = 2"))
-    assert main(["run", "--config", str(config)]) == 2
+    assert main(["run", "--config", str(shipped_config({"model.path": garbage}))]) == 2
+    assert main(["run", "--config", str(shipped_config(add={"node.speed": 2}))]) == 2
     messages = " ".join(error_messages(caplog))
     assert f"{garbage}: not a loadable ONNX model" in messages and "unknown key [node] speed" in messages
 
@@ -232,48 +202,32 @@ def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 8  # the naive rows carry a ratio
 
 
-def test_run_names_a_bad_udp_target(tmp_path, caplog):
-    text = (REPO / "config.toml").read_text()
-    config = tmp_path / "config.toml"
-    config.write_text(edited(text, r"^udp_targets = \[\]", 'udp_targets = ["no-port-here"]'))
+def test_run_names_a_bad_udp_target(caplog, shipped_config):
+    config = shipped_config({"publish.udp_targets": ["no-port-here"]})
     assert main(["run", "--config", str(config)]) == 2
     assert "udp_targets entry 'no-port-here' is not host:port" in " ".join(error_messages(caplog))
 
 
-def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(tmp_path):
+def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(free_endpoint, skelcast):
     """No ./config.toml: the installed package's config, model and demo clip (CI installs non-editable)."""
-    import signal
-    import socket
-
     from skelcast.node.transport import Subscriber
 
-    printed = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "run", "--print-config"], cwd=tmp_path,
-                             capture_output=True, text=True, timeout=120, check=True).stdout
+    printed = skelcast.run("run", "--print-config", check=True).stdout
     paths = dict(re.findall(r"^(recording|path) = '(.+)'$", printed, re.M))
     assert paths["recording"].endswith("cmu_walking.mcap") and paths["path"].endswith(".onnx")
     assert all(Path(p).is_file() for p in paths.values())
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    process = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--endpoint", endpoint], cwd=tmp_path,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    subscriber = Subscriber(endpoint, "forecast")
+    process = skelcast.start("run", "--endpoint", free_endpoint)
+    subscriber = Subscriber(free_endpoint, "forecast")
     try:
         kind, body = subscriber.receive(timeout_s=15)
         assert kind == "forecast" and body["people"][0]["forecast"].shape[1:] == (17, 3)
-        process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=10) == 0
+        assert skelcast.stop(process) == 0, skelcast.output(process)
     finally:
         subscriber.close()
-        if process.poll() is None:
-            process.kill()
-            process.wait()
 
 
-def test_record_writes_the_drivers_frames_and_never_overwrites(tmp_path, demo_frames, caplog):
-    config = tmp_path / "config.toml"
-    text = (REPO / "config.toml").read_text().replace("\nrate = 1.0\n", "\nrate = 0.0\n")
-    config.write_text(text.replace("\nloop = true\n", "\nloop = false\n"))
+def test_record_writes_the_drivers_frames_and_never_overwrites(tmp_path, demo_frames, caplog, shipped_config):
+    config = shipped_config({"driver.rate": 0.0, "driver.loop": False})
     out = tmp_path / "capture.mcap"
     assert main(["record", "--config", str(config), "--out", str(out)]) == 0
     recorded = list(read_recording(out))
@@ -314,10 +268,8 @@ def test_positions_evaluate_refuses_a_model_without_the_positions_contract(tmp_p
     assert f"{expmap_like}: metadata lacks 'representation'" in messages and "--noise-m must be >= 0" in messages
 
 
-def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys):
-    config = tmp_path / "config.toml"
-    text = (REPO / "config.toml").read_text()
-    config.write_text(edited(text, r"^serial_joint_map = .*$", "serial_joint_map = [0, 1, 2]"))
+def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipped_config):
+    config = shipped_config({"driver.serial_joint_map": [0, 1, 2]})
     assert main(["run", "--config", str(config), "--driver", "serial"]) == 2
     assert main(["serial-send", "--port", str(tmp_path / "no-such-port")]) == 2
     with pytest.raises(SystemExit) as exit_info:

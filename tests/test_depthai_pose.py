@@ -277,20 +277,10 @@ def test_no_device_is_a_reconnecting_state_and_stop_is_prompt():
     assert not reader.is_alive() and frames == [] and driver.health().state == "stopped"
 
 
-def depthai_config(tmp_path, **changes):
-    text = (Path(__file__).parents[1] / "config.toml").read_text()
-    for key, value in changes.items():
-        line = next(line for line in text.splitlines() if line.startswith(f"{key} = "))
-        text = text.replace(line, f"{key} = {value}")
-    path = tmp_path / "config.toml"
-    path.write_text(text)
-    return load_config(path)
-
-
-def test_config_builds_the_driver_and_its_camera_transform(tmp_path):
-    config = depthai_config(tmp_path, kind='"depthai"', depthai_camera_height_m="1.5",
-                            depthai_camera_pitch_deg="20.0", depthai_keypoint_confidence="0.3",
-                            sensor_xyz_m="[1.0, 0.0, 0.0]")
+def test_config_builds_the_driver_and_its_camera_transform(shipped_config):
+    config = load_config(shipped_config({
+        "driver.kind": "depthai", "driver.depthai_camera_height_m": 1.5, "driver.depthai_camera_pitch_deg": 20.0,
+        "driver.depthai_keypoint_confidence": 0.3, "driver.sensor_xyz_m": [1.0, 0.0, 0.0]}))
     driver, transform = build_driver(config)
     assert isinstance(driver, DepthAIPoseDriver) and driver.settings == DepthAISettings(
         keypoint_confidence=0.3, camera_height_m=1.5, camera_pitch_deg=20.0)  # the rest: the shipped defaults
@@ -300,12 +290,14 @@ def test_config_builds_the_driver_and_its_camera_transform(tmp_path):
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"depthai_archive": '"missing.tar.xz"'}, "depthai_archive: NN archive .* does not exist"),
-    ({"depthai_stereo_resolution": "[640]"}, "depthai_stereo_resolution must be"),
-    ({"depthai_depth_min_m": "3.0", "depthai_depth_max_m": "1.0"}, "depthai_depth_min_m"),
+    ({"driver.depthai_archive": "missing.tar.xz"}, r"^\[driver\] depthai_archive: NN archive .* does not exist$"),
+    ({"driver.depthai_stereo_resolution": [640]},
+     r"^\[driver\] depthai_stereo_resolution must be \[width, height\], got \[640\]$"),
+    ({"driver.depthai_depth_min_m": 3.0, "driver.depthai_depth_max_m": 1.0},
+     r"^\[driver\] depthai_depth_min_m \(3.0\) must be >= 0 and below depthai_depth_max_m \(1.0\)$"),
 ])
-def test_bad_depthai_settings_are_named(tmp_path, changes, message):
-    config = depthai_config(tmp_path, **changes)
+def test_bad_depthai_settings_are_named(shipped_config, changes, message):
+    config = load_config(shipped_config(changes))
     with pytest.raises(DriverError, match=message):
         build_driver(config, "depthai")
     with pytest.raises(DriverError, match=message):  # the check is the settings' own

@@ -95,24 +95,19 @@ def walking_frames(track_id, count, start_ns, step_ns=40_000_000, speed=1.0):
     return frames
 
 
-class FakeClock:
-    """The host clock of the node: every reading is 1 ms after the previous one."""
-
-    def __init__(self, now):
-        self.now = now
-
-    def __call__(self):
-        self.now += 1_000_000
-        return self.now
-
-
 START = 1_000_000_000_000  # epoch ns, on the 25 Hz grid
+MS = 1_000_000  # the node's fake clock: every reading is 1 ms after the previous one
 
 
-def stepped_node(out, transform=SensorTransform.identity(), **settings):
-    """A node with the shipped baseline model, a fake clock at START and no driver thread: driven by step()."""
-    settings = {"max_age_s": 10.0} | settings
-    return Node(ListDriver([]), PositionsForecaster(MODEL), out, transform, clock=FakeClock(START), **settings)
+@pytest.fixture
+def stepped_node(fake_clock):
+    """make(out, transform=identity, **settings): a node with the shipped baseline model, a fake clock at
+    START and no driver thread, to drive with step()."""
+    def make(out, transform=SensorTransform.identity(), **settings):
+        settings = {"max_age_s": 10.0} | settings
+        return Node(ListDriver([]), PositionsForecaster(MODEL), out, transform, clock=fake_clock(START, MS),
+                    **settings)
+    return make
 
 
 def drive(node, frames, delay_ns=0, idle_step_ns=10_000_000):
@@ -136,7 +131,7 @@ def drive(node, frames, delay_ns=0, idle_step_ns=10_000_000):
     return dict(node.counters)
 
 
-def test_two_tracks_batched_per_tick_then_coasting_then_lost():
+def test_two_tracks_batched_per_tick_then_coasting_then_lost(stepped_node):
     frames = sorted(walking_frames(1, 40, START) + walking_frames(2, 40, START, speed=-0.5),
                     key=lambda f: f.capture_time_ns)
     out = Collect()
@@ -160,7 +155,7 @@ def test_two_tracks_batched_per_tick_then_coasting_then_lost():
     assert len(statuses) == 7 and statuses[-1]["frames_in"] == 80 and statuses[-1]["tracks"] == {}
 
 
-def test_stale_frames_are_dropped_and_counted():
+def test_stale_frames_are_dropped_and_counted(stepped_node):
     out = Collect()
     node = stepped_node(out, max_age_s=0.5)
     counters = drive(node, walking_frames(1, 40, START), delay_ns=5_000_000_000)  # each 5 s after its capture
@@ -169,7 +164,7 @@ def test_stale_frames_are_dropped_and_counted():
 
 
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0])
-def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(rate_hz):
+def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(stepped_node, rate_hz):
     """Forecasts come on the 25 Hz grid from any input rate; NaN joints are imputed and flagged; a
     300 ms hole resets the track, which forecasts again once a full window has refilled."""
     rng = np.random.default_rng(int(rate_hz))
@@ -222,7 +217,7 @@ class BrokenRecorder:
         raise OSError("No space left on device")
 
 
-def test_node_records_its_input_frames_and_forecasts(tmp_path):
+def test_node_records_its_input_frames_and_forecasts(stepped_node, tmp_path):
     path = tmp_path / "session.mcap"
     out = Collect()
     shift = SensorTransform.from_config([0.0, 0.0, 90.0], [1.0, 2.0, 0.0])
@@ -240,7 +235,7 @@ def test_node_records_its_input_frames_and_forecasts(tmp_path):
     np.testing.assert_array_equal(replayed[0]["people"][0]["forecast"], published[0]["people"][0]["forecast"])
 
 
-def test_a_failing_recorder_is_reported_and_the_node_goes_on(caplog):
+def test_a_failing_recorder_is_reported_and_the_node_goes_on(stepped_node, caplog):
     out = Collect()
     counters = drive(stepped_node(out, recorder=BrokenRecorder()), walking_frames(1, 40, START))
     assert counters["errors"] == 1 and "No space left on device" in caplog.text and "broken.mcap" in caplog.text
@@ -249,10 +244,10 @@ def test_a_failing_recorder_is_reported_and_the_node_goes_on(caplog):
 
 # --- the threaded pump: Node.run -----------------------------------------------------------------------------
 
-def test_run_pumps_the_driver_thread_through_step_until_its_tracks_are_lost():
+def test_run_pumps_the_driver_thread_through_step_until_its_tracks_are_lost(fake_clock):
     out = Collect()
     node = Node(ListDriver(walking_frames(1, 40, START), then_wait=False), PositionsForecaster(MODEL), out,
-                SensorTransform.identity(), max_age_s=10.0, clock=FakeClock(START), queue_wait_s=0.0005)
+                SensorTransform.identity(), max_age_s=10.0, clock=fake_clock(START, MS), queue_wait_s=0.0005)
     counters = node.run()
     assert not node._reader.is_alive() and not node.tracks
     assert counters["frames_in"] == 40 and counters["errors"] == 0
@@ -282,10 +277,10 @@ class FailingDriver(Driver):
         raise OSError("device unplugged")
 
 
-def test_a_failing_driver_ends_the_run_and_is_reported():
+def test_a_failing_driver_ends_the_run_and_is_reported(fake_clock):
     out = Collect()
     node = Node(FailingDriver(), PositionsForecaster(MODEL), out, SensorTransform.identity(), max_age_s=10.0,
-                lost_after_s=0.05, clock=FakeClock(START), queue_wait_s=0.0005)
+                lost_after_s=0.05, clock=fake_clock(START, MS), queue_wait_s=0.0005)
     counters = node.run()
     assert node.driver_error == "driver failing failed: device unplugged"
     assert counters["errors"] == 1 and counters["frames_in"] == 3

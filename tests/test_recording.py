@@ -202,12 +202,6 @@ def test_unreadable_metadata_names_the_file(tmp_path, kind):
 # --- the shipped demo clip ------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def demo_frames():
-    assert DEMO_CLIP.is_file(), f"demo clip missing: {DEMO_CLIP}"
-    return list(read_recording(DEMO_CLIP))
-
-
-@pytest.fixture(scope="module")
 def demo_positions(demo_frames):
     return np.stack([f.positions for f in demo_frames]).astype(np.float64)
 

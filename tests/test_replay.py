@@ -15,21 +15,6 @@ from skelcast.node.assembly import build_driver
 from skelcast.node.config import load_config
 
 
-class FakeClock:
-    """A clock that only moves when the driver sleeps, so real-time pacing is checked exactly."""
-
-    def __init__(self, start=1_000_000_000_000):  # on the 40 ms grid
-        self.now = start
-        self.slept = []
-
-    def __call__(self):
-        return self.now
-
-    def sleep(self, seconds):
-        self.slept.append(seconds)
-        self.now += int(seconds * 1e9)
-
-
 def clip(tmp_path, count=5, step_ns=40_000_000):
     frames = [SkeletonFrame(7_000 + k * step_ns, np.full((17, 3), k, np.float32), np.ones(17, np.float32), 3, "t")
               for k in range(count)]
@@ -38,8 +23,8 @@ def clip(tmp_path, count=5, step_ns=40_000_000):
     return path
 
 
-def test_real_time_pacing_and_stamps(tmp_path):
-    clock = FakeClock()
+def test_real_time_pacing_and_stamps(tmp_path, fake_clock):
+    clock = fake_clock()
     driver = ReplayDriver(clip(tmp_path), rate=1.0, clock=clock, sleep=clock.sleep)
     out = list(driver.frames())
     stamps = [f.capture_time_ns for f in out]
@@ -48,11 +33,11 @@ def test_real_time_pacing_and_stamps(tmp_path):
     assert out[0].track_id == 3 and driver.health().frames == 5 and driver.health().state == "finished"
 
 
-def test_rate_factor_and_fast_mode(tmp_path):
-    clock = FakeClock()
+def test_rate_factor_and_fast_mode(tmp_path, fake_clock):
+    clock = fake_clock()
     out = list(ReplayDriver(clip(tmp_path), rate=2.0, clock=clock, sleep=clock.sleep).frames())
     assert np.diff([f.capture_time_ns for f in out]).tolist() == [20_000_000] * 4
-    clock = FakeClock()
+    clock = fake_clock()
     out = list(ReplayDriver(clip(tmp_path), rate=0, clock=clock, sleep=clock.sleep).frames())
     assert clock.slept == []  # never waits
     assert np.diff([f.capture_time_ns for f in out]).tolist() == [40_000_000] * 4  # the recording's timeline

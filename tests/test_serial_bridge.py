@@ -262,24 +262,13 @@ def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
         open_port(str(tmp_path / "absent"))
 
 
-def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
+def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_config, free_endpoint, skelcast):
     """serial-send -> pty A -> a relay that injects noise and bit flips -> pty B -> skelcast run --driver serial."""
-    import select
-    import signal
-    import socket
-    import subprocess
-    import sys
-    from pathlib import Path
-
     from skelcast.node.transport import Subscriber
 
-    repo = Path(__file__).resolve().parents[1]
     sender_side, node_side = Pty(), Pty()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    config = tmp_path / "config.toml"
-    config.write_text((repo / "config.toml").read_text().replace('kind = "replay"', 'kind = "serial"'))
+    endpoint = free_endpoint
+    config = shipped_config({"driver.kind": "serial"})
     stop, relayed = threading.Event(), {"frames": 0, "corrupted": 0}
     rng = np.random.default_rng(1)
 
@@ -303,12 +292,9 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
 
     relay_thread = threading.Thread(target=relay, daemon=True)
     relay_thread.start()
-    node = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--config", str(config), "--port",
-                             node_side.path, "--endpoint", endpoint], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = skelcast.start("run", "--config", config, "--port", node_side.path, "--endpoint", endpoint)
     time.sleep(1.0)  # the node opens its port
-    sender = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "serial-send", "--port", sender_side.path],
-                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sender = skelcast.start("serial-send", "--port", sender_side.path)
     forecasts = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status")  # the newest only
     try:
@@ -320,16 +306,12 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
             count += 1
         _, health = status.receive(timeout_s=3)
         for process in (sender, node):
-            process.send_signal(signal.SIGTERM)
-            assert process.wait(timeout=10) == 0
+            assert skelcast.stop(process) == 0, skelcast.output(process)
     finally:
         stop.set()
         forecasts.close()
         status.close()
-        for process in (sender, node):
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+        skelcast.close()  # before the ptys close under them
         sender_side.close()
         node_side.close()
     assert relayed["corrupted"] >= 5
@@ -339,31 +321,21 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
     assert health["driver"]["connected"] and health["driver"]["errors"] >= 1
 
 
-def test_record_captures_a_serial_bridge(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
+def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     from skelcast.model.recording import read_recording
 
-    repo = Path(__file__).resolve().parents[1]
     bridge, out = Pty(), tmp_path / "bridge.mcap"
-    config = tmp_path / "config.toml"
-    config.write_text((repo / "config.toml").read_text())
-    recorder = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "record", "--config", str(config), "--driver",
-                                 "serial", "--port", bridge.path, "--seconds", "1.5", "--out", str(out)],
-                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    recorder = skelcast.start("record", "--config", shipped_config(), "--driver", "serial", "--port", bridge.path,
+                              "--seconds", "1.5", "--out", out)
     try:
         time.sleep(1.0)  # the recorder opens the port
         for k in range(60):
             os.write(bridge.master, encode_skeleton(k, 40_000 * k, pose(k)))
             time.sleep(0.04)
-        output = recorder.communicate(timeout=10)[0]
+        assert recorder.wait(timeout=10) == 0, skelcast.output(recorder)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        skelcast.close()
         bridge.close()
-    assert recorder.returncode == 0, output
     frames = list(read_recording(out))
     assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
     np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform

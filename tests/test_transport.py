@@ -127,10 +127,8 @@ def test_echo_describes_each_message(publishing):
     assert lines[2].startswith('meta: {"joint_names": ["pelvis", ') and '"schema"' not in lines[2]
 
 
-def test_a_silent_endpoint_is_named_and_exits_2(caplog):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"  # nobody publishes there
+def test_a_silent_endpoint_is_named_and_exits_2(caplog, free_endpoint):
+    endpoint = free_endpoint  # nobody publishes there
     assert main(["echo", "--endpoint", endpoint, "--timeout", "0.2", "--count", "1"]) == 2
     assert main(["hz", "--endpoint", endpoint, "--timeout", "0.2", "--seconds", "1"]) == 2
     assert f"no forecast message from {endpoint} within 0.2 s" in caplog.text

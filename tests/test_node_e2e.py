@@ -1,12 +1,7 @@
 """The node end to end: `skelcast run` in its own process replaying the demo clip, subscribers here."""
 
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -14,44 +9,17 @@ import pytest
 from skelcast.drivers.replay import load_frames
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import read_forecasts, read_recording
+from skelcast.node.config import load_config
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.transport import Subscriber
 
-REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "model" / "weights" / "mhu_xyz.onnx"  # the shipped config's
-
-
-def node_config(tmp_path, port):
-    """The shipped config with absolute paths, a free port and a replay that ends."""
-    text = (REPO / "config.toml").read_text()
-    text = text.replace('h36m_root = "../shared/data', f'h36m_root = "{REPO.parent}/shared/data')
-    text = text.replace('cmu_root = "../shared/data', f'cmu_root = "{REPO.parent}/shared/data')
-    text = text.replace('recording = "model/clips', f'recording = "{REPO}/model/clips')
-    text = text.replace('path = "model/weights', f'path = "{REPO}/model/weights')
-    text = text.replace('endpoint = "tcp://127.0.0.1:5555"', f'endpoint = "tcp://127.0.0.1:{port}"')
-    text = text.replace("\nloop = true\n", "\nloop = false\n")
-    text = text.replace('\npath = ""\n', f'\npath = "{tmp_path}/session-{{start}}.mcap"\n')  # [record]
-    path = tmp_path / "config.toml"
-    path.write_text(text)
-    return path
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.fixture
-def node(tmp_path):
-    port = free_port()
-    config = node_config(tmp_path, port)
-    process = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--config", str(config)],
-                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    yield f"tcp://127.0.0.1:{port}", process, tmp_path
-    if process.poll() is None:
-        process.kill()
-        process.wait()
+def node(tmp_path, shipped_config, free_endpoint, skelcast):
+    """`skelcast run` of the shipped config on a free port, its replay not looping, recording its session."""
+    config = shipped_config({"publish.endpoint": free_endpoint, "driver.loop": False,
+                             "record.path": f"{tmp_path}/session-{{start}}.mcap"})
+    return free_endpoint, skelcast.start("run", "--config", config), tmp_path, skelcast
 
 
 def collect(subscriber, seconds):
@@ -64,7 +32,7 @@ def collect(subscriber, seconds):
 
 
 def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
-    endpoint, process, folder = node
+    endpoint, process, folder, skelcast = node
     every = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status", conflate=False)
     slow = Subscriber(endpoint, "forecast")  # a 2 Hz reader with CONFLATE, connected all along
@@ -87,8 +55,7 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
         assert late.receive(timeout_s=1)[0] == "forecast"
         late.close()
         kind, last_status = status.receive(timeout_s=3)
-        process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=10) == 0
+        assert skelcast.stop(process) == 0, skelcast.output(process)
     finally:
         stop.set()
         every.close()
@@ -120,5 +87,6 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     clip = np.stack([f.positions for f in load_frames(DEMO_CLIP)])
     person = bodies[5]["people"][0]
     (k,) = np.flatnonzero((clip == person["observed"]).all(axis=(1, 2)))
-    expected = PositionsForecaster(MODEL)(clip[k - 29:k + 1][None])[0]
+    model = load_config(folder / "config.toml")["model"]["path"]  # the model the node ran
+    expected = PositionsForecaster(model)(clip[k - 29:k + 1][None])[0]
     np.testing.assert_array_equal(person["forecast"], expected)

@@ -51,14 +51,41 @@ def test_conflated_subscriber_sees_only_the_newest_and_other_kinds_are_filtered(
         publisher.close()
 
 
-def test_publisher_without_subscribers_never_blocks():
+def status(seq, pad=0):
+    return encode("status", {"seq": seq, "pad": b"x" * pad})
+
+
+def test_publisher_without_subscribers_never_blocks_and_keeps_nothing():
     publisher = Publisher("tcp://127.0.0.1:*")
     try:
         start = time.perf_counter()
-        for _ in range(10_000):
-            publisher.send(b"skelcast/status " + b"x" * 1000)
-        assert publisher.sent == 10_000 and time.perf_counter() - start < 5
+        for seq in range(10_000):
+            publisher.send(status(seq, pad=1000))
+        assert time.perf_counter() - start < 5
+        late = Subscriber(publisher.endpoint, "status", conflate=False)
+        try:  # nothing was queued for later: the first message a late subscriber gets was sent after it came
+            assert publish_until_received(publisher, late, status(-1))[1]["seq"] == -1
+        finally:
+            late.close()
     finally:
+        publisher.close()
+
+
+def test_a_subscriber_that_does_not_read_loses_messages_and_never_slows_the_publisher():
+    publisher = Publisher("tcp://127.0.0.1:*")
+    idle = Subscriber(publisher.endpoint, "status", conflate=False)
+    try:
+        publish_until_received(publisher, idle, status(-1))
+        start = time.perf_counter()
+        for seq in range(10_000):  # 100 MB: more than the high-water marks and socket buffers hold
+            publisher.send(status(seq, pad=10_000))
+        assert time.perf_counter() - start < 5
+        received = []
+        while (message := idle.receive(timeout_s=0.2)) is not None:
+            received.append(message[1]["seq"])
+        assert 0 < len(received) < 10_000 and received == sorted(received)  # dropped, never reordered
+    finally:
+        idle.close()
         publisher.close()
 
 

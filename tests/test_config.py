@@ -170,3 +170,14 @@ def test_an_optional_path_may_be_empty_and_is_otherwise_resolved(write_config):
     assert load_config(write_config(text))["driver"]["depthai_archive"] is None
     path = write_config(text.replace('depthai_archive = ""', 'depthai_archive = "models/pose.tar.xz"'))
     assert load_config(path)["driver"]["depthai_archive"] == path.parent / "models/pose.tar.xz"
+
+
+def test_the_shipped_config_fixture_edits_what_is_there_and_fails_on_what_is_not(shipped_config):
+    config = load_config(shipped_config({"node.max_age_s": 0.25, "record.path": "x.mcap"}))
+    assert config["node"]["max_age_s"] == 0.25 and config["record"]["path"] == "x.mcap"  # not [model] path
+    with pytest.raises(ConfigError, match=r"unknown key \[node\] speed"):
+        load_config(shipped_config(add={"node.speed": 2}))
+    with pytest.raises(AssertionError, match=r"config.toml has 0 \[driver\] recordings lines, expected one"):
+        shipped_config({"driver.recordings": "typo.mcap"})
+    with pytest.raises(AssertionError, match=r"config.toml has 0 \[node\] path lines"):  # [model] and [record] have one
+        shipped_config({"node.path": "x"})

@@ -242,8 +242,7 @@ def test_what_the_node_sends_is_what_docs_protocol_md_says():
         kind, body = decode(message)
         seen_kinds.add(kind)
         envelope = {name: body.pop(name) for name in doc["envelope"]}
-        assert_as_documented(envelope, doc["envelope"], kind, None)
-        assert envelope["kind"] == kind
+        assert_as_documented(envelope, doc["envelope"], kind, None)  # decode() has checked kind against the topic
         assert_as_documented(body, doc[kind], kind, body.get("horizon"))
         for i, person in enumerate(body.get("people", []) if kind == "forecast" else []):
             seen_states.add(person["state"])

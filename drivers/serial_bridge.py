@@ -3,7 +3,8 @@
 Each frame on the wire is COBS(payload || crc16) || 0x00, CRC-16/CCITT-FALSE (binascii.crc_hqx with
 0xFFFF) over the payload, little-endian. This file holds the codec, the sender of `skelcast serial-send`
 (`send_recording`), the receiver that turns a byte stream into checked messages, the device-to-host clock
-mapping and the driver with reconnection; it is the one module that imports pyserial. COBS is written here: the PyPI `cobs` package ships no wheel for this Python.
+mapping and the driver with reconnection; it is the one module that imports pyserial. COBS is written
+here: the PyPI `cobs` package ships no wheel for this Python.
 """
 
 import binascii

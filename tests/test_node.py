@@ -201,7 +201,8 @@ def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(stepped_node
     for origin, person in people:
         assert np.isfinite(person["forecast"]).all()
         hidden = start + 1.5e9 < origin < start + 1.7e9
-        assert person["imputed"][wrist] == hidden or abs(origin - start - 1.5e9) < 40e6 or abs(origin - start - 1.7e9) < 40e6
+        near_an_edge = abs(origin - start - 1.5e9) < 40e6 or abs(origin - start - 1.7e9) < 40e6
+        assert person["imputed"][wrist] == hidden or near_an_edge
         if hidden:
             assert person["confidence"][wrist] == 0
             assert not person["imputed"][np.arange(17) != wrist].any()

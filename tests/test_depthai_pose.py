@@ -5,6 +5,7 @@ SpatialDetectionNetwork uses for keypoint depth) on a synthetic depth frame.
 """
 
 import datetime
+import sys
 import threading
 from pathlib import Path
 
@@ -302,6 +303,18 @@ def test_bad_depthai_settings_are_named(shipped_config, changes, message):
         build_driver(config, "depthai")
     with pytest.raises(DriverError, match=message):  # the check is the settings' own
         DepthAISettings.from_config(config["driver"])
+
+
+def test_without_depthai_the_other_drivers_build_and_the_depthai_ones_say_what_is_missing(
+        monkeypatch, shipped_config, caplog):
+    monkeypatch.setitem(sys.modules, "depthai", None)  # import depthai now fails, as where it is not installed
+    monkeypatch.delitem(sys.modules, "skelcast.drivers.depthai_pose")
+    config = load_config(shipped_config())
+    assert build_driver(config, "replay")[0].name == "replay"
+    with pytest.raises(DriverError, match=r"^the depthai driver needs the depthai package \(.*\): pip install depthai$"):
+        build_driver(config, "depthai")
+    assert main(["devices"]) == 2
+    assert "listing OAK devices needs the depthai package" in caplog.text
 
 
 @pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")

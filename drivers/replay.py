@@ -9,6 +9,7 @@ interpolated across the jump from the last pose back to the first.
 
 import dataclasses
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from skelcast.drivers.base import Driver
@@ -16,6 +17,20 @@ from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import load_frames
 
 LOOP_GAP_NS = 200_000_000
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """The replay keys of config.toml's [driver] section."""
+
+    recording: Path  # a recording (MCAP) or a Human3.6M / CMU text file
+    rate: float = 1.0  # 1.0 = real time, 0 = as fast as frames can be read
+    loop: bool = False
+
+    @classmethod
+    def from_config(cls, driver):
+        """The settings of a loaded config's [driver] section (node/config.py has checked the types)."""
+        return cls(driver["recording"], rate=driver["rate"], loop=driver["loop"])
 
 
 class ReplayDriver(Driver):

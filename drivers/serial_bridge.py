@@ -1,9 +1,10 @@
 """Serial mocap bridge: skeleton frames over a serial line (pyserial), wire format v1 of docs/protocol.md.
 
 Each frame on the wire is COBS(payload || crc16) || 0x00, CRC-16/CCITT-FALSE (binascii.crc_hqx with
-0xFFFF) over the payload, little-endian. This file holds the codec (used by `skelcast serial-send` too),
-the receiver that turns a byte stream into checked messages, the device-to-host clock mapping and the
-driver with reconnection. COBS is written here: the PyPI `cobs` package ships no wheel for this Python.
+0xFFFF) over the payload, little-endian. This file holds the codec, the sender of `skelcast serial-send`
+(`send_recording`), the receiver that turns a byte stream into checked messages, the device-to-host clock
+mapping and the driver with reconnection; it is the one module that imports pyserial. COBS is written
+here: the PyPI `cobs` package ships no wheel for this Python.
 """
 
 import binascii
@@ -14,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import serial
-from skelcast.drivers.base import Driver
+from skelcast.drivers.base import Driver, DriverError
+from skelcast.model.contract import FPS
 from skelcast.model.recording import SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
@@ -99,6 +101,29 @@ def encode_heartbeat(sequence, device_time_us):
 def encode_hello(sequence, device_time_us, joint_count, names_hash, firmware_version, rate_hz):
     header = HEADER.pack(VERSION, HELLO, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0)
     return frame_bytes(header + HELLO_BODY.pack(joint_count, names_hash, firmware_version, rate_hz))
+
+
+def open_port(port, baud=460800):
+    """The serial port at `port` opened to send at `baud`; OSError names the port when it cannot be opened."""
+    try:
+        return serial.Serial(port, baud)
+    except (serial.SerialException, OSError) as exc:
+        raise OSError(f"cannot open {port}: {exc}") from None
+
+
+def send_recording(driver, link, millimetres=False, clock=time.monotonic_ns):
+    """Stream a driver's frames (for `skelcast serial-send`, a real-time replay) over an open serial `link`
+    as a bridge would: a 0x00 to resynchronise, the hello, then one skeleton frame per frame (int16 mm with
+    `millimetres`, else float32) stamped with the microseconds since the start. Closes the link when the
+    driver ends or is stopped, and returns the frames sent."""
+    start, sent = clock(), 0
+    with link:
+        link.write(b"\x00" + encode_hello(0, 0, len(CANONICAL_JOINTS), joint_names_hash(), 1, FPS))
+        for sequence, frame in enumerate(driver.frames(), start=1):
+            device_us = (clock() - start) // 1000
+            link.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, millimetres))
+            sent += 1
+    return sent
 
 
 @dataclass
@@ -216,6 +241,30 @@ def sequence_gap(previous, sequence):
     return 0 if previous is None else (sequence - previous - 1) & 0xFFFF
 
 
+def check_joint_map(joint_map):
+    """ValueError unless `joint_map` has one entry (a wire joint index) per canonical joint."""
+    if len(joint_map) != len(CANONICAL_JOINTS):
+        raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(joint_map)}")
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """The serial_* keys of config.toml's [driver] section."""
+
+    port: str = "/dev/ttyACM0"
+    baud: int = 460800
+    joint_map: tuple = tuple(range(len(CANONICAL_JOINTS)))  # entry i: the wire joint that is canonical joint i
+
+    @classmethod
+    def from_config(cls, driver):
+        """The settings of a loaded config's [driver] section; DriverError names a bad key."""
+        try:
+            check_joint_map(driver["serial_joint_map"])
+        except ValueError as exc:
+            raise DriverError(f"[driver] serial_joint_map: {exc}") from None
+        return cls(driver["serial_port"], driver["serial_baud"], tuple(driver["serial_joint_map"]))
+
+
 class SerialBridgeDriver(Driver):
     """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i."""
 
@@ -225,8 +274,7 @@ class SerialBridgeDriver(Driver):
         super().__init__()
         self.port, self.baud, self.track_id = port, baud, track_id
         self.joint_map = list(range(len(CANONICAL_JOINTS))) if joint_map is None else list(joint_map)
-        if len(self.joint_map) != len(CANONICAL_JOINTS):
-            raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(self.joint_map)}")
+        check_joint_map(self.joint_map)
         self.reconnect_s = reconnect_s
         self.receiver = Receiver()
         self.sequence_gaps = 0

@@ -9,7 +9,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 from skelcast.drivers.base import DriverError
 from skelcast.model.clips import ClipError
 from skelcast.model.contract import FPS, POSITIONS_HORIZON, ModelFileError
@@ -35,6 +34,7 @@ from skelcast.model.evaluate import (
 from skelcast.model.recording import RecordingError
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
+from skelcast.node.assembly import DRIVERS, build_driver, build_node, recording_path
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -244,101 +244,15 @@ def cmd_baseline(args):
     return 0
 
 
-DRIVERS = ("replay", "serial", "depthai")
-
-
-def build_driver(config, driver_kind=None, port=None):
-    """(driver, sensor-to-world transform) of a config's [driver] section; `port` overrides serial_port."""
-    from skelcast.drivers.base import SensorTransform
-
-    d = config["driver"]
-    kind = driver_kind or d["kind"]
-    placement = SensorTransform.from_config(d["sensor_rpy_deg"], d["sensor_xyz_m"])
-    if kind == "replay":
-        from skelcast.drivers.replay import ReplayDriver
-
-        return ReplayDriver(d["recording"], rate=d["rate"], loop=d["loop"]), placement
-    if kind == "serial":
-        from skelcast.drivers.serial_bridge import SerialBridgeDriver
-
-        try:
-            return SerialBridgeDriver(port or d["serial_port"], d["serial_baud"], d["serial_joint_map"]), placement
-        except ValueError as exc:
-            raise CommandError(f"[driver] serial_joint_map: {exc}") from None
-    if kind == "depthai":
-        return build_depthai_driver(d, placement)
-    raise CommandError(f"unknown driver {kind!r}: this build has {', '.join(DRIVERS)}")
-
-
-def build_depthai_driver(d, placement):
-    """The OAK driver of the [driver] depthai_* keys, and its optical-to-world transform."""
-    try:
-        from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings, optical_to_level
-    except ImportError as exc:
-        raise CommandError(f"the depthai driver needs the depthai package ({exc}): pip install depthai") from None
-    if d["depthai_archive"] is not None and not d["depthai_archive"].is_file():
-        raise CommandError(f"[driver] depthai_archive: NN archive {d['depthai_archive']} does not exist")
-    if len(d["depthai_stereo_resolution"]) != 2:
-        raise CommandError(f"[driver] depthai_stereo_resolution must be [width, height], "
-                           f"got {d['depthai_stereo_resolution']}")
-    if not 0 <= d["depthai_depth_min_m"] < d["depthai_depth_max_m"]:
-        raise CommandError(f"[driver] depthai_depth_min_m ({d['depthai_depth_min_m']}) must be >= 0 and below "
-                           f"depthai_depth_max_m ({d['depthai_depth_max_m']})")
-    settings = DepthAISettings(
-        model=d["depthai_archive"] or d["depthai_model"], device_id=d["depthai_device_id"], fps=d["depthai_fps"],
-        stereo_resolution=tuple(d["depthai_stereo_resolution"]), depth_min_m=d["depthai_depth_min_m"],
-        depth_max_m=d["depthai_depth_max_m"], detection_confidence=d["depthai_detection_confidence"],
-        keypoint_confidence=d["depthai_keypoint_confidence"])
-    camera = optical_to_level(d["depthai_camera_height_m"], d["depthai_camera_pitch_deg"])
-    return DepthAIPoseDriver(settings), camera.then(placement)
-
-
-def recording_path(template, start_ns):
-    """A new recording's path from a template ("{start}" = UTC start time); an existing file is refused."""
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(start_ns / 1e9))
-    path = Path(template.replace("{start}", stamp))
-    if path.exists():
-        raise CommandError(f"{path} exists: a recording is never overwritten")
-    return path
-
-
-def build_node(config, driver_kind=None, port=None):
-    """The node of a config: driver, model, publisher (bound), transform, recorder."""
-    from skelcast.model.recording import RecordingWriter
-    from skelcast.node.forecaster import PositionsForecaster
-    from skelcast.node.runner import Node
-    from skelcast.node.transport import Publisher
-
-    n = config["node"]
-    driver, transform = build_driver(config, driver_kind, port)
-    forecaster = PositionsForecaster(config["model"]["path"], threads=config["model"]["threads"])
-    targets = []
-    for target in config["publish"]["udp_targets"]:
-        host, _, port = target.rpartition(":")
-        if not host or not port.isdigit():
-            raise CommandError(f"[publish] udp_targets entry {target!r} is not host:port")
-        targets.append((host, int(port)))
-    recorder = None
-    if config["record"]["path"]:
-        path = recording_path(config["record"]["path"], time.time_ns())
-        recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}",
-                                          "model": forecaster.name, "model_sha256": forecaster.sha256})
-        log.info("recording input frames and forecasts to %s", path)
-    publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
-    node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
-                lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], recorder=recorder)
-    return node, publisher
-
-
 def cmd_devices(args):
     """List the attached OAK (DepthAI) devices: the ids [driver] depthai_device_id takes."""
     try:
-        import depthai as dai
+        from skelcast.drivers.depthai_pose import describe_devices
     except ImportError as exc:
         raise CommandError(f"listing OAK devices needs the depthai package ({exc}): pip install depthai") from None
-    devices = dai.Device.getAllAvailableDevices()
-    for info in devices:
-        print(f"{info.getDeviceId()}  name {info.name}  platform {info.platform.name}  state {info.state.name}")
+    devices = describe_devices()
+    for line in devices:
+        print(line)
     if not devices:
         print("no OAK device found (check the USB cable, and on Linux the udev rule in the README)")
     return 0
@@ -421,24 +335,14 @@ def cmd_record(args):
 
 def cmd_serial_send(args):
     """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
-    import serial
     from skelcast.drivers.replay import ReplayDriver
-    from skelcast.drivers.serial_bridge import encode_hello, encode_skeleton, joint_names_hash
+    from skelcast.drivers.serial_bridge import open_port, send_recording
 
     driver = ReplayDriver(args.recording, rate=1.0, loop=False)
-    try:
-        port = serial.Serial(args.port, args.baud)
-    except (serial.SerialException, OSError) as exc:
-        raise CommandError(f"cannot open {args.port}: {exc}") from None
+    link = open_port(args.port, args.baud)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: driver.stop())
-    start, sent = time.monotonic_ns(), 0
-    with port:
-        port.write(b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, FPS))  # 0x00: resync
-        for sequence, frame in enumerate(driver.frames(), start=1):
-            device_us = (time.monotonic_ns() - start) // 1000
-            port.write(encode_skeleton(sequence, device_us, frame.positions, frame.confidence, args.millimetres))
-            sent += 1
+    sent = send_recording(driver, link, millimetres=args.millimetres)
     print(f"sent {sent} frames of {args.recording} to {args.port}")
     return 0
 
@@ -457,67 +361,26 @@ def cmd_run(args):
         signal.signal(signum, lambda *_: node.stop_event.set())
     log.info("publishing on %s, model %s, driver %s", publisher.endpoint, node.forecaster.name, node.driver.name)
     try:
-        counters = node.run(status_every_s=config["node"]["status_every_s"])
+        counters = node.run()
     finally:
         publisher.close()
     log.info("stopped: %s", counters)
     return 2 if node.driver_error else 0
 
 
-def _subscriber(args, kind):
-    from skelcast.node.transport import Subscriber
-
-    return Subscriber(args.endpoint, kind, conflate=kind == "forecast" and not args.all)
-
-
 def cmd_echo(args):
     """Print the node's messages readably (newest forecast first; --all for every message)."""
-    subscriber = _subscriber(args, args.kind)
-    try:
-        for _ in range(args.count) if args.count else iter(int, 1):
-            message = subscriber.receive(timeout_s=args.timeout)
-            if message is None:
-                raise CommandError(f"no {args.kind} message from {args.endpoint} within {args.timeout} s")
-            print(describe_message(*message))
-    finally:
-        subscriber.close()
+    from skelcast.node.clients import echo
+
+    echo(args.endpoint, args.kind, count=args.count, timeout_s=args.timeout, every=args.all)
     return 0
-
-
-def describe_message(kind, body):
-    if kind != "forecast":
-        return f"{kind}: " + json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")},
-                                        default=str)
-    lines = [f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
-             f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}"]
-    for person in body["people"]:
-        pelvis_now, pelvis_end = person["observed"][0], person["forecast"][-1, 0]
-        lines.append(f"  track {person['track_id']} {person['state']}: pelvis "
-                     f"({pelvis_now[0]:.2f}, {pelvis_now[1]:.2f}, {pelvis_now[2]:.2f}) m -> "
-                     f"({pelvis_end[0]:.2f}, {pelvis_end[1]:.2f}, {pelvis_end[2]:.2f}) m at "
-                     f"+{body['horizon'] * body['dt_s']:.2f} s, radius up to {person['radius'][-1].max():.2f} m, "
-                     f"imputed {int(person['imputed'].sum())}")
-    return "\n".join(lines)
 
 
 def cmd_hz(args):
     """Measure the forecast rate and capture-to-receive latency, like `ros2 topic hz`."""
-    args.all = True
-    subscriber = _subscriber(args, "forecast")
-    try:
-        arrivals, latencies, deadline = [], [], time.monotonic() + args.seconds
-        while time.monotonic() < deadline:
-            message = subscriber.receive(timeout_s=args.timeout)
-            if message is None:
-                raise CommandError(f"no forecast from {args.endpoint} within {args.timeout} s")
-            arrivals.append(time.monotonic())
-            latencies.append((time.time_ns() - message[1]["origin_ns"]) / 1e6)
-        gaps = np.diff(arrivals)
-        print(f"rate {1 / gaps.mean():.2f} Hz over {len(arrivals)} messages (min gap {gaps.min() * 1000:.1f} ms, "
-              f"max {gaps.max() * 1000:.1f} ms); capture-to-receive latency p50 {np.percentile(latencies, 50):.1f} ms, "
-              f"p99 {np.percentile(latencies, 99):.1f} ms")
-    finally:
-        subscriber.close()
+    from skelcast.node.clients import measure_rate
+
+    print(measure_rate(args.endpoint, seconds=args.seconds, timeout_s=args.timeout))
     return 0
 
 

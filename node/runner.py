@@ -1,8 +1,13 @@
 """The streaming node: driver frames -> per-track 25 Hz buffers -> one batched forecast per tick -> messages.
 
-A reader thread pulls frames from the driver into a bounded queue (memory stays bounded; a full queue
-holds the driver back, and frames that waited too long are dropped as stale and counted). The main thread moves frames to the world frame, feeds the track buffers and, for every
-grid tick that completed a window, runs the model once for all tracks at that tick.
+The node's logic is one method, `Node.step(frames, now_ns)`: it moves frames to the world frame, feeds the
+track buffers and, for every grid tick that completed a window, runs the model once for all tracks at
+that tick; then it moves silent tracks along their lifecycle and sends meta and status when they are
+due. It never waits and reads no clock but for the stamps it publishes, so a test drives it with a fake
+clock, frame by frame. `Node.run` is the pump around it: a reader thread pulls frames from the driver
+into a bounded queue (memory stays bounded; a full queue holds the driver back, and frames that waited
+too long are dropped as stale and counted), and the main thread hands what it finds there to `step`,
+waiting at most `queue_wait_s` for a frame when there is none.
 
 Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
 without one (its last forecast is re-published on each grid period, flagged); `lost` after
@@ -15,12 +20,11 @@ import threading
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from skelcast.model.contract import FRAME_NS
-from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
-from skelcast.node.protocol import encode
+from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.track_buffer import TrackBuffer
 
 log = logging.getLogger(__name__)
@@ -33,17 +37,19 @@ class Track:
     buffer: TrackBuffer
     state: str = "tracked"
     last_arrival_ns: int = 0  # host clock
-    person: dict = field(default_factory=dict)  # the last published entry, for coasting
+    person: Person = None  # the last published entry, for coasting
 
 
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, clock=time.time_ns, recorder=None):
+                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
-        self.clock = clock
+        self.status_every_ns = int(status_every_s * 1e9)
+        self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
+        self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
         self.session = uuid.uuid4().hex[:12]
         self.tracks = {}
         self.queue = queue.Queue(maxsize=QUEUE_FRAMES)
@@ -53,14 +59,151 @@ class Node:
         self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
+        self._next_status_ns = self._next_period_ns = None  # set by the first step
         self._reader = None
         self.driver_error = None  # why the driver stopped, when it failed
 
-    # --- frames in ------------------------------------------------------------------------------------
-    def _drain(self):
-        """Every frame waiting (None marks the driver's end), after waiting up to 10 ms for the first."""
+    # --- the node's logic: one step at a time -------------------------------------------------------
+    def step(self, frames, now_ns):
+        """Everything the node does at host time `now_ns`, given the frames that arrived since the last step.
+
+        Buffers `frames` and forecasts every tick they completed; tracks silent for `coast_after_s` are
+        coasting (their last forecast re-published once per grid period), for `lost_after_s` lost
+        (published once more, then forgotten); meta and status go out every `status_every_s`, from the
+        first step on. Never waits.
+        """
+        self.process(frames, now_ns)
+        if self._next_period_ns is None:
+            self._next_period_ns = self._next_status_ns = now_ns
+        period_elapsed = now_ns >= self._next_period_ns
+        if period_elapsed:
+            self._next_period_ns = now_ns + FRAME_NS
+        self._update_lifecycle(now_ns, period_elapsed)
+        if now_ns >= self._next_status_ns:
+            self.send_status(now_ns)
+            self._next_status_ns = now_ns + self.status_every_ns
+
+    def _ingest(self, frame, now_ns):
+        """Buffer one frame; returns the grid ticks it completed for its track."""
+        self.counters["frames_in"] += 1
+        frame.positions, frame.frame_id = self.transform.apply(frame.positions), "world"
+        self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
+        if now_ns - frame.capture_time_ns > self.max_age_ns:
+            self.counters["dropped_stale"] += 1
+            return []
+        track = self.tracks.get(frame.track_id)
+        if track is None:
+            track = self.tracks[frame.track_id] = Track(TrackBuffer(frame.track_id))
+        track.last_arrival_ns, track.state = now_ns, "tracked"
         try:
-            frames = [self.queue.get(timeout=0.01)]
+            return track.buffer.add(frame)
+        except ValueError as exc:
+            log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
+            self.counters["errors"] += 1
+            return []
+
+    def process(self, frames, now_ns):
+        """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
+        pending = {}  # tick -> [(track, window snapshot)]
+        for frame in frames:
+            ticks = self._ingest(frame, now_ns)
+            track = self.tracks.get(frame.track_id)
+            # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
+            if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
+                pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
+        for tick in sorted(pending):
+            self._forecast_tick(tick, pending[tick])
+
+    @staticmethod
+    def _snapshot(track, frame):
+        buffer = track.buffer
+        return {"history": buffer.window_positions(), "confidence": buffer.window_confidence()[-1],
+                "imputed": buffer.window_imputed()[-1], "last_seen_ns": buffer.last_frame_ns,
+                "completed_by_ns": frame.capture_time_ns}
+
+    def _forecast_tick(self, tick_ns, entries):
+        """One model call for every track whose window ended at `tick_ns`, one message."""
+        forecast = self.forecaster(np.stack([snapshot["history"] for _, snapshot in entries]))
+        people = []
+        for (track, snapshot), predicted in zip(entries, forecast):
+            track.person = Person(
+                track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
+                observed=snapshot["history"][-1], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
+                forecast=predicted, radius=self.forecaster.radius, origin_ns=tick_ns)
+            people.append(track.person)
+        self._publish_forecast(tick_ns, people)
+        now = self.clock()
+        self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
+
+    def _publish_forecast(self, origin_ns, people):
+        publish_ns = self.clock()
+        message = Forecast(origin_ns=origin_ns, seq=self.seq, publish_ns=publish_ns, session=self.session,
+                           source=self.driver.name, horizon=self.forecaster.horizon,
+                           model=self.forecaster.describe(), people=people).encode()
+        self.publisher.send(message)
+        self._record(lambda: self.recorder.write_forecast(message.partition(b" ")[2], publish_ns))
+        self.seq += 1
+        self.counters["published"] += 1
+
+    def _update_lifecycle(self, now_ns, period_elapsed):
+        coasting, lost = [], []
+        for track_id, track in list(self.tracks.items()):
+            silent = now_ns - track.last_arrival_ns
+            if silent > self.lost_after_ns:
+                lost.append(track.person.with_state("lost") if track.person else None)
+                del self.tracks[track_id]
+            elif silent > self.coast_after_ns:
+                track.state = "coasting"
+                if track.person:
+                    coasting.append(track.person.with_state("coasting"))
+        people = [p for p in lost if p] + (coasting if period_elapsed else [])
+        if people:
+            self._publish_forecast(max(p.origin_ns for p in people), people)
+
+    def _record(self, write):
+        """Run one recorder write; a failing recorder (disk full) is reported and switched off, the node goes on."""
+        if self.recorder is None:
+            return
+        try:
+            write()
+        except (OSError, ValueError) as exc:
+            log.error("recording to %s failed, recording stopped: %s", self.recorder.path, exc)
+            self.counters["errors"] += 1
+            self.recorder = None
+
+    def meta(self):
+        return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
+
+    def status(self, now_ns):
+        seconds = max((now_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
+        frames, published = self._window_counts
+        states = {}
+        for track in self.tracks.values():
+            states[track.state] = states.get(track.state, 0) + 1
+        status = Status(
+            input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
+            output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
+            latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters)
+        self._window_counts = (self.counters["frames_in"], self.counters["published"])
+        self._last_status_ns = now_ns
+        return status
+
+    def send_status(self, now_ns):
+        """Publish meta and status now (step() does when they are due; run() once more at the end)."""
+        status = self.status(now_ns)
+        self.publisher.send(self.meta().encode())
+        self.publisher.send(status.encode())
+        driver = status.driver
+        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d, "
+                 "driver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50, status.latency_ms.p99,
+                 status.tracks, status.dropped_stale, status.errors, driver.state,
+                 f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
+
+    # --- the pump: a driver thread, a queue, and step() ---------------------------------------------
+    def _drain(self):
+        """Every frame waiting (None marks the driver's end), after waiting up to queue_wait_s for the first."""
+        try:
+            frames = [self.queue.get(timeout=self.queue_wait_s)]
         except queue.Empty:
             return []
         while True:
@@ -87,159 +230,19 @@ class Node:
         finally:
             self.queue.put(None)  # end of stream
 
-    def _ingest(self, frame, now_ns):
-        """Buffer one frame; returns the grid ticks it completed for its track."""
-        self.counters["frames_in"] += 1
-        frame.positions, frame.frame_id = self.transform.apply(frame.positions), "world"
-        self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
-        if now_ns - frame.capture_time_ns > self.max_age_ns:
-            self.counters["dropped_stale"] += 1
-            return []
-        track = self.tracks.get(frame.track_id)
-        if track is None:
-            track = self.tracks[frame.track_id] = Track(TrackBuffer(frame.track_id))
-        track.last_arrival_ns, track.state = now_ns, "tracked"
-        try:
-            return track.buffer.add(frame)
-        except ValueError as exc:
-            log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
-            self.counters["errors"] += 1
-            return []
-
-    # --- forecasts out -------------------------------------------------------------------------------
-    def process(self, frames, now_ns):
-        """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
-        pending = {}  # tick -> [(track, window snapshot)]
-        for frame in frames:
-            ticks = self._ingest(frame, now_ns)
-            track = self.tracks.get(frame.track_id)
-            # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
-            if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
-                pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
-        for tick in sorted(pending):
-            self._forecast_tick(tick, pending[tick])
-
-    @staticmethod
-    def _snapshot(track, frame):
-        buffer = track.buffer
-        return {"history": buffer.window_positions(), "confidence": buffer.window_confidence()[-1],
-                "imputed": buffer.window_imputed()[-1], "last_seen_ns": buffer.last_frame_ns,
-                "completed_by_ns": frame.capture_time_ns}
-
-    def _forecast_tick(self, tick_ns, entries):
-        """One model call for every track whose window ended at `tick_ns`, one message."""
-        forecast = self.forecaster(np.stack([snapshot["history"] for _, snapshot in entries]))
-        people = []
-        for (track, snapshot), predicted in zip(entries, forecast):
-            track.person = {
-                "track_id": track.buffer.track_id, "state": "tracked", "last_seen_ns": snapshot["last_seen_ns"],
-                "observed": snapshot["history"][-1], "confidence": snapshot["confidence"],
-                "imputed": snapshot["imputed"], "forecast": predicted, "radius": self.forecaster.radius,
-                "origin_ns": tick_ns,
-            }
-            people.append(track.person)
-        self._publish_forecast(tick_ns, people)
-        now = self.clock()
-        self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
-
-    def _publish_forecast(self, origin_ns, people):
-        publish_ns = self.clock()
-        message = encode("forecast", {
-            "origin_ns": origin_ns, "frame_id": "world", "seq": self.seq, "publish_ns": publish_ns,
-            "session": self.session, "source": self.driver.name, "dt_s": FRAME_NS / 1e9,
-            "horizon": self.forecaster.horizon, "joint_names": list(CANONICAL_JOINTS),
-            "model": self.forecaster.describe(), "people": people,
-        })
-        self.publisher.send(message)
-        self._record(lambda: self.recorder.write_forecast(message.partition(b" ")[2], publish_ns))
-        self.seq += 1
-        self.counters["published"] += 1
-
-    def _update_lifecycle(self, now_ns, period_elapsed):
-        coasting, lost = [], []
-        for track_id, track in list(self.tracks.items()):
-            silent = now_ns - track.last_arrival_ns
-            if silent > self.lost_after_ns:
-                lost.append(track.person | {"state": "lost"} if track.person else None)
-                del self.tracks[track_id]
-            elif silent > self.coast_after_ns:
-                track.state = "coasting"
-                if track.person:
-                    coasting.append(track.person | {"state": "coasting"})
-        people = [p for p in lost if p] + (coasting if period_elapsed else [])
-        if people:
-            self._publish_forecast(max(p["origin_ns"] for p in people), people)
-
-    def _record(self, write):
-        """Run one recorder write; a failing recorder (disk full) is reported and switched off, the node goes on."""
-        if self.recorder is None:
-            return
-        try:
-            write()
-        except (OSError, ValueError) as exc:
-            log.error("recording to %s failed, recording stopped: %s", self.recorder.path, exc)
-            self.counters["errors"] += 1
-            self.recorder = None
-
-    # --- status --------------------------------------------------------------------------------------
-    def meta(self):
-        return {"joint_names": list(CANONICAL_JOINTS), "parents": list(CANONICAL_PARENTS),
-                "edges": [list(e) for e in CANONICAL_EDGES], "frame_id": "world", "units": "m",
-                "input_rate_hz": 1e9 / FRAME_NS, "horizon": self.forecaster.horizon, "dt_s": FRAME_NS / 1e9,
-                "model": self.forecaster.describe()}
-
-    def status(self, now_ns):
-        seconds = max((now_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
-        frames, published = self._window_counts
-        latency = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
-        states = {}
-        for track in self.tracks.values():
-            states[track.state] = states.get(track.state, 0) + 1
-        body = {
-            "input_hz": (self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
-            "output_hz": (self.counters["published"] - published) / seconds if seconds else 0.0,
-            "latency_ms": {"p50": float(np.percentile(latency, 50)), "p95": float(np.percentile(latency, 95)),
-                           "p99": float(np.percentile(latency, 99)), "max": float(latency.max())},
-            "tracks": states, "driver": vars(self.driver.health()), **self.counters,
-        }
-        self._window_counts = (self.counters["frames_in"], self.counters["published"])
-        self._last_status_ns = now_ns
-        return body
-
-    def _send_status(self, now_ns):
-        body = self.status(now_ns)
-        self.publisher.send(encode("meta", self.meta()))
-        self.publisher.send(encode("status", body))
-        driver = body["driver"]
-        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d, "
-                 "driver %s%s", body["input_hz"], body["output_hz"], body["latency_ms"]["p50"],
-                 body["latency_ms"]["p99"], body["tracks"], body["dropped_stale"], body["errors"], driver["state"],
-                 f" ({driver['last_error']})" if driver["state"] != "running" and driver["last_error"] else "")
-
-    # --- main loop -----------------------------------------------------------------------------------
-    def run(self, status_every_s=1.0):
+    def run(self):
         """Run until stop() or the driver ends and its tracks are lost; returns the counters."""
         self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
         self._reader.start()
-        status_every_ns, next_status = int(status_every_s * 1e9), self.clock()
-        next_period = self.clock()
         finished = False
         while not self.stop_event.is_set():
             frames = self._drain()
-            now = self.clock()
             finished = finished or any(f is None for f in frames)
-            self.process([f for f in frames if f is not None], now)
-            period_elapsed = now >= next_period
-            if period_elapsed:
-                next_period = now + FRAME_NS
-            self._update_lifecycle(now, period_elapsed)
-            if now >= next_status:
-                self._send_status(now)
-                next_status = now + status_every_ns
+            self.step([f for f in frames if f is not None], self.clock())
             if finished and not self.tracks and self.queue.empty():
                 break
         self.stop()
-        self._send_status(self.clock())
+        self.send_status(self.clock())
         return dict(self.counters)
 
     def stop(self):

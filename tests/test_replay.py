@@ -2,29 +2,17 @@
 
 import gzip
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver
+from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, ReplaySettings
 from skelcast.model.data import DataFormatError
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import SkeletonFrame, load_frames, write_recording
-
-
-class FakeClock:
-    """A clock that only moves when the driver sleeps, so real-time pacing is checked exactly."""
-
-    def __init__(self, start=1_000_000_000_000):  # on the 40 ms grid
-        self.now = start
-        self.slept = []
-
-    def __call__(self):
-        return self.now
-
-    def sleep(self, seconds):
-        self.slept.append(seconds)
-        self.now += int(seconds * 1e9)
+from skelcast.node.assembly import build_driver
+from skelcast.node.config import load_config
 
 
 def clip(tmp_path, count=5, step_ns=40_000_000):
@@ -35,8 +23,8 @@ def clip(tmp_path, count=5, step_ns=40_000_000):
     return path
 
 
-def test_real_time_pacing_and_stamps(tmp_path):
-    clock = FakeClock()
+def test_real_time_pacing_and_stamps(tmp_path, fake_clock):
+    clock = fake_clock()
     driver = ReplayDriver(clip(tmp_path), rate=1.0, clock=clock, sleep=clock.sleep)
     out = list(driver.frames())
     stamps = [f.capture_time_ns for f in out]
@@ -45,11 +33,11 @@ def test_real_time_pacing_and_stamps(tmp_path):
     assert out[0].track_id == 3 and driver.health().frames == 5 and driver.health().state == "finished"
 
 
-def test_rate_factor_and_fast_mode(tmp_path):
-    clock = FakeClock()
+def test_rate_factor_and_fast_mode(tmp_path, fake_clock):
+    clock = fake_clock()
     out = list(ReplayDriver(clip(tmp_path), rate=2.0, clock=clock, sleep=clock.sleep).frames())
     assert np.diff([f.capture_time_ns for f in out]).tolist() == [20_000_000] * 4
-    clock = FakeClock()
+    clock = fake_clock()
     out = list(ReplayDriver(clip(tmp_path), rate=0, clock=clock, sleep=clock.sleep).frames())
     assert clock.slept == []  # never waits
     assert np.diff([f.capture_time_ns for f in out]).tolist() == [40_000_000] * 4  # the recording's timeline
@@ -107,3 +95,13 @@ def test_sensor_transform():
     out = transform.apply(points)
     np.testing.assert_allclose(out[0], [0.0, 1.0, 1.2], atol=1e-6)
     assert np.isnan(out[1]).all() and out.dtype == np.float32
+
+
+def test_settings_come_from_the_driver_section_and_build_the_driver(tmp_path):
+    config = load_config(Path(__file__).resolve().parents[1] / "config.toml")
+    settings = ReplaySettings.from_config(config["driver"])
+    assert settings == ReplaySettings(DEMO_CLIP.resolve(), rate=1.0, loop=True)  # the shipped config's
+    driver, transform = build_driver(config)
+    assert isinstance(driver, ReplayDriver) and (driver.path, driver.rate, driver.loop) == (
+        settings.recording, 1.0, True)
+    np.testing.assert_array_equal(transform.apply(np.ones((1, 3))), np.ones((1, 3)))  # identity placement

@@ -1,6 +1,7 @@
 """The serial mocap bridge (drivers/serial_bridge.py): codec, receiver, clock, and real pseudo-terminals."""
 
 import os
+import select
 import threading
 import time
 
@@ -8,15 +9,19 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from skelcast.drivers.base import DriverError
+from skelcast.drivers.replay import ReplayDriver
 from skelcast.drivers.serial_bridge import (
     BITS_PER_BYTE,
     HEARTBEAT,
     HELLO,
     MAX_FRAME_BYTES,
     SKELETON_F32,
+    SKELETON_I16,
     DeviceClock,
     Receiver,
     SerialBridgeDriver,
+    SerialSettings,
     cobs_decode,
     cobs_encode,
     crc16,
@@ -24,8 +29,11 @@ from skelcast.drivers.serial_bridge import (
     encode_hello,
     encode_skeleton,
     joint_names_hash,
+    open_port,
+    send_recording,
     sequence_gap,
 )
+from skelcast.model.recording import SkeletonFrame, write_recording
 
 
 def pose(seed, joints=17):
@@ -223,24 +231,44 @@ def test_a_joint_map_reorders_a_bridge_layout():
         SerialBridgeDriver("/dev/x", joint_map=[0, 1])
 
 
-def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
-    """serial-send -> pty A -> a relay that injects noise and bit flips -> pty B -> skelcast run --driver serial."""
-    import select
-    import signal
-    import socket
-    import subprocess
-    import sys
-    from pathlib import Path
+def test_settings_name_a_bad_driver_key():
+    driver = {"serial_port": "/dev/ttyUSB3", "serial_baud": 115200, "serial_joint_map": list(range(17))}
+    assert SerialSettings.from_config(driver) == SerialSettings("/dev/ttyUSB3", 115200, tuple(range(17)))
+    with pytest.raises(DriverError, match=r"^\[driver\] serial_joint_map: joint_map needs 17 entries, got 3$"):
+        SerialSettings.from_config(driver | {"serial_joint_map": [0, 1, 2]})
 
+
+def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
+    clip = tmp_path / "clip.mcap"
+    write_recording(clip, [SkeletonFrame(k * 40_000_000, pose(k), np.full(17, 0.5, np.float32), 0, "t")
+                           for k in range(5)])
+    port = Pty()
+    try:
+        ticks = iter(range(0, 10**9, 40_000_000))  # the sender's clock: 40 ms a reading
+        sent = send_recording(ReplayDriver(clip, rate=0), open_port(port.path, 460800), millimetres=True,
+                              clock=lambda: next(ticks))
+        stream = b""
+        while select.select([port.master], [], [], 0.2)[0]:
+            stream += os.read(port.master, 4096)
+    finally:
+        port.close()
+    assert sent == 5 and stream.startswith(b"\x00")  # a receiver resynchronises on the first 0x00
+    hello, *skeletons = Receiver().feed(stream)
+    assert hello.kind == HELLO and hello.hello == (17, joint_names_hash(), 1, 25)
+    assert [m.kind for m in skeletons] == [SKELETON_I16] * 5 and [m.sequence for m in skeletons] == [1, 2, 3, 4, 5]
+    assert [m.device_time_us for m in skeletons] == [40_000, 80_000, 120_000, 160_000, 200_000]
+    np.testing.assert_allclose(skeletons[3].positions, pose(3), atol=0.0005)  # int16 millimetres
+    with pytest.raises(OSError, match=f"cannot open {tmp_path / 'absent'}: "):
+        open_port(str(tmp_path / "absent"))
+
+
+def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_config, free_endpoint, skelcast):
+    """serial-send -> pty A -> a relay that injects noise and bit flips -> pty B -> skelcast run --driver serial."""
     from skelcast.node.transport import Subscriber
 
-    repo = Path(__file__).resolve().parents[1]
     sender_side, node_side = Pty(), Pty()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    config = tmp_path / "config.toml"
-    config.write_text((repo / "config.toml").read_text().replace('kind = "replay"', 'kind = "serial"'))
+    endpoint = free_endpoint
+    config = shipped_config({"driver.kind": "serial"})
     stop, relayed = threading.Event(), {"frames": 0, "corrupted": 0}
     rng = np.random.default_rng(1)
 
@@ -264,12 +292,9 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
 
     relay_thread = threading.Thread(target=relay, daemon=True)
     relay_thread.start()
-    node = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--config", str(config), "--port",
-                             node_side.path, "--endpoint", endpoint], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = skelcast.start("run", "--config", config, "--port", node_side.path, "--endpoint", endpoint)
     time.sleep(1.0)  # the node opens its port
-    sender = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "serial-send", "--port", sender_side.path],
-                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sender = skelcast.start("serial-send", "--port", sender_side.path)
     forecasts = Subscriber(endpoint, "forecast", conflate=False)
     status = Subscriber(endpoint, "status")  # the newest only
     try:
@@ -281,16 +306,12 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
             count += 1
         _, health = status.receive(timeout_s=3)
         for process in (sender, node):
-            process.send_signal(signal.SIGTERM)
-            assert process.wait(timeout=10) == 0
+            assert skelcast.stop(process) == 0, skelcast.output(process)
     finally:
         stop.set()
         forecasts.close()
         status.close()
-        for process in (sender, node):
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+        skelcast.close()  # before the ptys close under them
         sender_side.close()
         node_side.close()
     assert relayed["corrupted"] >= 5
@@ -300,31 +321,21 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(tmp_path):
     assert health["driver"]["connected"] and health["driver"]["errors"] >= 1
 
 
-def test_record_captures_a_serial_bridge(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
+def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     from skelcast.model.recording import read_recording
 
-    repo = Path(__file__).resolve().parents[1]
     bridge, out = Pty(), tmp_path / "bridge.mcap"
-    config = tmp_path / "config.toml"
-    config.write_text((repo / "config.toml").read_text())
-    recorder = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "record", "--config", str(config), "--driver",
-                                 "serial", "--port", bridge.path, "--seconds", "1.5", "--out", str(out)],
-                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    recorder = skelcast.start("record", "--config", shipped_config(), "--driver", "serial", "--port", bridge.path,
+                              "--seconds", "1.5", "--out", out)
     try:
         time.sleep(1.0)  # the recorder opens the port
         for k in range(60):
             os.write(bridge.master, encode_skeleton(k, 40_000 * k, pose(k)))
             time.sleep(0.04)
-        output = recorder.communicate(timeout=10)[0]
+        assert recorder.wait(timeout=10) == 0, skelcast.output(recorder)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        skelcast.close()
         bridge.close()
-    assert recorder.returncode == 0, output
     frames = list(read_recording(out))
     assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
     np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform

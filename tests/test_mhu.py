@@ -126,3 +126,30 @@ def test_the_label_changes_the_forecast_and_a_missing_or_wrong_label_is_named():
         model(history, 5)
     with pytest.raises(ValueError, match=r"got \(2, 14\)"):
         model(history, 5, torch.zeros(2, 14))
+
+
+def perturbed(model):
+    """A model moved away from its near-identity start, so every term of eq. 3-8 shows in its output."""
+    for p in model.parameters():
+        p.data.add_(0.1 * torch.randn_like(p))
+    return model.eval()
+
+
+# Last predicted frames recorded with the code before the exp-map and positions predictors shared one decoding
+# loop (issue 13): a change to any step of Fig. 2's loop, to a skeleton x or to the order parameters are
+# initialised in moves them.
+@pytest.mark.parametrize("context,features,labels,expected", [
+    ("attention", "pose_velocity", 3, [[-1.906180739402771, -1.2692118883132935, -0.17921718955039978,
+                                        5.06862735748291],
+                                       [-1.1669355630874634, -0.4926081895828247, -0.7644945383071899,
+                                        0.24735474586486816]]),
+    ("encoder", "pose", 0, [[-0.20265986025333405, 1.0018912553787231, -0.44027745723724365, 0.10464315861463547],
+                            [-0.3793911635875702, -1.0713204145431519, 0.24647074937820435, -1.6469638347625732]]),
+])
+def test_a_fixed_seed_forecast_is_the_recorded_one(context, features, labels, expected):
+    torch.manual_seed(0)
+    model = perturbed(MotionPredictor(4, 8, 8, 8, context=context, features=features, num_labels=labels))
+    history = torch.randn(2, 30, 4)
+    with torch.no_grad():
+        out = model(history, 3, torch.eye(3)[[0, 2]]) if labels else model(history, 3)
+    torch.testing.assert_close(out[:, -1], torch.tensor(expected), rtol=1e-5, atol=1e-6)

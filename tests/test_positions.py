@@ -40,6 +40,20 @@ def small_forecaster(seed=0):
     return PositionsForecaster(predictor).eval()
 
 
+
+def test_a_fixed_seed_forecast_is_the_recorded_one():
+    # Recorded with the code before the positions and exp-map predictors shared one decoding loop (issue 13).
+    torch.manual_seed(0)
+    predictor = PositionsPredictor(torch.linspace(-0.01, 0.01, 102), torch.linspace(0.01, 0.1, 102), 8, 8, 8)
+    for p in predictor.parameters():
+        p.data.add_(0.1 * torch.randn_like(p))
+    history = torch.cumsum(0.01 * torch.randn(2, 30, 51), dim=1)
+    with torch.no_grad():
+        out = predictor.eval()(history, 3)
+    expected = [[-0.12675243616104126, -0.1246686726808548, -0.07400186359882355, 0.07187832146883011],
+                [0.012254264205694199, -9.22810286283493e-05, 0.05630088970065117, 0.03725219890475273]]
+    torch.testing.assert_close(out[:, -1, :4], torch.tensor(expected), rtol=1e-5, atol=1e-6)
+
 def turn_about_z(points, angle, shift):
     c, s = math.cos(angle), math.sin(angle)
     rotation = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

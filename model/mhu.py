@@ -8,7 +8,8 @@ One module per equation, read top to bottom:
                                   x_next = (1 - z) * v + z * x
     LabelContext       Sec. 4.3   h = ReLU(W [h_mc; E label] + b): the context conditioned on an activity label
     gram_loss          eq. 9-10   1/T sum_t || G(x^_t, x^_{t-1}) - G(x_t, x_{t-1}) ||^2 / (2D)^2,  G(a, b) = [a; b][a; b]^T
-    MotionPredictor    Fig. 2     embed the observed frames once, then decode one frame per step
+    MHUPredictor       Fig. 2     embed the observed frames once, then decode one frame per step
+    MotionPredictor               the exp-map skeleton x (the positions one is model/positions.py's)
 
 Choices the paper leaves open (each decided here, with the reason):
 - Poses live in the normalised space throughout: x_t in eq. 6-8 and the attention query are normalised
@@ -142,8 +143,53 @@ def mse_loss(predicted, target):
     return torch.mean((predicted - target) ** 2)
 
 
-class MotionPredictor(nn.Module):
-    """Fig. 2: embed the observed frames, then decode one frame per step with context + MHU.
+class MHUPredictor(nn.Module):
+    """Fig. 2: embed the observed frames once, then decode one frame per step with context + MHU.
+
+    The loop is the paper's for every representation; a representation (a subclass) says how its frames
+    become the skeleton x of eq. 3-7 and what the MHU's carried state (eq. 8) means:
+        observe(history)         the x of the observed frames that have one, (N, T, x_dim)
+        next_frame(state, pose)  (next pose, its x) from the MHU's output and the pose before it
+    """
+
+    def __init__(self, x_dim, state_dim, embed_dim, hidden_dim, attention_dim, context="attention", num_labels=0):
+        super().__init__()
+        self.embedding = SkeletonEmbedding(x_dim, embed_dim)
+        if context == "attention":
+            self.context = MotionContext(x_dim, embed_dim, attention_dim)
+        elif context == "encoder":
+            self.context = EncoderContext(embed_dim)
+        else:
+            raise ValueError(f"context must be 'attention' or 'encoder', got {context!r}")
+        self.mhu = MHU(x_dim, embed_dim, hidden_dim, state_dim=state_dim)
+        self.num_labels = num_labels
+        self.label_context = LabelContext(num_labels, embed_dim) if num_labels else None
+
+    def forward(self, history, steps, label=None):
+        """(N, T', D) observed poses -> (N, steps, D) predicted poses, both in the representation's space.
+
+        A label-conditioned model (num_labels > 0) also takes `label`, a one-hot (N, num_labels).
+        """
+        if self.num_labels and (label is None or label.shape != (history.shape[0], self.num_labels)):
+            got = None if label is None else tuple(label.shape)
+            raise ValueError(f"this model needs an activity label of shape ({history.shape[0]}, "
+                             f"{self.num_labels}), got {got}")
+        observed = self.observe(history)
+        embeddings = self.embedding(observed)
+        prepared = self.context.prepare(embeddings)
+        pose, x, predictions = history[:, -1], observed[:, -1], []
+        for _ in range(steps):
+            context, _ = self.context(x, embeddings, prepared)
+            if self.label_context is not None:
+                context = self.label_context(context, label)
+            state, _ = self.mhu(x, context)
+            pose, x = self.next_frame(state, pose)
+            predictions.append(pose)
+        return torch.stack(predictions, dim=1)
+
+
+class MotionPredictor(MHUPredictor):
+    """The paper's model on normalised exp-map poses; the highway carries the pose.
 
     features="pose" feeds the normalised pose as the skeleton x, as the paper; "pose_velocity" feeds
     [pose; VELOCITY_SCALE * (pose - previous pose)], the highway still carrying the pose: the attention
@@ -153,44 +199,18 @@ class MotionPredictor(nn.Module):
 
     def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention",
                  features="pose", num_labels=0):
-        super().__init__()
         if features not in FEATURES:
             raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
+        x_dim = 2 * pose_dim if features == "pose_velocity" else pose_dim
+        super().__init__(x_dim, pose_dim, embed_dim, hidden_dim, attention_dim, context, num_labels)
         self.with_velocity = features == "pose_velocity"
-        x_dim = 2 * pose_dim if self.with_velocity else pose_dim
-        self.embedding = SkeletonEmbedding(x_dim, embed_dim)
-        if context == "attention":
-            self.context = MotionContext(x_dim, embed_dim, attention_dim)
-        elif context == "encoder":
-            self.context = EncoderContext(embed_dim)
-        else:
-            raise ValueError(f"context must be 'attention' or 'encoder', got {context!r}")
-        self.mhu = MHU(x_dim, embed_dim, hidden_dim, state_dim=pose_dim)
-        self.num_labels = num_labels
-        self.label_context = LabelContext(num_labels, embed_dim) if num_labels else None
 
     def skeleton(self, pose, previous):
         """The x of eq. 3-7 for a normalised pose and the one before it."""
         return torch.cat([pose, VELOCITY_SCALE * (pose - previous)], dim=-1) if self.with_velocity else pose
 
-    def forward(self, history, steps, label=None):
-        """(N, T', D) normalised observed poses -> (N, steps, D) normalised predicted poses.
+    def observe(self, history):
+        return self.skeleton(history[:, 1:], history[:, :-1]) if self.with_velocity else history
 
-        A label-conditioned model (num_labels > 0) also takes `label`, a one-hot (N, num_labels).
-        """
-        if self.num_labels and (label is None or label.shape != (history.shape[0], self.num_labels)):
-            got = None if label is None else tuple(label.shape)
-            raise ValueError(f"this model needs an activity label of shape ({history.shape[0]}, "
-                             f"{self.num_labels}), got {got}")
-        observed = self.skeleton(history[:, 1:], history[:, :-1]) if self.with_velocity else history
-        embeddings = self.embedding(observed)
-        prepared = self.context.prepare(embeddings)
-        pose, x, predictions = history[:, -1], observed[:, -1], []
-        for _ in range(steps):
-            context, _ = self.context(x, embeddings, prepared)
-            if self.label_context is not None:
-                context = self.label_context(context, label)
-            new_pose, _ = self.mhu(x, context)
-            x, pose = self.skeleton(new_pose, pose), new_pose
-            predictions.append(pose)
-        return torch.stack(predictions, dim=1)
+    def next_frame(self, state, pose):
+        return state, self.skeleton(state, pose)

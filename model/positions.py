@@ -21,7 +21,7 @@ Choices, each with its reason:
 """
 
 import torch
-from skelcast.model.mhu import MHU, MotionContext, SkeletonEmbedding, gram_loss, mse_loss
+from skelcast.model.mhu import MHUPredictor, gram_loss, mse_loss
 from skelcast.model.skeleton import CANONICAL_JOINTS
 from torch import nn
 
@@ -56,34 +56,24 @@ def from_window_frame(points, origin, cos, sin):
     return torch.stack([sin * x + cos * y, -cos * x + sin * y, points[..., 2]], dim=-1) + origin
 
 
-class PositionsPredictor(nn.Module):
-    """Embedding + motion context + MHU over canonical poses (N, T', 51) -> (N, steps, 51), metres."""
+class PositionsPredictor(MHUPredictor):
+    """Fig. 2's loop over canonical poses (N, T', 51) -> (N, steps, 51), metres; x = standardised [velocity; pose]."""
 
     def __init__(self, feature_mean, feature_std, embed_dim, hidden_dim, attention_dim):
-        super().__init__()
-        feature_dim = 2 * POSE_DIM
+        super().__init__(2 * POSE_DIM, POSE_DIM, embed_dim, hidden_dim, attention_dim)
         self.register_buffer("feature_mean", torch.as_tensor(feature_mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(feature_std, dtype=torch.float32))
-        self.embedding = SkeletonEmbedding(feature_dim, embed_dim)
-        self.context = MotionContext(feature_dim, embed_dim, attention_dim)
-        self.mhu = MHU(feature_dim, embed_dim, hidden_dim, state_dim=POSE_DIM)
 
     def features(self, velocity, pose):
         return (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
 
-    def forward(self, poses, steps):
-        observed = self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:])
-        embeddings = self.embedding(observed)
-        keys = self.context.prepare(embeddings)
-        pose, x, predictions = poses[:, -1], observed[:, -1], []
-        for _ in range(steps):
-            context, _ = self.context(x, embeddings, keys)
-            velocity, _ = self.mhu(x, context)  # standardised velocity, eq. 8
-            velocity = velocity * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]
-            pose = pose + velocity
-            x = self.features(velocity, pose)
-            predictions.append(pose)
-        return torch.stack(predictions, dim=1)
+    def observe(self, poses):
+        return self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:])
+
+    def next_frame(self, state, pose):
+        velocity = state * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]  # the highway's is standardised
+        pose = pose + velocity
+        return pose, self.features(velocity, pose)
 
 
 class PositionsForecaster(nn.Module):

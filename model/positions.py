@@ -1,7 +1,8 @@
 """The node's forecaster: the MHU of model/mhu.py on canonical 17-joint world positions (torch).
 
-World metres in, world metres out: `PositionsForecaster` takes `history` (N, 30, 17, 3) at 25 Hz and
+World metres in, world metres out: `WorldPositionsModel` takes `history` (N, 30, 17, 3) at 25 Hz and
 returns the next `steps` frames (N, steps, 17, 3) in the same frame, so a consumer feeds raw positions.
+It is the graph model/export.py writes and the node runs (node/forecaster.py's PositionsForecaster).
 
 Choices, each with its reason:
 - Canonical window frame (`window_frame`): the origin is the last observed pelvis, and the window is
@@ -76,7 +77,7 @@ class PositionsPredictor(MHUPredictor):
         return pose, self.features(velocity, pose)
 
 
-class PositionsForecaster(nn.Module):
+class WorldPositionsModel(nn.Module):
     """World positions (N, 30, 17, 3) -> (N, steps, 17, 3): canonical frame in, predictor, world out."""
 
     def __init__(self, predictor):

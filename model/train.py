@@ -23,8 +23,8 @@ from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects
 from skelcast.model.evaluate import evaluate, evaluate_positions
 from skelcast.model.mhu import FEATURES, MotionPredictor, gram_loss, mse_loss
 from skelcast.model.positions import (
-    PositionsForecaster,
     PositionsPredictor,
+    WorldPositionsModel,
     augment,
     canonical_windows,
     feature_stats,
@@ -404,7 +404,7 @@ class Trainer:
 def build_positions_forecaster(config, feature_mean, feature_std):
     m = config["model"]
     predictor = PositionsPredictor(feature_mean, feature_std, m["embed_dim"], m["hidden_dim"], m["attention_dim"])
-    return PositionsForecaster(predictor)
+    return WorldPositionsModel(predictor)
 
 
 class PositionsTrainer(Trainer):

@@ -12,15 +12,15 @@ from skelcast.model.positions import (
     LEFT_HIP,
     PELVIS,
     RIGHT_HIP,
-    PositionsForecaster,
     PositionsPredictor,
+    WorldPositionsModel,
     augment,
     from_window_frame,
     to_window_frame,
     window_frame,
 )
 from skelcast.model.train import PositionsTrainer, load_train_config
-from skelcast.node.forecaster import PositionsForecaster as NodeForecaster
+from skelcast.node.forecaster import PositionsForecaster
 
 CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
 
@@ -37,7 +37,7 @@ def small_forecaster(seed=0):
     predictor = PositionsPredictor(torch.zeros(102), torch.full((102,), 0.1), 16, 16, 16)
     for p in predictor.parameters():  # a non-trivial model, far from its near-identity start
         p.data.add_(0.1 * torch.randn_like(p))
-    return PositionsForecaster(predictor).eval()
+    return WorldPositionsModel(predictor).eval()
 
 
 
@@ -156,7 +156,7 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
     radius = np.full((10, 17), 0.25, dtype=np.float32)
     calibration = {"h36m_s11": {"overall": 0.95}}
     metadata = export_positions_onnx(trainer.checkpoint_path, out, radius, 123, {"world": [1.0]}, calibration)
-    node_model = NodeForecaster(out)
+    node_model = PositionsForecaster(out)
     forecaster, _ = load_checkpoint(trainer.checkpoint_path)
     windows = np.stack([s[200:230] for s in trainer.sequences[:7]])  # world positions, N = 7
     windows = turn_about_z(torch.from_numpy(windows), 1.0, [3.0, -2.0, 0.0]).numpy()
@@ -179,7 +179,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz.o
 def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
     from skelcast.model.evaluate import evaluate_positions
 
-    model = NodeForecaster(SHIPPED)
+    model = PositionsForecaster(SHIPPED)
     meta = model.model.metadata
     recorded = json.loads(meta["validation"])  # measured with the torch checkpoint at export
     result = evaluate_positions(model, h36m_root, 11)

@@ -11,10 +11,11 @@ import pytest
 import torch
 from skelcast.model.data import sample_windows
 from skelcast.model.evaluate import evaluate
+from skelcast.model.expmap import offset_poses, training_loss
 from skelcast.model.export import export_onnx, load_checkpoint
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.tomlconfig import ConfigError, parse_override
-from skelcast.model.train import Trainer, load_train_config, offset_poses, training_loss
+from skelcast.model.train import Trainer, load_train_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "model" / "configs"

@@ -1,0 +1,96 @@
+"""The paper's representation: raw Human3.6M exp-map rows around the MHU of model/mhu.py (torch).
+
+`ExpmapForecaster` takes raw rows (N, 30, 99) at 25 Hz and returns the next `steps` rows (N, steps, 99): the
+column selection and the [-1, 1] scaling are in the graph, so the exported file (model/export.py) takes the
+standard files' rows as they are. `training_loss` is the exp-map training objective in the normalised space.
+"""
+
+import numpy as np
+import torch
+from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON
+from skelcast.model.mhu import gram_loss, mse_loss
+from torch import nn
+
+# Columns 0:6 are the root's per-frame translation and turn; the evaluation ignores them and they are
+# mostly mocap noise for a rotation model, so they are not modelled: the forecast repeats the last
+# observed value there. Of the 93 joint columns, those constant in the training data (std <= 1e-4, as the
+# protocol's test) are not modelled either.
+FIRST_JOINT_COLUMN = 6
+CONSTANT_STD = 1e-4
+
+
+class ExpmapForecaster(nn.Module):
+    """Raw exp-map rows in, raw rows out: the column selection and [-1, 1] scaling live in the graph.
+
+    Scaling is x_n = 2 (x - lo) / (hi - lo) - 1 per modelled column (see `normalisation_stats`).
+    Selection and placement are 0/1 matrices so the exported graph is matmuls only.
+    """
+
+    def __init__(self, predictor, columns, lo, hi, num_columns=EXPMAP_COLUMNS):
+        super().__init__()
+        self.predictor = predictor
+        select = torch.zeros(num_columns, len(columns))
+        select[torch.as_tensor(columns), torch.arange(len(columns))] = 1.0
+        self.register_buffer("select", select)
+        self.register_buffer("keep", 1.0 - select.sum(dim=1))
+        self.register_buffer("lo", torch.as_tensor(lo, dtype=torch.float32))
+        self.register_buffer("hi", torch.as_tensor(hi, dtype=torch.float32))
+
+    def normalise(self, rows):
+        return 2.0 * (rows @ self.select - self.lo) / (self.hi - self.lo) - 1.0
+
+    def denormalise(self, poses):
+        return (poses + 1.0) / 2.0 * (self.hi - self.lo) + self.lo
+
+    def forward(self, history, steps: int = EXPMAP_HORIZON, action=None):
+        """Raw rows (N, T', 99) -> (N, steps, 99); `action` (N, 15) one-hot for a label-conditioned model."""
+        poses = self.normalise(history)
+        predicted = self.predictor(poses, steps) if action is None else self.predictor(poses, steps, action)
+        return history[:, -1:, :] * self.keep + self.denormalise(predicted) @ self.select.T
+
+
+def normalisation_stats(sequences, scaling):
+    """Modelled columns and the (lo, hi) each maps to -1 and +1.
+
+    "minmax" is the paper's literal [-1, 1] over the training rows; "sigma3" maps mean -+ 3 std to -+1, so
+    the few outlier frames (angle wraps, mocap glitches) that stretch a column's range do not shrink its
+    ordinary motion: the median normalised per-frame change is 0.003 with minmax.
+    """
+    rows = np.concatenate(sequences)
+    joint = np.arange(FIRST_JOINT_COLUMN, rows.shape[1])
+    columns = joint[rows[:, joint].std(axis=0) > CONSTANT_STD]
+    if scaling == "minmax":
+        return columns, rows[:, columns].min(axis=0), rows[:, columns].max(axis=0)
+    mean, spread = rows[:, columns].mean(axis=0), 3.0 * rows[:, columns].std(axis=0)
+    return columns, mean - spread, mean + spread
+
+
+def offset_poses(poses, rng, std):
+    """Each window's poses shifted by a constant per column, N(0, std) in normalised units.
+
+    The same motion from another starting pose: S11's posing holds joints outside the training range,
+    and a model that learned the future from the absolute pose let them drift (docs/results.md).
+    """
+    return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
+
+
+def training_loss(forecaster, windows, config, rng=None, labels=None):
+    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
+
+    With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none);
+    `labels` (N, 15) one-hot activities, for a label-conditioned model.
+    """
+    history_len = config["data"]["history"]
+    poses = forecaster.normalise(windows)
+    if rng is not None and config["augment"]["pose_offset"]:
+        poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
+    history, target = poses[:, :history_len], poses[:, history_len:]
+    predicted = (forecaster.predictor(history, target.shape[1]) if labels is None
+                 else forecaster.predictor(history, target.shape[1], labels))
+    weights = config["loss"]
+    loss = torch.zeros(())
+    if weights["mse_weight"]:
+        loss = loss + weights["mse_weight"] * mse_loss(predicted, target)
+    if weights["gram_weight"]:
+        loss = loss + weights["gram_weight"] * gram_loss(predicted, target, history[:, -1])
+    return loss

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import onnx
 import torch
+from skelcast.model.checkpoint import load_checkpoint
 from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
 from skelcast.model.data import H36M_ACTIONS
 from skelcast.model.radius import positions_metadata
-from skelcast.model.train import build_forecaster, build_positions_forecaster, load_state
 
 
 def training_seconds(checkpoint, step):
@@ -20,20 +20,6 @@ def training_seconds(checkpoint, step):
     records = [json.loads(line) for line in log.read_text().splitlines()]
     seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= step]
     return seconds[-1] if seconds else None
-
-
-def load_checkpoint(path):
-    """(forecaster in eval mode, checkpoint state) from a trainer checkpoint."""
-    state = load_state(path)
-    buffers = state["forecaster"]
-    if state["config"]["model"]["representation"] == "positions":
-        forecaster = build_positions_forecaster(state["config"], buffers["predictor.feature_mean"],
-                                                buffers["predictor.feature_std"])
-    else:
-        columns = buffers["select"].argmax(dim=0).tolist()
-        forecaster = build_forecaster(state["config"], columns, buffers["lo"], buffers["hi"])
-    forecaster.load_state_dict(buffers)
-    return forecaster.eval(), state
 
 
 class _FixedHorizon(torch.nn.Module):
@@ -58,13 +44,13 @@ def git_commit():
 def export_onnx(checkpoint, out, validation=None):
     """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
     forecaster, state = load_checkpoint(checkpoint)
-    config = state["config"]
+    config, labelled = state["config"], state["model_config"]["num_labels"] > 0
     examples = {"history": torch.zeros(2, config["data"]["history"], EXPMAP_COLUMNS)}
-    if config["model"]["labels"]:
+    if labelled:
         examples["action"] = torch.zeros(2, len(H36M_ACTIONS))
     _save_graph(forecaster, EXPMAP_HORIZON, examples, out)
     contract = Contract("expmap", EXPMAP_HORIZON, history=config["data"]["history"],
-                        action_order=tuple(H36M_ACTIONS) if config["model"]["labels"] else None)
+                        action_order=tuple(H36M_ACTIONS) if labelled else None)
     metadata = contract.metadata() | {
         "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
                       + " (non-commercial research licence)",

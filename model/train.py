@@ -14,23 +14,18 @@ import logging
 import math
 import time
 import tomllib
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
+from skelcast.model.checkpoint import ModelConfig, build_model, load_state
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
-from skelcast.model.expmap import ExpmapForecaster, normalisation_stats, training_loss
-from skelcast.model.mhu import FEATURES, MotionPredictor
-from skelcast.model.positions import (
-    PositionsPredictor,
-    WorldPositionsModel,
-    augment,
-    canonical_windows,
-    feature_stats,
-    positions_loss,
-)
+from skelcast.model.expmap import normalisation_stats, training_loss
+from skelcast.model.mhu import FEATURES
+from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml
 from torch import nn
@@ -118,16 +113,16 @@ def load_train_config(path, overrides=()):
     return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA, overrides)
 
 
-def build_forecaster(config, columns, lo, hi):
+def model_config(config, columns=None):
+    """The ModelConfig of a training config's [model]; an exp-map model also needs its modelled `columns`."""
     m = config["model"]
-    if m["architecture"] == "mhu":
-        predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
-                                    m["features"], num_labels=len(H36M_ACTIONS) if m["labels"] else 0)
-    elif m["labels"]:
+    dims = {"embed_dim": m["embed_dim"], "hidden_dim": m["hidden_dim"], "attention_dim": m["attention_dim"]}
+    if m["representation"] == "positions":
+        return ModelConfig("positions", **dims)
+    if m["architecture"] != "mhu" and m["labels"]:
         raise ConfigError(f"[model] labels: only the MHU takes activity labels, not {m['architecture']!r}")
-    else:  # a baseline reads hidden_dim only
-        predictor = BASELINES[m["architecture"]](len(columns), m["hidden_dim"])
-    return ExpmapForecaster(predictor, columns, lo, hi)
+    return ModelConfig("expmap", **dims, architecture=m["architecture"], context=m["context"], features=m["features"],
+                       num_labels=len(H36M_ACTIONS) if m["labels"] else 0, columns=tuple(int(c) for c in columns))
 
 
 def validate(forecaster, config):
@@ -143,16 +138,6 @@ def validate(forecaster, config):
                       labelled=config["model"]["labels"])
     forecaster.train()
     return result
-
-
-def load_state(path):
-    """A trainer checkpoint, its config brought up to the current schema."""
-    state = torch.load(path, weights_only=False)
-    if state["config"]["model"]["representation"] == "expmap":
-        state["config"]["model"].setdefault("architecture", "mhu")  # written before baselines existed
-        state["config"]["model"].setdefault("labels", False)  # ... and before label conditioning
-    state["config"]["train"].setdefault("average_decay", 0.0)  # ... and before weight averaging
-    return state
 
 
 def config_differences(saved, current):
@@ -189,14 +174,15 @@ class Trainer:
         self.skipped_updates = 0  # batches whose loss was not finite: no update from them
 
     def setup(self):
-        """self.sequences (training data) and self.forecaster."""
+        """self.sequences (training data), self.model_config and self.forecaster."""
         config = self.config
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
         actions = [H36M_ACTIONS.index(action) for _, action, _ in sequences]
         self.labels = np.eye(len(H36M_ACTIONS), dtype=np.float32)[actions]  # one-hot per sequence
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
-        self.forecaster = build_forecaster(config, columns, lo, hi)
+        self.model_config = model_config(config, columns)
+        self.forecaster = build_model(self.model_config, (lo, hi))
 
     @property
     def evaluated(self):
@@ -221,7 +207,8 @@ class Trainer:
             "step": self.step,
             "elapsed": self.elapsed,
             "skipped_updates": self.skipped_updates,
-            "forecaster": self.evaluated.state_dict(),  # what evaluate and export load
+            "model_config": asdict(self.model_config),  # what evaluate and export build the forecaster from
+            "forecaster": self.evaluated.state_dict(),  # ... and load the weights of
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -319,12 +306,6 @@ class Trainer:
         return result
 
 
-def build_positions_forecaster(config, feature_mean, feature_std):
-    m = config["model"]
-    predictor = PositionsPredictor(feature_mean, feature_std, m["embed_dim"], m["hidden_dim"], m["attention_dim"])
-    return WorldPositionsModel(predictor)
-
-
 class PositionsTrainer(Trainer):
     """The node's model: canonical 17-joint world positions (model/positions.py), validated by MPJPE."""
 
@@ -336,7 +317,8 @@ class PositionsTrainer(Trainer):
         windows = np.concatenate([sliding_windows(s, data["history"] + data["future"], STATS_STRIDE)
                                   for s in self.sequences])
         canonical = canonical_windows(torch.from_numpy(windows), data["history"])
-        self.forecaster = build_positions_forecaster(self.config, *feature_stats(canonical[:, :data["history"]]))
+        self.model_config = model_config(self.config)
+        self.forecaster = build_model(self.model_config, feature_stats(canonical[:, :data["history"]]))
 
     def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from skelcast.model.export import export_positions_onnx, load_checkpoint
+from skelcast.model.checkpoint import load_checkpoint
+from skelcast.model.export import export_positions_onnx
 from skelcast.model.positions import (
     LEFT_HIP,
     PELVIS,

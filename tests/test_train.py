@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from skelcast.model.checkpoint import ModelConfig, load_checkpoint
+from skelcast.model.contract import ModelFileError
 from skelcast.model.data import sample_windows
 from skelcast.model.evaluate import evaluate
 from skelcast.model.expmap import offset_poses, training_loss
-from skelcast.model.export import export_onnx, load_checkpoint
+from skelcast.model.export import export_onnx
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.tomlconfig import ConfigError, parse_override
 from skelcast.model.train import Trainer, load_train_config
@@ -163,7 +165,7 @@ def test_each_baseline_trains_a_few_steps_and_lowers_its_loss(h36m_root, tmp_pat
     assert after < 0.9 * before, (before, after)
 
 
-def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(h36m_root, tmp_path):
+def test_res_gru_is_residual():
     from skelcast.model.rnn_baselines import ResGRU
 
     model = ResGRU(6, 16)
@@ -172,13 +174,25 @@ def test_res_gru_is_residual_and_a_checkpoint_without_an_architecture_is_an_mhu(
     history = torch.randn(3, 30, 6)
     torch.testing.assert_close(model(history, 5), history[:, -1:].expand(3, 5, 6))  # W h = 0: zero-velocity
 
-    trainer = Trainer(small_config(h36m_root), tmp_path / "run")
+
+def test_a_checkpoint_rebuilds_from_its_model_config_and_one_without_is_refused(h36m_root, tmp_path):
+    config = small_config(h36m_root, "mhu_full.toml", optimizer="adam")
+    config["model"].update(architecture="res_gru", hidden_dim=16)
+    trainer = Trainer(config, tmp_path / "run")
     trainer.run(steps=1)
     state = torch.load(trainer.checkpoint_path, weights_only=False)
-    del state["config"]["model"]["architecture"]  # as written before the key existed
-    torch.save(state, trainer.checkpoint_path)
+    assert ModelConfig(**state["model_config"]) == trainer.model_config
+    assert trainer.model_config.architecture == "res_gru" and 0 < len(trainer.model_config.columns) < 93
     forecaster, _ = load_checkpoint(trainer.checkpoint_path)
-    assert type(forecaster.predictor).__name__ == "MotionPredictor"
+    assert type(forecaster.predictor).__name__ == "ResGRU"
+    assert forecaster.select.argmax(dim=0).tolist() == list(trainer.model_config.columns)
+
+    del state["model_config"]  # as checkpoints were written before they carried one
+    torch.save(state, trainer.checkpoint_path)
+    with pytest.raises(ModelFileError, match="has no model_config: .* not supported"):
+        load_checkpoint(trainer.checkpoint_path)
+    with pytest.raises(ModelFileError, match="has no model_config"):
+        Trainer(config, tmp_path / "run").resume()
 
 
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):

@@ -6,20 +6,20 @@ from pathlib import Path
 
 import onnx
 import torch
-from skelcast.model.checkpoint import load_checkpoint
+from skelcast.model.checkpoint import load_checkpoint, load_state
 from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
-from skelcast.model.data import H36M_ACTIONS
-from skelcast.model.radius import positions_metadata
-
-
-def training_seconds(checkpoint, step):
-    """Wall seconds the run took to reach `step`, from the metrics log beside the checkpoint (None if absent)."""
-    log = Path(checkpoint).with_name("metrics.jsonl")
-    if not log.exists():
-        return None
-    records = [json.loads(line) for line in log.read_text().splitlines()]
-    seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= step]
-    return seconds[-1] if seconds else None
+from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
+from skelcast.model.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.predictors import load_predictor, training_seconds
+from skelcast.model.radius import (
+    cmu_windows,
+    error_radius,
+    joint_errors,
+    positions_metadata,
+    radius_coverage,
+    subject_errors,
+)
+from skelcast.model.runtime import OnnxForecaster
 
 
 class _FixedHorizon(torch.nn.Module):
@@ -107,3 +107,32 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     }
     _add_metadata(out, metadata)
     return metadata
+
+
+def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
+    """`skelcast export`: write `out` from a trainer checkpoint, with its subject-11 figures measured through
+    torch into the metadata and again through the written file for the printed table.
+
+    A positions checkpoint also gets its error radii (subject 11) and their coverage on the CMU windows of
+    `cmu_root`. Returns (metadata, the text to print).
+    """
+    out = Path(out)
+    predict = load_predictor(checkpoint, threads)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    subject = H36M_VALIDATION_SUBJECT
+    if load_state(checkpoint)["model_config"]["representation"] == "positions":
+        errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON, subject)
+        radius, count = error_radius(errors), len(errors)
+        cmu_errors = joint_errors(predict, cmu_windows(cmu_root, POSITIONS_HORIZON))
+        calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
+        validation = evaluate_positions(predict, h36m_root, subject)
+        metadata = export_positions_onnx(checkpoint, out, radius, count, validation["mean"], calibration)
+        lines = [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, subject)),
+                 "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()})]
+    else:
+        validation = evaluate(predict, h36m_root, subject, labelled=predict.labelled)
+        metadata = export_onnx(checkpoint, out, validation)
+        exported = load_predictor(out, threads)
+        lines = [format_table(evaluate(exported, h36m_root, subject, labelled=exported.labelled))]
+    lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    return metadata, "\n".join(lines)

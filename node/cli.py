@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from skelcast.drivers.base import DriverError
-from skelcast.model.contract import FPS, POSITIONS_HORIZON, ModelFileError
+from skelcast.model.contract import FPS, ModelFileError
 from skelcast.model.data import (
     CMU_FPS,
     H36M_ACTIONS,
@@ -37,6 +37,7 @@ from skelcast.model.evaluate import (
     markdown_positions_tables,
     markdown_tables,
 )
+from skelcast.model.predictors import load_predictor, training_info
 from skelcast.model.recording import RecordingError, read_metadata, read_recording
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.skeleton import forward_kinematics, native_to_world, to_canonical
@@ -151,44 +152,6 @@ def cmd_train(args):
     return 0
 
 
-def load_predictor(path, threads):
-    """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt).
-
-    Its `labelled` attribute says whether it also takes `action`, an activity one-hot (motion transfer).
-    """
-    path = Path(path)
-    if path.suffix == ".pt":
-        import torch
-        from skelcast.model.export import load_checkpoint
-
-        forecaster, state = load_checkpoint(path)
-        torch.set_num_threads(threads)
-
-        def predict(history, action=None):
-            with torch.no_grad():
-                return forecaster(torch.from_numpy(history),
-                                  action=None if action is None else torch.from_numpy(action)).numpy()
-        predict.labelled = state["config"]["model"].get("labels", False)
-        return predict
-    model = OnnxForecaster(path, threads=threads)
-    model.labelled = "action" in [i.name for i in model.session.get_inputs()]
-    return model
-
-
-def training_info(path):
-    """{"steps", "seconds"} of the run that made a model file or checkpoint."""
-    path = Path(path)
-    if path.suffix == ".pt":
-        import torch
-        from skelcast.model.export import training_seconds
-
-        step = torch.load(path, weights_only=False)["step"]
-        return {"steps": step, "seconds": training_seconds(path, step)}
-    model = OnnxForecaster(path)
-    return {"steps": int(model.metadata.get("training_steps", -1)),
-            "seconds": json.loads(model.metadata.get("training_seconds", "null"))}
-
-
 def cmd_evaluate(args):
     """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it.
 
@@ -229,31 +192,12 @@ def cmd_export(args):
 
     A positions checkpoint also gets its error radii (subject 11) and their coverage on CMU windows.
     """
-    import torch
-    from skelcast.model.export import export_onnx, export_positions_onnx
+    from skelcast.model.export import export_checkpoint  # torch and onnx: only for this command
 
     config = load_config(args.config)
-    h36m_root = args.h36m_root or config["data"]["h36m_root"]
-    predict = load_predictor(args.checkpoint, args.threads)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    representation = torch.load(args.checkpoint, weights_only=False)["config"]["model"]["representation"]
-    if representation == "positions":
-        from skelcast.model.radius import cmu_windows, error_radius, joint_errors, radius_coverage, subject_errors
-
-        errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON)  # subject 11
-        radius, count = error_radius(errors), len(errors)
-        cmu_errors = joint_errors(predict, cmu_windows(config["data"]["cmu_root"], POSITIONS_HORIZON))
-        calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
-        validation = evaluate_positions(predict, h36m_root, 11)
-        metadata = export_positions_onnx(args.checkpoint, args.out, radius, count, validation["mean"], calibration)
-        print(format_positions_table(evaluate_positions(OnnxForecaster(args.out), h36m_root, 11)))
-        print("radius coverage:", json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}))
-    else:
-        validation = evaluate(predict, h36m_root, 11, labelled=predict.labelled)
-        metadata = export_onnx(args.checkpoint, args.out, validation)
-        exported = load_predictor(args.out, args.threads)
-        print(format_table(evaluate(exported, h36m_root, 11, labelled=exported.labelled)))
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    _, text = export_checkpoint(args.checkpoint, args.out, args.h36m_root or config["data"]["h36m_root"],
+                                config["data"]["cmu_root"], args.threads)
+    print(text)
     return 0
 
 

@@ -1,0 +1,56 @@
+"""A model to evaluate or export, as a callable history -> forecast: an exported .onnx file or a trainer checkpoint.
+
+Torch is imported only when a checkpoint (.pt) is loaded, so an ONNX file needs the node's dependencies only.
+"""
+
+import json
+from pathlib import Path
+
+from skelcast.model.runtime import OnnxForecaster
+
+
+def load_predictor(path, threads):
+    """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt).
+
+    Its `labelled` attribute says whether it also takes `action`, an activity one-hot (motion transfer).
+    """
+    path = Path(path)
+    if path.suffix == ".pt":
+        import torch
+        from skelcast.model.checkpoint import load_checkpoint
+
+        forecaster, state = load_checkpoint(path)
+        torch.set_num_threads(threads)
+
+        def predict(history, action=None):
+            with torch.no_grad():
+                return forecaster(torch.from_numpy(history),
+                                  action=None if action is None else torch.from_numpy(action)).numpy()
+        predict.labelled = state["model_config"]["num_labels"] > 0
+        return predict
+    model = OnnxForecaster(path, threads=threads)
+    model.labelled = "action" in [i.name for i in model.session.get_inputs()]
+    return model
+
+
+def training_seconds(checkpoint, step):
+    """Wall seconds the run took to reach `step`, from the metrics log beside the checkpoint (None if absent)."""
+    log = Path(checkpoint).with_name("metrics.jsonl")
+    if not log.exists():
+        return None
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= step]
+    return seconds[-1] if seconds else None
+
+
+def training_info(path):
+    """{"steps", "seconds"} of the run that made a model file or checkpoint."""
+    path = Path(path)
+    if path.suffix == ".pt":
+        import torch
+
+        step = torch.load(path, weights_only=False)["step"]
+        return {"steps": step, "seconds": training_seconds(path, step)}
+    model = OnnxForecaster(path)
+    return {"steps": int(model.metadata.get("training_steps", -1)),
+            "seconds": json.loads(model.metadata.get("training_seconds", "null"))}

@@ -1,14 +1,20 @@
-"""The Human3.6M motion-forecasting evaluation protocol (numpy only; no torch import).
+"""The Human3.6M motion-forecasting evaluation protocol, for both representations (numpy only; no torch import).
 
-One function per protocol step (see the protocol note, shared/reference/h36m-protocol.md):
+The paper's exp-map models, one function per protocol step (see the protocol note,
+shared/reference/h36m-protocol.md), on Human3.6M exp-map rows (99 columns) at 25 Hz as
+`model.data.load_h36m` returns them:
 - `protocol_windows`: the seeded test windows of one action (both subactions, alternating);
 - `euler_error`: the seed paper's Euler-angle error, per window and frame;
 - `mpjpe`: mean per-joint position error in mm, root-relative forward kinematics;
 - `zero_velocity`: the baseline that repeats the last observed frame;
 - `evaluate`: all of the above over the actions of one subject, as a JSON-serialisable dict;
-- `format_table`: that dict as a text table.
+- `format_table`, `markdown_tables`: that dict as text.
 
-Rows are Human3.6M exp-map rows (99 columns) at 25 Hz, as `model.data.load_h36m` returns them.
+The node's positions models, on canonical 17-joint world positions (metres) at 25 Hz:
+- `evaluate_positions`: MPJPE in mm, world and root-relative (`position_errors`), on the same protocol
+  windows of one subject, with zero- and constant-velocity beside the model;
+- `evaluate_cmu_positions`: the same scores on CMU windows, the cross-dataset check;
+- `format_positions_table`, `markdown_positions_tables`: those dicts as text.
 """
 
 import logging

@@ -1,4 +1,11 @@
-"""Exporting a trained exp-map forecaster to a self-contained ONNX file with its metadata."""
+"""Exporting a trained forecaster to a self-contained ONNX file with its metadata (`skelcast export`).
+
+Both representations of model/contract.py: a positions checkpoint (the node's model) becomes history
+[N, 30, 17, 3] -> forecast [N, 10, 17, 3] world metres, with its per-joint error radii (model/radius.py)
+measured on subject 11 and their coverage on CMU windows; an exp-map checkpoint (the paper's model)
+becomes history [N, 30, 99] (and action [N, 15] if label-conditioned) -> forecast [N, 25, 99] raw rows.
+`export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX.
+"""
 
 import json
 import subprocess

@@ -1,4 +1,4 @@
-"""The MHU motion predictor of Liu et al., IJCAI 2018 (paper: ../shared/paper/mhu-ijcai2018.txt), in torch.
+"""The MHU motion predictor of Tang, Ma, Liu and Zheng, IJCAI 2018 (paper: ../shared/paper/mhu-ijcai2018.txt), torch.
 
 One module per equation, read top to bottom:
     SkeletonEmbedding  Sec. 3.2   h_e1 = W_e1 x + b_e1, h_e2 = ReLU(h_e1), e = W_e2 [h_e1; h_e2] + b_e2

@@ -12,8 +12,8 @@ interface of model/mhu.py's MotionPredictor, so the trainer, export and evaluati
 
 Choice: ERD and LSTM-3LR read the observed frames, then run on their own output for the predicted frames,
 as they are evaluated; the originals trained with teacher forcing and input noise, whereas here every model
-is trained by the same loss over its own predicted frames (model/train.py), so the comparison is of the
-architectures under one training set-up. Hidden layers use ReLU between the fully connected layers.
+is trained by the same loss over its own predicted frames (model/expmap.py's training_loss), so the comparison
+is of the architectures under one training set-up. Hidden layers use ReLU between the fully connected layers.
 """
 
 import torch

@@ -1,8 +1,13 @@
-"""Training the MHU on Human3.6M exp-maps: `skelcast train --config model/configs/mhu_full.toml`.
+"""Training a forecaster on Human3.6M: `skelcast train --config model/configs/mhu_xyz.toml`.
+
+The config's [model] representation picks the trainer: "positions" (`PositionsTrainer`, the node's model
+of model/positions.py, e.g. mhu_xyz.toml) or "expmap" (`Trainer`, the paper's model and its baselines on
+exp-map rows, model/expmap.py, e.g. mhu_full.toml). Each has its own schema (POSITIONS_SCHEMA, TRAIN_SCHEMA).
 
 A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
-logged step with the loss and the training seconds so far; validation lines carry the subject-11 Euler
-error) and checkpoint.pt (model, optimiser, schedule, sampler state), written every `checkpoint_every`
+logged step with the loss and the training seconds so far; validation lines carry the subject-11 error,
+MPJPE in mm for positions, the Euler error for exp-map) and checkpoint.pt (the ModelConfig of
+model/checkpoint.py, model, optimiser, schedule, sampler state), written every `checkpoint_every`
 steps; `--resume` continues from it exactly. With `[train] average_decay`, what is validated, saved as
 the checkpoint's "forecaster" and so exported is an exponential moving average of the trained weights.
 A batch whose loss is not finite gives no update; it is logged and counted (`skipped_updates`), and

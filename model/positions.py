@@ -22,6 +22,7 @@ Choices, each with its reason:
 """
 
 import torch
+from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.mhu import MHUPredictor, gram_loss, mse_loss
 from skelcast.model.skeleton import CANONICAL_JOINTS
 from torch import nn
@@ -84,7 +85,7 @@ class WorldPositionsModel(nn.Module):
         super().__init__()
         self.predictor = predictor
 
-    def forward(self, history, steps: int = 10):
+    def forward(self, history, steps: int = POSITIONS_HORIZON):
         frame = window_frame(history[:, -1])
         canonical = to_window_frame(history, *frame)
         predicted = self.predictor(canonical.flatten(2), steps)

@@ -243,7 +243,7 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]
         self.step = state["step"]
         self.elapsed = state["elapsed"]
-        self.skipped_updates = state.get("skipped_updates", 0)  # absent in checkpoints of older runs
+        self.skipped_updates = state["skipped_updates"]
         log_path = self.run_dir / "metrics.jsonl"
         if log_path.exists():  # lines a stopped session wrote after its last checkpoint are redone
             kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= self.step]

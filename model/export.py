@@ -1,4 +1,11 @@
-"""Exporting a trained exp-map forecaster to a self-contained ONNX file with its metadata."""
+"""Exporting a trained forecaster to a self-contained ONNX file with its metadata (`skelcast export`).
+
+Both representations of model/contract.py: a positions checkpoint (the node's model) becomes history
+[N, 30, 17, 3] -> forecast [N, 10, 17, 3] world metres, with its per-joint error radii (model/radius.py)
+measured on subject 11 and their coverage on CMU windows; an exp-map checkpoint (the paper's model)
+becomes history [N, 30, 99] (and action [N, 15] if label-conditioned) -> forecast [N, 25, 99] raw rows.
+`export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX.
+"""
 
 import json
 import subprocess
@@ -6,34 +13,20 @@ from pathlib import Path
 
 import onnx
 import torch
+from skelcast.model.checkpoint import load_checkpoint, load_state
 from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
-from skelcast.model.data import H36M_ACTIONS
-from skelcast.model.radius import positions_metadata
-from skelcast.model.train import build_forecaster, build_positions_forecaster, load_state
-
-
-def training_seconds(checkpoint, step):
-    """Wall seconds the run took to reach `step`, from the metrics log beside the checkpoint (None if absent)."""
-    log = Path(checkpoint).with_name("metrics.jsonl")
-    if not log.exists():
-        return None
-    records = [json.loads(line) for line in log.read_text().splitlines()]
-    seconds = [r["seconds"] for r in records if "seconds" in r and r["step"] <= step]
-    return seconds[-1] if seconds else None
-
-
-def load_checkpoint(path):
-    """(forecaster in eval mode, checkpoint state) from a trainer checkpoint."""
-    state = load_state(path)
-    buffers = state["forecaster"]
-    if state["config"]["model"]["representation"] == "positions":
-        forecaster = build_positions_forecaster(state["config"], buffers["predictor.feature_mean"],
-                                                buffers["predictor.feature_std"])
-    else:
-        columns = buffers["select"].argmax(dim=0).tolist()
-        forecaster = build_forecaster(state["config"], columns, buffers["lo"], buffers["hi"])
-    forecaster.load_state_dict(buffers)
-    return forecaster.eval(), state
+from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
+from skelcast.model.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.predictors import load_predictor, training_seconds
+from skelcast.model.radius import (
+    cmu_windows,
+    error_radius,
+    joint_errors,
+    positions_metadata,
+    radius_coverage,
+    subject_errors,
+)
+from skelcast.model.runtime import OnnxForecaster
 
 
 class _FixedHorizon(torch.nn.Module):
@@ -58,13 +51,13 @@ def git_commit():
 def export_onnx(checkpoint, out, validation=None):
     """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
     forecaster, state = load_checkpoint(checkpoint)
-    config = state["config"]
+    config, labelled = state["config"], state["model_config"]["num_labels"] > 0
     examples = {"history": torch.zeros(2, config["data"]["history"], EXPMAP_COLUMNS)}
-    if config["model"]["labels"]:
+    if labelled:
         examples["action"] = torch.zeros(2, len(H36M_ACTIONS))
     _save_graph(forecaster, EXPMAP_HORIZON, examples, out)
     contract = Contract("expmap", EXPMAP_HORIZON, history=config["data"]["history"],
-                        action_order=tuple(H36M_ACTIONS) if config["model"]["labels"] else None)
+                        action_order=tuple(H36M_ACTIONS) if labelled else None)
     metadata = contract.metadata() | {
         "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
                       + " (non-commercial research licence)",
@@ -121,3 +114,32 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     }
     _add_metadata(out, metadata)
     return metadata
+
+
+def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
+    """`skelcast export`: write `out` from a trainer checkpoint, with its subject-11 figures measured through
+    torch into the metadata and again through the written file for the printed table.
+
+    A positions checkpoint also gets its error radii (subject 11) and their coverage on the CMU windows of
+    `cmu_root`. Returns (metadata, the text to print).
+    """
+    out = Path(out)
+    predict = load_predictor(checkpoint, threads)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    subject = H36M_VALIDATION_SUBJECT
+    if load_state(checkpoint)["model_config"]["representation"] == "positions":
+        errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON, subject)
+        radius, count = error_radius(errors), len(errors)
+        cmu_errors = joint_errors(predict, cmu_windows(cmu_root, POSITIONS_HORIZON))
+        calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
+        validation = evaluate_positions(predict, h36m_root, subject)
+        metadata = export_positions_onnx(checkpoint, out, radius, count, validation["mean"], calibration)
+        lines = [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, subject)),
+                 "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()})]
+    else:
+        validation = evaluate(predict, h36m_root, subject, labelled=predict.labelled)
+        metadata = export_onnx(checkpoint, out, validation)
+        exported = load_predictor(out, threads)
+        lines = [format_table(evaluate(exported, h36m_root, subject, labelled=exported.labelled))]
+    lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    return metadata, "\n".join(lines)

@@ -1,7 +1,8 @@
 """The node's forecaster: the MHU of model/mhu.py on canonical 17-joint world positions (torch).
 
-World metres in, world metres out: `PositionsForecaster` takes `history` (N, 30, 17, 3) at 25 Hz and
+World metres in, world metres out: `WorldPositionsModel` takes `history` (N, 30, 17, 3) at 25 Hz and
 returns the next `steps` frames (N, steps, 17, 3) in the same frame, so a consumer feeds raw positions.
+It is the graph model/export.py writes and the node runs (node/forecaster.py's PositionsForecaster).
 
 Choices, each with its reason:
 - Canonical window frame (`window_frame`): the origin is the last observed pelvis, and the window is
@@ -21,7 +22,8 @@ Choices, each with its reason:
 """
 
 import torch
-from skelcast.model.mhu import MHU, MotionContext, SkeletonEmbedding, gram_loss, mse_loss
+from skelcast.model.contract import POSITIONS_HORIZON
+from skelcast.model.mhu import MHUPredictor, gram_loss, mse_loss
 from skelcast.model.skeleton import CANONICAL_JOINTS
 from torch import nn
 
@@ -56,44 +58,34 @@ def from_window_frame(points, origin, cos, sin):
     return torch.stack([sin * x + cos * y, -cos * x + sin * y, points[..., 2]], dim=-1) + origin
 
 
-class PositionsPredictor(nn.Module):
-    """Embedding + motion context + MHU over canonical poses (N, T', 51) -> (N, steps, 51), metres."""
+class PositionsPredictor(MHUPredictor):
+    """Fig. 2's loop over canonical poses (N, T', 51) -> (N, steps, 51), metres; x = standardised [velocity; pose]."""
 
     def __init__(self, feature_mean, feature_std, embed_dim, hidden_dim, attention_dim):
-        super().__init__()
-        feature_dim = 2 * POSE_DIM
+        super().__init__(2 * POSE_DIM, POSE_DIM, embed_dim, hidden_dim, attention_dim)
         self.register_buffer("feature_mean", torch.as_tensor(feature_mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(feature_std, dtype=torch.float32))
-        self.embedding = SkeletonEmbedding(feature_dim, embed_dim)
-        self.context = MotionContext(feature_dim, embed_dim, attention_dim)
-        self.mhu = MHU(feature_dim, embed_dim, hidden_dim, state_dim=POSE_DIM)
 
     def features(self, velocity, pose):
         return (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
 
-    def forward(self, poses, steps):
-        observed = self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:])
-        embeddings = self.embedding(observed)
-        keys = self.context.prepare(embeddings)
-        pose, x, predictions = poses[:, -1], observed[:, -1], []
-        for _ in range(steps):
-            context, _ = self.context(x, embeddings, keys)
-            velocity, _ = self.mhu(x, context)  # standardised velocity, eq. 8
-            velocity = velocity * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]
-            pose = pose + velocity
-            x = self.features(velocity, pose)
-            predictions.append(pose)
-        return torch.stack(predictions, dim=1)
+    def observe(self, poses):
+        return self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:])
+
+    def next_frame(self, state, pose):
+        velocity = state * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]  # the highway's is standardised
+        pose = pose + velocity
+        return pose, self.features(velocity, pose)
 
 
-class PositionsForecaster(nn.Module):
+class WorldPositionsModel(nn.Module):
     """World positions (N, 30, 17, 3) -> (N, steps, 17, 3): canonical frame in, predictor, world out."""
 
     def __init__(self, predictor):
         super().__init__()
         self.predictor = predictor
 
-    def forward(self, history, steps: int = 10):
+    def forward(self, history, steps: int = POSITIONS_HORIZON):
         frame = window_frame(history[:, -1])
         canonical = to_window_frame(history, *frame)
         predicted = self.predictor(canonical.flatten(2), steps)

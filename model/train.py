@@ -1,8 +1,13 @@
-"""Training the MHU on Human3.6M exp-maps: `skelcast train --config model/configs/mhu_full.toml`.
+"""Training a forecaster on Human3.6M: `skelcast train --config model/configs/mhu_xyz.toml`.
+
+The config's [model] representation picks the trainer: "positions" (`PositionsTrainer`, the node's model
+of model/positions.py, e.g. mhu_xyz.toml) or "expmap" (`Trainer`, the paper's model and its baselines on
+exp-map rows, model/expmap.py, e.g. mhu_full.toml). Each has its own schema (POSITIONS_SCHEMA, TRAIN_SCHEMA).
 
 A run directory holds the resolved config (config.json), a metrics log (metrics.jsonl: one line per
-logged step with the loss and the training seconds so far; validation lines carry the subject-11 Euler
-error) and checkpoint.pt (model, optimiser, schedule, sampler state), written every `checkpoint_every`
+logged step with the loss and the training seconds so far; validation lines carry the subject-11 error,
+MPJPE in mm for positions, the Euler error for exp-map) and checkpoint.pt (the ModelConfig of
+model/checkpoint.py, model, optimiser, schedule, sampler state), written every `checkpoint_every`
 steps; `--resume` continues from it exactly. With `[train] average_decay`, what is validated, saved as
 the checkpoint's "forecaster" and so exported is an exponential moving average of the trained weights.
 A batch whose loss is not finite gives no update; it is logged and counted (`skipped_updates`), and
@@ -14,22 +19,18 @@ import logging
 import math
 import time
 import tomllib
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
+from skelcast.model.checkpoint import ModelConfig, build_model, load_state
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
-from skelcast.model.mhu import FEATURES, MotionPredictor, gram_loss, mse_loss
-from skelcast.model.positions import (
-    PositionsForecaster,
-    PositionsPredictor,
-    augment,
-    canonical_windows,
-    feature_stats,
-    positions_loss,
-)
+from skelcast.model.expmap import normalisation_stats, training_loss
+from skelcast.model.mhu import FEATURES
+from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml
 from torch import nn
@@ -83,14 +84,8 @@ TRAIN_SCHEMA = {
     },
 }
 
-# Columns 0:6 are the root's per-frame translation and turn; the evaluation ignores them and they are
-# mostly mocap noise for a rotation model, so they are not modelled: the forecast repeats the last
-# observed value there. Of the 93 joint columns, those constant in the training data (std <= 1e-4, as the
-# protocol's test) are not modelled either.
 CHECKPOINT_NAME = "checkpoint.pt"
 MAX_NONFINITE_IN_A_ROW = 10  # a single bad batch is skipped and logged; a run that keeps failing stops
-FIRST_JOINT_COLUMN = 6
-CONSTANT_STD = 1e-4
 STATS_STRIDE = 10  # frames between the windows the positions feature statistics are taken over
 
 
@@ -123,93 +118,16 @@ def load_train_config(path, overrides=()):
     return load_toml(path, POSITIONS_SCHEMA if representation == "positions" else TRAIN_SCHEMA, overrides)
 
 
-class ExpmapForecaster(nn.Module):
-    """Raw exp-map rows in, raw rows out: the column selection and [-1, 1] scaling live in the graph.
-
-    Scaling is x_n = 2 (x - lo) / (hi - lo) - 1 per modelled column (see `normalisation_stats`).
-    Selection and placement are 0/1 matrices so the exported graph is matmuls only.
-    """
-
-    def __init__(self, predictor, columns, lo, hi, num_columns=99):
-        super().__init__()
-        self.predictor = predictor
-        select = torch.zeros(num_columns, len(columns))
-        select[torch.as_tensor(columns), torch.arange(len(columns))] = 1.0
-        self.register_buffer("select", select)
-        self.register_buffer("keep", 1.0 - select.sum(dim=1))
-        self.register_buffer("lo", torch.as_tensor(lo, dtype=torch.float32))
-        self.register_buffer("hi", torch.as_tensor(hi, dtype=torch.float32))
-
-    def normalise(self, rows):
-        return 2.0 * (rows @ self.select - self.lo) / (self.hi - self.lo) - 1.0
-
-    def denormalise(self, poses):
-        return (poses + 1.0) / 2.0 * (self.hi - self.lo) + self.lo
-
-    def forward(self, history, steps: int = 25, action=None):
-        """Raw rows (N, T', 99) -> (N, steps, 99); `action` (N, 15) one-hot for a label-conditioned model."""
-        poses = self.normalise(history)
-        predicted = self.predictor(poses, steps) if action is None else self.predictor(poses, steps, action)
-        return history[:, -1:, :] * self.keep + self.denormalise(predicted) @ self.select.T
-
-
-def normalisation_stats(sequences, scaling):
-    """Modelled columns and the (lo, hi) each maps to -1 and +1.
-
-    "minmax" is the paper's literal [-1, 1] over the training rows; "sigma3" maps mean -+ 3 std to -+1, so
-    the few outlier frames (angle wraps, mocap glitches) that stretch a column's range do not shrink its
-    ordinary motion: the median normalised per-frame change is 0.003 with minmax.
-    """
-    rows = np.concatenate(sequences)
-    joint = np.arange(FIRST_JOINT_COLUMN, rows.shape[1])
-    columns = joint[rows[:, joint].std(axis=0) > CONSTANT_STD]
-    if scaling == "minmax":
-        return columns, rows[:, columns].min(axis=0), rows[:, columns].max(axis=0)
-    mean, spread = rows[:, columns].mean(axis=0), 3.0 * rows[:, columns].std(axis=0)
-    return columns, mean - spread, mean + spread
-
-
-def build_forecaster(config, columns, lo, hi):
+def model_config(config, columns=None):
+    """The ModelConfig of a training config's [model]; an exp-map model also needs its modelled `columns`."""
     m = config["model"]
-    if m["architecture"] == "mhu":
-        predictor = MotionPredictor(len(columns), m["embed_dim"], m["hidden_dim"], m["attention_dim"], m["context"],
-                                    m["features"], num_labels=len(H36M_ACTIONS) if m["labels"] else 0)
-    elif m["labels"]:
+    dims = {"embed_dim": m["embed_dim"], "hidden_dim": m["hidden_dim"], "attention_dim": m["attention_dim"]}
+    if m["representation"] == "positions":
+        return ModelConfig("positions", **dims)
+    if m["architecture"] != "mhu" and m["labels"]:
         raise ConfigError(f"[model] labels: only the MHU takes activity labels, not {m['architecture']!r}")
-    else:  # a baseline reads hidden_dim only
-        predictor = BASELINES[m["architecture"]](len(columns), m["hidden_dim"])
-    return ExpmapForecaster(predictor, columns, lo, hi)
-
-
-def offset_poses(poses, rng, std):
-    """Each window's poses shifted by a constant per column, N(0, std) in normalised units.
-
-    The same motion from another starting pose: S11's posing holds joints outside the training range,
-    and a model that learned the future from the absolute pose let them drift (docs/results.md).
-    """
-    return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
-
-
-def training_loss(forecaster, windows, config, rng=None, labels=None):
-    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
-
-    With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none);
-    `labels` (N, 15) one-hot activities, for a label-conditioned model.
-    """
-    history_len = config["data"]["history"]
-    poses = forecaster.normalise(windows)
-    if rng is not None and config["augment"]["pose_offset"]:
-        poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
-    history, target = poses[:, :history_len], poses[:, history_len:]
-    predicted = (forecaster.predictor(history, target.shape[1]) if labels is None
-                 else forecaster.predictor(history, target.shape[1], labels))
-    weights = config["loss"]
-    loss = torch.zeros(())
-    if weights["mse_weight"]:
-        loss = loss + weights["mse_weight"] * mse_loss(predicted, target)
-    if weights["gram_weight"]:
-        loss = loss + weights["gram_weight"] * gram_loss(predicted, target, history[:, -1])
-    return loss
+    return ModelConfig("expmap", **dims, architecture=m["architecture"], context=m["context"], features=m["features"],
+                       num_labels=len(H36M_ACTIONS) if m["labels"] else 0, columns=tuple(int(c) for c in columns))
 
 
 def validate(forecaster, config):
@@ -225,16 +143,6 @@ def validate(forecaster, config):
                       labelled=config["model"]["labels"])
     forecaster.train()
     return result
-
-
-def load_state(path):
-    """A trainer checkpoint, its config brought up to the current schema."""
-    state = torch.load(path, weights_only=False)
-    if state["config"]["model"]["representation"] == "expmap":
-        state["config"]["model"].setdefault("architecture", "mhu")  # written before baselines existed
-        state["config"]["model"].setdefault("labels", False)  # ... and before label conditioning
-    state["config"]["train"].setdefault("average_decay", 0.0)  # ... and before weight averaging
-    return state
 
 
 def config_differences(saved, current):
@@ -271,14 +179,15 @@ class Trainer:
         self.skipped_updates = 0  # batches whose loss was not finite: no update from them
 
     def setup(self):
-        """self.sequences (training data) and self.forecaster."""
+        """self.sequences (training data), self.model_config and self.forecaster."""
         config = self.config
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
         actions = [H36M_ACTIONS.index(action) for _, action, _ in sequences]
         self.labels = np.eye(len(H36M_ACTIONS), dtype=np.float32)[actions]  # one-hot per sequence
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
-        self.forecaster = build_forecaster(config, columns, lo, hi)
+        self.model_config = model_config(config, columns)
+        self.forecaster = build_model(self.model_config, (lo, hi))
 
     @property
     def evaluated(self):
@@ -303,7 +212,8 @@ class Trainer:
             "step": self.step,
             "elapsed": self.elapsed,
             "skipped_updates": self.skipped_updates,
-            "forecaster": self.evaluated.state_dict(),  # what evaluate and export load
+            "model_config": asdict(self.model_config),  # what evaluate and export build the forecaster from
+            "forecaster": self.evaluated.state_dict(),  # ... and load the weights of
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -333,7 +243,7 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]
         self.step = state["step"]
         self.elapsed = state["elapsed"]
-        self.skipped_updates = state.get("skipped_updates", 0)  # absent in checkpoints of older runs
+        self.skipped_updates = state["skipped_updates"]
         log_path = self.run_dir / "metrics.jsonl"
         if log_path.exists():  # lines a stopped session wrote after its last checkpoint are redone
             kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= self.step]
@@ -401,12 +311,6 @@ class Trainer:
         return result
 
 
-def build_positions_forecaster(config, feature_mean, feature_std):
-    m = config["model"]
-    predictor = PositionsPredictor(feature_mean, feature_std, m["embed_dim"], m["hidden_dim"], m["attention_dim"])
-    return PositionsForecaster(predictor)
-
-
 class PositionsTrainer(Trainer):
     """The node's model: canonical 17-joint world positions (model/positions.py), validated by MPJPE."""
 
@@ -418,7 +322,8 @@ class PositionsTrainer(Trainer):
         windows = np.concatenate([sliding_windows(s, data["history"] + data["future"], STATS_STRIDE)
                                   for s in self.sequences])
         canonical = canonical_windows(torch.from_numpy(windows), data["history"])
-        self.forecaster = build_positions_forecaster(self.config, *feature_stats(canonical[:, :data["history"]]))
+        self.model_config = model_config(self.config)
+        self.forecaster = build_model(self.model_config, feature_stats(canonical[:, :data["history"]]))
 
     def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]

@@ -7,20 +7,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from skelcast.model.export import export_positions_onnx, load_checkpoint
+from skelcast.model.checkpoint import load_checkpoint
+from skelcast.model.export import export_positions_onnx
 from skelcast.model.positions import (
     LEFT_HIP,
     PELVIS,
     RIGHT_HIP,
-    PositionsForecaster,
     PositionsPredictor,
+    WorldPositionsModel,
     augment,
     from_window_frame,
     to_window_frame,
     window_frame,
 )
+from skelcast.model.predictors import load_predictor
 from skelcast.model.train import PositionsTrainer, load_train_config
-from skelcast.node.forecaster import PositionsForecaster as NodeForecaster
+from skelcast.node.forecaster import PositionsForecaster
 
 CONFIGS = Path(__file__).resolve().parents[1] / "model" / "configs"
 
@@ -37,8 +39,22 @@ def small_forecaster(seed=0):
     predictor = PositionsPredictor(torch.zeros(102), torch.full((102,), 0.1), 16, 16, 16)
     for p in predictor.parameters():  # a non-trivial model, far from its near-identity start
         p.data.add_(0.1 * torch.randn_like(p))
-    return PositionsForecaster(predictor).eval()
+    return WorldPositionsModel(predictor).eval()
 
+
+
+def test_a_fixed_seed_forecast_is_the_recorded_one():
+    # Recorded with the code before the positions and exp-map predictors shared one decoding loop (issue 13).
+    torch.manual_seed(0)
+    predictor = PositionsPredictor(torch.linspace(-0.01, 0.01, 102), torch.linspace(0.01, 0.1, 102), 8, 8, 8)
+    for p in predictor.parameters():
+        p.data.add_(0.1 * torch.randn_like(p))
+    history = torch.cumsum(0.01 * torch.randn(2, 30, 51), dim=1)
+    with torch.no_grad():
+        out = predictor.eval()(history, 3)
+    expected = [[-0.12675243616104126, -0.1246686726808548, -0.07400186359882355, 0.07187832146883011],
+                [0.012254264205694199, -9.22810286283493e-05, 0.05630088970065117, 0.03725219890475273]]
+    torch.testing.assert_close(out[:, -1, :4], torch.tensor(expected), rtol=1e-5, atol=1e-6)
 
 def turn_about_z(points, angle, shift):
     c, s = math.cos(angle), math.sin(angle)
@@ -142,7 +158,7 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
     radius = np.full((10, 17), 0.25, dtype=np.float32)
     calibration = {"h36m_s11": {"overall": 0.95}}
     metadata = export_positions_onnx(trainer.checkpoint_path, out, radius, 123, {"world": [1.0]}, calibration)
-    node_model = NodeForecaster(out)
+    node_model = PositionsForecaster(out)
     forecaster, _ = load_checkpoint(trainer.checkpoint_path)
     windows = np.stack([s[200:230] for s in trainer.sequences[:7]])  # world positions, N = 7
     windows = turn_about_z(torch.from_numpy(windows), 1.0, [3.0, -2.0, 0.0]).numpy()
@@ -150,6 +166,8 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
         expected = forecaster(torch.from_numpy(windows)).numpy()
     got = node_model(windows)
     assert got.shape == (7, 10, 17, 3) and got.dtype == np.float32
+    # evaluate and export take a checkpoint through load_predictor, which once passed positions models an action
+    np.testing.assert_array_equal(load_predictor(trainer.checkpoint_path, threads=1)(windows), expected)
     assert np.abs(got - expected).max() < 1e-4
     np.testing.assert_array_equal(node_model.radius, radius)
     meta = node_model.model.metadata
@@ -165,7 +183,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz.o
 def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
     from skelcast.model.evaluate import evaluate_positions
 
-    model = NodeForecaster(SHIPPED)
+    model = PositionsForecaster(SHIPPED)
     meta = model.model.metadata
     recorded = json.loads(meta["validation"])  # measured with the torch checkpoint at export
     result = evaluate_positions(model, h36m_root, 11)

@@ -10,7 +10,7 @@ from skelcast.model.data import load_h36m
 from skelcast.model.recording import load_frames
 from skelcast.model.render import Motion
 from skelcast.model.runtime import OnnxForecaster
-from skelcast.model.transfer import expmap_positions
+from skelcast.model.skeleton import expmap_positions
 
 UNFORECAST_FUTURE = 10  # frames of ground truth drawn when no model says how many
 

@@ -17,14 +17,16 @@ The node's positions models, on canonical 17-joint world positions (metres) at 2
 - `format_positions_table`, `markdown_positions_tables`: those dicts as text.
 """
 
+import json
 import logging
 
 import numpy as np
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import EXPMAP_HORIZON, FPS, HISTORY, POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
+from skelcast.model.predictors import load_predictor, training_info
 from skelcast.model.rotations import expmap_to_euler_h36m
-from skelcast.model.sensor import observe
+from skelcast.model.sensor import Camera, observe
 from skelcast.model.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -371,3 +373,47 @@ def markdown_positions_tables(named_results, actions):
         sections += [f"{frame}, {action}\n\n" + table(lambda r, f=frame, a=action: r["actions"][a][f])
                      for action in actions if action in first["actions"]]
     return "\n\n".join(sections)
+
+
+class EvaluationError(ValueError):
+    """An evaluation that cannot be run or reported as asked; the message says why."""
+
+
+def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=None, noise_m=0.0, cmu_root=None,
+                   camera_depth_noise=None, threads=2):
+    """`skelcast evaluate`: (result dict, printed text) of a model file or checkpoint (None: the baselines).
+
+    metric "euler" or "mpjpe" runs the Human3.6M protocol on an exp-map model; "positions" scores a
+    positions model by MPJPE (`evaluate_positions`), optionally with noise or a camera
+    (`Camera.for_evaluation(camera_depth_noise)`) on the observed frames and with CMU windows beside.
+    """
+    if noise_m < 0:
+        raise EvaluationError(f"--noise-m must be >= 0, got {noise_m}")
+    predict = load_predictor(model, threads, "positions" if metric == "positions" else None) if model else None
+    if metric == "positions":
+        camera = None if camera_depth_noise is None else Camera.for_evaluation(camera_depth_noise)
+        result = evaluate_positions(predict, h36m_root, subject, num_windows=num_windows or POSITIONS_WINDOWS,
+                                    noise_m=noise_m, camera=camera)
+        text = format_positions_table(result)
+        if cmu_root:
+            result["cmu"] = evaluate_cmu_positions(predict, cmu_root, camera=camera)
+            text += "\n\n" + format_positions_table(result["cmu"])
+    else:
+        result = evaluate(predict, h36m_root, subject, metric=metric, num_windows=num_windows or 8,
+                          labelled=getattr(predict, "labelled", False))
+        text = format_table(result)
+    result["model"] = str(model) if model else None
+    result["training"] = training_info(model) if model else None
+    return result, text
+
+
+def report_tables(named_results, actions):
+    """`skelcast report`: markdown tables of `evaluate_model` results, which must come from one evaluation."""
+    keys = {(r["subject"], r["metric"], r["num_windows"], r.get("noise_m", 0.0),
+             json.dumps(r.get("camera"), sort_keys=True)) for r in named_results.values()}
+    if len(keys) != 1:
+        raise EvaluationError(f"results from different evaluations cannot share a table: {sorted(keys)}")
+    metric = next(iter(keys))[1]
+    if metric == "positions":
+        return markdown_positions_tables(named_results, actions)
+    return markdown_tables(named_results, actions, decimals=3 if metric == "euler" else 1)

@@ -6,13 +6,15 @@ Torch is imported only when a checkpoint (.pt) is loaded, so an ONNX file needs 
 import json
 from pathlib import Path
 
+from skelcast.model.contract import ModelFileError
 from skelcast.model.runtime import OnnxForecaster
 
 
-def load_predictor(path, threads):
+def load_predictor(path, threads, representation=None):
     """A callable history -> forecast for an exported .onnx file or a trainer checkpoint (.pt).
 
     Its `labelled` attribute says whether it also takes `action`, an activity one-hot (motion transfer).
+    With `representation`, an ONNX file must be of it by its contract (ModelFileError names what is not).
     """
     path = Path(path)
     if path.suffix == ".pt":
@@ -29,6 +31,8 @@ def load_predictor(path, threads):
         predict.labelled = state["model_config"]["num_labels"] > 0
         return predict
     model = OnnxForecaster(path, threads=threads)
+    if representation is not None and model.contract().representation != representation:
+        raise ModelFileError(f"{path}: a {model.contract().representation} model, not a {representation} one")
     model.labelled = "action" in [i.name for i in model.session.get_inputs()]
     return model
 

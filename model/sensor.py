@@ -78,6 +78,14 @@ class Camera:
     distance_m: float = DISTANCE_M
     camera_height_m: float = CAMERA_HEIGHT_M
 
+    @classmethod
+    def for_evaluation(cls, depth_noise, distance_m=DISTANCE_M):
+        """The camera `skelcast evaluate --camera` shows the observed frames to: every effect at its default
+        but the depth noise, except two. No keypoint goes missing (models that take NaN joints are not
+        shipped yet) and no keypoint-definition offset (its size is a guess, not a measurement)."""
+        return cls(depth_noise=depth_noise, distance_m=distance_m, far_side_drop=0.0, keypoint_drop=0.0,
+                   miss_start=0.0, keypoint_offset_m=0.0)
+
 
 def camera_poses(last_pelvis, distance_m, height_m, rng):
     """(R, t) per window: world -> optical p_cam = R (p - t), cameras at a random bearing around the pelvis."""

@@ -191,3 +191,8 @@ def to_canonical(points, source):
         missing = np.isnan(out[..., k, :]).any(axis=-1, keepdims=True)
         out[..., k, :] = np.where(missing, fallback, out[..., k, :])
     return out
+
+
+def expmap_positions(rows):
+    """Human3.6M exp-map rows -> canonical positions, root-relative (as the protocol scores them)."""
+    return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")

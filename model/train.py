@@ -344,3 +344,25 @@ class PositionsTrainer(Trainer):
         forecaster.train()
         world = result["mean"]["world"]["model"]
         return {"validation_mpjpe_mm": world}, " ".join(f"{e:.0f}" for e in world)
+
+
+def open_run(config_path, overrides=(), run_dir=None, resume=False, threads=None):
+    """The trainer of a run directory (default runs/<config name>): a new run, or with `resume` the one there.
+
+    `overrides` are (section, key, value) triples applied to the config file's keys (model/tomlconfig.py).
+    A new run never overwrites a checkpoint, and resume needs one: FileExistsError / FileNotFoundError.
+    """
+    config = load_train_config(config_path, overrides)
+    if threads:
+        config["train"]["threads"] = threads
+    run_dir = Path(run_dir) if run_dir else Path("runs") / Path(config_path).stem
+    checkpoint = run_dir / CHECKPOINT_NAME
+    if resume and not checkpoint.exists():
+        raise FileNotFoundError(f"nothing to resume: {checkpoint} does not exist")
+    if not resume and checkpoint.exists():
+        raise FileExistsError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
+    trainer = (PositionsTrainer if config["model"]["representation"] == "positions" else Trainer)(config, run_dir)
+    if resume:
+        trainer.resume()
+        log.info("resumed %s at step %d", run_dir, trainer.step)
+    return trainer

@@ -7,17 +7,17 @@ observed window. Numpy only: the model is any callable `model(history, action=..
 """
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from skelcast.model.clips import observed_window
 from skelcast.model.contract import FPS, HISTORY
-from skelcast.model.skeleton import forward_kinematics, native_to_world, to_canonical
+from skelcast.model.data import load_h36m
+from skelcast.model.evaluate import action_one_hot
+from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.skeleton import expmap_positions
 
 DISTANCE_MARKS_S = (0.4, 1.0, 2.0, 4.0)  # when the label's effect is reported
-
-
-def expmap_positions(rows):
-    """Human3.6M exp-map rows -> canonical positions, root-relative (as the protocol scores them)."""
-    return to_canonical(native_to_world(forward_kinematics(rows, "h36m")), "h36m")
 
 
 def generate_with_label(model, observed_rows, label, frames):
@@ -35,6 +35,10 @@ def mean_joint_speed(positions, fps=FPS):
     return float(np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean() * fps)
 
 
+class TransferError(ValueError):
+    """A transfer that cannot be made as asked: a model without labels, an unknown activity."""
+
+
 @dataclass
 class Transfer:
     """An observed window and the motion generated after it, canonical positions in metres."""
@@ -42,6 +46,15 @@ class Transfer:
     observed: np.ndarray  # (HISTORY, 17, 3)
     generated: np.ndarray  # (frames, 17, 3)
     distance_from_against: dict | None  # {seconds: mean joint distance (m)} from another label's generation
+
+    def describe(self, against=None):
+        """The printed figures: mean joint speeds, and the distance from the `against` generation."""
+        lines = [f"mean joint speed: observed {mean_joint_speed(self.observed):.3f} m/s, "
+                 f"generated {mean_joint_speed(self.generated):.3f} m/s"]
+        if self.distance_from_against is not None:
+            lines.append(f"mean joint distance from the {against} generation: "
+                         + ", ".join(f"{s:g} s {d:.3f} m" for s, d in self.distance_from_against.items()))
+        return "\n".join(lines)
 
 
 def transfer(model, observed_rows, label, frames, against=None):
@@ -54,3 +67,19 @@ def transfer(model, observed_rows, label, frames, against=None):
         per_frame = np.linalg.norm(generated - other, axis=-1).mean(axis=-1)
         distance = {s: float(per_frame[round(s * FPS) - 1]) for s in DISTANCE_MARKS_S if round(s * FPS) <= frames}
     return Transfer(expmap_positions(observed_rows), generated, distance)
+
+
+def transfer_clip(model_path, clip, start_s, seconds, to, against=None):
+    """`skelcast transfer`: observe HISTORY rows of a Human3.6M clip from `start_s`, generate `seconds` of
+    activity `to` with a label-conditioned model file, and with `against` the same as that activity."""
+    model = OnnxForecaster(model_path)
+    if "action" not in [i.name for i in model.session.get_inputs()]:
+        raise TransferError(f"{model_path} takes no activity label: export a model trained with [model] labels = true")
+    labels = {}
+    for option, action in (("--to", to), ("--against", against)):
+        try:
+            labels[option] = None if action is None else action_one_hot(action, 1)
+        except ValueError as exc:
+            raise TransferError(f"{option}: {exc}") from None
+    observed_rows = observed_window(load_h36m(Path(clip)), start_s, clip)
+    return transfer(model, observed_rows, labels["--to"], round(seconds * FPS), labels["--against"])

@@ -80,3 +80,13 @@ def build_node(config, driver_kind=None, port=None):
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
                 recorder=recorder)
     return node, publisher
+
+
+def record_frames(driver, transform, writer):
+    """Write every frame of `driver`, moved to the world frame by `transform`, until it ends; the count."""
+    count = 0
+    for frame in driver.frames():
+        frame.positions, frame.frame_id = transform.apply(frame.positions), "world"
+        writer.write(frame, publish_time_ns=time.time_ns())
+        count += 1
+    return count

@@ -16,26 +16,19 @@ from skelcast.model.data import (
     H36M_ACTIONS,
     DataFormatError,
     describe_datasets,
-    load_h36m,
 )
 from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
 from skelcast.model.evaluate import (
     METRICS,
-    POSITIONS_WINDOWS,
-    action_one_hot,
-    evaluate,
-    evaluate_cmu_positions,
-    evaluate_positions,
-    format_positions_table,
-    format_table,
-    markdown_positions_tables,
-    markdown_tables,
+    EvaluationError,
+    evaluate_model,
+    report_tables,
 )
-from skelcast.model.predictors import load_predictor, training_info
 from skelcast.model.recording import RecordingError
-from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.render import RenderError
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
-from skelcast.node.assembly import DRIVERS, build_driver, build_node, recording_path
+from skelcast.model.transfer import TransferError
+from skelcast.node.assembly import DRIVERS, build_driver, build_node, record_frames, recording_path
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
 
 log = logging.getLogger("skelcast")
@@ -86,28 +79,12 @@ def cmd_config(args):
 
 def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
-    from skelcast.model.train import (  # torch: only for this command
-        CHECKPOINT_NAME,
-        PositionsTrainer,
-        Trainer,
-        load_train_config,
-    )
+    from skelcast.model.train import open_run  # torch: only for this command
 
-    config = load_train_config(args.config, [parse_override(text) for text in args.set])
-    if args.threads:
-        config["train"]["threads"] = args.threads
-    run_dir = args.run_dir or Path("runs") / Path(args.config).stem
-    checkpoint = run_dir / CHECKPOINT_NAME
-    if args.resume and not checkpoint.exists():
-        raise CommandError(f"nothing to resume: {checkpoint} does not exist")
-    if not args.resume and checkpoint.exists():
-        raise CommandError(f"{run_dir} already holds a run: pass --resume or another --run-dir")
-    trainer = (PositionsTrainer if config["model"]["representation"] == "positions" else Trainer)(config, run_dir)
-    if args.resume:
-        trainer.resume()
-        log.info("resumed %s at step %d", run_dir, trainer.step)
+    trainer = open_run(args.config, [parse_override(text) for text in args.set], args.run_dir, args.resume,
+                       args.threads)
     trainer.run(args.steps)
-    print(f"run {run_dir}: step {trainer.step}, checkpoint {trainer.checkpoint_path}")
+    print(f"run {trainer.run_dir}: step {trainer.step}, checkpoint {trainer.checkpoint_path}")
     return 0
 
 
@@ -117,29 +94,10 @@ def cmd_evaluate(args):
     --metric positions scores a positions model (the node's) by MPJPE, world and root-relative, with
     zero- and constant-velocity beside it; --cmu-root adds the cross-dataset check on CMU windows.
     """
-    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
-    if args.noise_m < 0:
-        raise CommandError(f"--noise-m must be >= 0, got {args.noise_m}")
-    if args.metric == "positions" and args.model and Path(args.model).suffix != ".pt":
-        from skelcast.node.forecaster import PositionsForecaster
-
-        predict = PositionsForecaster(args.model, threads=args.threads)  # refuses a non-positions model by name
-    else:
-        predict = load_predictor(args.model, args.threads) if args.model else None
-    if args.metric == "positions":
-        result = evaluate_positions(predict, h36m_root, args.subject, num_windows=args.windows or POSITIONS_WINDOWS,
-                                    noise_m=args.noise_m)
-        print(format_positions_table(result))
-        if args.cmu_root:
-            result["cmu"] = evaluate_cmu_positions(predict, args.cmu_root)
-            print()
-            print(format_positions_table(result["cmu"]))
-    else:
-        result = evaluate(predict, h36m_root, args.subject, metric=args.metric, num_windows=args.windows or 8,
-                          labelled=getattr(predict, "labelled", False))
-        print(format_table(result))
-    result["model"] = str(args.model) if args.model else None
-    result["training"] = training_info(args.model) if args.model else None
+    result, text = evaluate_model(args.model, args.h36m_root or load_config(args.config)["data"]["h36m_root"],
+                                  args.subject, args.metric, args.windows, args.noise_m, args.cmu_root, args.camera,
+                                  args.threads)
+    print(text)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
@@ -162,18 +120,8 @@ def cmd_export(args):
 
 def cmd_report(args):
     """Print markdown tables of evaluate --json results (same subject, metric and windows)."""
-    named = {}
-    for item in args.results:
-        label, _, path = item.partition("=")
-        named[label] = json.loads(Path(path).read_text())
-    keys = {(r["subject"], r["metric"], r["num_windows"], r.get("noise_m", 0.0)) for r in named.values()}
-    if len(keys) != 1:
-        raise CommandError(f"results from different evaluations cannot share a table: {sorted(keys)}")
-    metric = next(iter(keys))[1]
-    if metric == "positions":
-        print(markdown_positions_tables(named, args.actions))
-    else:
-        print(markdown_tables(named, args.actions, decimals=3 if metric == "euler" else 1))
+    named = {label: json.loads(Path(path).read_text()) for label, _, path in (r.partition("=") for r in args.results)}
+    print(report_tables(named, args.actions))
     return 0
 
 
@@ -207,47 +155,24 @@ LABEL_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_label.onnx"
 
 def cmd_transfer(args):
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
-    from skelcast.model.clips import observed_window
-    from skelcast.model.render import Motion, RenderError, render
-    from skelcast.model.transfer import mean_joint_speed, transfer
+    from skelcast.model.render import Motion, render
+    from skelcast.model.transfer import transfer_clip
 
-    model = OnnxForecaster(args.model)
-    if "action" not in [i.name for i in model.session.get_inputs()]:
-        raise CommandError(f"{args.model} takes no activity label: export a model trained with [model] labels = true")
-    labels = {}
-    for option, action in (("--to", args.to), ("--against", args.against)):
-        try:
-            labels[option] = None if action is None else action_one_hot(action, 1)
-        except ValueError as exc:
-            raise CommandError(f"{option}: {exc}") from None
-    observed_rows = observed_window(load_h36m(Path(args.clip)), args.start, args.clip)
-    frames = round(args.seconds * FPS)
-    result = transfer(model, observed_rows, labels["--to"], frames, labels["--against"])
-    try:
-        count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), args.out,
-                       f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
-    except RenderError as exc:
-        raise CommandError(str(exc)) from None
-    print(f"wrote {args.out}: {count} frames ({frames} generated)")
-    print(f"mean joint speed: observed {mean_joint_speed(result.observed):.3f} m/s, "
-          f"generated {mean_joint_speed(result.generated):.3f} m/s")
-    if result.distance_from_against is not None:
-        print(f"mean joint distance from the {args.against} generation: "
-              + ", ".join(f"{s:g} s {d:.3f} m" for s, d in result.distance_from_against.items()))
+    result = transfer_clip(args.model, args.clip, args.start, args.seconds, args.to, args.against)
+    count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), args.out,
+                   f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
+    print(f"wrote {args.out}: {count} frames ({len(result.generated)} generated)")
+    print(result.describe(args.against))
     return 0
 
 
 def cmd_render(args):
     """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
     from skelcast.model.clips import clip_motion
-    from skelcast.model.render import RenderError, render
+    from skelcast.model.render import render
 
     motion, title = clip_motion(args.clip, args.model, args.start, args.track)
-    try:
-        count = render(motion, args.out, title)
-    except RenderError as exc:
-        raise CommandError(str(exc)) from None
-    print(f"wrote {args.out}: {count} frames")
+    print(f"wrote {args.out}: {render(motion, args.out, title)} frames")
     return 0
 
 
@@ -262,12 +187,8 @@ def cmd_record(args):
         signal.signal(signum, lambda *_: driver.stop())
     if args.seconds:  # a timer, not a check per frame: a source that sends nothing must stop too
         threading.Timer(args.seconds, driver.stop).start()
-    count = 0
     with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}) as writer:
-        for frame in driver.frames():
-            frame.positions, frame.frame_id = transform.apply(frame.positions), "world"
-            writer.write(frame, publish_time_ns=time.time_ns())
-            count += 1
+        count = record_frames(driver, transform, writer)
     print(f"wrote {path}: {count} frames from {driver.name}")
     if count == 0:
         health = driver.health()
@@ -337,6 +258,14 @@ def cmd_bench(args):
     return 0
 
 
+def data_options(p, threads=None):
+    """--config and --h36m-root of a command that reads Human3.6M (and --threads when it runs a model)."""
+    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
+    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
+    if threads:
+        p.add_argument("--threads", type=int, default=threads)
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="skelcast", description="Live human-skeleton forecasting node.")
     parser.add_argument("--log-level", choices=LOG_LEVELS, help="default INFO, or the config's for run")
@@ -379,17 +308,16 @@ def build_parser():
     p.add_argument("--cmu-root", type=Path, help="positions: also score CMU windows from this folder")
     p.add_argument("--noise-m", type=float, default=0.0,
                    help="positions: Gaussian noise (metres) added to the observed frames of every predictor")
+    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
+                   help="positions: the observed frames of every predictor as a stereo camera 3 m away sees them, "
+                        "with this depth noise (a fraction of the distance, e.g. 0.02; model/sensor.py)")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
-    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
-    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
-    p.add_argument("--threads", type=int, default=2)
+    data_options(p, threads=2)
 
     p = add("export", cmd_export, "export a trained checkpoint to ONNX")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
-    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
-    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
-    p.add_argument("--threads", type=int, default=2)
+    data_options(p, threads=2)
 
     p = add("report", cmd_report, "markdown tables of evaluate --json results")
     p.add_argument("results", nargs="+", metavar="LABEL=JSON")
@@ -457,8 +385,7 @@ def build_parser():
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))
-    p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
-    p.add_argument("--h36m-root", type=Path, help="Human3.6M folder (overrides the config)")
+    data_options(p)
 
     p = add("config", cmd_config, "check a config file and print its resolved values")
     p.add_argument("--config", help="config file" + CONFIG_HELP)
@@ -471,7 +398,7 @@ def main(argv=None):
     try:
         return args.func(args)
     except (CommandError, ConfigError, DataFormatError, DriverError, RecordingError, ModelFileError, ClipError,
-            OSError) as exc:
+            EvaluationError, RenderError, TransferError, OSError) as exc:
         log.error("%s", exc)
         return 2
 

@@ -69,3 +69,18 @@ def test_far_side_limbs_drop_more_than_near_ones_and_missed_frames_come_in_burst
     starts = (bursts[:, 1:] & ~bursts[:, :-1]).sum()
     assert 2.5 < bursts[:, 1:].sum() / starts < 3.5  # mean burst length
 
+
+
+def test_evaluate_with_a_camera_is_seeded_and_noisier_than_clean_input(h36m_root, tmp_path):
+    from skelcast.model.evaluate import evaluate_positions
+    from skelcast.node.cli import main
+
+    clean = evaluate_positions(None, h36m_root, 11, num_windows=16, actions=("walking",))
+    seen = [evaluate_positions(None, h36m_root, 11, num_windows=16, actions=("walking",),
+                               camera=Camera.for_evaluation(0.02)) for _ in range(2)]
+    assert seen[0]["mean"] == seen[1]["mean"] and seen[0]["camera"]["depth_noise"] == 0.02
+    assert all(n > c for n, c in zip(seen[0]["mean"]["world"]["zero_velocity"], clean["mean"]["world"]["zero_velocity"]))
+    out = tmp_path / "camera.json"
+    assert main(["evaluate", "--metric", "positions", "--windows", "4", "--camera", "0.01", "--h36m-root",
+                 str(h36m_root), "--json", str(out)]) == 0
+    assert '"depth_noise": 0.01' in out.read_text()

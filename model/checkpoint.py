@@ -29,6 +29,8 @@ class ModelConfig:
     features: str | None = None  # exp-map MHU: its skeleton x (mhu.FEATURES); the positions x is fixed
     num_labels: int = 0  # exp-map MHU: the activities it is conditioned on (Sec. 4.3)
     columns: tuple[int, ...] | None = None  # exp-map: the modelled columns of the 99, in the model's order
+    masked: bool = False  # positions: takes NaN for unseen joints and frames (model/positions.py)
+    denoise: bool = False  # positions: estimates the present pose, a second output
 
 
 def build_model(config, stats=None):
@@ -41,7 +43,7 @@ def build_model(config, stats=None):
     if config.representation == "positions":
         mean, std = stats if stats is not None else (torch.zeros(2 * POSE_DIM), torch.ones(2 * POSE_DIM))
         return WorldPositionsModel(PositionsPredictor(mean, std, config.embed_dim, config.hidden_dim,
-                                                      config.attention_dim))
+                                                      config.attention_dim, config.masked, config.denoise))
     pose_dim = len(config.columns)
     if config.architecture == "mhu":
         predictor = MotionPredictor(pose_dim, config.embed_dim, config.hidden_dim, config.attention_dim,

@@ -31,6 +31,8 @@ REPRESENTATIONS = {
     "expmap": "h36m-expmap-99 (raw rows of the standard Human3.6M files)",
 }
 HORIZONS = {"positions": POSITIONS_HORIZON, "expmap": EXPMAP_HORIZON}
+# `forecast` [N, H, ...] always; a positions model that estimates the present pose also has `present` [N, 17, 3].
+OUTPUTS = ("forecast", "present")
 
 
 class ModelFileError(ValueError):
@@ -53,6 +55,8 @@ class Contract:
     fps: int = FPS
     radius_m: np.ndarray = field(default=None, compare=False)  # positions: (horizon, 17) float32 metres
     action_order: tuple | None = None  # expmap with labels: the activities of the one-hot `action` input
+    takes_missing: bool = False  # positions: `history` may hold NaN for unseen joints and frames (metadata
+    #                              "missing": "nan"; files without the key take complete windows only)
 
     def metadata(self):
         """The contract's ONNX metadata entries (strings)."""
@@ -60,7 +64,8 @@ class Contract:
                    "history": str(self.history), "horizon": str(self.horizon)}
         if self.representation == "positions":
             entries |= {"joint_names": json.dumps(list(JOINT_NAMES)), "joint_parents": json.dumps(list(CANONICAL_PARENTS)),
-                        "units": "m", "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist())}
+                        "units": "m", "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
+                        "missing": "nan" if self.takes_missing else "none"}
         else:
             entries["action_order"] = json.dumps(list(self.action_order)) if self.action_order else "null"
         return entries
@@ -105,4 +110,6 @@ class Contract:
         if radius.shape != (horizon, len(JOINT_NAMES)) or not (np.isfinite(radius) & (radius >= 0)).all():
             raise ModelFileError(f"{where}: radius_m is {radius.shape}, expected ({horizon}, {len(JOINT_NAMES)}) "
                                  f"metres >= 0")
-        return cls("positions", horizon, radius_m=radius)
+        if metadata.get("missing", "none") not in ("nan", "none"):
+            raise ModelFileError(f"{where}: metadata missing is {metadata['missing']!r}, not 'nan' or 'none'")
+        return cls("positions", horizon, radius_m=radius, takes_missing=metadata.get("missing") == "nan")

@@ -71,12 +71,12 @@ def export_onnx(checkpoint, out, validation=None):
     return metadata
 
 
-def _save_graph(forecaster, horizon, examples, out):
-    """`examples`: {input name: example tensor}, batch first (dynamic in the file)."""
+def _save_graph(forecaster, horizon, examples, out, outputs=("forecast",)):
+    """`examples`: {input name: example tensor}, batch first (dynamic in the file); `outputs` the output names."""
     batch = torch.export.Dim("batch")
     program = torch.onnx.export(
         _FixedHorizon(forecaster, horizon).eval(), tuple(examples.values()), input_names=list(examples),
-        output_names=["forecast"], dynamo=True, dynamic_shapes={name: {0: batch} for name in examples},
+        output_names=list(outputs), dynamo=True, dynamic_shapes={name: {0: batch} for name in examples},
         external_data=False)
     program.save(str(out))
 
@@ -97,11 +97,13 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     """
     forecaster, state = load_checkpoint(checkpoint)
     config = state["config"]
-    _save_graph(forecaster, POSITIONS_HORIZON, {"history": torch.zeros(2, config["data"]["history"], 17, 3)}, out)
+    model_config = state["model_config"]
+    _save_graph(forecaster, POSITIONS_HORIZON, {"history": torch.zeros(2, config["data"]["history"], 17, 3)}, out,
+                ("forecast", "present") if model_config["denoise"] else ("forecast",))
     metadata = positions_metadata(
         Path(out).stem, radius, radius_count,
         "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
-        + " (non-commercial research licence)")
+        + " (non-commercial research licence)", takes_missing=model_config["masked"])
     metadata |= {
         "frame_convention": "REP-103 world frame: x forward, y left, z up; any origin and heading (the model "
                             "canonicalises each window inside the graph)",

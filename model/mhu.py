@@ -62,8 +62,11 @@ class MotionContext(nn.Module):
         """The query-independent part of eq. 3, computed once per observed window."""
         return self.key(embeddings)
 
-    def forward(self, pose, embeddings, keys):
+    def forward(self, pose, embeddings, keys, frames=None):
+        """`frames` (N, T) bool, if given: the observed frames attention may look at (a missed frame is not)."""
         beta = self.score(torch.tanh(self.query(pose).unsqueeze(1) + keys)).squeeze(-1)  # eq. 3
+        if frames is not None:
+            beta = torch.where(frames, beta, torch.full_like(beta, -1e4))
         alpha = torch.softmax(beta, dim=1)  # eq. 4
         return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
 
@@ -78,7 +81,7 @@ class EncoderContext(nn.Module):
     def prepare(self, embeddings):
         return self.gru(embeddings)[1][0]
 
-    def forward(self, pose, embeddings, last_hidden):
+    def forward(self, pose, embeddings, last_hidden, frames=None):
         return last_hidden, None
 
 
@@ -128,10 +131,13 @@ class MHU(nn.Module):
         return (1 - z) * v + z * pose[..., :self.state_dim], z  # eq. 8
 
 
-def gram_loss(predicted, target, last_observed):
-    """Eq. 9-10 over consecutive frames, (N, T, D) each: the mean over Gram entries, pairs and batch."""
+def gram_loss(predicted, target, last_observed, last_true=None):
+    """Eq. 9-10 over consecutive frames, (N, T, D) each: the mean over Gram entries, pairs and batch.
+
+    The first pair of each sequence starts from the last observed frame; `last_true`, if given, is the
+    true one for the target (a model that estimates the present starts from its estimate)."""
     pred = torch.cat([last_observed.unsqueeze(1), predicted], dim=1)
-    true = torch.cat([last_observed.unsqueeze(1), target], dim=1)
+    true = torch.cat([(last_observed if last_true is None else last_true).unsqueeze(1), target], dim=1)
     a = torch.cat([pred[:, 1:], pred[:, :-1]], dim=-1)  # [x^_t; x^_{t-1}]
     b = torch.cat([true[:, 1:], true[:, :-1]], dim=-1)
     aa, bb, ab = (a * a).sum(-1), (b * b).sum(-1), (a * b).sum(-1)
@@ -148,8 +154,12 @@ class MHUPredictor(nn.Module):
 
     The loop is the paper's for every representation; a representation (a subclass) says how its frames
     become the skeleton x of eq. 3-7 and what the MHU's carried state (eq. 8) means:
-        observe(history)         the x of the observed frames that have one, (N, T, x_dim)
+        observe(history, mask)   the x of the observed frames that have one, (N, T, x_dim)
         next_frame(state, pose)  (next pose, its x) from the MHU's output and the pose before it
+    and may say which observed frames attention looks at and where decoding starts:
+        frames(mask)             (N, T) bool of the frames with an x that were seen (default: all)
+        start(history, observed, context_of)  (starting pose, its x) (default: the last observed frame)
+    `mask` (N, T', joints) bool, the joints that were seen, is None for a representation that has none.
     """
 
     def __init__(self, x_dim, state_dim, embed_dim, hidden_dim, attention_dim, context="attention", num_labels=0):
@@ -170,22 +180,36 @@ class MHUPredictor(nn.Module):
 
         A label-conditioned model (num_labels > 0) also takes `label`, a one-hot (N, num_labels).
         """
+        return self.decode(history, steps, label)[1]
+
+    def frames(self, mask):
+        return None
+
+    def start(self, history, observed, context_of):
+        return history[:, -1], observed[:, -1]
+
+    def decode(self, history, steps, label=None, mask=None):
+        """(starting pose (N, D), predicted poses (N, steps, D)): `forward` with where decoding started."""
         if self.num_labels and (label is None or label.shape != (history.shape[0], self.num_labels)):
             got = None if label is None else tuple(label.shape)
             raise ValueError(f"this model needs an activity label of shape ({history.shape[0]}, "
                              f"{self.num_labels}), got {got}")
-        observed = self.observe(history)
+        observed = self.observe(history, mask)
         embeddings = self.embedding(observed)
         prepared = self.context.prepare(embeddings)
-        pose, x, predictions = history[:, -1], observed[:, -1], []
+        frames = self.frames(mask)
+
+        def context_of(x):
+            context, _ = self.context(x, embeddings, prepared, frames)
+            return context if self.label_context is None else self.label_context(context, label)
+
+        start, x = self.start(history, observed, context_of)
+        pose, predictions = start, []
         for _ in range(steps):
-            context, _ = self.context(x, embeddings, prepared)
-            if self.label_context is not None:
-                context = self.label_context(context, label)
-            state, _ = self.mhu(x, context)
+            state, _ = self.mhu(x, context_of(x))
             pose, x = self.next_frame(state, pose)
             predictions.append(pose)
-        return torch.stack(predictions, dim=1)
+        return start, torch.stack(predictions, dim=1)
 
 
 class MotionPredictor(MHUPredictor):
@@ -209,7 +233,7 @@ class MotionPredictor(MHUPredictor):
         """The x of eq. 3-7 for a normalised pose and the one before it."""
         return torch.cat([pose, VELOCITY_SCALE * (pose - previous)], dim=-1) if self.with_velocity else pose
 
-    def observe(self, history):
+    def observe(self, history, mask=None):
         return self.skeleton(history[:, 1:], history[:, :-1]) if self.with_velocity else history
 
     def next_frame(self, state, pose):

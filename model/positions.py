@@ -19,12 +19,24 @@ Choices, each with its reason:
 - The observed window gives 29 velocities, so attention runs over the 29 frames that have one.
 - Losses: the MSE of the predicted positions (canonical metres, so it is the world error) plus the
   gram loss of eq. 9-10 on consecutive predicted positions.
+
+A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what a camera gives:
+- Missing joints and frames are NaN in `history` and the graph fills them (`fill_missing`: carried
+  forward from the last sighting, else back from the first, else on the parent joint); x gains one flag
+  per joint (1 = seen in both frames of its velocity) and attention skips frames with no joint seen, so a
+  hole and a short history (a new track) are told apart from a still person.
+- The first pose of the decoding loop is not the last noisy observation but the model's estimate of the
+  true present pose (`start`): the last observation plus a correction read from the motion context
+  queried by the last frame (zero at initialisation). It is a second output, `present`, trained against
+  the clean pose, and every forecast step is summed from it.
 """
 
+import numpy as np
 import torch
-from skelcast.model.contract import POSITIONS_HORIZON
+from skelcast.model.contract import HISTORY, POSITIONS_HORIZON
 from skelcast.model.mhu import MHUPredictor, gram_loss, mse_loss
-from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.model.sensor import Camera, observe
+from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 from torch import nn
 
 NUM_JOINTS = len(CANONICAL_JOINTS)
@@ -58,19 +70,69 @@ def from_window_frame(points, origin, cos, sin):
     return torch.stack([sin * x + cos * y, -cos * x + sin * y, points[..., 2]], dim=-1) + origin
 
 
-class PositionsPredictor(MHUPredictor):
-    """Fig. 2's loop over canonical poses (N, T', 51) -> (N, steps, 51), metres; x = standardised [velocity; pose]."""
+def observed_joints(history):
+    """(N, T, 17) bool: the joints of a world history (N, T, 17, 3) that were seen (not NaN)."""
+    return ~torch.isnan(history).any(dim=-1)
 
-    def __init__(self, feature_mean, feature_std, embed_dim, hidden_dim, attention_dim):
-        super().__init__(2 * POSE_DIM, POSE_DIM, embed_dim, hidden_dim, attention_dim)
+
+def fill_missing(history, seen):
+    """`history` with every unseen joint filled, frame by frame so the graph has no data-dependent shape.
+
+    A joint is carried forward from its last sighting, or back from its first; a joint never seen in the
+    window sits on its parent (a zero-length bone, as the node's track buffer does), and a pelvis never
+    seen on the mean of the joints that were.
+    """
+    frames, flags = list(history.unbind(1)), list(seen.unbind(1))
+    for t in range(1, len(frames)):
+        frames[t] = torch.where(flags[t].unsqueeze(-1), frames[t], frames[t - 1])
+        flags[t] = flags[t] | flags[t - 1]
+    for t in range(len(frames) - 2, -1, -1):
+        frames[t] = torch.where(flags[t].unsqueeze(-1), frames[t], frames[t + 1])
+        flags[t] = flags[t] | flags[t + 1]
+    filled, ever = torch.stack(frames, dim=1), flags[0]  # ever: (N, 17) seen anywhere in the window
+    weight = ever.to(history.dtype).unsqueeze(1).unsqueeze(-1)
+    centre = torch.where(weight > 0, filled, torch.zeros_like(filled)).sum(dim=2) / weight.sum(dim=2).clamp_min(1)
+    joints = [torch.where(ever[:, None, PELVIS, None], filled[:, :, PELVIS], centre)]
+    for joint in range(1, NUM_JOINTS):  # parents come first in the canonical order
+        joints.append(torch.where(ever[:, None, joint, None], filled[:, :, joint], joints[CANONICAL_PARENTS[joint]]))
+    return torch.stack(joints, dim=2)
+
+
+class PositionsPredictor(MHUPredictor):
+    """Fig. 2's loop over canonical poses (N, T', 51) -> (N, steps, 51), metres; x = standardised [velocity; pose]
+    (and, when `masked`, the per-joint seen flags)."""
+
+    def __init__(self, feature_mean, feature_std, embed_dim, hidden_dim, attention_dim, masked=False,
+                 denoise=False):
+        super().__init__(2 * POSE_DIM + (NUM_JOINTS if masked else 0), POSE_DIM, embed_dim, hidden_dim, attention_dim)
         self.register_buffer("feature_mean", torch.as_tensor(feature_mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(feature_std, dtype=torch.float32))
+        self.masked = masked
+        self.denoiser = None
+        if denoise:
+            self.denoiser = nn.Sequential(nn.Linear(embed_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, POSE_DIM))
+            nn.init.zeros_(self.denoiser[2].weight)  # untrained, the present is the last observation
+            nn.init.zeros_(self.denoiser[2].bias)
 
-    def features(self, velocity, pose):
-        return (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
+    def features(self, velocity, pose, seen=None):
+        x = (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
+        if not self.masked:
+            return x
+        seen = torch.ones_like(x[..., :NUM_JOINTS]) if seen is None else seen.to(x.dtype)
+        return torch.cat([x, seen], dim=-1)
 
-    def observe(self, poses):
-        return self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:])
+    def observe(self, poses, mask=None):
+        seen = None if mask is None else mask[:, 1:] & mask[:, :-1]
+        return self.features(poses[:, 1:] - poses[:, :-1], poses[:, 1:], seen)
+
+    def frames(self, mask):
+        return None if mask is None or not self.masked else mask[:, 1:].any(dim=-1)
+
+    def start(self, poses, observed, context_of):
+        if self.denoiser is None:
+            return poses[:, -1], observed[:, -1]
+        correction = self.denoiser(context_of(observed[:, -1])) * self.feature_std[POSE_DIM:]
+        return poses[:, -1] + correction, observed[:, -1]
 
     def next_frame(self, state, pose):
         velocity = state * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]  # the highway's is standardised
@@ -79,17 +141,32 @@ class PositionsPredictor(MHUPredictor):
 
 
 class WorldPositionsModel(nn.Module):
-    """World positions (N, 30, 17, 3) -> (N, steps, 17, 3): canonical frame in, predictor, world out."""
+    """World positions (N, 30, 17, 3) -> (N, steps, 17, 3): canonical frame in, predictor, world out.
+
+    A denoising model returns (forecast, present), present (N, 17, 3) its estimate of the last observed pose.
+    """
 
     def __init__(self, predictor):
         super().__init__()
         self.predictor = predictor
 
     def forward(self, history, steps: int = POSITIONS_HORIZON):
+        frame, present, predicted = self.decode_canonical(history, steps)
+        forecast = from_window_frame(predicted.unflatten(2, (NUM_JOINTS, 3)), *frame)
+        if self.predictor.denoiser is None:
+            return forecast
+        return forecast, from_window_frame(present.reshape(-1, 1, NUM_JOINTS, 3), *frame)[:, 0]
+
+    def decode_canonical(self, history, steps):
+        """(window frame, starting pose (N, 51), predicted poses (N, steps, 51)), canonical metres."""
+        mask = None
+        if self.predictor.masked:
+            mask = observed_joints(history)
+            history = fill_missing(history, mask)
         frame = window_frame(history[:, -1])
         canonical = to_window_frame(history, *frame)
-        predicted = self.predictor(canonical.flatten(2), steps)
-        return from_window_frame(predicted.unflatten(2, (NUM_JOINTS, 3)), *frame)
+        present, predicted = self.predictor.decode(canonical.flatten(2), steps, mask=mask)
+        return frame, present, predicted
 
 
 def canonical_windows(windows, history_len):
@@ -104,17 +181,21 @@ def feature_stats(canonical):
     return features.mean(dim=0), features.std(dim=0).clamp_min(1e-4)
 
 
-def positions_loss(predictor, canonical, history_len, mse_weight, gram_weight):
-    """Weighted MSE + gram loss of canonical windows (N, history + future, 17, 3), metres."""
-    poses = canonical.flatten(2)
-    history, target = poses[:, :history_len], poses[:, history_len:]
-    predicted = predictor(history, target.shape[1])
-    return (mse_weight * mse_loss(predicted, target)
-            + gram_weight * gram_loss(predicted, target, history[:, -1]))
+def positions_loss(model, observed, clean, history_len, mse_weight, gram_weight, present_weight=0.0):
+    """Weighted MSE + gram loss (+ the present pose's MSE for a denoising model) of world windows (N, history +
+    future, 17, 3), metres: `observed` as the sensor gave the history (NaN = unseen), `clean` the truth."""
+    frame, start, predicted = model.decode_canonical(observed[:, :history_len], clean.shape[1] - history_len)
+    truth = to_window_frame(clean, *frame).flatten(2)
+    present, target = truth[:, history_len - 1], truth[:, history_len:]
+    if model.predictor.denoiser is None:  # decoding starts at the observation, taken as the truth
+        return mse_weight * mse_loss(predicted, target) + gram_weight * gram_loss(predicted, target, start)
+    return (mse_weight * mse_loss(predicted, target) + gram_weight * gram_loss(predicted, target, start, present)
+            + present_weight * mse_loss(start, present))
 
 
-def augment(windows, history_len, rng, noise_m, missing_prob, scale_range):
-    """Training windows (N, T, 17, 3) as a live driver would deliver them (numpy in, numpy out).
+def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
+            min_history=HISTORY):
+    """Training windows (N, T, 17, 3) as a live driver would deliver them: (observed, clean), numpy in and out.
 
     Body size: each window scaled about its last observed pelvis by a factor in `scale_range`.
     Keypoint noise: Gaussian on the observed frames only, its standard deviation per coordinate drawn
@@ -123,12 +204,17 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range):
     Missing joints: with `missing_prob` per window, one joint (not the pelvis) drops out from a random
     observed frame on and is imputed as the node's track buffer does: carried from its last
     observation and moved with the pelvis.
+    A camera: with `camera_prob` per window the history is instead what a stereo camera of random
+    strengths (`random_camera`) makes of it (model/sensor.py), with NaN for what it missed.
+    A new track: with `short_history_prob` per window only the last `min_history` to all frames of the
+    history were seen, the earlier ones NaN.
+    The clean windows are the scaled ones: the truth for the future and for the present pose.
     """
-    windows = windows.copy()
     n = len(windows)
     centre = windows[:, history_len - 1:history_len, PELVIS:PELVIS + 1]
     scale = rng.uniform(*scale_range, size=(n, 1, 1, 1)).astype(windows.dtype)
-    windows = centre + scale * (windows - centre)
+    clean = centre + scale * (windows - centre)
+    windows = clean.copy()
     sigma = rng.uniform(0.0, noise_m, size=(n, 1, 1, 1))
     windows[:, :history_len] += sigma * rng.standard_normal(size=windows[:, :history_len].shape)
     for i in rng.choice(n, size=rng.binomial(n, missing_prob), replace=False):
@@ -136,4 +222,24 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range):
         pelvis = windows[i, start:history_len, PELVIS]
         windows[i, start:history_len, joint] = (windows[i, start - 1, joint]
                                                 + pelvis - windows[i, start - 1, PELVIS])
-    return windows
+    if camera_prob:
+        seen_by_camera = np.flatnonzero(rng.random(n) < camera_prob)
+        for group in np.array_split(seen_by_camera, max(1, len(seen_by_camera) // CAMERA_GROUP)):
+            if len(group):
+                windows[group, :history_len] = observe(clean[group, :history_len], rng, random_camera(rng))
+    if short_history_prob:
+        for i in np.flatnonzero(rng.random(n) < short_history_prob):
+            windows[i, :history_len - rng.integers(min_history, history_len + 1)] = np.nan
+    return windows, clean
+
+
+CAMERA_GROUP = 8  # windows seen by one random camera
+
+
+def random_camera(rng):
+    """A camera with every effect of model/sensor.py at a random strength from none to a bad day."""
+    return Camera(depth_noise=rng.uniform(0.0, 0.03), distance_m=rng.uniform(1.5, 5.0), lateral_px=rng.uniform(0, 3),
+                  edge_outlier_prob=rng.uniform(0, 0.02), far_side_drop=rng.uniform(0, 0.6),
+                  keypoint_drop=rng.uniform(0, 0.05), miss_start=rng.uniform(0, 0.05),
+                  miss_mean_frames=rng.uniform(1, 6), jitter_ms=rng.uniform(0, 5),
+                  keypoint_offset_m=rng.uniform(0, 0.02))

@@ -27,7 +27,8 @@ def load_predictor(path, threads, representation=None):
         def predict(history, action=None):
             labels = {} if action is None else {"action": torch.from_numpy(action)}  # positions models take none
             with torch.no_grad():
-                return forecaster(torch.from_numpy(history), **labels).numpy()
+                out = forecaster(torch.from_numpy(history), **labels)
+            return (out[0] if isinstance(out, tuple) else out).numpy()  # (forecast, present) of a denoising model
         predict.labelled = state["model_config"]["num_labels"] > 0
         return predict
     model = OnnxForecaster(path, threads=threads)

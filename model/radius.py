@@ -55,10 +55,11 @@ def radius_coverage(errors, radius):
             "windows": len(errors)}
 
 
-def positions_metadata(name, radius, count, trained_on):
+def positions_metadata(name, radius, count, trained_on, takes_missing=False):
     """The ONNX metadata of a positions model: the contract (model/contract.py, which the node checks) with
     `radius` (horizon, 17) metres measured on `count` windows, a name and what it was trained on."""
-    return Contract("positions", len(radius), radius_m=np.asarray(radius)).metadata() | {
+    contract = Contract("positions", len(radius), radius_m=np.asarray(radius), takes_missing=takes_missing)
+    return contract.metadata() | {
         "name": name,
         "radius_definition": f"{RADIUS_PERCENTILE}th percentile of the per-joint error on {count} windows "
                              f"(stride {RADIUS_STRIDE}) of Human3.6M subject {H36M_VALIDATION_SUBJECT}",

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
-from skelcast.model.contract import Contract, ModelFileError
+from skelcast.model.contract import OUTPUTS, Contract, ModelFileError
 
 
 class OnnxForecaster:
@@ -25,9 +25,10 @@ class OnnxForecaster:
         self.metadata = self.session.get_modelmeta().custom_metadata_map
         inputs = [i.name for i in self.session.get_inputs()]
         outputs = [o.name for o in self.session.get_outputs()]
-        if inputs[:1] != ["history"] or outputs != ["forecast"]:
-            raise ModelFileError(f"{self.path}: expected input 'history' and output 'forecast', "
-                                 f"found inputs {inputs} and outputs {outputs}")
+        if inputs[:1] != ["history"] or outputs[:1] != ["forecast"] or not set(outputs) <= set(OUTPUTS):
+            raise ModelFileError(f"{self.path}: expected input 'history' and outputs 'forecast' (and optionally "
+                                 f"'present'), found inputs {inputs} and outputs {outputs}")
+        self.outputs = outputs
 
     def contract(self):
         """The file's model contract (model/contract.py); ModelFileError says what breaks it."""
@@ -42,6 +43,11 @@ class OnnxForecaster:
             raise ModelFileError(f"{self.path}: metadata {key!r} is not JSON ({exc})") from None
 
     def __call__(self, history, **extra_inputs):
+        """The forecast of `history` (and any extra inputs, e.g. `action`)."""
+        return self.run(history, **extra_inputs)["forecast"]
+
+    def run(self, history, **extra_inputs):
+        """{output name: array} of every output the file has ("forecast", and "present" if it estimates it)."""
         feeds = {"history": np.ascontiguousarray(history, dtype=np.float32)}
         feeds.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in extra_inputs.items()})
-        return self.session.run(["forecast"], feeds)[0]
+        return dict(zip(self.outputs, self.session.run(self.outputs, feeds)))

@@ -32,6 +32,7 @@ from skelcast.model.expmap import normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
+from skelcast.model.sensor import Camera
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
@@ -86,19 +87,25 @@ TRAIN_SCHEMA = {
 
 CHECKPOINT_NAME = "checkpoint.pt"
 MAX_NONFINITE_IN_A_ROW = 10  # a single bad batch is skipped and logged; a run that keeps failing stops
+VALIDATION_DEPTH_NOISE = 0.02  # of the camera a camera-trained model is also validated through, 3 m away
 STATS_STRIDE = 10  # frames between the windows the positions feature statistics are taken over
 
 
 POSITIONS_SCHEMA = {
     "data": TRAIN_SCHEMA["data"],
-    "model": {name: key for name, key in TRAIN_SCHEMA["model"].items()
-              if name not in ("architecture", "context", "scaling", "features", "labels")},
-    "loss": TRAIN_SCHEMA["loss"],
+    "model": {**{name: key for name, key in TRAIN_SCHEMA["model"].items()
+                 if name not in ("architecture", "context", "scaling", "features", "labels")},
+              "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
+              "denoise": Key(bool)},  # a `present` output, and decoding from it
+    "loss": {**TRAIN_SCHEMA["loss"], "present_weight": Key(float)},
     "augment": {
         "noise_m": Key(float),
         "missing_prob": Key(float),
         "scale_min": Key(float),
         "scale_max": Key(float),
+        "camera_prob": Key(float),
+        "short_history_prob": Key(float),
+        "min_history": Key(int),
     },
     "train": TRAIN_SCHEMA["train"],
 }
@@ -123,7 +130,7 @@ def model_config(config, columns=None):
     m = config["model"]
     dims = {"embed_dim": m["embed_dim"], "hidden_dim": m["hidden_dim"], "attention_dim": m["attention_dim"]}
     if m["representation"] == "positions":
-        return ModelConfig("positions", **dims)
+        return ModelConfig("positions", **dims, masked=m["masked"], denoise=m["denoise"])
     if m["architecture"] != "mhu" and m["labels"]:
         raise ConfigError(f"[model] labels: only the MHU takes activity labels, not {m['architecture']!r}")
     return ModelConfig("expmap", **dims, architecture=m["architecture"], context=m["context"], features=m["features"],
@@ -327,23 +334,32 @@ class PositionsTrainer(Trainer):
 
     def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]
-        windows = augment(windows, data["history"], self.rng, augmentation["noise_m"],
-                          augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]))
-        canonical = canonical_windows(torch.from_numpy(windows.astype(np.float32)), data["history"])
-        return positions_loss(self.forecaster.predictor, canonical, data["history"],
-                              weights["mse_weight"], weights["gram_weight"])
+        observed, clean = augment(windows, data["history"], self.rng, augmentation["noise_m"],
+                                  augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]),
+                                  augmentation["camera_prob"], augmentation["short_history_prob"],
+                                  augmentation["min_history"])
+        return positions_loss(self.forecaster, torch.from_numpy(observed.astype(np.float32)),
+                              torch.from_numpy(clean.astype(np.float32)), data["history"], weights["mse_weight"],
+                              weights["gram_weight"], weights["present_weight"])
 
     def validate(self):
         forecaster = self.evaluated.eval()
 
         def predict(history):
             with torch.no_grad():
-                return forecaster(torch.from_numpy(history), POSITIONS_HORIZON).numpy()
+                out = forecaster(torch.from_numpy(history), POSITIONS_HORIZON)
+            return (out[0] if isinstance(out, tuple) else out).numpy()  # (forecast, present) of a denoising model
 
-        result = evaluate_positions(predict, self.config["data"]["h36m_root"], self.config["data"]["validation_subject"])
+        data = self.config["data"]
+        world = evaluate_positions(predict, data["h36m_root"], data["validation_subject"])["mean"]["world"]["model"]
+        record, summary = {"validation_mpjpe_mm": world}, " ".join(f"{e:.0f}" for e in world)
+        if self.config["augment"]["camera_prob"]:  # a model trained for cameras is also scored through one
+            camera = Camera.for_evaluation(VALIDATION_DEPTH_NOISE)
+            seen = evaluate_positions(predict, data["h36m_root"], data["validation_subject"], camera=camera)
+            record["validation_camera_mpjpe_mm"] = seen["mean"]["world"]["model"]
+            summary += " camera " + " ".join(f"{e:.0f}" for e in record["validation_camera_mpjpe_mm"])
         forecaster.train()
-        world = result["mean"]["world"]["model"]
-        return {"validation_mpjpe_mm": world}, " ".join(f"{e:.0f}" for e in world)
+        return record, summary
 
 
 def open_run(config_path, overrides=(), run_dir=None, resume=False, threads=None):

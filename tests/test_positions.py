@@ -16,11 +16,14 @@ from skelcast.model.positions import (
     PositionsPredictor,
     WorldPositionsModel,
     augment,
+    fill_missing,
     from_window_frame,
+    observed_joints,
     to_window_frame,
     window_frame,
 )
 from skelcast.model.predictors import load_predictor
+from skelcast.model.skeleton import CANONICAL_PARENTS
 from skelcast.model.train import PositionsTrainer, load_train_config
 from skelcast.node.forecaster import PositionsForecaster
 
@@ -91,14 +94,16 @@ def test_forecast_moves_with_the_person(angle, shift):
 def test_augment_scales_adds_noise_and_imputes_like_the_node():
     rng = np.random.default_rng(3)
     windows = random_history(n=40, seed=1, frames=40).numpy()
-    out = augment(windows, 30, np.random.default_rng(5), noise_m=0.0, missing_prob=0.0, scale_range=(2.0, 2.0))
+    out, clean = augment(windows, 30, np.random.default_rng(5), noise_m=0.0, missing_prob=0.0, scale_range=(2.0, 2.0))
     centre = windows[:, 29:30, PELVIS:PELVIS + 1]
     np.testing.assert_allclose(out, centre + 2.0 * (windows - centre), rtol=0, atol=1e-5)
-    noisy = augment(windows, 30, rng, noise_m=0.01, missing_prob=0.0, scale_range=(1.0, 1.0))
+    np.testing.assert_array_equal(out, clean)
+    noisy, clean = augment(windows, 30, rng, noise_m=0.01, missing_prob=0.0, scale_range=(1.0, 1.0))
+    np.testing.assert_allclose(clean, windows, rtol=0, atol=1e-6)
     per_window = (noisy[:, :30] - windows[:, :30]).std(axis=(1, 2, 3))  # each window's own noise level
     assert per_window.max() < 0.0105 and per_window.min() < 0.003 and per_window.max() > 0.007
     np.testing.assert_allclose(noisy[:, 30:], windows[:, 30:], rtol=0, atol=1e-6)  # the targets stay clean
-    dropped = augment(windows, 30, rng, noise_m=0.0, missing_prob=1.0, scale_range=(1.0, 1.0))
+    dropped, _ = augment(windows, 30, rng, noise_m=0.0, missing_prob=1.0, scale_range=(1.0, 1.0))
     changed = np.abs(dropped - windows).max(axis=(1, 3)) > 1e-6  # (window, joint)
     assert (changed.sum(axis=1) == 1).all() and not changed[:, PELVIS].any()
     for i in range(len(windows)):
@@ -129,7 +134,8 @@ def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
     trainer = PositionsTrainer(small_config(h36m_root, learning_rate=0.003), tmp_path / "run")
     rng = np.random.default_rng(7)
     fixed = np.stack([s[i:i + 40] for s in trainer.sequences[:8] for i in rng.integers(0, len(s) - 40, 8)])
-    augmentation = {"noise_m": 0.0, "missing_prob": 0.0, "scale_min": 1.0, "scale_max": 1.0}
+    augmentation = {"noise_m": 0.0, "missing_prob": 0.0, "scale_min": 1.0, "scale_max": 1.0, "camera_prob": 0.0,
+                    "short_history_prob": 0.0, "min_history": 30}
 
     def fixed_loss():
         saved = trainer.config["augment"]
@@ -204,3 +210,47 @@ def test_a_bad_representation_is_named(tmp_path):
                                                                   'representation = "quaternions"'))
     with pytest.raises(ConfigError, match=r"\[model\] representation must be one of \['expmap', 'positions'\]"):
         load_train_config(path)
+
+
+def test_fill_missing_keeps_a_complete_window_and_fills_holes_as_documented():
+    history = random_history(n=3, seed=4)
+    seen = observed_joints(history)
+    assert seen.all()
+    torch.testing.assert_close(fill_missing(history, seen), history, rtol=0, atol=0)
+    holed = history.clone()
+    holed[0, 10:20, 13] = float("nan")  # a wrist hidden for 10 frames: carried from frame 9
+    holed[1, :5] = float("nan")  # a new track: the first 5 frames missed, filled back from frame 5
+    holed[2, :, 13] = float("nan")  # a wrist never seen: on its parent, the elbow
+    filled = fill_missing(holed, observed_joints(holed))
+    assert not torch.isnan(filled).any()
+    torch.testing.assert_close(filled[0, 10:20, 13], history[0, 9:10, 13].expand(10, 3))
+    torch.testing.assert_close(filled[1, :5], history[1, 5:6].expand(5, 17, 3))
+    torch.testing.assert_close(filled[2, :, 13], history[2, :, CANONICAL_PARENTS[13]])
+
+
+def camera_config(h36m_root):
+    config = small_config(h36m_root)
+    config["model"].update(masked=True, denoise=True)
+    config["loss"]["present_weight"] = 1.0
+    config["augment"].update(camera_prob=1.0, short_history_prob=0.5, min_history=8)
+    return config
+
+
+def test_a_camera_model_trains_on_holed_windows_and_exports_nan_in_present_out(h36m_root, tmp_path):
+    trainer = PositionsTrainer(camera_config(h36m_root), tmp_path / "run")
+    trainer.run(steps=5, log_every=1)
+    losses = [json.loads(line)["loss"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert len(losses) == 5 and all(np.isfinite(losses)) and trainer.skipped_updates == 0
+    out = tmp_path / "camera.onnx"
+    export_positions_onnx(trainer.checkpoint_path, out, np.full((10, 17), 0.25, np.float32), 1, {}, {})
+    node_model = PositionsForecaster(out)
+    assert node_model.model.contract().takes_missing and node_model.model.outputs == ["forecast", "present"]
+    windows = np.stack([s[200:230] for s in trainer.sequences[:4]]).astype(np.float32)
+    windows[0, :22] = np.nan  # a track seen for 8 frames
+    windows[1, 5:9, 13] = np.nan
+    forecaster, _ = load_checkpoint(trainer.checkpoint_path)
+    with torch.no_grad():
+        forecast, present = (t.numpy() for t in forecaster(torch.from_numpy(windows)))
+    outputs = node_model.model.run(windows)
+    assert np.isfinite(outputs["forecast"]).all() and outputs["present"].shape == (4, 17, 3)
+    assert np.abs(outputs["forecast"] - forecast).max() < 1e-4 and np.abs(outputs["present"] - present).max() < 1e-4

@@ -4,6 +4,9 @@ Training, export, evaluation and the node all take these numbers from here. An e
 carries them as ONNX metadata: `Contract.metadata()` writes the keys, `Contract.read()` checks them when a
 file is loaded, so the writer and the checker cannot drift apart. Numpy only (no torch, no onnxruntime).
 
+The drivers' output, `SkeletonFrame`, is defined here too: one person's canonical joints at one
+capture time, the unit every driver yields and the node's track buffers take.
+
 Two representations share the contract:
 - "positions", the node's: `history` float32 [N, 30, 17, 3] canonical joints in world metres at 25 Hz in,
   `forecast` [N, 10, 17, 3] out, with per-step, per-joint error radii (`radius_m`, [10][17] metres).
@@ -113,3 +116,16 @@ class Contract:
         if metadata.get("missing", "none") not in ("nan", "none"):
             raise ModelFileError(f"{where}: metadata missing is {metadata['missing']!r}, not 'nan' or 'none'")
         return cls("positions", horizon, radius_m=radius, takes_missing=metadata.get("missing") == "nan")
+
+
+@dataclass
+class SkeletonFrame:
+    """One person's pose at one instant: what every driver yields, the node buffers and recordings store."""
+
+    capture_time_ns: int  # epoch ns at which the sensor saw the pose (not when it arrived)
+    positions: np.ndarray  # (17, 3) float32 metres, canonical joint order (JOINT_NAMES); NaN = missing joint
+    confidence: np.ndarray  # (17,) float32 in [0, 1]
+    track_id: int = 0
+    source: str = ""
+    frame_id: str = "world"  # the frame the positions are in
+    extra: dict = field(default_factory=dict)  # fields a newer minor writer added; kept, not used

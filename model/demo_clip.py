@@ -11,9 +11,9 @@ joint jumps. Regenerate it with `skelcast make-demo`.
 from pathlib import Path
 
 import numpy as np
-from skelcast.model.contract import FPS
+from skelcast.model.contract import FPS, SkeletonFrame
 from skelcast.model.data import cmu_positions
-from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.recording import write_recording
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
 DEMO_CLIP = Path(__file__).parent / "clips" / "cmu_walking.mcap"

@@ -8,7 +8,6 @@ payloads, logged at their publish time. Readers of frames ignore it.
 
 import gzip
 import struct
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgpack
@@ -16,7 +15,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from skelcast.model.contract import FRAME_NS
+from skelcast.model.contract import FRAME_NS, SkeletonFrame
 from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS, CMU, H36M
 from skelcast.model.wire import WireError, decode_array, encode_array
@@ -25,19 +24,6 @@ TOPIC = "/skelcast/skeleton"
 FORECAST_TOPIC = "/skelcast/forecast"
 MESSAGE_SCHEMA = "skelcast/skeleton_frame"
 VERSION = 1
-
-
-@dataclass
-class SkeletonFrame:
-    """One person's pose at one instant, as drivers produce it and recordings store it."""
-
-    capture_time_ns: int  # epoch ns at which the sensor saw the pose (not when it arrived)
-    positions: np.ndarray  # (17, 3) float32 metres, canonical joint order; NaN = missing joint
-    confidence: np.ndarray  # (17,) float32 in [0, 1]
-    track_id: int = 0
-    source: str = ""
-    frame_id: str = "world"  # the frame the positions are in
-    extra: dict = field(default_factory=dict)  # fields a newer minor writer added; kept, not used
 
 
 class RecordingError(ValueError):

@@ -15,8 +15,8 @@ import onnx
 import pytest
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.baselines import constant_velocity
-from skelcast.model.contract import ModelFileError
-from skelcast.model.recording import RecordingWriter, SkeletonFrame, read_forecasts, read_recording
+from skelcast.model.contract import ModelFileError, SkeletonFrame
+from skelcast.model.recording import RecordingWriter, read_forecasts, read_recording
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node

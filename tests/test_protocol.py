@@ -9,7 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
-from skelcast.model.recording import SkeletonFrame
+from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status

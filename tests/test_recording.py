@@ -6,12 +6,12 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.writer import Writer
+from skelcast.model.contract import SkeletonFrame
 from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
 from skelcast.model.recording import (
     TOPIC,
     RecordingError,
     RecordingWriter,
-    SkeletonFrame,
     decode_frame,
     encode_frame,
     read_forecasts,

@@ -8,8 +8,8 @@ import pytest
 from matplotlib import animation
 from onnx import TensorProto, helper
 from PIL import Image
-from skelcast.model.contract import Contract
-from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.contract import Contract, SkeletonFrame
+from skelcast.model.recording import write_recording
 from skelcast.model.render import Motion, RenderError, render
 from skelcast.node.cli import main
 

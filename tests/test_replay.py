@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from skelcast.drivers.base import SensorTransform
 from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, ReplaySettings
+from skelcast.model.contract import SkeletonFrame
 from skelcast.model.data import DataFormatError
 from skelcast.model.demo_clip import DEMO_CLIP
-from skelcast.model.recording import SkeletonFrame, load_frames, write_recording
+from skelcast.model.recording import load_frames, write_recording
 from skelcast.node.assembly import build_driver
 from skelcast.node.config import load_config
 

@@ -33,7 +33,8 @@ from skelcast.drivers.serial_bridge import (
     send_recording,
     sequence_gap,
 )
-from skelcast.model.recording import SkeletonFrame, write_recording
+from skelcast.model.contract import SkeletonFrame
+from skelcast.model.recording import write_recording
 
 
 def pose(seed, joints=17):

@@ -105,6 +105,11 @@ class Contract:
         names = as_json("joint_names")
         if names != list(JOINT_NAMES):
             raise ModelFileError(f"{where}: joint_names {names} are not the canonical 17 {list(JOINT_NAMES)}")
+        if as_json("joint_parents") != list(CANONICAL_PARENTS):
+            raise ModelFileError(f"{where}: joint_parents {metadata['joint_parents']} are not the canonical "
+                                 f"{list(CANONICAL_PARENTS)}")
+        if value("units") != "m":
+            raise ModelFileError(f"{where}: metadata units {metadata['units']!r}; positions are in metres ('m')")
         radius = as_json("radius_m")
         try:
             radius = np.asarray(radius, dtype=np.float32)

@@ -278,15 +278,6 @@ def test_wrong_prediction_shape_is_an_error(fake_root):
         evaluate(lambda batch: batch[:, :10], fake_root, 11, actions=("walking",))
 
 
-def test_importing_the_module_does_not_import_torch():
-    # The streaming node imports model.evaluate without torch installed.
-    import subprocess
-    import sys
-
-    code = "import sys, model.evaluate; assert 'torch' not in sys.modules"
-    subprocess.run([sys.executable, "-c", code], check=True)
-
-
 # --- positions mode --------------------------------------------------------------------------------------
 
 def positions_oracle(root):

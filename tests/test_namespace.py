@@ -18,6 +18,34 @@ print(kind, person["forecast"].shape, person["radius"].shape)
 """
 
 
+WITHOUT_EXTRAS = """
+import sys
+
+class NotInstalled:  # as if these packages were not installed: importing one raises ModuleNotFoundError
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in ("torch", "onnx", "matplotlib", "depthai"):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+
+sys.meta_path.insert(0, NotInstalled())
+import skelcast.node.cli
+from skelcast.model.evaluate import evaluate_positions
+from skelcast.node.assembly import build_node
+from skelcast.node.config import load_config
+
+config = load_config()
+config["publish"]["endpoint"] = "tcp://127.0.0.1:*"
+node, publisher = build_node(config)
+publisher.close()
+print(node.forecaster.name, node.driver.name, "torch" in sys.modules)
+"""
+
+
+def test_the_node_builds_and_evaluation_imports_without_torch_onnx_matplotlib_or_depthai(tmp_path):
+    result = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS], cwd=tmp_path, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["mhu_xyz", "replay", "False"]
+
+
 def test_no_top_level_model_node_or_drivers_package_is_installed(tmp_path):
     for name in ("model", "node", "drivers"):
         result = subprocess.run([sys.executable, "-c", f"import {name}"], cwd=tmp_path, capture_output=True, text=True)

@@ -5,6 +5,7 @@ run the real threaded pump around it (Node.run).
 """
 
 import json
+import re
 import threading
 import time
 from itertools import groupby
@@ -52,10 +53,13 @@ def test_shipped_baseline_meets_the_contract_and_is_constant_velocity():
     ({"horizon": "ten"}, "metadata horizon 'ten' is not an int"),
     ({"radius_m": json.dumps([[0.1] * 17] * 3)}, "radius_m is (3, 17), expected (10, 17) metres"),
     ({"radius_m": None}, "metadata lacks 'radius_m'"),
+    ({"joint_parents": json.dumps([-1] * 17)}, "are not the canonical [-1, 0, 1"),
+    ({"units": "mm"}, "metadata units 'mm'; positions are in metres"),
+    ({"missing": "zeros"}, "metadata missing is 'zeros', not 'nan' or 'none'"),
     ({"radius_m": "[1, 2"}, "metadata 'radius_m' is not JSON"),
 ])
 def test_contract_breaks_are_refused_by_name(tmp_path, metadata, fragment):
-    with pytest.raises(ModelFileError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ModelFileError, match=re.escape(fragment)):
         PositionsForecaster(edited_model(tmp_path, **metadata))
 
 

@@ -69,3 +69,56 @@ def load_checkpoint(path):
     forecaster = build_model(ModelConfig(**state["model_config"]))
     forecaster.load_state_dict(state["forecaster"])
     return forecaster.eval(), state
+
+
+def weights_from_onnx(path, model):
+    """`model`'s state_dict filled from an exported ONNX file of the same architecture (a warm start).
+
+    The exporter keeps most weights under their module names ("forecaster." + state_dict key); a few it
+    stores transposed for a MatMul under generated names, so each missing key takes the one unnamed 2-D
+    initializer whose transpose has its shape, and any ambiguity is an error. tests/test_positions.py checks
+    the rebuilt model against the file's own output.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    initializers = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
+    unnamed = {name: array for name, array in initializers.items() if not name.startswith("forecaster.")}
+    state = {}
+    for key, tensor in model.state_dict().items():
+        if "forecaster." + key in initializers:
+            array = initializers["forecaster." + key]
+        else:
+            matches = [a for a in unnamed.values() if a.ndim == 2 and a.T.shape == tuple(tensor.shape)]
+            if len(matches) != 1:
+                raise ModelFileError(f"{path}: {len(matches)} initializers could be {key} {tuple(tensor.shape)}")
+            array = matches[0].T
+        if array.shape != tuple(tensor.shape):
+            raise ModelFileError(f"{path}: {key} is {array.shape} there, {tuple(tensor.shape)} here")
+        state[key] = torch.from_numpy(array.copy())
+    return state
+
+
+def warm_start(model, path):
+    """Load into a positions `model` the weights of the positions model file `path` (same dimensions, no
+    masking, no denoising: e.g. the shipped mhu_xyz.onnx), so training starts from what that model knows.
+
+    The seen-joint flags of a masked model widen some input weights: the donor's columns are copied and
+    the new ones start at zero, so on complete clean windows the started model forecasts as the donor
+    does. Modules the donor lacks (the present filter) keep their initialisation.
+    """
+    config = ModelConfig("positions", model.predictor.embedding.first.out_features, model.predictor.mhu.context_in.out_features,
+                         model.predictor.context.query.out_features)
+    donor = build_model(config)
+    weights = weights_from_onnx(path, donor)
+    state = model.state_dict()
+    for key, array in weights.items():
+        if state[key].shape == array.shape:
+            state[key] = array
+        elif state[key].ndim == 2 and state[key].shape[0] == array.shape[0] and state[key].shape[1] > array.shape[1]:
+            state[key] = torch.zeros_like(state[key])
+            state[key][:, :array.shape[1]] = array
+        else:
+            raise ModelFileError(f"{path}: {key} is {tuple(array.shape)} there, {tuple(state[key].shape)} here")
+    model.load_state_dict(state)
+    return model

@@ -26,9 +26,12 @@ A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what
   per joint (1 = seen in both frames of its velocity) and attention skips frames with no joint seen, so a
   hole and a short history (a new track) are told apart from a still person.
 - The first pose of the decoding loop is not the last noisy observation but the model's estimate of the
-  true present pose (`start`): the last observation plus a correction read from the motion context
-  queried by the last frame (zero at initialisation). It is a second output, `present`, trained against
-  the clean pose, and every forecast step is summed from it.
+  true present pose (`PresentFilter`): per joint, a learned blend between the last observation and the
+  end point of a straight-line fit through the last FIT_FRAMES frames, the blend set by how far those
+  frames scatter about the line (jitter means noise; a clean joint keeps its observation). The fit's
+  slope is blended into the first velocity the same way. The present is a second output, `present`,
+  trained against the clean pose, and every forecast step is summed from it. (A correction read from the
+  motion context instead trained badly: the context summarises the whole window, not the last pose.)
 """
 
 import numpy as np
@@ -70,6 +73,42 @@ def from_window_frame(points, origin, cos, sin):
     return torch.stack([sin * x + cos * y, -cos * x + sin * y, points[..., 2]], dim=-1) + origin
 
 
+FIT_FRAMES = 10  # 0.4 s: long enough to average stereo noise, short enough to follow a limb's turn
+
+
+def line_fit_weights(frames):
+    """(end point, slope) weights (2, frames) of a least-squares straight line through `frames` samples."""
+    t = torch.arange(1 - frames, 1, dtype=torch.float64)
+    design = torch.stack([torch.ones_like(t), t], dim=1)
+    return torch.linalg.pinv(design).to(torch.float32)
+
+
+class PresentFilter(nn.Module):
+    """The present pose and velocity of canonical poses (N, T, 51), denoised where the input is jittery.
+
+    Per joint j: present = p_T + g_j (c - p_T), velocity = v_T + g_j (s - v_T), with c and s the end point
+    and slope of the straight line through the last FIT_FRAMES poses and g_j = sigmoid(W log(rms_j) + b),
+    rms the poses' scatter about their lines (metres). Starts as g ~ 0: the observation as it came.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("fit", line_fit_weights(FIT_FRAMES))
+        self.gate = nn.Linear(NUM_JOINTS, NUM_JOINTS)
+        nn.init.zeros_(self.gate.weight)
+        nn.init.constant_(self.gate.bias, -4.0)
+
+    def forward(self, poses):
+        recent = poses[:, -FIT_FRAMES:]
+        end, slope = torch.einsum("kt,ntd->knd", self.fit, recent)
+        line = end.unsqueeze(1) + slope.unsqueeze(1) * torch.arange(1 - FIT_FRAMES, 1, dtype=poses.dtype,
+                                                                    device=poses.device).reshape(1, -1, 1)
+        scatter = ((recent - line) ** 2).unflatten(-1, (NUM_JOINTS, 3)).sum(-1).mean(1).sqrt()  # (N, 17)
+        g = torch.sigmoid(self.gate(torch.log(scatter + 1e-4))).repeat_interleave(3, dim=-1)
+        last, velocity = poses[:, -1], poses[:, -1] - poses[:, -2]
+        return last + g * (end - last), velocity + g * (slope - velocity)
+
+
 def observed_joints(history):
     """(N, T, 17) bool: the joints of a world history (N, T, 17, 3) that were seen (not NaN)."""
     return ~torch.isnan(history).any(dim=-1)
@@ -108,11 +147,7 @@ class PositionsPredictor(MHUPredictor):
         self.register_buffer("feature_mean", torch.as_tensor(feature_mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(feature_std, dtype=torch.float32))
         self.masked = masked
-        self.denoiser = None
-        if denoise:
-            self.denoiser = nn.Sequential(nn.Linear(embed_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, POSE_DIM))
-            nn.init.zeros_(self.denoiser[2].weight)  # untrained, the present is the last observation
-            nn.init.zeros_(self.denoiser[2].bias)
+        self.denoiser = PresentFilter() if denoise else None
 
     def features(self, velocity, pose, seen=None):
         x = (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
@@ -131,8 +166,8 @@ class PositionsPredictor(MHUPredictor):
     def start(self, poses, observed, context_of):
         if self.denoiser is None:
             return poses[:, -1], observed[:, -1]
-        correction = self.denoiser(context_of(observed[:, -1])) * self.feature_std[POSE_DIM:]
-        return poses[:, -1] + correction, observed[:, -1]
+        present, velocity = self.denoiser(poses)
+        return present, self.features(velocity, present)
 
     def next_frame(self, state, pose):
         velocity = state * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]  # the highway's is standardised

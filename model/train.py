@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from skelcast.model.checkpoint import ModelConfig, build_model, load_state
+from skelcast.model.checkpoint import ModelConfig, build_model, load_state, warm_start
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
@@ -107,7 +107,8 @@ POSITIONS_SCHEMA = {
         "short_history_prob": Key(float),
         "min_history": Key(int),
     },
-    "train": TRAIN_SCHEMA["train"],
+    # a positions model file whose weights training starts from (model/checkpoint.py warm_start); "" = none
+    "train": {**TRAIN_SCHEMA["train"], "init_from": Key(Path, optional=True)},
 }
 
 
@@ -331,6 +332,8 @@ class PositionsTrainer(Trainer):
         canonical = canonical_windows(torch.from_numpy(windows), data["history"])
         self.model_config = model_config(self.config)
         self.forecaster = build_model(self.model_config, feature_stats(canonical[:, :data["history"]]))
+        if self.config["train"]["init_from"]:  # the donor's feature statistics come with its weights
+            warm_start(self.forecaster, self.config["train"]["init_from"])
 
     def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]

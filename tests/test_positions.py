@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from skelcast.model.checkpoint import load_checkpoint
+from skelcast.model.data import h36m_positions
 from skelcast.model.export import export_positions_onnx
 from skelcast.model.positions import (
     LEFT_HIP,
@@ -254,3 +255,15 @@ def test_a_camera_model_trains_on_holed_windows_and_exports_nan_in_present_out(h
     outputs = node_model.model.run(windows)
     assert np.isfinite(outputs["forecast"]).all() and outputs["present"].shape == (4, 17, 3)
     assert np.abs(outputs["forecast"] - forecast).max() < 1e-4 and np.abs(outputs["present"] - present).max() < 1e-4
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_a_warm_start_from_the_shipped_file_forecasts_as_it_does(h36m_root, masked):
+    from skelcast.model.checkpoint import ModelConfig, build_model, warm_start
+
+    model = warm_start(build_model(ModelConfig("positions", 512, 512, 512, masked=masked)), SHIPPED).eval()
+    sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
+    windows = np.stack([sequence[i:i + 30] for i in range(0, 500, 50)]).astype(np.float32)
+    with torch.no_grad():
+        forecast = model(torch.from_numpy(windows)).numpy()
+    assert np.abs(forecast - PositionsForecaster(SHIPPED)(windows)).max() < 1e-5

@@ -28,7 +28,8 @@ A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what
 - The first pose of the decoding loop is not the last noisy observation but the model's estimate of the
   true present pose (`PresentFilter`): per joint, a learned blend between the last observation and the
   end point of a straight-line fit through the last FIT_FRAMES frames, the blend set by how far those
-  frames scatter about the line (jitter means noise; a clean joint keeps its observation). The fit's
+  frames scatter about a straight line and about a parabola (scatter about both means noise; about the
+  line only, a limb turning: a clean joint keeps its observation). The fit's
   slope is blended into the first velocity the same way. The present is a second output, `present`,
   trained against the clean pose, and every forecast step is summed from it. (A correction read from the
   motion context instead trained badly: the context summarises the whole window, not the last pose.)
@@ -76,37 +77,52 @@ def from_window_frame(points, origin, cos, sin):
 FIT_FRAMES = 10  # 0.4 s: long enough to average stereo noise, short enough to follow a limb's turn
 
 
-def line_fit_weights(frames):
-    """(end point, slope) weights (2, frames) of a least-squares straight line through `frames` samples."""
+def polynomial_fit_weights(frames, degree):
+    """(degree + 1, frames) weights of a least-squares polynomial through `frames` samples at t = 1 - frames
+    .. 0: row 0 gives its value at t = 0 (the newest frame), row 1 its slope there."""
     t = torch.arange(1 - frames, 1, dtype=torch.float64)
-    design = torch.stack([torch.ones_like(t), t], dim=1)
+    design = torch.stack([t ** k for k in range(degree + 1)], dim=1)
     return torch.linalg.pinv(design).to(torch.float32)
+
+
+def fit_scatter(recent, weights):
+    """(N, 17) metres: RMS over the frames of each joint's distance from its fitted polynomial."""
+    t = torch.arange(1 - recent.shape[1], 1, dtype=recent.dtype, device=recent.device)
+    powers = torch.stack([t ** k for k in range(weights.shape[0])])  # (degree + 1, frames)
+    fitted = torch.einsum("kt,ntd->nkd", weights, recent)
+    residual = recent - torch.einsum("nkd,kt->ntd", fitted, powers)
+    return (residual ** 2).unflatten(-1, (NUM_JOINTS, 3)).sum(-1).mean(1).sqrt()
 
 
 class PresentFilter(nn.Module):
     """The present pose and velocity of canonical poses (N, T, 51), denoised where the input is jittery.
 
-    Per joint j: present = p_T + g_j (c - p_T), velocity = v_T + g_j (s - v_T), with c and s the end point
-    and slope of the straight line through the last FIT_FRAMES poses and g_j = sigmoid(W log(rms_j) + b),
-    rms the poses' scatter about their lines (metres). Starts as g ~ 0: the observation as it came.
+    Per joint j the present is a weighted mean of three estimates, the last observation p_T and the end
+    points of a straight line and a parabola fitted through the last FIT_FRAMES poses (the line averages
+    more noise away, the parabola follows a turning limb), and the velocity the same mean of v_T and the
+    fits' end slopes. The weights are softmax(W [log rms_line; log rms_parabola] + b) of the poses'
+    scatter (metres) about each fit: scatter about the parabola too is noise. Starts with 96 % on p_T.
     """
 
     def __init__(self):
         super().__init__()
-        self.register_buffer("fit", line_fit_weights(FIT_FRAMES))
-        self.gate = nn.Linear(NUM_JOINTS, NUM_JOINTS)
-        nn.init.zeros_(self.gate.weight)
-        nn.init.constant_(self.gate.bias, -4.0)
+        self.register_buffer("line", polynomial_fit_weights(FIT_FRAMES, 1))
+        self.register_buffer("parabola", polynomial_fit_weights(FIT_FRAMES, 2))
+        self.weights = nn.Linear(2 * NUM_JOINTS, 3 * NUM_JOINTS)
+        nn.init.zeros_(self.weights.weight)
+        with torch.no_grad():
+            self.weights.bias.copy_(torch.tensor([4.0, 0.0, 0.0]).repeat_interleave(NUM_JOINTS))
 
     def forward(self, poses):
         recent = poses[:, -FIT_FRAMES:]
-        end, slope = torch.einsum("kt,ntd->knd", self.fit, recent)
-        line = end.unsqueeze(1) + slope.unsqueeze(1) * torch.arange(1 - FIT_FRAMES, 1, dtype=poses.dtype,
-                                                                    device=poses.device).reshape(1, -1, 1)
-        scatter = ((recent - line) ** 2).unflatten(-1, (NUM_JOINTS, 3)).sum(-1).mean(1).sqrt()  # (N, 17)
-        g = torch.sigmoid(self.gate(torch.log(scatter + 1e-4))).repeat_interleave(3, dim=-1)
-        last, velocity = poses[:, -1], poses[:, -1] - poses[:, -2]
-        return last + g * (end - last), velocity + g * (slope - velocity)
+        scatter = torch.cat([fit_scatter(recent, self.line), fit_scatter(recent, self.parabola)], dim=-1)
+        weights = torch.softmax(self.weights(torch.log(scatter + 1e-4)).unflatten(-1, (3, NUM_JOINTS)), dim=1)
+        weights = weights.repeat_interleave(3, dim=-1)  # (N, 3 estimates, 51)
+        line_end, line_slope = torch.einsum("kt,ntd->knd", self.line, recent)
+        parabola_end, parabola_slope = torch.einsum("kt,ntd->knd", self.parabola[:2], recent)
+        presents = torch.stack([poses[:, -1], line_end, parabola_end], dim=1)
+        velocities = torch.stack([poses[:, -1] - poses[:, -2], line_slope, parabola_slope], dim=1)
+        return (weights * presents).sum(dim=1), (weights * velocities).sum(dim=1)
 
 
 def observed_joints(history):

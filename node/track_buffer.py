@@ -19,13 +19,22 @@ motion the person did not make; the model would forecast from fabricated history
 cleared instead and the track is ready again HISTORY ticks later. Late frames are dropped rather than
 reordered: their ticks have already been emitted and may have been forecast from.
 
+Why a model that takes missing joints changes that (`impute=False`, for a model whose contract says
+`takes_missing`: it fills NaN joints and frames itself). Such a model can be told what was not seen, so
+nothing has to be invented: the ticks inside a hole longer than MAX_GAP_NS are stored as unseen (NaN,
+confidence 0, flagged imputed) instead of resetting the track, up to `max_gap_ns`; only a longer hole
+restarts it. A new or restarted track is ready once `min_history` of its ticks were seen, the window's
+earlier ticks NaN, instead of after a full window. Holes up to MAX_GAP_NS are interpolated as before.
+
 Why this imputation. The model needs all 17 joints. A joint that drops out (occlusion, detector miss)
 is carried forward from its last observation in the window and moved with the pelvis since then, so a
 hidden arm keeps travelling with a walking body instead of being left behind; with no pelvis to follow
 it simply stays. A joint not observed anywhere in the window is put on its parent (a zero-length bone):
 the least-wrong guess that keeps it on the body. Imputation runs once, when a tick is stored, from
 earlier ticks only, so a tick never changes after the model has seen it; `window_imputed` says which
-values are guesses, and ticks with too few real joints keep the track from being ready.
+values are guesses, and ticks with too few real joints keep the track from being ready. For a model that
+takes missing joints the guesses stay out of its input (`window_positions` has NaN there) and serve only
+the published pose at the origin (`newest_positions`), which a planner must be able to use as it is.
 """
 
 from collections import deque
@@ -53,15 +62,30 @@ class _Tick(NamedTuple):
 
 
 class TrackBuffer:
-    """The last `window` grid ticks of one track; feed it frames with `add`."""
+    """The last `window` grid ticks of one track; feed it frames with `add`.
+
+    `impute=True` (a model that needs every joint): missing joints are imputed, a hole over `max_gap_ns`
+    (at most MAX_GAP_NS) restarts the track, and it is ready with a full window. `impute=False` (a model
+    that takes NaN, model/contract.py `takes_missing`): `window_positions` keeps unseen joints and ticks
+    NaN, holes up to `max_gap_ns` are bridged with unseen ticks, and the track is ready once `min_history`
+    ticks were seen.
+    """
 
     def __init__(self, track_id, window=HISTORY, grid_ns=FRAME_NS, max_gap_ns=MAX_GAP_NS,
-                 min_joints=MIN_JOINTS):
+                 min_joints=MIN_JOINTS, impute=True, min_history=None):
+        min_history = window if min_history is None else min_history
+        if impute and (max_gap_ns > MAX_GAP_NS or min_history != window):
+            raise ValueError("only a buffer for a model that takes missing joints (impute=False) bridges holes "
+                             f"over {MAX_GAP_NS / 1e6:.0f} ms or is ready before a full window")
+        if not 1 <= min_history <= window:
+            raise ValueError(f"min_history must be 1..{window}, got {min_history}")
         self.track_id = track_id
         self.window = window
         self.grid_ns = grid_ns
         self.max_gap_ns = max_gap_ns
         self.min_joints = min_joints
+        self.impute = impute
+        self.min_history = min_history
         self._ticks = deque(maxlen=window)
         self._last = None  # (capture_time_ns, positions, confidence) of the last accepted frame
         self.frames = 0  # accepted frames
@@ -105,8 +129,12 @@ class TrackBuffer:
         after = time_ns - 1 if previous is None else previous[0]
         first = (after // self.grid_ns + 1) * self.grid_ns
         completed = list(range(first, time_ns + 1, self.grid_ns))
+        bridged = previous is not None and time_ns - previous[0] > MAX_GAP_NS  # too long to interpolate across
         for tick_ns in completed:
-            self._store(tick_ns, *self._interpolate(tick_ns, previous, current))
+            if bridged and tick_ns != time_ns:
+                self._store(tick_ns, np.full((_NUM_JOINTS, 3), np.nan), np.zeros(_NUM_JOINTS))
+            else:
+                self._store(tick_ns, *self._interpolate(tick_ns, previous, current))
         return completed
 
     @staticmethod
@@ -141,11 +169,23 @@ class TrackBuffer:
         present = ~tick.imputed  # a pelvis never seen: the centre of what is seen, if anything is
         return tick.positions[present].mean(axis=0) if present.any() else np.zeros(3)
 
+    @staticmethod
+    def _seen_joints(tick):
+        return _NUM_JOINTS - int(tick.imputed.sum())
+
     @property
     def ready(self):
-        """True when `window` consecutive ticks are held, each with at least `min_joints` real joints."""
-        return len(self._ticks) == self.window and all(
-            _NUM_JOINTS - tick.imputed.sum() >= self.min_joints for tick in self._ticks)
+        """Imputing: `window` consecutive ticks are held, each with at least `min_joints` real joints.
+        Otherwise: `min_history` seen ticks, the newest with at least `min_joints` real joints."""
+        if self.impute:
+            return len(self._ticks) == self.window and all(
+                self._seen_joints(tick) >= self.min_joints for tick in self._ticks)
+        return (self.seen_ticks >= self.min_history and self._seen_joints(self._ticks[-1]) >= self.min_joints)
+
+    @property
+    def seen_ticks(self):
+        """How many of the window's ticks had at least one joint seen (not a hole, not before the track began)."""
+        return sum(self._seen_joints(tick) > 0 for tick in self._ticks)
 
     @property
     def last_tick_ns(self):
@@ -155,23 +195,45 @@ class TrackBuffer:
     def last_frame_ns(self):
         return self._last[0] if self._last else None
 
-    def _stack(self, field, dtype):
-        if len(self._ticks) < self.window:
+    def _stack(self, field, dtype, before_first):
+        """One field of every tick, oldest first; a non-imputing buffer pads the ticks before its first with
+        `before_first`, an imputing one needs a full window."""
+        values = [getattr(tick, field) for tick in self._ticks]
+        missing = self.window - len(values)
+        if missing and (self.impute or not values):
             raise ValueError(f"track {self.track_id} holds {len(self._ticks)} of {self.window} ticks")
-        return np.array([getattr(tick, field) for tick in self._ticks], dtype=dtype)
+        return np.array([before_first(back) for back in range(missing, 0, -1)] + values, dtype=dtype)
 
     def window_ticks(self):
-        """(window,) int64 tick times, oldest first."""
-        return self._stack("time_ns", np.int64)
+        """(window,) int64 tick times, oldest first (a short track's window reaches back before its first)."""
+        return self._stack("time_ns", np.int64, lambda back: self._ticks[0].time_ns - back * self.grid_ns)
 
     def window_positions(self):
-        """(window, 17, 3) float32 metres, oldest first, imputed (no NaN)."""
-        return self._stack("positions", np.float32)
+        """(window, 17, 3) float32 metres, oldest first: the model's input. Imputing: imputed (no NaN);
+        otherwise NaN for unseen joints and for the ticks before the track's first."""
+        positions = self._stack("positions", np.float32, lambda back: np.full((_NUM_JOINTS, 3), np.nan))
+        if not self.impute:
+            positions[self.window_imputed()] = np.nan
+        return positions
 
     def window_imputed(self):
-        """(window, 17) bool: True where the joint was missing and its position is imputed."""
-        return self._stack("imputed", bool)
+        """(window, 17) bool: True where the joint was missing (its position imputed, or NaN for the model)."""
+        return self._stack("imputed", bool, lambda back: np.ones(_NUM_JOINTS, bool))
 
     def window_confidence(self):
         """(window, 17) float32, interpolated like the positions; 0 for imputed joints."""
-        return self._stack("confidence", np.float32)
+        return self._stack("confidence", np.float32, lambda back: np.zeros(_NUM_JOINTS))
+
+    def newest_positions(self):
+        """(17, 3) float32: the newest tick's pose, missing joints imputed (no NaN), whatever the model takes."""
+        return self._ticks[-1].positions.astype(np.float32)
+
+    def seen_at(self, tick_ns):
+        """(positions (17, 3), seen (17,) bool) of a held tick, or None when it is not held."""
+        if not self._ticks:
+            return None
+        back, off_grid = divmod(self._ticks[-1].time_ns - tick_ns, self.grid_ns)
+        if off_grid or not 0 <= back < len(self._ticks):
+            return None
+        tick = self._ticks[-1 - back]
+        return tick.positions, ~tick.imputed

@@ -18,6 +18,7 @@ BASE = _rng.uniform(-1, 1, (17, 3))  # m
 VELOCITY = _rng.uniform(-1, 1, (17, 3))  # m/s
 PHASE = _rng.uniform(0, 2 * np.pi, (17, 3))
 FREQ_HZ = 1.0
+BRIDGE_NS = 400 * MS  # the node's default [node] max_gap_s, for a model that takes missing joints
 
 
 def motion(times_ns, amplitude=0.0):
@@ -289,15 +290,111 @@ def test_wrong_track_and_short_window_raise():
 
 
 @settings(max_examples=60)
-@given(st.lists(st.integers(1, 150 * MS), min_size=1, max_size=60), st.integers(0, FRAME_NS - 1))
-def test_ticks_match_an_independent_oracle(intervals, start):
+@given(st.lists(st.integers(1, 500 * MS), min_size=1, max_size=60), st.integers(0, FRAME_NS - 1), st.booleans())
+def test_ticks_match_an_independent_oracle(intervals, start, impute):
     times = (T0 + start + np.cumsum([0] + intervals)).tolist()
-    buffer = TrackBuffer(0, window=5)
+    max_gap_ns = MAX_GAP_NS if impute else BRIDGE_NS
+    buffer = TrackBuffer(0, window=5, impute=impute, max_gap_ns=max_gap_ns, min_history=None if impute else 2)
     expected, gaps = grid_between(times[0], times[0]), 0
     for previous, t in zip(times, times[1:]):
-        if t - previous > MAX_GAP_NS:
+        if t - previous > max_gap_ns:
             expected, gaps = expected + grid_between(t, t), gaps + 1
         else:
             expected += grid_between(previous + 1, t)
     assert feed(buffer, [make_frame(t, motion(T0)) for t in times]) == expected
     assert buffer.gaps == gaps and len(buffer) <= 5
+
+
+# --- a buffer for a model that takes missing joints (impute=False) ------------------------------------------
+
+def nan_buffer(**settings):
+    return TrackBuffer(0, impute=False, **({"max_gap_ns": BRIDGE_NS, "min_history": 8} | settings))
+
+
+def test_a_hole_under_max_gap_is_bridged_with_unseen_ticks_not_interpolated():
+    times = T0 + np.arange(60) * FRAME_NS
+    times = np.delete(times, np.arange(40, 45))  # 5 frames missed: a 240 ms hole
+    buffer = nan_buffer()
+    ticks = feed(buffer, [make_frame(int(t), motion(t)) for t in times])
+    assert ticks == grid_between(int(times[0]), int(times[-1])) and buffer.gaps == 0
+    window_ticks = buffer.window_ticks()
+    unseen = np.isin(window_ticks, T0 + np.arange(40, 45) * FRAME_NS)
+    assert unseen.sum() == 5 and buffer.seen_ticks == HISTORY - 5 and buffer.ready
+    positions = buffer.window_positions()
+    assert np.isnan(positions[unseen]).all() and buffer.window_imputed()[unseen].all()
+    assert (buffer.window_confidence()[unseen] == 0).all()
+    np.testing.assert_allclose(positions[~unseen], motion(window_ticks[~unseen]), atol=1e-5)
+
+
+def test_holes_up_to_max_gap_ns_are_still_interpolated():
+    times = np.delete(T0 + np.arange(40) * FRAME_NS, [20, 30])  # single drops: 80 ms holes
+    buffer = nan_buffer()
+    feed(buffer, [make_frame(int(t), motion(t)) for t in times])
+    assert buffer.seen_ticks == HISTORY and not buffer.window_imputed().any()
+    np.testing.assert_allclose(buffer.window_positions(), motion(buffer.window_ticks()), atol=1e-5)
+
+
+def test_a_hole_over_max_gap_restarts_and_min_history_seen_ticks_make_it_ready():
+    buffer = nan_buffer()
+    feed(buffer, [make_frame(T0 + i * FRAME_NS, motion(T0 + i * FRAME_NS)) for i in range(40)])
+    restart = T0 + 39 * FRAME_NS + BRIDGE_NS + FRAME_NS  # 440 ms after the last frame
+    for i in range(8):
+        t = restart + i * FRAME_NS
+        assert buffer.add(make_frame(t, motion(t))) == [t]
+        assert buffer.ready == (i == 7) and buffer.seen_ticks == i + 1
+    assert buffer.gaps == 1
+    positions = buffer.window_positions()  # 22 ticks before the track restarted, NaN
+    assert positions.shape == (HISTORY, 17, 3) and np.isnan(positions[:22]).all()
+    np.testing.assert_allclose(positions[22:], motion(restart + np.arange(8) * FRAME_NS), atol=1e-5)
+    assert buffer.window_ticks().tolist() == [restart + k * FRAME_NS for k in range(-22, 8)]
+    assert buffer.window_imputed()[:22].all() and (buffer.window_confidence()[:22] == 0).all()
+
+
+def test_missing_joints_are_nan_for_the_model_and_imputed_in_the_newest_pose():
+    wrist = J["left_wrist"]
+    buffer = nan_buffer()
+    for i in range(10):
+        pose = motion(T0 + i * FRAME_NS)
+        if i >= 5:
+            pose[wrist] = np.nan
+        buffer.add(make_frame(T0 + i * FRAME_NS, pose))
+    positions = buffer.window_positions()
+    assert np.isnan(positions[-5:, wrist]).all() and np.isfinite(positions[-10:-5]).all()
+    assert np.isfinite(buffer.newest_positions()).all()  # the published pose at the origin: imputed as ever
+    np.testing.assert_array_equal(buffer.window_imputed()[-5:, wrist], True)
+
+
+def test_the_newest_tick_needs_min_joints_and_a_short_track_is_not_ready():
+    buffer = nan_buffer()
+    for i in range(7):
+        buffer.add(make_frame(T0 + i * FRAME_NS, motion(T0 + i * FRAME_NS)))
+    assert not buffer.ready and buffer.seen_ticks == 7
+    pose = motion(T0 + 7 * FRAME_NS)
+    pose[1:17 - MIN_JOINTS + 2] = np.nan  # one joint fewer than MIN_JOINTS
+    buffer.add(make_frame(T0 + 7 * FRAME_NS, pose))
+    assert buffer.seen_ticks == 8 and not buffer.ready
+    buffer.add(make_frame(T0 + 8 * FRAME_NS, motion(T0 + 8 * FRAME_NS)))
+    assert buffer.ready
+
+
+def test_seen_at_gives_a_held_tick_and_its_seen_joints():
+    buffer = nan_buffer()
+    pose = motion(T0)
+    pose[3] = np.nan
+    buffer.add(make_frame(T0, pose))
+    buffer.add(make_frame(T0 + 5 * FRAME_NS, motion(T0 + 5 * FRAME_NS)))  # 4 unseen ticks between
+    positions, seen = buffer.seen_at(T0)
+    assert seen.sum() == 16 and not seen[3]
+    np.testing.assert_allclose(positions[seen], pose[seen], atol=1e-6)
+    assert not buffer.seen_at(T0 + 2 * FRAME_NS)[1].any()
+    assert buffer.seen_at(T0 - FRAME_NS) is None and buffer.seen_at(T0 + 6 * FRAME_NS) is None
+    assert buffer.seen_at(T0 + 1) is None
+
+
+def test_only_a_buffer_for_a_model_that_takes_missing_joints_bridges_or_starts_short():
+    with pytest.raises(ValueError, match="impute=False"):
+        TrackBuffer(0, max_gap_ns=BRIDGE_NS)
+    with pytest.raises(ValueError, match="impute=False"):
+        TrackBuffer(0, min_history=8)
+    with pytest.raises(ValueError, match="min_history must be 1..30, got 31"):
+        TrackBuffer(0, impute=False, min_history=31)

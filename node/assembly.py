@@ -78,7 +78,7 @@ def build_node(config, driver_kind=None, port=None):
     publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
-                recorder=recorder)
+                recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"])
     return node, publisher
 
 

@@ -84,10 +84,14 @@ class _TimedForecaster:
     def __init__(self, forecaster):
         self._forecaster, self.calls = forecaster, []
         self.horizon, self.radius, self.describe = forecaster.horizon, forecaster.radius, forecaster.describe
+        self.takes_missing = forecaster.takes_missing
 
     def __call__(self, history):
+        return self.predict(history)["forecast"]
+
+    def predict(self, history):
         start = time.perf_counter()
-        out = self._forecaster(history)
+        out = self._forecaster.predict(history)
         self.calls.append((time.perf_counter() - start) * 1e3)
         return out
 

@@ -1,4 +1,5 @@
-"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules)."""
+"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules) and, for
+the keys with a range, against RANGES."""
 
 from pathlib import Path
 
@@ -40,6 +41,8 @@ SCHEMA = {
         "lost_after_s": Key(float),
         "max_age_s": Key(float),
         "status_every_s": Key(float),
+        "max_gap_s": Key(float),
+        "min_history": Key(int),
     },
     "model": {
         "path": Key(Path),
@@ -58,6 +61,13 @@ SCHEMA = {
 }
 
 
+# (section, key) -> (lowest, highest) allowed, both included.
+RANGES = {
+    ("node", "max_gap_s"): (0.1, 1.2),  # from the 0.1 s the track buffer interpolates across to the 1.2 s window
+    ("node", "min_history"): (2, 30),  # two seen ticks give the model one velocity; 30 is the whole window
+}
+
+
 # The shipped config.toml, installed with the package (a link to it in a checkout).
 PACKAGED_CONFIG = Path(__file__).with_name("default_config.toml")
 
@@ -70,4 +80,10 @@ def default_config_path():
 
 def load_config(path=None):
     """The config at `path`, or at default_config_path() when None."""
-    return load_toml(default_config_path() if path is None else path, SCHEMA)
+    path = default_config_path() if path is None else path
+    config = load_toml(path, SCHEMA)
+    for (section, key), (lowest, highest) in RANGES.items():
+        value = config.get(section, {}).get(key)
+        if value is not None and not lowest <= value <= highest:
+            raise ConfigError(f"{path}: [{section}] {key} must be {lowest} to {highest}, got {value!r}")
+    return config

@@ -2,7 +2,9 @@
 
 The contract (model/contract.py): input `history` float32 [N, 30, 17, 3] (world metres at 25 Hz,
 canonical joints), output `forecast` [N, H, 17, 3], metadata with the joints, rate, window, horizon H and
-`radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong.
+`radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong. A model
+that takes missing joints (`takes_missing`) accepts NaN in `history`; one that estimates the present pose
+also has the output `present` [N, 17, 3].
 """
 
 import hashlib
@@ -19,6 +21,8 @@ class PositionsForecaster:
         if contract.representation != "positions":
             raise ModelFileError(f"{where}: a {contract.representation} model; the node needs a positions model")
         self.horizon, self.radius = contract.horizon, contract.radius_m
+        self.takes_missing = contract.takes_missing  # NaN in `history` for unseen joints and ticks
+        self.estimates_present = "present" in self.model.outputs
         shape = self.model.session.get_inputs()[0].shape
         if list(shape[1:]) != input_shape("positions"):
             raise ModelFileError(f"{where}: input history is {shape}, expected [N, {', '.join(map(str, input_shape('positions')))}]")
@@ -27,11 +31,18 @@ class PositionsForecaster:
 
     def __call__(self, history):
         """(N, 30, 17, 3) -> (N, H, 17, 3) float32."""
-        forecast = self.model(history)
-        expected = (len(history), self.horizon, *input_shape("positions")[1:])
-        if forecast.shape != expected:
-            raise ModelFileError(f"{self.model.path}: forecast came out {forecast.shape}, expected {expected}")
-        return forecast
+        return self.predict(history)["forecast"]
+
+    def predict(self, history):
+        """(N, 30, 17, 3) -> {"forecast": (N, H, 17, 3)} float32, and "present": (N, 17, 3) when the model
+        estimates it."""
+        outputs = self.model.run(history)
+        joints = input_shape("positions")[1:]
+        shapes = {"forecast": (len(history), self.horizon, *joints), "present": (len(history), *joints)}
+        for name, expected in shapes.items():
+            if name in outputs and outputs[name].shape != expected:
+                raise ModelFileError(f"{self.model.path}: {name} came out {outputs[name].shape}, expected {expected}")
+        return outputs
 
     def describe(self):
         return {"name": self.name, "sha256": self.sha256}

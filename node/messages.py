@@ -3,27 +3,33 @@
 docs/protocol.md ("Forecast stream (ZeroMQ), version 1") is the schema in prose; these classes are the
 same schema in code, and tests/test_protocol.py checks the one against the other. A field's value goes
 on the wire as it is (numpy arrays as array maps, node/protocol.py), nested dataclasses as maps, and the
-fields' order here is their order in the msgpack map. `encode()` gives the bytes to publish, with the
-topic, `schema`, `version` and `kind` that node/protocol.py adds to every message.
+fields' order here is their order in the msgpack map. An optional field (`OPTIONAL`) is left out of the
+map while it is None. `encode()` gives the bytes to publish, with the topic, `schema`, `version` and
+`kind` that node/protocol.py adds to every message.
 """
 
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import ClassVar
 
 import numpy as np
-from skelcast.model.contract import FRAME_NS
+from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
 from skelcast.node.protocol import encode
 
 FRAME_ID = "world"  # x forward, y left, z up, metres
 DT_S = FRAME_NS / 1e9  # the forecast step and the input grid period
-TRACK_STATES = ("tracked", "coasting", "lost")
+TRACK_STATES = ("tracked", "coasting", "lost")  # a person's, in a forecast message
+# A live track's, in status: "warming" while fewer than HISTORY of its window's ticks were seen.
+STATUS_TRACK_STATES = ("warming", "tracked", "coasting")
+OPTIONAL = {"optional": True}  # field metadata: left out of the message while None
 
 
 def wire_map(value):
-    """The msgpack map of a message or one of its parts: a dataclass's fields in order, maps kept."""
+    """The msgpack map of a message or one of its parts: a dataclass's fields in order (optional ones only when
+    set), maps kept."""
     if is_dataclass(value) and not isinstance(value, type):
-        return {f.name: wire_map(getattr(value, f.name)) for f in fields(value)}
+        return {f.name: wire_map(getattr(value, f.name)) for f in fields(value)
+                if not (f.metadata.get("optional") and getattr(value, f.name) is None)}
     if isinstance(value, list):
         return [wire_map(v) for v in value]
     return value
@@ -54,6 +60,8 @@ class Person:
     forecast: np.ndarray  # <f4 (H, 17, 3) metres, step k at origin + (k + 1) dt
     radius: np.ndarray  # <f4 (H, 17) metres
     origin_ns: int  # the grid tick this forecast starts from (older than the message's while coasting)
+    history_ticks: int = HISTORY  # of the window's ticks, those seen (fewer: a warm start or a hole)
+    present: np.ndarray = field(default=None, metadata=OPTIONAL)  # <f4 (17, 3): the model's denoised present pose
 
     def with_state(self, state):
         return replace(self, state=state)
@@ -113,7 +121,7 @@ class Status(_Message):
     input_hz: float  # frames in per second since the previous status
     output_hz: float  # forecasts out per second since the previous status
     latency_ms: Latency
-    tracks: dict  # state -> count
+    tracks: dict  # state (STATUS_TRACK_STATES) -> count
     driver: object  # the driver's DriverHealth (drivers/base.py)
     frames_in: int
     dropped_stale: int

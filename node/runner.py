@@ -11,7 +11,13 @@ waiting at most `queue_wait_s` for a frame when there is none.
 
 Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
 without one (its last forecast is re-published on each grid period, flagged); `lost` after
-`lost_after_s` (published once, then forgotten).
+`lost_after_s` (published once, then forgotten). Status calls a tracked track `warming` while fewer than
+HISTORY of its window's ticks were seen: not forecast yet, or (a model that takes missing joints)
+forecast from a short or holed history.
+
+The model decides how a track is buffered (node/track_buffer.py): one that takes missing joints gets
+NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
+any other gets imputed joints, a restart after a 100 ms hole and a full window first.
 """
 
 import logging
@@ -42,11 +48,13 @@ class Track:
 
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01):
+                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01,
+                 max_gap_s=0.4, min_history=8):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
+        self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
         self.status_every_ns = int(status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
@@ -93,7 +101,7 @@ class Node:
             return []
         track = self.tracks.get(frame.track_id)
         if track is None:
-            track = self.tracks[frame.track_id] = Track(TrackBuffer(frame.track_id))
+            track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id))
         track.last_arrival_ns, track.state = now_ns, "tracked"
         try:
             return track.buffer.add(frame)
@@ -102,14 +110,21 @@ class Node:
             self.counters["errors"] += 1
             return []
 
+    def _new_buffer(self, track_id):
+        if self.forecaster.takes_missing:
+            return TrackBuffer(track_id, impute=False, max_gap_ns=self.max_gap_ns, min_history=self.min_history)
+        return TrackBuffer(track_id)
+
     def process(self, frames, now_ns):
         """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
         pending = {}  # tick -> [(track, window snapshot)]
         for frame in frames:
             ticks = self._ingest(frame, now_ns)
-            track = self.tracks.get(frame.track_id)
+            if not ticks:
+                continue
+            track = self.tracks[frame.track_id]
             # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
-            if ticks and track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
+            if track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
                 pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
         for tick in sorted(pending):
             self._forecast_tick(tick, pending[tick])
@@ -117,19 +132,22 @@ class Node:
     @staticmethod
     def _snapshot(track, frame):
         buffer = track.buffer
-        return {"history": buffer.window_positions(), "confidence": buffer.window_confidence()[-1],
-                "imputed": buffer.window_imputed()[-1], "last_seen_ns": buffer.last_frame_ns,
+        return {"history": buffer.window_positions(), "observed": buffer.newest_positions(),
+                "confidence": buffer.window_confidence()[-1], "imputed": buffer.window_imputed()[-1],
+                "history_ticks": buffer.seen_ticks, "last_seen_ns": buffer.last_frame_ns,
                 "completed_by_ns": frame.capture_time_ns}
 
     def _forecast_tick(self, tick_ns, entries):
         """One model call for every track whose window ended at `tick_ns`, one message."""
-        forecast = self.forecaster(np.stack([snapshot["history"] for _, snapshot in entries]))
+        outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
+        present = outputs.get("present", [None] * len(entries))
         people = []
-        for (track, snapshot), predicted in zip(entries, forecast):
+        for (track, snapshot), predicted, present_pose in zip(entries, outputs["forecast"], present):
             track.person = Person(
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
-                observed=snapshot["history"][-1], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
-                forecast=predicted, radius=self.forecaster.radius, origin_ns=tick_ns)
+                observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
+                forecast=predicted, radius=self.forecaster.radius, origin_ns=tick_ns,
+                history_ticks=snapshot["history_ticks"], present=present_pose)
             people.append(track.person)
         self._publish_forecast(tick_ns, people)
         now = self.clock()
@@ -179,7 +197,8 @@ class Node:
         frames, published = self._window_counts
         states = {}
         for track in self.tracks.values():
-            states[track.state] = states.get(track.state, 0) + 1
+            state = self._status_state(track)
+            states[state] = states.get(state, 0) + 1
         status = Status(
             input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
@@ -187,6 +206,13 @@ class Node:
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
         return status
+
+    @staticmethod
+    def _status_state(track):
+        """A track's state in status: `warming` while tracked with fewer than a full window of seen ticks."""
+        if track.state == "tracked" and track.buffer.seen_ticks < track.buffer.window:
+            return "warming"
+        return track.state
 
     def send_status(self, now_ns):
         """Publish meta and status now (step() does when they are due; run() once more at the end)."""

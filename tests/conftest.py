@@ -43,6 +43,27 @@ def cmu_root(data_root):
     return data_root / "cmu" / "train"
 
 
+@pytest.fixture(scope="session")
+def camera_model(h36m_root, tmp_path_factory):
+    """A tiny camera-ready positions model (ONNX: takes NaN for missing joints, outputs the present pose too),
+    trained for 5 steps on subject 1 and exported with a 0.25 m radius everywhere (about 15 s, once)."""
+    import numpy as np
+    from skelcast.model.export import export_positions_onnx
+    from skelcast.model.train import PositionsTrainer, load_train_config
+
+    config = load_train_config(REPO / "model" / "configs" / "mhu_xyz_camera.toml")
+    config["data"].update(h36m_root=h36m_root, train_subjects=[1])
+    config["model"].update(embed_dim=32, hidden_dim=32, attention_dim=32)
+    config["augment"].update(camera_prob=1.0, short_history_prob=0.5, min_history=8)
+    config["train"].update(batch_size=16, validate_every=10_000, checkpoint_every=5, threads=1)
+    folder = tmp_path_factory.mktemp("camera_model")
+    trainer = PositionsTrainer(config, folder / "run")
+    trainer.run(steps=5, log_every=5)
+    out = folder / "camera.onnx"
+    export_positions_onnx(trainer.checkpoint_path, out, np.full((10, 17), 0.25, np.float32), 1, {}, {})
+    return out
+
+
 @pytest.fixture
 def private_cache(tmp_path, monkeypatch):
     """Send the loaders' parse cache to a fresh folder for one test."""

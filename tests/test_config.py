@@ -157,12 +157,27 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     ('path = "package:model/weights/mhu_xyz.onnx"', 'path = ""', "[model] path must not be empty"),
     ('kind = "replay"', 'kind = "oak"', "[driver] kind must be one of ['replay', 'serial', 'depthai']"),
     ("depthai_fps = 25.0", 'depthai_fps = "25"', "[driver] depthai_fps must be float"),
+    ("min_history = 8", "min_history = 8.5", "[node] min_history must be int, got float 8.5"),
+    ("min_history = 8", "min_history = 1", "[node] min_history must be 2 to 30, got 1"),
+    ("max_gap_s = 0.4", "max_gap_s = 2", "[node] max_gap_s must be 0.1 to 1.2, got 2.0"),
 ])
 def test_node_sections_name_the_bad_key(write_config, old, new, fragment):
     text = SHIPPED.read_text()
     assert old in text
     with pytest.raises(ConfigError, match=re.escape(fragment)):
         load_config(write_config(text.replace(old, new, 1)))
+
+
+def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
+    from skelcast.node.assembly import build_node
+
+    config = load_config(shipped_config({"node.max_gap_s": 0.3, "node.min_history": 5,
+                                         "publish.endpoint": free_endpoint}))
+    node, publisher = build_node(config)
+    try:
+        assert (node.max_gap_ns, node.min_history) == (300_000_000, 5)
+    finally:
+        publisher.close()
 
 
 def test_an_optional_path_may_be_empty_and_is_otherwise_resolved(write_config):

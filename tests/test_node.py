@@ -101,12 +101,12 @@ MS = 1_000_000  # the node's fake clock: every reading is 1 ms after the previou
 
 @pytest.fixture
 def stepped_node(fake_clock):
-    """make(out, transform=identity, **settings): a node with the shipped baseline model, a fake clock at
-    START and no driver thread, to drive with step()."""
-    def make(out, transform=SensorTransform.identity(), **settings):
+    """make(out, transform=identity, forecaster=None, **settings): a node with the shipped baseline model (or
+    `forecaster`), a fake clock at START and no driver thread, to drive with step()."""
+    def make(out, transform=SensorTransform.identity(), forecaster=None, **settings):
         settings = {"max_age_s": 10.0} | settings
-        return Node(ListDriver([]), PositionsForecaster(MODEL), out, transform, clock=fake_clock(START, MS),
-                    **settings)
+        return Node(ListDriver([]), forecaster or PositionsForecaster(MODEL), out, transform,
+                    clock=fake_clock(START, MS), **settings)
     return make
 
 
@@ -241,6 +241,65 @@ def test_a_failing_recorder_is_reported_and_the_node_goes_on(stepped_node, caplo
     counters = drive(stepped_node(out, recorder=BrokenRecorder()), walking_frames(1, 40, START))
     assert counters["errors"] == 1 and "No space left on device" in caplog.text and "broken.mcap" in caplog.text
     assert len([f for f in out.kind("forecast") if f["people"][0]["state"] == "tracked"]) == 11
+
+
+# --- a model that takes missing joints: warm starts and bridged holes -----------------------------------------
+
+class KeepsInputs:
+    """A forecaster that keeps the histories it was given."""
+
+    def __init__(self, forecaster):
+        self.forecaster, self.histories = forecaster, []
+        self.horizon, self.radius, self.takes_missing = forecaster.horizon, forecaster.radius, forecaster.takes_missing
+        self.describe = forecaster.describe
+
+    def predict(self, history):
+        self.histories.append(history.copy())
+        return self.forecaster.predict(history)
+
+
+def fresh_people(out):
+    """(origin_ns, person) of every forecast made (not re-sent while coasting), in order."""
+    return [(f["origin_ns"], p) for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
+
+
+def test_a_model_that_takes_missing_joints_starts_early_and_bridges_short_holes(stepped_node, camera_model):
+    wrist = 13
+    frames = walking_frames(1, 100, START)
+    for frame in frames[20:26]:
+        frame.positions[wrist] = np.nan
+    kept = frames[:40] + frames[45:60] + frames[72:]  # a 240 ms hole (bridged), a 520 ms one (a restart)
+    forecaster = KeepsInputs(PositionsForecaster(camera_model))
+    out = Collect()
+    counters = drive(stepped_node(out, forecaster=forecaster, status_every_s=0.2), kept)
+    assert counters["errors"] == 0
+    people = fresh_people(out)
+    ticks = [(origin - START) // 40_000_000 for origin, _ in people]
+    # From the 8th tick of a track on ([node] min_history), and from the first frame after a bridged hole.
+    assert ticks == list(range(7, 40)) + list(range(45, 60)) + list(range(79, 100))
+    seen = [p["history_ticks"] for _, p in people]
+    assert seen[:33] == [min(k + 1, 30) for k in range(7, 40)]
+    assert seen[33] == 25 and seen[-21] == 8  # 5 unseen ticks in the window; restarted
+    for _, person in people:
+        assert person["present"].shape == (17, 3) and np.isfinite(person["present"]).all()
+        assert np.isfinite(person["forecast"]).all() and np.isfinite(person["observed"]).all()
+    first, hidden, bridged = (forecaster.histories[ticks.index(k)][0] for k in (7, 22, 45))
+    assert np.isnan(first[:22]).all() and np.isfinite(first[22:]).all()  # ticks before the track: NaN
+    assert np.isnan(hidden[-3:, wrist]).all() and not np.isnan(np.delete(hidden[-3:], wrist, axis=1)).any()
+    assert people[ticks.index(22)][1]["imputed"][wrist] and np.isfinite(people[ticks.index(22)][1]["observed"]).all()
+    assert np.isnan(bridged[-6:-1]).all() and np.isfinite(bridged[-1]).all()  # the hole's ticks: unseen
+    states = [status["tracks"] for status in out.kind("status")]
+    assert {"warming": 1} in states and {"tracked": 1} in states
+
+
+def test_the_baseline_model_is_warming_until_its_first_forecast_from_a_full_window(stepped_node):
+    out = Collect()
+    drive(stepped_node(out, status_every_s=0.2), walking_frames(1, 40, START))
+    people = fresh_people(out)
+    assert people[0][0] == START + 29 * 40_000_000 and {p["history_ticks"] for _, p in people} == {30}
+    assert "present" not in people[0][1]
+    states = [status["tracks"] for status in out.kind("status")]
+    assert states[:6] == [{"warming": 1}] * 6 and {"tracked": 1} in states[6:]
 
 
 # --- the threaded pump: Node.run -----------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
+from skelcast.node.messages import STATUS_TRACK_STATES, Forecast, Latency, Meta, Person, Status
 from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
 from skelcast.node.runner import Node
 
@@ -81,6 +81,7 @@ class Field:
     keys: tuple = None
     choices: tuple = None
     number: float = None
+    optional: bool = False  # "(optional: ...)": sent only when there is a value
 
 
 def _split(text, separator):
@@ -119,6 +120,7 @@ def _field(name, type_text, description):
         spec.choices = tuple(named)
     if re.match(r"^\d+\.\d+\b", inner):
         spec.number = float(inner.split()[0])
+    spec.optional = inner.startswith("optional")
     return spec
 
 
@@ -168,6 +170,8 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
     assert doc["meta"]["edges"].type == "[[int, int]]" and doc["meta"]["units"].choices == ("m",)
     assert doc["status"]["latency_ms"].keys == ("p50", "p95", "p99", "max") and doc["status"]["tracks"].keys is None
     assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "state", "last_error")
+    assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
+    assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
 
 
 def _is(value, type_name):
@@ -182,8 +186,11 @@ def _is(value, type_name):
 
 
 def assert_as_documented(body, documented, where, horizon):
-    assert set(body) == set(documented), f"{where}: sent {sorted(body)}, documented {sorted(documented)}"
+    required = {name for name, spec in documented.items() if not spec.optional}
+    assert required <= set(body) <= set(documented), f"{where}: sent {sorted(body)}, documented {sorted(documented)}"
     for name, spec in documented.items():
+        if name not in body:
+            continue
         value, at = body[name], f"{where}.{name}"
         if spec.type == "array":
             shape = tuple(horizon if d == "H" else d for d in spec.shape)
@@ -213,11 +220,11 @@ class QuietDriver(Driver):
         return iter(())
 
 
-def node_messages():
+def node_messages(model=MODEL):
     """The bytes a node publishes for two walking tracks (one with a hidden wrist), stepped until both are lost."""
     start, out = 1_000_000_000_000, RawPublisher()
     now = iter(range(start, start + 10**12, 1_000_000))
-    node = Node(QuietDriver(), PositionsForecaster(MODEL), out, SensorTransform.identity(), max_age_s=10.0,
+    node = Node(QuietDriver(), PositionsForecaster(model), out, SensorTransform.identity(), max_age_s=10.0,
                 status_every_s=0.5, clock=lambda: next(now))
     for k in range(40):
         frames = []
@@ -234,11 +241,12 @@ def node_messages():
     return out.messages
 
 
-def test_what_the_node_sends_is_what_docs_protocol_md_says():
-    """Every field of every message kind, by name, type, dtype and shape; decoded as a subscriber does."""
+def assert_stream_as_documented(messages):
+    """Every field of every message kind, by name, type, dtype and shape; decoded as a subscriber does. Returns
+    the person fields and the states (person and status) seen."""
     doc = documented_stream()
-    seen_kinds, seen_states = set(), set()
-    for message in node_messages():
+    seen_kinds, seen_states, seen_fields, status_states = set(), set(), set(), set()
+    for message in messages:
         kind, body = decode(message)
         seen_kinds.add(kind)
         envelope = {name: body.pop(name) for name in doc["envelope"]}
@@ -246,8 +254,24 @@ def test_what_the_node_sends_is_what_docs_protocol_md_says():
         assert_as_documented(body, doc[kind], kind, body.get("horizon"))
         for i, person in enumerate(body.get("people", []) if kind == "forecast" else []):
             seen_states.add(person["state"])
+            seen_fields |= set(person)
             assert_as_documented(person, doc["person"], f"forecast.people[{i}]", body["horizon"])
+        status_states |= set(body["tracks"]) if kind == "status" else set()
     assert seen_kinds == set(TOPICS) and seen_states == {"tracked", "coasting", "lost"}
+    return seen_fields, status_states
+
+
+def test_what_the_node_sends_is_what_docs_protocol_md_says():
+    person_fields, status_states = assert_stream_as_documented(node_messages())
+    assert "present" not in person_fields  # the baseline model does not estimate it
+    assert status_states == set(STATUS_TRACK_STATES)
+    tracks = re.search(r"`tracks` \(map state -> count; (.*?)\), `driver`", " ".join(DOC.read_text().split()))[1]
+    assert re.findall(r"`(\w+)`", tracks) == list(STATUS_TRACK_STATES)
+
+
+def test_a_camera_model_adds_the_present_pose_as_documented(camera_model):
+    person_fields, status_states = assert_stream_as_documented(node_messages(camera_model))
+    assert "present" in person_fields and "warming" in status_states
 
 
 def test_the_message_classes_have_the_documented_fields_in_order():

@@ -78,7 +78,8 @@ def build_node(config, driver_kind=None, port=None):
     publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
-                recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"])
+                recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],
+                radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"])
     return node, publisher
 
 

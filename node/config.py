@@ -43,6 +43,8 @@ SCHEMA = {
         "status_every_s": Key(float),
         "max_gap_s": Key(float),
         "min_history": Key(int),
+        "radius_target_coverage": Key(float),
+        "radius_learning_rate": Key(float),
     },
     "model": {
         "path": Key(Path),
@@ -65,6 +67,8 @@ SCHEMA = {
 RANGES = {
     ("node", "max_gap_s"): (0.1, 1.2),  # from the 0.1 s the track buffer interpolates across to the 1.2 s window
     ("node", "min_history"): (2, 30),  # two seen ticks give the model one velocity; 30 is the whole window
+    ("node", "radius_target_coverage"): (0.5, 0.999),
+    ("node", "radius_learning_rate"): (0.0, 0.5),  # 0: the model's radius unchanged
 }
 
 

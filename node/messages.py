@@ -58,7 +58,7 @@ class Person:
     confidence: np.ndarray  # <f4 (17,)
     imputed: np.ndarray  # |b1 (17,)
     forecast: np.ndarray  # <f4 (H, 17, 3) metres, step k at origin + (k + 1) dt
-    radius: np.ndarray  # <f4 (H, 17) metres
+    radius: np.ndarray  # <f4 (H, 17) metres: the model's radius x the node's online scale of each step
     origin_ns: int  # the grid tick this forecast starts from (older than the message's while coasting)
     history_ticks: int = HISTORY  # of the window's ticks, those seen (fewer: a warm start or a hole)
     present: np.ndarray = field(default=None, metadata=OPTIONAL)  # <f4 (17, 3): the model's denoised present pose
@@ -114,6 +114,16 @@ class Latency:
         return cls(*(float(np.percentile(latency, q)) for q in (50, 95, 99)), float(latency.max()))
 
 
+@dataclass(frozen=True)
+class RadiusCalibrationStatus:
+    """The online radius scale (node/calibration.py): per forecast step, the scale and the realised coverage."""
+
+    target_coverage: float
+    scale: list  # [float] per step: published radius / model radius
+    coverage: list  # [float] per step: fraction of recently scored joint-steps inside their radius (NaN: none yet)
+    scored: list  # [int] per step: the joint-steps behind `coverage` (at most COVERAGE_WINDOW)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Status(_Message):
     kind: ClassVar[str] = "status"
@@ -127,3 +137,4 @@ class Status(_Message):
     dropped_stale: int
     published: int
     errors: int
+    radius_calibration: RadiusCalibrationStatus

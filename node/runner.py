@@ -18,6 +18,10 @@ forecast from a short or holed history.
 The model decides how a track is buffered (node/track_buffer.py): one that takes missing joints gets
 NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
 any other gets imputed joints, a restart after a 100 ms hole and a full window first.
+
+Every published forecast is scored when its steps' truth arrives, and the radius is rescaled online to
+cover `radius_target_coverage` of the joints at each step (node/calibration.py); each track keeps its
+last H forecasts for that (H the horizon: an older one has no step left), and a lost track's go with it.
 """
 
 import logging
@@ -30,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from skelcast.model.contract import FRAME_NS
+from skelcast.node.calibration import RadiusCalibration
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.track_buffer import TrackBuffer
 
@@ -41,6 +46,7 @@ QUEUE_FRAMES = 256
 @dataclass
 class Track:
     buffer: TrackBuffer
+    published: deque  # the last H Persons published, to score as their steps' ticks arrive
     state: str = "tracked"
     last_arrival_ns: int = 0  # host clock
     person: Person = None  # the last published entry, for coasting
@@ -49,12 +55,13 @@ class Track:
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
                  max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01,
-                 max_gap_s=0.4, min_history=8):
+                 max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
         self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
+        self.calibration = RadiusCalibration(forecaster.radius, radius_target_coverage, radius_learning_rate)
         self.status_every_ns = int(status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
@@ -101,7 +108,8 @@ class Node:
             return []
         track = self.tracks.get(frame.track_id)
         if track is None:
-            track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id))
+            track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id),
+                                                        deque(maxlen=self.forecaster.horizon))
         track.last_arrival_ns, track.state = now_ns, "tracked"
         try:
             return track.buffer.add(frame)
@@ -116,13 +124,16 @@ class Node:
         return TrackBuffer(track_id)
 
     def process(self, frames, now_ns):
-        """Buffer `frames` and forecast every tick they completed: one model call and one message per tick."""
+        """Buffer `frames`, scoring the forecasts each completed tick is the truth for, and forecast every tick
+        they completed: one model call and one message per tick."""
         pending = {}  # tick -> [(track, window snapshot)]
         for frame in frames:
             ticks = self._ingest(frame, now_ns)
             if not ticks:
                 continue
             track = self.tracks[frame.track_id]
+            for tick in ticks:
+                self._score(track, tick, track.published)
             # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
             if track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
                 pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
@@ -141,17 +152,32 @@ class Node:
         """One model call for every track whose window ended at `tick_ns`, one message."""
         outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
         present = outputs.get("present", [None] * len(entries))
+        radius = self.calibration.radius()
         people = []
         for (track, snapshot), predicted, present_pose in zip(entries, outputs["forecast"], present):
             track.person = Person(
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
-                forecast=predicted, radius=self.forecaster.radius, origin_ns=tick_ns,
-                history_ticks=snapshot["history_ticks"], present=present_pose)
+                forecast=predicted, radius=radius, origin_ns=tick_ns, history_ticks=snapshot["history_ticks"],
+                present=present_pose)
+            # A later frame of this batch may already hold the truth of its first steps.
+            for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
+                self._score(track, truth_tick, [track.person])
+            track.published.append(track.person)
             people.append(track.person)
         self._publish_forecast(tick_ns, people)
         now = self.clock()
         self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
+
+    def _score(self, track, tick_ns, forecasts):
+        """Score every step of `forecasts` (the track's) that falls on `tick_ns` against what was seen there."""
+        truth = track.buffer.seen_at(tick_ns)
+        if truth is None:  # the track restarted since
+            return
+        for person in forecasts:
+            step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k is at origin + (k + 1) dt
+            if 0 <= step < len(person.forecast):
+                self.calibration.score(step, person.forecast[step], person.radius[step], *truth)
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()
@@ -202,7 +228,8 @@ class Node:
         status = Status(
             input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
-            latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters)
+            latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
+            radius_calibration=self.calibration.status())
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
         return status
@@ -220,9 +247,11 @@ class Node:
         self.publisher.send(self.meta().encode())
         self.publisher.send(status.encode())
         driver = status.driver
-        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, stale %d, errors %d, "
-                 "driver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50, status.latency_ms.p99,
-                 status.tracks, status.dropped_stale, status.errors, driver.state,
+        scale = status.radius_calibration.scale
+        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, stale %d, "
+                 "errors %d, driver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50,
+                 status.latency_ms.p99, status.tracks, min(scale), max(scale), status.dropped_stale, status.errors,
+                 driver.state,
                  f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 
     # --- the pump: a driver thread, a queue, and step() ---------------------------------------------

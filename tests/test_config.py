@@ -160,6 +160,8 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     ("min_history = 8", "min_history = 8.5", "[node] min_history must be int, got float 8.5"),
     ("min_history = 8", "min_history = 1", "[node] min_history must be 2 to 30, got 1"),
     ("max_gap_s = 0.4", "max_gap_s = 2", "[node] max_gap_s must be 0.1 to 1.2, got 2.0"),
+    ("radius_target_coverage = 0.95", "radius_target_coverage = 95", "[node] radius_target_coverage must be 0.5 to"),
+    ("radius_learning_rate = 0.03", "radius_learning_rate = -0.1", "[node] radius_learning_rate must be 0.0 to 0.5"),
 ])
 def test_node_sections_name_the_bad_key(write_config, old, new, fragment):
     text = SHIPPED.read_text()
@@ -172,10 +174,12 @@ def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
     from skelcast.node.assembly import build_node
 
     config = load_config(shipped_config({"node.max_gap_s": 0.3, "node.min_history": 5,
+                                         "node.radius_target_coverage": 0.9, "node.radius_learning_rate": 0.05,
                                          "publish.endpoint": free_endpoint}))
     node, publisher = build_node(config)
     try:
         assert (node.max_gap_ns, node.min_history) == (300_000_000, 5)
+        assert (node.calibration.target_coverage, node.calibration.learning_rate) == (0.9, 0.05)
     finally:
         publisher.close()
 

@@ -17,6 +17,7 @@ from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import ModelFileError, SkeletonFrame
 from skelcast.model.recording import RecordingWriter, read_forecasts, read_recording
+from skelcast.node.calibration import SCALE_MIN
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
@@ -300,6 +301,85 @@ def test_the_baseline_model_is_warming_until_its_first_forecast_from_a_full_wind
     assert "present" not in people[0][1]
     states = [status["tracks"] for status in out.kind("status")]
     assert states[:6] == [{"warming": 1}] * 6 and {"tracked": 1} in states[6:]
+
+
+# --- online radius calibration ----------------------------------------------------------------------------------
+
+class NoisyStill:
+    """A model of a person standing still: the last pose plus Gaussian noise whose error (a joint's distance)
+    has its 95th percentile at `factor` times the model's radius of 0.1 m."""
+
+    horizon, takes_missing = 10, False
+    radius = np.full((10, 17), 0.1, np.float32)
+    CHI3_95 = 2.7955  # the 95th percentile of the length of a standard normal 3-vector
+
+    def __init__(self, factor, seed=0):
+        self.sigma, self.rng = factor * 0.1 / self.CHI3_95, np.random.default_rng(seed)
+
+    def describe(self):
+        return {"name": "noisy-still", "sha256": "0"}
+
+    def predict(self, history):
+        noise = self.sigma * self.rng.standard_normal((len(history), self.horizon, 17, 3))
+        return {"forecast": (history[:, -1:] + noise).astype(np.float32)}
+
+
+def still_frames(count, track_id=1, start_ns=START):
+    pose = np.zeros((17, 3), np.float32)
+    pose[:, 2] = np.linspace(0.1, 1.6, 17)
+    return [SkeletonFrame(start_ns + k * 40_000_000, pose, np.ones(17, np.float32), track_id, "t")
+            for k in range(count)]
+
+
+@pytest.mark.parametrize("factor", [3.0, 0.3])
+def test_the_radius_scale_follows_the_true_error(stepped_node, factor):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(factor))
+    drive(node, still_frames(25 * 20))  # 20 s
+    calibration = out.kind("status")[-1]["radius_calibration"]
+    assert calibration["target_coverage"] == 0.95 and calibration["scored"] == [1000] * 10
+    if factor > 1:  # too small a radius: it grows until 95 % of the joints are inside
+        assert all(0.93 <= c <= 0.97 for c in calibration["coverage"]), calibration["coverage"]
+        assert all(2.7 < s < 3.3 for s in calibration["scale"]), calibration["scale"]
+    else:  # far too large: it shrinks (20 times slower than it grows), no further than SCALE_MIN
+        assert all(c == 1.0 for c in calibration["coverage"]), calibration["coverage"]
+        assert all(SCALE_MIN <= s < 0.6 for s in calibration["scale"]), calibration["scale"]
+    people = fresh_people(out)
+    np.testing.assert_allclose(people[-1][1]["radius"], 0.1 * np.array(calibration["scale"])[:, None] *
+                               np.ones(17), rtol=0.05)  # what is published is the model's radius x the scale
+
+
+def test_a_forecast_is_scored_once_per_step_when_its_truth_arrives(stepped_node):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(1.0))
+    frames = still_frames(45)
+    for frame in frames[:40]:
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    # Forecasts from ticks 29..39; tick 39 is the truth of step 9 of tick 29's ... step 0 of tick 38's.
+    assert node.calibration.scored.tolist() == [17 * (10 - k) for k in range(10)]
+    node.clock.now = frames[44].capture_time_ns
+    node.step(frames[40:45], node.clock())  # five frames in one step: scored after their forecasts
+    assert node.calibration.scored.tolist() == [17 * (15 - k) for k in range(10)]
+    assert len(node.tracks[1].published) == 10  # bounded: the last horizon's worth
+
+
+def test_a_lost_tracks_pending_forecasts_are_dropped(stepped_node):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(1.0), coast_after_s=0.05, lost_after_s=0.1)
+    frames = still_frames(60)
+    for frame in frames[:40]:
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    scored = node.calibration.scored.copy()
+    for _ in range(3):  # 120 ms of silence: lost, while its last forecasts still had steps to come
+        node.clock.now += 40_000_000
+        node.step([], node.clock())
+    assert 1 not in node.tracks
+    for frame in frames[43:50]:  # the same id again: a new track, nothing of the old one's is scored
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    assert (node.calibration.scored == scored).all()
 
 
 # --- the threaded pump: Node.run -----------------------------------------------------------------------------

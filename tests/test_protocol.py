@@ -12,7 +12,7 @@ from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.messages import STATUS_TRACK_STATES, Forecast, Latency, Meta, Person, Status
+from skelcast.node.messages import STATUS_TRACK_STATES, Forecast, Latency, Meta, Person, RadiusCalibrationStatus, Status
 from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
 from skelcast.node.runner import Node
 
@@ -172,6 +172,7 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
     assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "state", "last_error")
     assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
     assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
+    assert doc["status"]["radius_calibration"].keys == ("target_coverage", "scale", "coverage", "scored")
 
 
 def _is(value, type_name):
@@ -279,4 +280,6 @@ def test_the_message_classes_have_the_documented_fields_in_order():
     for cls, section in ((Forecast, "forecast"), (Person, "person"), (Meta, "meta"), (Status, "status")):
         assert [f.name for f in dataclasses.fields(cls)] == list(doc[section]), cls.__name__
     assert [f.name for f in dataclasses.fields(Latency)] == list(doc["status"]["latency_ms"].keys)
+    calibration = doc["status"]["radius_calibration"]
+    assert [f.name for f in dataclasses.fields(RadiusCalibrationStatus)] == list(calibration.keys)
     assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)

@@ -258,6 +258,15 @@ def cmd_bench(args):
     return 0
 
 
+def cmd_dropout_check(args):
+    """Replay a clip through the node as it is and with frames dropped (seeded: at random, plus bursts):
+    how often a track with a frame got a forecast, and the realised radius coverage per step."""
+    from skelcast.node.dropout_check import run_dropout_check
+
+    print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads))
+    return 0
+
+
 def data_options(p, threads=None):
     """--config and --h36m-root of a command that reads Human3.6M (and --threads when it runs a model)."""
     p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
@@ -382,6 +391,15 @@ def build_parser():
     p.add_argument("--tracks", type=int, nargs="+", default=[1, 4, 16])
     p.add_argument("--ticks", type=int, default=200)
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (1 = one core)")
+
+    p = add("dropout-check", cmd_dropout_check, "replay a clip with dropped frames: forecasts kept, radius coverage")
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model")
+    p.add_argument("--clip", default=str(DEMO_CLIP), help="recording (.mcap) or Human3.6M / CMU text file "
+                                                          "(default: the demo clip)")
+    p.add_argument("--drop-prob", type=float, default=0.05, help="chance that any one frame is dropped")
+    p.add_argument("--bursts", type=int, nargs="*", default=[3, 5, 10], help="lengths of runs of frames dropped")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))

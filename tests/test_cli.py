@@ -13,7 +13,8 @@ from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "report", "record", "devices",
-               "render", "transfer", "serial-send", "run", "echo", "hz", "bench", "baseline", "config"]
+               "render", "transfer", "serial-send", "run", "echo", "hz", "bench", "dropout-check",
+               "baseline", "config"]
 
 
 def error_messages(caplog):

@@ -1,0 +1,156 @@
+"""`skelcast dropout-check`: how often the node still forecasts when frames go missing, and how well its radius covers.
+
+A clip (a recording, or a Human3.6M / CMU text file, read by model/recording.py load_frames) is replayed
+through Node.step on a stepped clock, twice: as it is, and with frames dropped. The node is stepped on
+every 25 Hz tick from the clip's first frame to its last, whether a frame came or not (so silent tracks
+coast as they would live), and each frame arrives 1 ms after the grid tick at or after its capture.
+
+The drops, per track, from one generator seeded with `seed`: every frame is dropped with probability
+`drop_prob`, and for each burst length b one run of b consecutive frames is dropped, the i-th burst at a
+random place inside the i-th of len(bursts) equal parts of the track's frames (so bursts never overlap).
+
+Reported per replay: of the 25 Hz ticks that had an input frame of a track (the newest tick at or before
+the frame's capture: the one the node forecasts from), the fraction on which a forecast for that track
+was published from that tick; and per forecast step, the realised coverage of the published radius (of
+every joint-step the node scored during the replay, node/calibration.py, the fraction inside it; the scale
+starts at 1, so the replay's first seconds of adaptation count) and the scale at the end. The node runs
+with its defaults ([node] max_gap_s 0.4, min_history 8, radius target 0.95, learning rate 0.03).
+"""
+
+from collections import defaultdict
+from dataclasses import dataclass, replace
+
+import numpy as np
+from skelcast.drivers.base import Driver, SensorTransform
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.recording import RecordingError, load_frames
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.protocol import decode
+from skelcast.node.runner import Node
+
+ARRIVAL_DELAY_NS = 1_000_000  # capture (or its grid tick) to arrival at the node
+
+
+@dataclass(frozen=True)
+class Replay:
+    """What one replay of a clip gave."""
+
+    label: str
+    frames_in: int
+    dropped: int
+    ticks_with_a_frame: int  # (track, tick) pairs
+    forecast_ticks: int  # of those, the ones a forecast was published from
+    coverage: np.ndarray  # (H,) realised radius coverage per step, NaN where nothing was scored
+    scale: np.ndarray  # (H,) the radius scale at the end
+
+
+class _NoDriver(Driver):
+    """The node's driver while frames are handed to step() directly."""
+
+    name = "dropout-check"
+
+    def frames(self):
+        return iter(())
+
+
+class _SteppedClock:
+    """The node's host clock: it reads `now`, which the replay sets."""
+
+    def __init__(self):
+        self.now = 0
+
+    def __call__(self):
+        return self.now
+
+
+class _FreshForecasts:
+    """A publisher keeping (track, origin) of every forecast made (not the re-sent ones of silent tracks)."""
+
+    def __init__(self):
+        self.made = set()
+
+    def send(self, message):
+        kind, body = decode(message)
+        if kind == "forecast":
+            self.made |= {(p["track_id"], p["origin_ns"]) for p in body["people"] if p["state"] == "tracked"}
+
+
+def dropped_mask(count, rng, drop_prob, bursts):
+    """(count,) bool: the frames of one track to drop, at random and in bursts (the module docstring)."""
+    dropped = rng.random(count) < drop_prob
+    for i, length in enumerate(bursts):
+        part_start, part_end = i * count // len(bursts), (i + 1) * count // len(bursts)
+        start = rng.integers(part_start, max(part_start, part_end - length) + 1)
+        dropped[start:start + length] = True
+    return dropped
+
+
+def drop_frames(frames, drop_prob, bursts, seed):
+    """The frames that remain after the drops, in time order."""
+    rng = np.random.default_rng(seed)
+    by_track = defaultdict(list)
+    for frame in frames:
+        by_track[frame.track_id].append(frame)
+    kept = []
+    for track_id in sorted(by_track):
+        track_frames = by_track[track_id]
+        dropped = dropped_mask(len(track_frames), rng, drop_prob, bursts)
+        kept += [frame for frame, drop in zip(track_frames, dropped) if not drop]
+    return sorted(kept, key=lambda f: f.capture_time_ns)
+
+
+def replay(forecaster, frames, label, dropped=0):
+    """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span; a Replay."""
+    clock, published = _SteppedClock(), _FreshForecasts()
+    node = Node(_NoDriver(), forecaster, published, SensorTransform.identity(), clock=clock)
+    arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
+    for frame in frames:
+        arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))
+    for tick in range(min(arrivals), max(arrivals) + 1, FRAME_NS):
+        clock.now = tick + ARRIVAL_DELAY_NS
+        node.step(arrivals.get(tick, []), clock.now)
+    with_a_frame = {(f.track_id, f.capture_time_ns // FRAME_NS * FRAME_NS) for f in frames}
+    calibration = node.calibration
+    with np.errstate(invalid="ignore"):  # 0 / 0: a step never scored
+        coverage = calibration.covered / calibration.scored
+    return Replay(label, len(frames), dropped, len(with_a_frame), len(with_a_frame & published.made), coverage,
+                  calibration.scale)
+
+
+@dataclass(frozen=True)
+class DropoutCheck:
+    """A clip replayed through the node without and with drops; str() is the report."""
+
+    model: str
+    clip: str
+    takes_missing: bool  # the model's contract
+    drop_prob: float
+    bursts: tuple
+    seed: int
+    replays: list  # [Replay without drops, Replay with drops]
+
+    def __str__(self):
+        lines = [f"model {self.model} (takes missing joints: {'yes' if self.takes_missing else 'no'}), "
+                 f"clip {self.clip}",
+                 f"drops: each frame with probability {self.drop_prob:g}, plus bursts of "
+                 f"{', '.join(map(str, self.bursts))} frames (seed {self.seed})"]
+        for r in self.replays:
+            share = 100 * r.forecast_ticks / r.ticks_with_a_frame
+            lines += [f"{r.label}: {r.frames_in} frames in ({r.dropped} dropped), a forecast on {r.forecast_ticks} "
+                      f"of {r.ticks_with_a_frame} ticks with a frame ({share:.1f} %)",
+                      "  radius coverage % by step " + " ".join(f"{100 * c:5.1f}" for c in r.coverage),
+                      "  radius scale by step      " + " ".join(f"{s:5.2f}" for s in r.scale)]
+        return "\n".join(lines)
+
+
+def run_dropout_check(model_path, clip_path, drop_prob=0.05, bursts=(3, 5, 10), seed=0, threads=1):
+    """A DropoutCheck of a clip through the node with the model at `model_path`."""
+    frames = load_frames(clip_path)
+    if not frames:
+        raise RecordingError(f"{clip_path}: no frames to replay")
+    forecaster = PositionsForecaster(model_path, threads=threads)
+    kept = drop_frames(frames, drop_prob, bursts, seed)
+    replays = [replay(forecaster, frames, "no drops"),
+               replay(forecaster, kept, "with drops", dropped=len(frames) - len(kept))]
+    return DropoutCheck(str(model_path), str(clip_path), forecaster.takes_missing, drop_prob, tuple(bursts), seed,
+                        replays)

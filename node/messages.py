@@ -19,7 +19,8 @@ from skelcast.node.protocol import encode
 FRAME_ID = "world"  # x forward, y left, z up, metres
 DT_S = FRAME_NS / 1e9  # the forecast step and the input grid period
 TRACK_STATES = ("tracked", "coasting", "lost")  # a person's, in a forecast message
-# A live track's, in status: "warming" while fewer than HISTORY of its window's ticks were seen.
+# A live track's, in status: "warming" (a model that takes missing joints) while fewer than HISTORY of its
+# window's ticks were seen.
 STATUS_TRACK_STATES = ("warming", "tracked", "coasting")
 OPTIONAL = {"optional": True}  # field metadata: left out of the message while None
 

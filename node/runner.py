@@ -11,9 +11,10 @@ waiting at most `queue_wait_s` for a frame when there is none.
 
 Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
 without one (its last forecast is re-published on each grid period, flagged); `lost` after
-`lost_after_s` (published once, then forgotten). Status calls a tracked track `warming` while fewer than
-HISTORY of its window's ticks were seen: not forecast yet, or (a model that takes missing joints)
-forecast from a short or holed history.
+`lost_after_s` (published once, then forgotten). With a model that takes missing joints, status calls a
+tracked track `warming` while fewer than HISTORY of its window's ticks were seen: not forecast yet, or
+forecast from a short or holed history. (With any other model status is as it was: `tracked` from the
+first frame, though the first forecast waits for a full window.)
 
 The model decides how a track is buffered (node/track_buffer.py): one that takes missing joints gets
 NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
@@ -236,8 +237,9 @@ class Node:
 
     @staticmethod
     def _status_state(track):
-        """A track's state in status: `warming` while tracked with fewer than a full window of seen ticks."""
-        if track.state == "tracked" and track.buffer.seen_ticks < track.buffer.window:
+        """A track's state in status: `warming` while tracked with fewer than a full window of seen ticks, for a
+        model that takes missing joints (the buffer does not impute)."""
+        if track.state == "tracked" and not track.buffer.impute and track.buffer.seen_ticks < track.buffer.window:
             return "warming"
         return track.state
 

@@ -293,14 +293,14 @@ def test_a_model_that_takes_missing_joints_starts_early_and_bridges_short_holes(
     assert {"warming": 1} in states and {"tracked": 1} in states
 
 
-def test_the_baseline_model_is_warming_until_its_first_forecast_from_a_full_window(stepped_node):
+def test_the_baseline_model_forecasts_from_full_windows_and_its_status_is_as_before(stepped_node):
     out = Collect()
     drive(stepped_node(out, status_every_s=0.2), walking_frames(1, 40, START))
     people = fresh_people(out)
     assert people[0][0] == START + 29 * 40_000_000 and {p["history_ticks"] for _, p in people} == {30}
     assert "present" not in people[0][1]
     states = [status["tracks"] for status in out.kind("status")]
-    assert states[:6] == [{"warming": 1}] * 6 and {"tracked": 1} in states[6:]
+    assert states[:7] == [{"tracked": 1}] * 7  # from the first frame, as before warming was there
 
 
 # --- online radius calibration ----------------------------------------------------------------------------------

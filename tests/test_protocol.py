@@ -265,14 +265,14 @@ def assert_stream_as_documented(messages):
 def test_what_the_node_sends_is_what_docs_protocol_md_says():
     person_fields, status_states = assert_stream_as_documented(node_messages())
     assert "present" not in person_fields  # the baseline model does not estimate it
-    assert status_states == set(STATUS_TRACK_STATES)
+    assert status_states == {"tracked", "coasting"}
     tracks = re.search(r"`tracks` \(map state -> count; (.*?)\), `driver`", " ".join(DOC.read_text().split()))[1]
     assert re.findall(r"`(\w+)`", tracks) == list(STATUS_TRACK_STATES)
 
 
 def test_a_camera_model_adds_the_present_pose_as_documented(camera_model):
     person_fields, status_states = assert_stream_as_documented(node_messages(camera_model))
-    assert "present" in person_fields and "warming" in status_states
+    assert "present" in person_fields and status_states == set(STATUS_TRACK_STATES)
 
 
 def test_the_message_classes_have_the_documented_fields_in_order():

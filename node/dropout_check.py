@@ -29,6 +29,7 @@ from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 
 ARRIVAL_DELAY_NS = 1_000_000  # capture (or its grid tick) to arrival at the node
+STATUS_EVERY_S = 1e6  # status (and its log line) only at the first step: it is not what this measures
 
 
 @dataclass(frozen=True)
@@ -102,7 +103,8 @@ def drop_frames(frames, drop_prob, bursts, seed):
 def replay(forecaster, frames, label, dropped=0):
     """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span; a Replay."""
     clock, published = _SteppedClock(), _FreshForecasts()
-    node = Node(_NoDriver(), forecaster, published, SensorTransform.identity(), clock=clock)
+    node = Node(_NoDriver(), forecaster, published, SensorTransform.identity(), clock=clock,
+                status_every_s=STATUS_EVERY_S)
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:
         arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))

@@ -18,6 +18,7 @@ from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import ModelFileError, SkeletonFrame
 from skelcast.model.recording import RecordingWriter, read_forecasts, read_recording
+from skelcast.node.calibration import SCALE_MIN
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
@@ -105,12 +106,12 @@ MS = 1_000_000  # the node's fake clock: every reading is 1 ms after the previou
 
 @pytest.fixture
 def stepped_node(fake_clock):
-    """make(out, transform=identity, **settings): a node with the shipped baseline model, a fake clock at
-    START and no driver thread, to drive with step()."""
-    def make(out, transform=SensorTransform.identity(), **settings):
+    """make(out, transform=identity, forecaster=None, **settings): a node with the shipped baseline model (or
+    `forecaster`), a fake clock at START and no driver thread, to drive with step()."""
+    def make(out, transform=SensorTransform.identity(), forecaster=None, **settings):
         settings = {"max_age_s": 10.0} | settings
-        return Node(ListDriver([]), PositionsForecaster(MODEL), out, transform, clock=fake_clock(START, MS),
-                    **settings)
+        return Node(ListDriver([]), forecaster or PositionsForecaster(MODEL), out, transform,
+                    clock=fake_clock(START, MS), **settings)
     return make
 
 
@@ -245,6 +246,144 @@ def test_a_failing_recorder_is_reported_and_the_node_goes_on(stepped_node, caplo
     counters = drive(stepped_node(out, recorder=BrokenRecorder()), walking_frames(1, 40, START))
     assert counters["errors"] == 1 and "No space left on device" in caplog.text and "broken.mcap" in caplog.text
     assert len([f for f in out.kind("forecast") if f["people"][0]["state"] == "tracked"]) == 11
+
+
+# --- a model that takes missing joints: warm starts and bridged holes -----------------------------------------
+
+class KeepsInputs:
+    """A forecaster that keeps the histories it was given."""
+
+    def __init__(self, forecaster):
+        self.forecaster, self.histories = forecaster, []
+        self.horizon, self.radius, self.takes_missing = forecaster.horizon, forecaster.radius, forecaster.takes_missing
+        self.describe = forecaster.describe
+
+    def predict(self, history):
+        self.histories.append(history.copy())
+        return self.forecaster.predict(history)
+
+
+def fresh_people(out):
+    """(origin_ns, person) of every forecast made (not re-sent while coasting), in order."""
+    return [(f["origin_ns"], p) for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
+
+
+def test_a_model_that_takes_missing_joints_starts_early_and_bridges_short_holes(stepped_node, camera_model):
+    wrist = 13
+    frames = walking_frames(1, 100, START)
+    for frame in frames[20:26]:
+        frame.positions[wrist] = np.nan
+    kept = frames[:40] + frames[45:60] + frames[72:]  # a 240 ms hole (bridged), a 520 ms one (a restart)
+    forecaster = KeepsInputs(PositionsForecaster(camera_model))
+    out = Collect()
+    counters = drive(stepped_node(out, forecaster=forecaster, status_every_s=0.2), kept)
+    assert counters["errors"] == 0
+    people = fresh_people(out)
+    ticks = [(origin - START) // 40_000_000 for origin, _ in people]
+    # From the 8th tick of a track on ([node] min_history), and from the first frame after a bridged hole.
+    assert ticks == list(range(7, 40)) + list(range(45, 60)) + list(range(79, 100))
+    seen = [p["history_ticks"] for _, p in people]
+    assert seen[:33] == [min(k + 1, 30) for k in range(7, 40)]
+    assert seen[33] == 25 and seen[-21] == 8  # 5 unseen ticks in the window; restarted
+    for _, person in people:
+        assert person["present"].shape == (17, 3) and np.isfinite(person["present"]).all()
+        assert np.isfinite(person["forecast"]).all() and np.isfinite(person["observed"]).all()
+    first, hidden, bridged = (forecaster.histories[ticks.index(k)][0] for k in (7, 22, 45))
+    assert np.isnan(first[:22]).all() and np.isfinite(first[22:]).all()  # ticks before the track: NaN
+    assert np.isnan(hidden[-3:, wrist]).all() and not np.isnan(np.delete(hidden[-3:], wrist, axis=1)).any()
+    assert people[ticks.index(22)][1]["imputed"][wrist] and np.isfinite(people[ticks.index(22)][1]["observed"]).all()
+    assert np.isnan(bridged[-6:-1]).all() and np.isfinite(bridged[-1]).all()  # the hole's ticks: unseen
+    states = [status["tracks"] for status in out.kind("status")]
+    assert {"warming": 1} in states and {"tracked": 1} in states
+
+
+def test_the_baseline_model_forecasts_from_full_windows_and_its_status_is_as_before(stepped_node):
+    out = Collect()
+    drive(stepped_node(out, status_every_s=0.2), walking_frames(1, 40, START))
+    people = fresh_people(out)
+    assert people[0][0] == START + 29 * 40_000_000 and {p["history_ticks"] for _, p in people} == {30}
+    assert "present" not in people[0][1]
+    states = [status["tracks"] for status in out.kind("status")]
+    assert states[:7] == [{"tracked": 1}] * 7  # from the first frame, as before warming was there
+
+
+# --- online radius calibration ----------------------------------------------------------------------------------
+
+class NoisyStill:
+    """A model of a person standing still: the last pose plus Gaussian noise whose error (a joint's distance)
+    has its 95th percentile at `factor` times the model's radius of 0.1 m."""
+
+    horizon, takes_missing = 10, False
+    radius = np.full((10, 17), 0.1, np.float32)
+    CHI3_95 = 2.7955  # the 95th percentile of the length of a standard normal 3-vector
+
+    def __init__(self, factor, seed=0):
+        self.sigma, self.rng = factor * 0.1 / self.CHI3_95, np.random.default_rng(seed)
+
+    def describe(self):
+        return {"name": "noisy-still", "sha256": "0"}
+
+    def predict(self, history):
+        noise = self.sigma * self.rng.standard_normal((len(history), self.horizon, 17, 3))
+        return {"forecast": (history[:, -1:] + noise).astype(np.float32)}
+
+
+def still_frames(count, track_id=1, start_ns=START):
+    pose = np.zeros((17, 3), np.float32)
+    pose[:, 2] = np.linspace(0.1, 1.6, 17)
+    return [SkeletonFrame(start_ns + k * 40_000_000, pose, np.ones(17, np.float32), track_id, "t")
+            for k in range(count)]
+
+
+@pytest.mark.parametrize("factor", [3.0, 0.3])
+def test_the_radius_scale_follows_the_true_error(stepped_node, factor):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(factor))
+    drive(node, still_frames(25 * 20))  # 20 s
+    calibration = out.kind("status")[-1]["radius_calibration"]
+    assert calibration["target_coverage"] == 0.95 and calibration["scored"] == [1000] * 10
+    if factor > 1:  # too small a radius: it grows until 95 % of the joints are inside
+        assert all(0.93 <= c <= 0.97 for c in calibration["coverage"]), calibration["coverage"]
+        assert all(2.7 < s < 3.3 for s in calibration["scale"]), calibration["scale"]
+    else:  # far too large: it shrinks (20 times slower than it grows), no further than SCALE_MIN
+        assert all(c == 1.0 for c in calibration["coverage"]), calibration["coverage"]
+        assert all(SCALE_MIN <= s < 0.6 for s in calibration["scale"]), calibration["scale"]
+    people = fresh_people(out)
+    np.testing.assert_allclose(people[-1][1]["radius"], 0.1 * np.array(calibration["scale"])[:, None] *
+                               np.ones(17), rtol=0.05)  # what is published is the model's radius x the scale
+
+
+def test_a_forecast_is_scored_once_per_step_when_its_truth_arrives(stepped_node):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(1.0))
+    frames = still_frames(45)
+    for frame in frames[:40]:
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    # Forecasts from ticks 29..39; tick 39 is the truth of step 9 of tick 29's ... step 0 of tick 38's.
+    assert node.calibration.scored.tolist() == [17 * (10 - k) for k in range(10)]
+    node.clock.now = frames[44].capture_time_ns
+    node.step(frames[40:45], node.clock())  # five frames in one step: scored after their forecasts
+    assert node.calibration.scored.tolist() == [17 * (15 - k) for k in range(10)]
+    assert len(node.tracks[1].published) == 10  # bounded: the last horizon's worth
+
+
+def test_a_lost_tracks_pending_forecasts_are_dropped(stepped_node):
+    out = Collect()
+    node = stepped_node(out, forecaster=NoisyStill(1.0), coast_after_s=0.05, lost_after_s=0.1)
+    frames = still_frames(60)
+    for frame in frames[:40]:
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    scored = node.calibration.scored.copy()
+    for _ in range(3):  # 120 ms of silence: lost, while its last forecasts still had steps to come
+        node.clock.now += 40_000_000
+        node.step([], node.clock())
+    assert 1 not in node.tracks
+    for frame in frames[43:50]:  # the same id again: a new track, nothing of the old one's is scored
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    assert (node.calibration.scored == scored).all()
 
 
 # --- the threaded pump: Node.run -----------------------------------------------------------------------------

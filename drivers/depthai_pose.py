@@ -26,6 +26,7 @@ from pathlib import Path
 import depthai as dai
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
 from skelcast.drivers.base import Driver, DriverError, SensorTransform
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.skeleton import to_canonical

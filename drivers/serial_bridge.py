@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import serial
+
 from skelcast.drivers.base import Driver, DriverError
 from skelcast.model.contract import FPS, SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS

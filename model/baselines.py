@@ -8,6 +8,7 @@ Building needs the `onnx` package (train extras); running it needs only onnxrunt
 """
 
 import numpy as np
+
 from skelcast.model.contract import HISTORY, JOINT_NAMES, POSITIONS_HORIZON
 from skelcast.model.radius import error_radius, positions_metadata, subject_errors
 
@@ -42,7 +43,8 @@ def write_constant_velocity_onnx(path, h36m_root, horizon=POSITIONS_HORIZON):
         [helper.make_tensor_value_info("forecast", TensorProto.FLOAT, ["N", horizon, joints, 3])],
         initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skelcast")
-    metadata = positions_metadata("constant_velocity_xyz", radius, count, "nothing: extrapolates the last observed velocity")
+    metadata = positions_metadata("constant_velocity_xyz", radius, count,
+                                  "nothing: extrapolates the last observed velocity")
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value

@@ -9,6 +9,7 @@ Checkpoints written before they carried a ModelConfig are not supported: `load_s
 from dataclasses import dataclass
 
 import torch
+
 from skelcast.model.contract import ModelFileError
 from skelcast.model.expmap import ExpmapForecaster
 from skelcast.model.mhu import MotionPredictor
@@ -107,8 +108,9 @@ def warm_start(model, path):
     the new ones start at zero, so on complete clean windows the started model forecasts as the donor
     does. Modules the donor lacks (the present filter) keep their initialisation.
     """
-    config = ModelConfig("positions", model.predictor.embedding.first.out_features, model.predictor.mhu.context_in.out_features,
-                         model.predictor.context.query.out_features)
+    predictor = model.predictor
+    config = ModelConfig("positions", predictor.embedding.first.out_features, predictor.mhu.context_in.out_features,
+                         predictor.context.query.out_features)
     donor = build_model(config)
     weights = weights_from_onnx(path, donor)
     state = model.state_dict()

@@ -5,6 +5,7 @@ them and a model's forecast, from a recording or a Human3.6M / CMU file. Numpy o
 from pathlib import Path
 
 import numpy as np
+
 from skelcast.model.contract import FPS, HISTORY
 from skelcast.model.data import load_h36m
 from skelcast.model.recording import load_frames

@@ -18,6 +18,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
 FPS = 25  # the rate every model is trained and run at (Human3.6M's 50 Hz files, every second row)
@@ -66,8 +67,8 @@ class Contract:
         entries = {"representation": REPRESENTATIONS[self.representation], "fps": str(self.fps),
                    "history": str(self.history), "horizon": str(self.horizon)}
         if self.representation == "positions":
-            entries |= {"joint_names": json.dumps(list(JOINT_NAMES)), "joint_parents": json.dumps(list(CANONICAL_PARENTS)),
-                        "units": "m", "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
+            entries |= {"joint_names": json.dumps(list(JOINT_NAMES)),
+                        "joint_parents": json.dumps(list(CANONICAL_PARENTS)), "units": "m", "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
                         "missing": "nan" if self.takes_missing else "none"}
         else:
             entries["action_order"] = json.dumps(list(self.action_order)) if self.action_order else "null"

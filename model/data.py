@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
 from skelcast.model.contract import FPS
 from skelcast.model.rotations import twist_angle
 from skelcast.model.skeleton import CMU, H36M, forward_kinematics, native_to_world, to_canonical
@@ -317,7 +318,8 @@ def describe_datasets(h36m_root, cmu_root, subjects):
     cmu = {p: (load_cmu(p), cmu_positions(p)) for p in cmu_files(cmu_root)}
     cmu_time = time.perf_counter() - start
     cmu_frames = sum(len(r) for r, _ in cmu.values())
-    lines.append(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at {FPS} Hz ({cmu_frames / FPS / 60:.1f} min)")
+    lines.append(f"CMU        {len(cmu):3d} files, {cmu_frames:7d} frames at {FPS} Hz "
+                 f"({cmu_frames / FPS / 60:.1f} min)")
     for path in cmu_files(cmu_root, actions=("walking",)):
         speed, stride = walking_gait(path)
         lines.append(f"  {path.name}: at {CMU_FPS} Hz walks {speed:.2f} m/s with a {stride:.2f} s stride")

@@ -11,6 +11,7 @@ joint jumps. Regenerate it with `skelcast make-demo`.
 from pathlib import Path
 
 import numpy as np
+
 from skelcast.model.contract import FPS, SkeletonFrame
 from skelcast.model.data import cmu_positions
 from skelcast.model.recording import write_recording

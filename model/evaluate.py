@@ -21,6 +21,7 @@ import json
 import logging
 
 import numpy as np
+
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import EXPMAP_HORIZON, FPS, HISTORY, POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m

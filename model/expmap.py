@@ -7,9 +7,10 @@ standard files' rows as they are. `training_loss` is the exp-map training object
 
 import numpy as np
 import torch
+from torch import nn
+
 from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON
 from skelcast.model.mhu import gram_loss, mse_loss
-from torch import nn
 
 # Columns 0:6 are the root's per-frame translation and turn; the evaluation ignores them and they are
 # mostly mocap noise for a rotation model, so they are not modelled: the forecast repeats the last

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import onnx
 import torch
+
 from skelcast.model.checkpoint import load_checkpoint, load_state
 from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
 from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT

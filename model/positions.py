@@ -37,11 +37,12 @@ A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what
 
 import numpy as np
 import torch
+from torch import nn
+
 from skelcast.model.contract import HISTORY, POSITIONS_HORIZON
 from skelcast.model.mhu import MHUPredictor, gram_loss, mse_loss
 from skelcast.model.sensor import Camera, observe
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
-from torch import nn
 
 NUM_JOINTS = len(CANONICAL_JOINTS)
 PELVIS = CANONICAL_JOINTS.index("pelvis")

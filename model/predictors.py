@@ -19,6 +19,7 @@ def load_predictor(path, threads, representation=None):
     path = Path(path)
     if path.suffix == ".pt":
         import torch
+
         from skelcast.model.checkpoint import load_checkpoint
 
         forecaster, state = load_checkpoint(path)

@@ -6,6 +6,7 @@ Numpy only.
 """
 
 import numpy as np
+
 from skelcast.model.contract import HISTORY, Contract
 from skelcast.model.data import (
     H36M_VALIDATION_SUBJECT,

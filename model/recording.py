@@ -15,6 +15,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
+
 from skelcast.model.contract import FRAME_NS, SkeletonFrame
 from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS, CMU, H36M

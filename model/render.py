@@ -8,6 +8,7 @@ from panel to panel) and carries its time relative to the last observed frame.
 from dataclasses import dataclass
 
 import numpy as np
+
 from skelcast.model.skeleton import CANONICAL_EDGES
 
 COLOURS = {"observed": "0.35", "truth": "tab:blue", "forecast": "tab:red"}

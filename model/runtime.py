@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+
 from skelcast.model.contract import OUTPUTS, Contract, ModelFileError
 
 

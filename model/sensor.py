@@ -35,6 +35,7 @@ CAMERA_HEIGHT_M, looking level at the person (the driver's level frame; its pitc
 from dataclasses import dataclass
 
 import numpy as np
+
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.skeleton import CANONICAL_JOINTS
 

@@ -10,6 +10,7 @@ sits at +x). The node's world frame is REP-103: x forward, y left, z up; `native
 from dataclasses import dataclass
 
 import numpy as np
+
 from skelcast.model.rotations import expmap_to_matrix
 
 

@@ -24,6 +24,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from tqdm import tqdm
+
 from skelcast.model.checkpoint import ModelConfig, build_model, load_state, warm_start
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
@@ -34,9 +38,6 @@ from skelcast.model.positions import augment, canonical_windows, feature_stats, 
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.sensor import Camera
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml
-from torch import nn
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from skelcast.model.clips import observed_window
 from skelcast.model.contract import FPS, HISTORY
 from skelcast.model.data import load_h36m

@@ -10,6 +10,7 @@ the sustained tick rate with no pacing (ticks per second the node could keep up 
 import time
 
 import numpy as np
+
 from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.demo_clip import DEMO_CLIP

@@ -27,6 +27,7 @@ once the scale fits it jitters by a few per cent. A larger rate adapts faster bu
 from collections import deque
 
 import numpy as np
+
 from skelcast.node.messages import RadiusCalibrationStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0

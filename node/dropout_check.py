@@ -21,6 +21,7 @@ from collections import defaultdict
 from dataclasses import dataclass, replace
 
 import numpy as np
+
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import RecordingError, load_frames

@@ -25,7 +25,8 @@ class PositionsForecaster:
         self.estimates_present = "present" in self.model.outputs
         shape = self.model.session.get_inputs()[0].shape
         if list(shape[1:]) != input_shape("positions"):
-            raise ModelFileError(f"{where}: input history is {shape}, expected [N, {', '.join(map(str, input_shape('positions')))}]")
+            expected = ", ".join(map(str, input_shape("positions")))
+            raise ModelFileError(f"{where}: input history is {shape}, expected [N, {expected}]")
         self.name = self.model.metadata.get("name", where.stem)
         self.sha256 = hashlib.sha256(where.read_bytes()).hexdigest()
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import ClassVar
 
 import numpy as np
+
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
 from skelcast.node.protocol import encode

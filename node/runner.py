@@ -34,6 +34,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+
 from skelcast.model.contract import FRAME_NS
 from skelcast.node.calibration import RadiusCalibration
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status

@@ -42,6 +42,7 @@ from numbers import Integral
 from typing import NamedTuple
 
 import numpy as np
+
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 

@@ -8,6 +8,7 @@ planner wants: the latest forecast, never a backlog.
 import socket
 
 import zmq
+
 from skelcast.node.protocol import decode, topic_prefix
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"

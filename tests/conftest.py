@@ -48,6 +48,7 @@ def camera_model(h36m_root, tmp_path_factory):
     """A tiny camera-ready positions model (ONNX: takes NaN for missing joints, outputs the present pose too),
     trained for 5 steps on subject 1 and exported with a 0.25 m radius everywhere (about 15 s, once)."""
     import numpy as np
+
     from skelcast.model.export import export_positions_onnx
     from skelcast.model.train import PositionsTrainer, load_train_config
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import read_metadata, read_recording
 from skelcast.node.cli import main

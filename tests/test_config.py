@@ -5,6 +5,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+
 import skelcast.node.config as node_config
 from skelcast.node.config import ConfigError, Key, load_config
 

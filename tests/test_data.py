@@ -4,6 +4,7 @@ import logging
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from skelcast.model.data import (
     CMU_FPS,
     DataFormatError,

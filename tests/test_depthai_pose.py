@@ -12,6 +12,7 @@ from pathlib import Path
 import depthai as dai
 import numpy as np
 import pytest
+
 from skelcast.drivers.base import DriverError, SensorTransform
 from skelcast.drivers.depthai_pose import (
     COCO_KEYPOINTS,

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from skelcast.model.recording import write_recording
 from skelcast.node.cli import main
 from skelcast.node.dropout_check import dropped_mask, run_dropout_check

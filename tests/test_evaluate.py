@@ -6,6 +6,7 @@ import logging
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import h36m_positions, load_h36m
 from skelcast.model.evaluate import (

@@ -8,6 +8,7 @@ rotation code is used for it.
 
 import numpy as np
 import pytest
+
 from skelcast.model.data import integrate_root, read_h36m_rows
 from skelcast.model.skeleton import forward_kinematics
 

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+
 from skelcast.model.mhu import (
     MHU,
     EncoderContext,

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import ModelFileError, SkeletonFrame

@@ -6,6 +6,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import load_frames, read_forecasts, read_recording
 from skelcast.node.config import load_config

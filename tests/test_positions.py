@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from skelcast.model.checkpoint import load_checkpoint
 from skelcast.model.data import h36m_positions
 from skelcast.model.export import export_positions_onnx

@@ -8,6 +8,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+
 from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError

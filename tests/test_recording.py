@@ -6,6 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.writer import Writer
+
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
 from skelcast.model.recording import (

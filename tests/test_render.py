@@ -8,6 +8,7 @@ import pytest
 from matplotlib import animation
 from onnx import TensorProto, helper
 from PIL import Image
+
 from skelcast.model.contract import Contract, SkeletonFrame
 from skelcast.model.recording import write_recording
 from skelcast.model.render import Motion, RenderError, render

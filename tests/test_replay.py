@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from skelcast.drivers.base import SensorTransform
 from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, ReplaySettings
 from skelcast.model.contract import SkeletonFrame

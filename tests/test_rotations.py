@@ -3,6 +3,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
+
 from skelcast.model.rotations import (
     expmap_to_euler_h36m,
     expmap_to_matrix,

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from skelcast.model.sensor import EDGE_JOINTS, LEFT_LIMBS, RIGHT_LIMBS, Camera, missed_frames, observe
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
@@ -79,7 +80,8 @@ def test_evaluate_with_a_camera_is_seeded_and_noisier_than_clean_input(h36m_root
     seen = [evaluate_positions(None, h36m_root, 11, num_windows=16, actions=("walking",),
                                camera=Camera.for_evaluation(0.02)) for _ in range(2)]
     assert seen[0]["mean"] == seen[1]["mean"] and seen[0]["camera"]["depth_noise"] == 0.02
-    assert all(n > c for n, c in zip(seen[0]["mean"]["world"]["zero_velocity"], clean["mean"]["world"]["zero_velocity"]))
+    noisy, sharp = seen[0]["mean"]["world"]["zero_velocity"], clean["mean"]["world"]["zero_velocity"]
+    assert all(n > c for n, c in zip(noisy, sharp))
     out = tmp_path / "camera.json"
     assert main(["evaluate", "--metric", "positions", "--windows", "4", "--camera", "0.01", "--h36m-root",
                  str(h36m_root), "--json", str(out)]) == 0

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from skelcast.drivers.base import DriverError
 from skelcast.drivers.replay import ReplayDriver
 from skelcast.drivers.serial_bridge import (

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from skelcast.model.skeleton import (
     CANONICAL_JOINTS,
     CANONICAL_PARENTS,

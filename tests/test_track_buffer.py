@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from skelcast.model.contract import FRAME_NS, HISTORY, SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS
 from skelcast.node.track_buffer import MAX_GAP_NS, MIN_JOINTS, TrackBuffer

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from skelcast.model.checkpoint import ModelConfig, load_checkpoint
 from skelcast.model.contract import ModelFileError
 from skelcast.model.data import sample_windows

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+
 from skelcast.node.cli import main
 from skelcast.node.clients import Rate, echo, measure_rate
 from skelcast.node.messages import Forecast, Meta, Person

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import array_shapes, arrays
+
 from skelcast.model.wire import WireError, decode_array, encode_array
 
 LITTLE_ENDIAN = ["<f4", "<f8", "<i2", "<i4", "<i8", "|u1", "|b1"]

@@ -95,28 +95,41 @@ def fit_scatter(recent, weights):
     return (residual ** 2).unflatten(-1, (NUM_JOINTS, 3)).sum(-1).mean(1).sqrt()
 
 
+def bone_length_change(recent):
+    """(N, 17) metres: the standard deviation over the frames of each joint's bone to its parent (the
+    pelvis, which has none, takes the mean of the others)."""
+    joints = recent.unflatten(-1, (NUM_JOINTS, 3))
+    bones = joints[:, :, 1:] - joints[:, :, list(CANONICAL_PARENTS[1:])]
+    change = torch.linalg.vector_norm(bones, dim=-1).std(dim=1)  # (N, 16)
+    return torch.cat([change.mean(dim=-1, keepdim=True), change], dim=-1)
+
+
 class PresentFilter(nn.Module):
     """The present pose and velocity of canonical poses (N, T, 51), denoised where the input is jittery.
 
     Per joint j the present is a weighted mean of three estimates, the last observation p_T and the end
     points of a straight line and a parabola fitted through the last FIT_FRAMES poses (the line averages
     more noise away, the parabola follows a turning limb), and the velocity the same mean of v_T and the
-    fits' end slopes. The weights are softmax(W [log rms_line; log rms_parabola] + b) of the poses'
-    scatter (metres) about each fit: scatter about the parabola too is noise. Starts with 96 % on p_T.
+    fits' end slopes. The weights are softmax(W log [rms_line; rms_parabola; bone_std] + b): the poses'
+    scatter (metres) about each fit, and how much each joint's bone to its parent changes length over
+    those frames. Scatter alone cannot tell a jerky limb from a noisy one (try 3 smoothed clean walking);
+    a bone's length is constant on a real person, so its change is the sensor's noise. Starts with 96 %
+    on p_T.
     """
 
     def __init__(self):
         super().__init__()
         self.register_buffer("line", polynomial_fit_weights(FIT_FRAMES, 1))
         self.register_buffer("parabola", polynomial_fit_weights(FIT_FRAMES, 2))
-        self.weights = nn.Linear(2 * NUM_JOINTS, 3 * NUM_JOINTS)
+        self.weights = nn.Linear(3 * NUM_JOINTS, 3 * NUM_JOINTS)
         nn.init.zeros_(self.weights.weight)
         with torch.no_grad():
             self.weights.bias.copy_(torch.tensor([4.0, 0.0, 0.0]).repeat_interleave(NUM_JOINTS))
 
     def forward(self, poses):
         recent = poses[:, -FIT_FRAMES:]
-        scatter = torch.cat([fit_scatter(recent, self.line), fit_scatter(recent, self.parabola)], dim=-1)
+        scatter = torch.cat([fit_scatter(recent, self.line), fit_scatter(recent, self.parabola),
+                             bone_length_change(recent)], dim=-1)
         weights = torch.softmax(self.weights(torch.log(scatter + 1e-4)).unflatten(-1, (3, NUM_JOINTS)), dim=1)
         weights = weights.repeat_interleave(3, dim=-1)  # (N, 3 estimates, 51)
         line_end, line_slope = torch.einsum("kt,ntd->knd", self.line, recent)

@@ -56,7 +56,7 @@ def camera_model(h36m_root, tmp_path_factory):
     config["data"].update(h36m_root=h36m_root, train_subjects=[1])
     config["model"].update(embed_dim=32, hidden_dim=32, attention_dim=32)
     config["augment"].update(camera_prob=1.0, short_history_prob=0.5, min_history=8)
-    config["train"].update(batch_size=16, validate_every=10_000, checkpoint_every=5, threads=1)
+    config["train"].update(batch_size=16, validate_every=10_000, checkpoint_every=5, threads=1, init_from=None)
     folder = tmp_path_factory.mktemp("camera_model")
     trainer = PositionsTrainer(config, folder / "run")
     trainer.run(steps=5, log_every=5)

@@ -259,7 +259,7 @@ def positions_loss(model, observed, clean, history_len, mse_weight, gram_weight,
 
 
 def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
-            min_history=HISTORY):
+            min_history=HISTORY, clean_prob=0.0):
     """Training windows (N, T, 17, 3) as a live driver would deliver them: (observed, clean), numpy in and out.
 
     Body size: each window scaled about its last observed pelvis by a factor in `scale_range`.
@@ -273,6 +273,8 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camer
     strengths (`random_camera`) makes of it (model/sensor.py), with NaN for what it missed.
     A new track: with `short_history_prob` per window only the last `min_history` to all frames of the
     history were seen, the earlier ones NaN.
+    As recorded: with `clean_prob` per window none of the above but the body size, so a model that
+    smooths noisy input also sees what clean mocap looks like (every other window carries some noise).
     The clean windows are the scaled ones: the truth for the future and for the present pose.
     """
     n = len(windows)
@@ -295,6 +297,9 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camer
     if short_history_prob:
         for i in np.flatnonzero(rng.random(n) < short_history_prob):
             windows[i, :history_len - rng.integers(min_history, history_len + 1)] = np.nan
+    if clean_prob:
+        as_recorded = rng.random(n) < clean_prob
+        windows[as_recorded] = clean[as_recorded]
     return windows, clean
 
 

@@ -107,6 +107,7 @@ POSITIONS_SCHEMA = {
         "camera_prob": Key(float),
         "short_history_prob": Key(float),
         "min_history": Key(int),
+        "clean_prob": Key(float),
     },
     # a positions model file whose weights training starts from (model/checkpoint.py warm_start); "" = none
     "train": {**TRAIN_SCHEMA["train"], "init_from": Key(Path, optional=True)},
@@ -341,7 +342,7 @@ class PositionsTrainer(Trainer):
         observed, clean = augment(windows, data["history"], self.rng, augmentation["noise_m"],
                                   augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]),
                                   augmentation["camera_prob"], augmentation["short_history_prob"],
-                                  augmentation["min_history"])
+                                  augmentation["min_history"], augmentation["clean_prob"])
         return positions_loss(self.forecaster, torch.from_numpy(observed.astype(np.float32)),
                               torch.from_numpy(clean.astype(np.float32)), data["history"], weights["mse_weight"],
                               weights["gram_weight"], weights["present_weight"])

@@ -1,6 +1,5 @@
 """One import namespace: skelcast.model, skelcast.node, skelcast.drivers; nothing installed as `model` & co."""
 
-import socket
 import subprocess
 import sys
 
@@ -52,20 +51,12 @@ def test_no_top_level_model_node_or_drivers_package_is_installed(tmp_path):
         assert result.returncode != 0 and f"No module named '{name}'" in result.stderr
 
 
-def test_node_and_client_run_beside_a_planners_own_model_node_and_drivers_modules(tmp_path):
+def test_node_and_client_run_beside_a_planners_own_model_node_and_drivers_modules(tmp_path, free_endpoint, skelcast):
     for name in ("model", "node", "drivers"):
         (tmp_path / f"{name}.py").write_text(JUNK.format(name=name))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
-    node = subprocess.Popen([sys.executable, "-m", "skelcast.node.cli", "run", "--endpoint", endpoint], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        client = subprocess.run([sys.executable, "-c", CLIENT.format(endpoint=endpoint)], cwd=tmp_path,
-                                capture_output=True, text=True, timeout=60)
-    finally:
-        node.terminate()
-        log = node.communicate(timeout=10)[0]
-    assert client.returncode == 0, client.stderr + log
+    node = skelcast.start("run", "--endpoint", free_endpoint)
+    client = subprocess.run([sys.executable, "-c", CLIENT.format(endpoint=free_endpoint)], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=60)
+    assert client.returncode == 0, client.stderr + skelcast.output(node)
     assert client.stdout.split() == ["forecast", "(10,", "17,", "3)", "(10,", "17)"]
-    assert "junk" not in log and node.returncode == 0, log
+    assert skelcast.stop(node) == 0 and "junk" not in skelcast.output(node)

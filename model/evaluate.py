@@ -27,6 +27,7 @@ from skelcast.model.contract import EXPMAP_HORIZON, FPS, HISTORY, POSITIONS_HORI
 from skelcast.model.data import H36M_ACTIONS, cmu_files, cmu_positions, h36m_path, h36m_positions, load_h36m
 from skelcast.model.predictors import load_predictor, training_info
 from skelcast.model.rotations import expmap_to_euler_h36m
+from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.sensor import Camera, observe
 from skelcast.model.skeleton import forward_kinematics
 
@@ -258,20 +259,22 @@ def _mean_scores(per_group):
 
 
 def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOWS, actions=H36M_ACTIONS,
-                       noise_m=0.0, camera=None):
+                       noise_m=0.0, camera=None, seen_frames=HISTORY):
     """MPJPE (mm) of a positions forecaster on one subject's protocol windows, baselines beside it.
 
     The windows are the protocol's (same seed and starts as the Euler evaluation) on the canonical
     world positions of `model.data.h36m_positions`. `noise_m` > 0 adds Gaussian noise of that standard
     deviation (metres, per coordinate, seeded) to the observed frames given to every predictor; a
-    `camera` (model/sensor.py) shows them to every predictor as that camera would (seeded). The truth
-    stays clean. Returns
+    `camera` (model/sensor.py) shows them to every predictor as that camera would (seeded). With
+    `seen_frames` < HISTORY only the newest that many observed frames were seen (a new track) and the
+    earlier ones are NaN, which only a model that takes missing joints accepts. The truth stays clean.
+    Returns
         {"subject", "metric": "positions", "units": "mm", "num_windows", "noise_m", "camera", "horizons_ms",
          "actions": {action: {frame: {predictor: [per horizon]}}}, "mean": {frame: {predictor: ...}}, "skipped"}
     with frame in POSITIONS_FRAMES and predictor in POSITIONS_PREDICTORS (model None when predict is None).
     """
     result = {"subject": subject, "metric": "positions", "units": "mm", "num_windows": num_windows,
-              "noise_m": noise_m, "camera": vars(camera) if camera else None,
+              "noise_m": noise_m, "camera": vars(camera) if camera else None, "seen_frames": seen_frames,
               "horizons_ms": list(POSITIONS_HORIZONS_MS), "actions": {}, "mean": None, "skipped": []}
     noise, camera_rng = np.random.RandomState(SEED + 1), np.random.default_rng(SEED + 2)
     for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
@@ -281,6 +284,7 @@ def evaluate_positions(predict, h36m_root, subject, num_windows=POSITIONS_WINDOW
             history = history + noise.normal(0.0, noise_m, history.shape).astype(np.float32)
         if camera:
             history = observe(history, camera_rng, camera)
+        history[:, :HISTORY - seen_frames] = np.nan
         result["actions"][action] = score_positions(predict, history, future)
     result["mean"] = _mean_scores(result["actions"])
     return result
@@ -328,6 +332,8 @@ def format_positions_table(result):
     horizons = "".join(f"{ms:>8}" for ms in result["horizons_ms"])
     source = result["source"] if "source" in result else f"Human3.6M S{result['subject']}"
     noise = f", observed frames with {result['noise_m'] * 1000:g} mm noise" if result.get("noise_m") else ""
+    if result.get("seen_frames", HISTORY) < HISTORY:
+        noise += f", only the newest {result['seen_frames']} of {HISTORY} observed frames seen"
     if result.get("camera"):
         noise += (f", seen by a camera at {result['camera']['distance_m']:g} m with "
                   f"{result['camera']['depth_noise'] * 100:g} % depth noise")
@@ -381,7 +387,7 @@ class EvaluationError(ValueError):
 
 
 def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=None, noise_m=0.0, cmu_root=None,
-                   camera_depth_noise=None, threads=2):
+                   camera_depth_noise=None, threads=2, seen_frames=HISTORY):
     """`skelcast evaluate`: (result dict, printed text) of a model file or checkpoint (None: the baselines).
 
     metric "euler" or "mpjpe" runs the Human3.6M protocol on an exp-map model; "positions" scores a
@@ -391,10 +397,13 @@ def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=Non
     if noise_m < 0:
         raise EvaluationError(f"--noise-m must be >= 0, got {noise_m}")
     predict = load_predictor(model, threads, "positions" if metric == "positions" else None) if model else None
+    if seen_frames < HISTORY and isinstance(predict, OnnxForecaster) and not predict.contract().takes_missing:
+        raise EvaluationError(f"--seen-frames {seen_frames}: {model} takes complete windows only (its metadata "
+                              "does not say missing = 'nan')")
     if metric == "positions":
         camera = None if camera_depth_noise is None else Camera.for_evaluation(camera_depth_noise)
         result = evaluate_positions(predict, h36m_root, subject, num_windows=num_windows or POSITIONS_WINDOWS,
-                                    noise_m=noise_m, camera=camera)
+                                    noise_m=noise_m, camera=camera, seen_frames=seen_frames)
         text = format_positions_table(result)
         if cmu_root:
             result["cmu"] = evaluate_cmu_positions(predict, cmu_root, camera=camera)
@@ -411,7 +420,8 @@ def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=Non
 def report_tables(named_results, actions):
     """`skelcast report`: markdown tables of `evaluate_model` results, which must come from one evaluation."""
     keys = {(r["subject"], r["metric"], r["num_windows"], r.get("noise_m", 0.0),
-             json.dumps(r.get("camera"), sort_keys=True)) for r in named_results.values()}
+             json.dumps(r.get("camera"), sort_keys=True), r.get("seen_frames", HISTORY))
+            for r in named_results.values()}
     if len(keys) != 1:
         raise EvaluationError(f"results from different evaluations cannot share a table: {sorted(keys)}")
     metric = next(iter(keys))[1]

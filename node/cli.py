@@ -11,7 +11,7 @@ from pathlib import Path
 
 from skelcast.drivers.base import DriverError
 from skelcast.model.clips import ClipError
-from skelcast.model.contract import FPS, ModelFileError
+from skelcast.model.contract import FPS, HISTORY, ModelFileError
 from skelcast.model.data import (
     H36M_ACTIONS,
     DataFormatError,
@@ -96,7 +96,7 @@ def cmd_evaluate(args):
     """
     result, text = evaluate_model(args.model, args.h36m_root or load_config(args.config)["data"]["h36m_root"],
                                   args.subject, args.metric, args.windows, args.noise_m, args.cmu_root, args.camera,
-                                  args.threads)
+                                  args.threads, args.seen_frames)
     print(text)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -320,6 +320,9 @@ def build_parser():
     p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
                    help="positions: the observed frames of every predictor as a stereo camera 3 m away sees them, "
                         "with this depth noise (a fraction of the distance, e.g. 0.02; model/sensor.py)")
+    p.add_argument("--seen-frames", type=int, default=HISTORY,
+                   help="positions: only the newest this many observed frames were seen, the rest NaN (a new track; "
+                        "for models that take missing joints)")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     data_options(p, threads=2)
 

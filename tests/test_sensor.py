@@ -86,3 +86,16 @@ def test_evaluate_with_a_camera_is_seeded_and_noisier_than_clean_input(h36m_root
     assert main(["evaluate", "--metric", "positions", "--windows", "4", "--camera", "0.01", "--h36m-root",
                  str(h36m_root), "--json", str(out)]) == 0
     assert '"depth_noise": 0.01' in out.read_text()
+
+
+def test_evaluate_with_a_short_history_needs_a_model_that_takes_missing_joints(h36m_root, camera_model, caplog):
+    from skelcast.model.evaluate import evaluate_model
+    from skelcast.node.cli import main
+
+    result, text = evaluate_model(camera_model, h36m_root, metric="positions", num_windows=8, seen_frames=8)
+    assert "only the newest 8 of 30 observed frames seen" in text and result["seen_frames"] == 8
+    assert np.isfinite(result["mean"]["world"]["model"]).all()
+    shipped = "model/weights/mhu_xyz.onnx"
+    assert main(["evaluate", "--metric", "positions", "--model", shipped, "--seen-frames", "8", "--h36m-root",
+                 str(h36m_root)]) == 2
+    assert "takes complete windows only" in caplog.text

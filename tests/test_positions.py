@@ -268,3 +268,20 @@ def test_a_warm_start_from_the_shipped_file_forecasts_as_it_does(h36m_root, mask
     with torch.no_grad():
         forecast = model(torch.from_numpy(windows)).numpy()
     assert np.abs(forecast - PositionsForecaster(SHIPPED)(windows)).max() < 1e-5
+
+
+CAMERA_SHIPPED = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz_camera.onnx"
+
+
+def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_figures(h36m_root):
+    from skelcast.model.evaluate import evaluate_positions
+
+    model = PositionsForecaster(CAMERA_SHIPPED)
+    assert model.model.contract().takes_missing and model.model.outputs == ["forecast", "present"]
+    recorded = json.loads(model.model.metadata["validation"])  # measured with the torch checkpoint at export
+    result = evaluate_positions(model, h36m_root, 11)
+    np.testing.assert_allclose(result["mean"]["world"]["model"], recorded["world"]["model"], atol=0.05)
+    windows = np.stack([h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")[i:i + 30] for i in (0, 100)])
+    windows[0, :22] = np.nan  # a track seen for 8 frames
+    windows[1, 10:20, 13] = np.nan  # a wrist hidden for 0.4 s
+    assert np.isfinite(model(windows.astype(np.float32))).all()

@@ -31,6 +31,7 @@ from skelcast.node.runner import Node
 
 ARRIVAL_DELAY_NS = 1_000_000  # capture (or its grid tick) to arrival at the node
 STATUS_EVERY_S = 1e6  # status (and its log line) only at the first step: it is not what this measures
+SETTLE_S = 10.0  # the online radius scale adapts from 1 over about this long; coverage is also given after it
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,7 @@ class Replay:
     ticks_with_a_frame: int  # (track, tick) pairs
     forecast_ticks: int  # of those, the ones a forecast was published from
     coverage: np.ndarray  # (H,) realised radius coverage per step, NaN where nothing was scored
+    settled_coverage: np.ndarray  # (H,) the same for the forecasts scored after the first SETTLE_S seconds
     scale: np.ndarray  # (H,) the radius scale at the end
 
 
@@ -109,15 +111,20 @@ def replay(forecaster, frames, label, dropped=0):
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:
         arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))
+    calibration = node.calibration
+    settled_at = min(arrivals) + int(SETTLE_S * 1e9)
+    before = (calibration.scored.copy(), calibration.covered.copy())
     for tick in range(min(arrivals), max(arrivals) + 1, FRAME_NS):
         clock.now = tick + ARRIVAL_DELAY_NS
         node.step(arrivals.get(tick, []), clock.now)
+        if tick < settled_at:
+            before = (calibration.scored.copy(), calibration.covered.copy())
     with_a_frame = {(f.track_id, f.capture_time_ns // FRAME_NS * FRAME_NS) for f in frames}
-    calibration = node.calibration
-    with np.errstate(invalid="ignore"):  # 0 / 0: a step never scored
+    with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0: a step never scored
         coverage = calibration.covered / calibration.scored
+        settled = (calibration.covered - before[1]) / (calibration.scored - before[0])
     return Replay(label, len(frames), dropped, len(with_a_frame), len(with_a_frame & published.made), coverage,
-                  calibration.scale)
+                  settled, calibration.scale)
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,7 @@ class DropoutCheck:
             lines += [f"{r.label}: {r.frames_in} frames in ({r.dropped} dropped), a forecast on {r.forecast_ticks} "
                       f"of {r.ticks_with_a_frame} ticks with a frame ({share:.1f} %)",
                       "  radius coverage % by step " + " ".join(f"{100 * c:5.1f}" for c in r.coverage),
+                      f"  ... after the first {SETTLE_S:g} s " + " ".join(f"{100 * c:5.1f}" for c in r.settled_coverage),
                       "  radius scale by step      " + " ".join(f"{s:5.2f}" for s in r.scale)]
         return "\n".join(lines)
 

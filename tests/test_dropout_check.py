@@ -57,5 +57,6 @@ def test_the_cli_prints_both_replays(short_clip, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[1] == "drops: each frame with probability 0.05, plus bursts of 4 frames (seed 0)"
     assert lines[2].startswith(f"no drops: {FRAMES} frames in (0 dropped), a forecast on {FRAMES - 29} of {FRAMES}")
-    assert lines[5].startswith("with drops: ") and len(lines) == 8
-    assert len(lines[3].split()) == 5 + 10 and len(lines[4].split()) == 4 + 10  # one figure per step
+    assert lines[6].startswith("with drops: ") and len(lines) == 10
+    assert len(lines[3].split()) == 5 + 10 and len(lines[5].split()) == 4 + 10  # one figure per step
+    assert lines[4].startswith("  ... after the first 10 s ") and len(lines[4].split()) == 6 + 10

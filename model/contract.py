@@ -68,7 +68,8 @@ class Contract:
                    "history": str(self.history), "horizon": str(self.horizon)}
         if self.representation == "positions":
             entries |= {"joint_names": json.dumps(list(JOINT_NAMES)),
-                        "joint_parents": json.dumps(list(CANONICAL_PARENTS)), "units": "m", "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
+                        "joint_parents": json.dumps(list(CANONICAL_PARENTS)), "units": "m",
+                        "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
                         "missing": "nan" if self.takes_missing else "none"}
         else:
             entries["action_order"] = json.dumps(list(self.action_order)) if self.action_order else "null"

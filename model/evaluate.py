@@ -382,6 +382,9 @@ def markdown_positions_tables(named_results, actions):
     return "\n\n".join(sections)
 
 
+MAX_CAMERA_DEPTH_NOISE = 0.2  # 20 % of the distance: far past any stereo camera's specification
+
+
 class EvaluationError(ValueError):
     """An evaluation that cannot be run or reported as asked; the message says why."""
 
@@ -396,6 +399,11 @@ def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=Non
     """
     if noise_m < 0:
         raise EvaluationError(f"--noise-m must be >= 0, got {noise_m}")
+    if camera_depth_noise is not None and not 0 <= camera_depth_noise <= MAX_CAMERA_DEPTH_NOISE:
+        raise EvaluationError(f"--camera must be a depth noise fraction in [0, {MAX_CAMERA_DEPTH_NOISE}], "
+                              f"got {camera_depth_noise}")
+    if not 2 <= seen_frames <= HISTORY:  # constant-velocity needs two frames
+        raise EvaluationError(f"--seen-frames must be in [2, {HISTORY}], got {seen_frames}")
     predict = load_predictor(model, threads, "positions" if metric == "positions" else None) if model else None
     if seen_frames < HISTORY and isinstance(predict, OnnxForecaster) and not predict.contract().takes_missing:
         raise EvaluationError(f"--seen-frames {seen_frames}: {model} takes complete windows only (its metadata "

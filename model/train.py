@@ -334,8 +334,12 @@ class PositionsTrainer(Trainer):
         canonical = canonical_windows(torch.from_numpy(windows), data["history"])
         self.model_config = model_config(self.config)
         self.forecaster = build_model(self.model_config, feature_stats(canonical[:, :data["history"]]))
-        if self.config["train"]["init_from"]:  # the donor's feature statistics come with its weights
-            warm_start(self.forecaster, self.config["train"]["init_from"])
+        check_augmentation(self.config["augment"], data["history"])
+        donor = self.config["train"]["init_from"]
+        if donor:  # the donor's feature statistics come with its weights
+            if not donor.is_file():
+                raise ConfigError(f"[train] init_from: model file {donor} does not exist")
+            warm_start(self.forecaster, donor)
 
     def batch_loss(self, windows, sequence_ids):  # one subject-agnostic model: the sequence does not matter
         data, augmentation, weights = self.config["data"], self.config["augment"], self.config["loss"]
@@ -365,6 +369,15 @@ class PositionsTrainer(Trainer):
             summary += " camera " + " ".join(f"{e:.0f}" for e in record["validation_camera_mpjpe_mm"])
         forecaster.train()
         return record, summary
+
+
+def check_augmentation(augment, history_len):
+    """ConfigError naming the [augment] key of a positions config whose value cannot be used."""
+    for key in ("missing_prob", "camera_prob", "short_history_prob", "clean_prob"):
+        if not 0.0 <= augment[key] <= 1.0:
+            raise ConfigError(f"[augment] {key} is a probability in [0, 1], got {augment[key]}")
+    if not 2 <= augment["min_history"] <= history_len:
+        raise ConfigError(f"[augment] min_history must be in [2, {history_len}] frames, got {augment['min_history']}")
 
 
 def open_run(config_path, overrides=(), run_dir=None, resume=False, threads=None):

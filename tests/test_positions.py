@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -285,3 +286,18 @@ def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_f
     windows[0, :22] = np.nan  # a track seen for 8 frames
     windows[1, 10:20, 13] = np.nan  # a wrist hidden for 0.4 s
     assert np.isfinite(model(windows.astype(np.float32))).all()
+
+
+@pytest.mark.parametrize("section, key, value, message", [
+    ("augment", "camera_prob", 1.5, "[augment] camera_prob is a probability in [0, 1], got 1.5"),
+    ("augment", "clean_prob", -0.1, "[augment] clean_prob is a probability in [0, 1], got -0.1"),
+    ("augment", "min_history", 1, "[augment] min_history must be in [2, 30] frames, got 1"),
+    ("train", "init_from", Path("/nonexistent/model.onnx"), "[train] init_from: model file /nonexistent/model.onnx"),
+])
+def test_a_bad_camera_training_key_is_named(h36m_root, tmp_path, section, key, value, message):
+    from skelcast.model.tomlconfig import ConfigError
+
+    config = small_config(h36m_root)
+    config[section][key] = value
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        PositionsTrainer(config, tmp_path / "run")

@@ -99,3 +99,16 @@ def test_evaluate_with_a_short_history_needs_a_model_that_takes_missing_joints(h
     assert main(["evaluate", "--metric", "positions", "--model", shipped, "--seen-frames", "8", "--h36m-root",
                  str(h36m_root)]) == 2
     assert "takes complete windows only" in caplog.text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--camera", "-0.01"], "--camera must be a depth noise fraction in [0, 0.2], got -0.01"),
+    (["--camera", "nan"], "--camera must be a depth noise fraction in [0, 0.2], got nan"),
+    (["--seen-frames", "0"], "--seen-frames must be in [2, 30], got 0"),
+    (["--seen-frames", "31"], "--seen-frames must be in [2, 30], got 31"),
+])
+def test_evaluate_names_a_bad_camera_or_seen_frames_value(h36m_root, caplog, argv, message):
+    from skelcast.node.cli import main
+
+    assert main(["evaluate", "--metric", "positions", "--h36m-root", str(h36m_root), *argv]) == 2
+    assert message in caplog.text

@@ -9,27 +9,29 @@ optical frame (x right, y down, z forward) by `observe`; numpy only, seeded by t
   4 m for OAK-D (800P, 75 mm baseline, subpixel, textured target; below 2 % below 3 m for OAK-D Lite) and
   people are not textured boards, so the default is 2 % of the distance (one standard deviation). The
   error of one keypoint is correlated from frame to frame (the depth map's spatial and temporal filtering
-  and the same patch of clothing): an AR(1) process with DEPTH_CORRELATION per 40-ms frame.
-- Lateral error (`lateral_pixels`): the keypoint detector's pixel error, LATERAL_PX pixels in the network's
-  512 x 288 input, i.e. LATERAL_PX x depth / focal metres across the ray: about 1 cm at 3 m.
+  and the same patch of clothing): an AR(1) process with `depth_correlation` per 40-ms frame.
+- Lateral error (`lateral_pixels`): the keypoint detector's pixel error, `lateral_px` pixels in the
+  network's 512 x 288 input, i.e. `lateral_px` x depth / focal metres across the ray: about 1 cm at 3 m.
 - Edge outliers (`edge_outliers`): a keypoint on a limb's silhouette (wrists, elbows, ankles, knees, head)
   whose depth window straddles the edge takes the background's depth: pushed away from the camera along
-  its ray by 0.3-1.5 m, with probability EDGE_OUTLIER_PROB per keypoint and frame.
+  its ray by 0.3-1.5 m, with probability `edge_outlier_prob` per keypoint and frame.
 - Keypoint dropouts (`dropouts`): a keypoint below the driver's confidence threshold is missing (NaN).
   The far arm and leg are hidden behind the body in a side view: each of their joints is missing with
-  probability FAR_SIDE_DROP x |cos| of the angle between the hip line and the camera ray (1 = side-on);
-  every keypoint also drops at random with KEYPOINT_DROP.
+  probability `far_side_drop` x |cos| of the angle between the hip line and the camera ray (1 = side-on);
+  every keypoint also drops at random with `keypoint_drop`.
 - Missed detections (`missed_frames`): the detector loses the whole person for bursts of frames, a
-  two-state (Gilbert) chain: a burst starts with MISS_START per frame and lasts MISS_MEAN_FRAMES on average.
-- Frame-time jitter (`jittered`): the pose is the one at the stamped time plus N(0, JITTER_MS) (USB
+  two-state (Gilbert) chain: a burst starts with `miss_start` per frame and lasts `miss_mean_frames` on
+  average.
+- Frame-time jitter (`jittered`): the pose is the one at the stamped time plus N(0, `jitter_ms`) (USB
   transfer and host-sync error), so a moving joint is off by its velocity times the jitter.
 - Keypoint definitions (`keypoint_offsets`): COCO keypoints are surface landmarks and the canonical
   joints made from them (model/skeleton.py COCO_TO_CANONICAL: pelvis = mid hips, head = mid ears, ...)
   are not Human3.6M's joint centres. The offsets are not measured here: they are modelled as a constant
-  offset per window and joint, KEYPOINT_OFFSET_M per axis (one standard deviation), in the person's frame.
+  offset per window and joint, `keypoint_offset_m` per axis (one standard deviation), in the person's
+  frame.
 
 The camera stands `distance_m` from the person's last observed pelvis, at a random bearing, at
-CAMERA_HEIGHT_M, looking level at the person (the driver's level frame; its pitch only turns the rays).
+`camera_height_m`, looking level at the person (the driver's level frame; its pitch only turns the rays).
 """
 
 from dataclasses import dataclass
@@ -39,20 +41,7 @@ import numpy as np
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
-DEPTH_NOISE = 0.02
-DEPTH_CORRELATION = 0.5
-LATERAL_PX = 1.5
-FOCAL_PX = 373.0  # 512-px-wide network input over the OAK-D colour camera's 69 degree horizontal field
-EDGE_OUTLIER_PROB = 0.01
 EDGE_OUTLIER_M = (0.3, 1.5)
-FAR_SIDE_DROP = 0.5
-KEYPOINT_DROP = 0.02
-MISS_START = 0.02
-MISS_MEAN_FRAMES = 3.0
-JITTER_MS = 3.0
-KEYPOINT_OFFSET_M = 0.02
-CAMERA_HEIGHT_M = 1.2
-DISTANCE_M = 3.0
 
 _J = {name: k for k, name in enumerate(CANONICAL_JOINTS)}
 EDGE_JOINTS = [_J[n] for n in ("head", "left_elbow", "left_wrist", "right_elbow", "right_wrist",
@@ -63,27 +52,29 @@ RIGHT_LIMBS = [_J[n] for n in ("right_elbow", "right_wrist", "right_knee", "righ
 
 @dataclass(frozen=True)
 class Camera:
-    """The effects' strengths; `Camera(depth_noise=0.0, ...)` switches one off. Defaults: see the module."""
+    """The effects' strengths (the module docstring says what each default rests on);
+    `Camera(depth_noise=0.0, ...)` switches one off."""
 
-    depth_noise: float = DEPTH_NOISE
-    depth_correlation: float = DEPTH_CORRELATION
-    lateral_px: float = LATERAL_PX
-    focal_px: float = FOCAL_PX
-    edge_outlier_prob: float = EDGE_OUTLIER_PROB
-    far_side_drop: float = FAR_SIDE_DROP
-    keypoint_drop: float = KEYPOINT_DROP
-    miss_start: float = MISS_START
-    miss_mean_frames: float = MISS_MEAN_FRAMES
-    jitter_ms: float = JITTER_MS
-    keypoint_offset_m: float = KEYPOINT_OFFSET_M
-    distance_m: float = DISTANCE_M
-    camera_height_m: float = CAMERA_HEIGHT_M
+    depth_noise: float = 0.02
+    depth_correlation: float = 0.5
+    lateral_px: float = 1.5
+    focal_px: float = 373.0  # 512-px-wide network input over the OAK-D colour camera's 69 degree field
+    edge_outlier_prob: float = 0.01
+    far_side_drop: float = 0.5
+    keypoint_drop: float = 0.02
+    miss_start: float = 0.02
+    miss_mean_frames: float = 3.0
+    jitter_ms: float = 3.0
+    keypoint_offset_m: float = 0.02
+    distance_m: float = 3.0
+    camera_height_m: float = 1.2
 
     @classmethod
-    def for_evaluation(cls, depth_noise, distance_m=DISTANCE_M):
+    def for_evaluation(cls, depth_noise, distance_m=3.0):
         """The camera `skelcast evaluate --camera` shows the observed frames to: every effect at its default
-        but the depth noise, except two. No keypoint goes missing (models that take NaN joints are not
-        shipped yet) and no keypoint-definition offset (its size is a guess, not a measurement)."""
+        but the depth noise, except two. No keypoint goes missing (so models that take complete windows
+        only, as the default mhu_xyz.onnx, can be scored) and no keypoint-definition offset (its size is a
+        guess, not a measurement)."""
         return cls(depth_noise=depth_noise, distance_m=distance_m, far_side_drop=0.0, keypoint_drop=0.0,
                    miss_start=0.0, keypoint_offset_m=0.0)
 

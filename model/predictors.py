@@ -33,8 +33,8 @@ def load_predictor(path, threads, representation=None):
         predict.labelled = state["model_config"]["num_labels"] > 0
         return predict
     model = OnnxForecaster(path, threads=threads)
-    if representation is not None and model.contract().representation != representation:
-        raise ModelFileError(f"{path}: a {model.contract().representation} model, not a {representation} one")
+    if representation is not None and (found := model.contract().representation) != representation:
+        raise ModelFileError(f"{path}: a {found} model, not a {representation} one")
     model.labelled = "action" in [i.name for i in model.session.get_inputs()]
     return model
 

@@ -61,6 +61,8 @@ class Contract:
     action_order: tuple | None = None  # expmap with labels: the activities of the one-hot `action` input
     takes_missing: bool = False  # positions: `history` may hold NaN for unseen joints and frames (metadata
     #                              "missing": "nan"; files without the key take complete windows only)
+    window_radius: object = field(default=None, compare=False)  # positions: a model/window_radius.py
+    #                              WindowRadius (metadata "window_radius"), or None: `radius_m` for every window
 
     def metadata(self):
         """The contract's ONNX metadata entries (strings)."""
@@ -71,6 +73,8 @@ class Contract:
                         "joint_parents": json.dumps(list(CANONICAL_PARENTS)), "units": "m",
                         "radius_m": json.dumps(np.asarray(self.radius_m).round(5).tolist()),
                         "missing": "nan" if self.takes_missing else "none"}
+            if self.window_radius is not None:
+                entries["window_radius"] = self.window_radius.to_json()
         else:
             entries["action_order"] = json.dumps(list(self.action_order)) if self.action_order else "null"
         return entries
@@ -122,7 +126,16 @@ class Contract:
                                  f"metres >= 0")
         if metadata.get("missing", "none") not in ("nan", "none"):
             raise ModelFileError(f"{where}: metadata missing is {metadata['missing']!r}, not 'nan' or 'none'")
-        return cls("positions", horizon, radius_m=radius, takes_missing=metadata.get("missing") == "nan")
+        window_radius = None
+        if "window_radius" in metadata:
+            from skelcast.model.window_radius import WindowRadius  # here: it takes FPS from this module
+
+            try:
+                window_radius = WindowRadius.from_json(metadata["window_radius"], horizon, len(JOINT_NAMES))
+            except (ValueError, TypeError, KeyError) as exc:
+                raise ModelFileError(f"{where}: metadata window_radius is unusable ({exc})") from None
+        return cls("positions", horizon, radius_m=radius, takes_missing=metadata.get("missing") == "nan",
+                   window_radius=window_radius)
 
 
 @dataclass

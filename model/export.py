@@ -20,8 +20,10 @@ from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
 from skelcast.model.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
 from skelcast.model.predictors import load_predictor, training_seconds
 from skelcast.model.radius import (
+    RADIUS_PERCENTILE,
     cmu_windows,
     error_radius,
+    fit_window_radius,
     joint_errors,
     positions_metadata,
     radius_coverage,
@@ -83,11 +85,29 @@ def _save_graph(forecaster, horizon, examples, out, outputs=("forecast",)):
 
 
 def _add_metadata(path, metadata):
+    """Add `metadata` to a file's, replacing entries of the same keys."""
     model = onnx.load(str(path))
-    for key, value in metadata.items():
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key not in metadata]
+    del model.metadata_props[:]
+    for key, value in kept + list(metadata.items()):
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(model, str(path))
+
+
+def write_window_radius(path, h36m_root, cmu_root=None, threads=2):
+    """Fit per-window radii to a positions model file (model/radius.py fit_window_radius) and write them into
+    its metadata, with what they were fitted on and their checks; returns the WindowRadiusFit."""
+    forecaster = OnnxForecaster(path, threads=threads)
+    contract = forecaster.contract()
+    fit = fit_window_radius(forecaster, contract.radius_m, contract.takes_missing, h36m_root, cmu_root)
+    _add_metadata(path, {
+        "window_radius": fit.window_radius.to_json(),
+        "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/window_radius.py) fitted on "
+                                    f"{fit.fit_windows} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT} "
+                                    "subaction 1, clean and through the simulated camera (model/sensor.py)",
+        "window_radius_checks": json.dumps(fit.checks)})
+    return fit
 
 
 def export_positions_onnx(checkpoint, out, radius, radius_count, validation, calibration):
@@ -123,8 +143,8 @@ def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
     """`skelcast export`: write `out` from a trainer checkpoint, with its subject-11 figures measured through
     torch into the metadata and again through the written file for the printed table.
 
-    A positions checkpoint also gets its error radii (subject 11) and their coverage on the CMU windows of
-    `cmu_root`. Returns (metadata, the text to print).
+    A positions checkpoint also gets its error radii (subject 11), their coverage on the CMU windows of
+    `cmu_root` and its per-window radii (`write_window_radius`). Returns (metadata, the text to print).
     """
     out = Path(out)
     predict = load_predictor(checkpoint, threads)
@@ -138,7 +158,8 @@ def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
         validation = evaluate_positions(predict, h36m_root, subject)
         metadata = export_positions_onnx(checkpoint, out, radius, count, validation["mean"], calibration)
         lines = [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, subject)),
-                 "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()})]
+                 "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}),
+                 str(write_window_radius(out, h36m_root, cmu_root, threads))]
     else:
         validation = evaluate(predict, h36m_root, subject, labelled=predict.labelled)
         metadata = export_onnx(checkpoint, out, validation)

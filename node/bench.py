@@ -85,7 +85,7 @@ class _TimedForecaster:
     def __init__(self, forecaster):
         self._forecaster, self.calls = forecaster, []
         self.horizon, self.radius, self.describe = forecaster.horizon, forecaster.radius, forecaster.describe
-        self.takes_missing = forecaster.takes_missing
+        self.takes_missing, self.window_radius = forecaster.takes_missing, forecaster.window_radius
 
     def __call__(self, history):
         return self.predict(history)["forecast"]

@@ -1,11 +1,13 @@
 """Online calibration of the published error radius: adaptive conformal inference (Gibbs and Candes, 2021).
 
-The model's radius r[k, j] is the 95th percentile of its validation error at step k and joint j, on
-mocap. A live sensor is not mocap (noise, a different body, a camera's misses), so the node checks its
-own forecasts as the truth arrives and rescales: the published radius is s_k r[k, j], one scale per
-step. When step k of a forecast can be scored (its time has come and the track's tick there has seen
-joints), err is the fraction of those joints whose error exceeds the radius that was published for
-them, and
+The model gives each forecast a radius r[k, j] per step k and joint j: its per-window radius
+(model/window_radius.py), which grows with the window's speed, noise, unseen joints and short history,
+or, for a file without one, the 95th percentile of its validation error (`radius_m`). Both were measured
+on mocap seen through a simulated camera. A live sensor is neither (noise, a different body, a camera's
+misses, motion the model never saw), so the node checks its own forecasts as the truth arrives and
+rescales: the published radius is s_k r[k, j], one scale per step. When step k of a forecast can be
+scored (its time has come and the track's tick there has seen joints), err is the fraction of those
+joints whose error exceeds the radius that was published for them, and
 
     log s_k += learning_rate * (err - (1 - target_coverage))
 
@@ -14,6 +16,8 @@ show that the long-run miss rate of such an update approaches the target whateve
 without any assumption about them. The scale is kept in [SCALE_MIN, SCALE_MAX]: the upper bound stops a
 broken stream (a swapped track id) from inflating every margin without end, the lower bound stops a
 stretch of easy motion from shrinking the model's validated radius to nothing just before a hard one.
+The truth the node scores against is what the sensor saw, so the radius covers the observed joints,
+sensor noise included.
 
 Why the default learning rate, 0.03: one track scores each step 25 times a second. While a radius is
 far too small nearly every joint misses and each update raises log s_k by up to 0.03 (0.0285), less as
@@ -35,12 +39,10 @@ COVERAGE_WINDOW = 1000  # scored joint-steps per step behind the reported covera
 
 
 class RadiusCalibration:
-    """One scale per forecast step, adapted from scored forecasts; `radius()` is what to publish now."""
+    """One scale per forecast step, adapted from scored forecasts; `scaled(radius)` is what to publish now."""
 
-    def __init__(self, model_radius, target_coverage=0.95, learning_rate=0.03):
-        self.model_radius = np.asarray(model_radius, dtype=np.float32)  # (H, 17) metres
+    def __init__(self, horizon, target_coverage=0.95, learning_rate=0.03):
         self.target_coverage, self.learning_rate = target_coverage, learning_rate
-        horizon = len(self.model_radius)
         self.log_scale = np.zeros(horizon)
         self.recent = [deque(maxlen=COVERAGE_WINDOW) for _ in range(horizon)]  # per step: joint covered or not
         self.scored = np.zeros(horizon, np.int64)  # joint-steps since the start, per step
@@ -50,9 +52,9 @@ class RadiusCalibration:
     def scale(self):
         return np.exp(self.log_scale)
 
-    def radius(self):
-        """(H, 17) float32 metres: the model's radius times the current scale of each step."""
-        return (self.model_radius * self.scale[:, None]).astype(np.float32)
+    def scaled(self, radius):
+        """(..., H, 17) float32 metres: the model's radius of a forecast times the current scale of each step."""
+        return (radius * self.scale[:, None]).astype(np.float32)
 
     def score(self, step, predicted, radius, truth, seen):
         """Score one step of a published forecast: its pose `predicted` (17, 3) and `radius` (17,) against the

@@ -118,6 +118,26 @@ def cmd_export(args):
     return 0
 
 
+def cmd_fit_radius(args):
+    """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
+
+    Fitted on subject 11's subaction-1 files, clean and through the simulated camera; checked on its
+    subaction-2 files and, with --cmu-root, on CMU windows: coverage and mean radius, beside the file's
+    one table for every window.
+    """
+    from skelcast.model.export import write_window_radius  # onnx: only for this command
+
+    config = load_config(args.config)
+    fit = write_window_radius(args.model, args.h36m_root or config["data"]["h36m_root"], args.cmu_root,
+                              args.threads)
+    print(fit)
+    if args.json:
+        Path(args.json).write_text(json.dumps(fit.checks, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    print(f"wrote the per-window radii into {args.model}")
+    return 0
+
+
 def cmd_report(args):
     """Print markdown tables of evaluate --json results (same subject, metric and windows)."""
     named = {label: json.loads(Path(path).read_text()) for label, _, path in (r.partition("=") for r in args.results)}
@@ -329,6 +349,12 @@ def build_parser():
     p = add("export", cmd_export, "export a trained checkpoint to ONNX")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
+    data_options(p, threads=2)
+
+    p = add("fit-radius", cmd_fit_radius, "fit per-window error radii into a positions model file")
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model (rewritten in place)")
+    p.add_argument("--cmu-root", type=Path, help="also check the radii on CMU windows from this folder")
+    p.add_argument("--json", type=Path, help="also write the checks as JSON here")
     data_options(p, threads=2)
 
     p = add("report", cmd_report, "markdown tables of evaluate --json results")

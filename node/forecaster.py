@@ -4,7 +4,8 @@ The contract (model/contract.py): input `history` float32 [N, 30, 17, 3] (world 
 canonical joints), output `forecast` [N, H, 17, 3], metadata with the joints, rate, window, horizon H and
 `radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong. A model
 that takes missing joints (`takes_missing`) accepts NaN in `history`; one that estimates the present pose
-also has the output `present` [N, 17, 3].
+also has the output `present` [N, 17, 3]. A file with `window_radius` metadata gives each window its own
+radius (model/window_radius.py); without it every window gets `radius_m`.
 """
 
 import hashlib
@@ -21,6 +22,7 @@ class PositionsForecaster:
         if contract.representation != "positions":
             raise ModelFileError(f"{where}: a {contract.representation} model; the node needs a positions model")
         self.horizon, self.radius = contract.horizon, contract.radius_m
+        self.window_radius = contract.window_radius  # (N, 30, 17, 3) seen joints -> (N, H, 17) radii, or None
         self.takes_missing = contract.takes_missing  # NaN in `history` for unseen joints and ticks
         self.estimates_present = "present" in self.model.outputs
         shape = self.model.session.get_inputs()[0].shape

@@ -20,9 +20,11 @@ The model decides how a track is buffered (node/track_buffer.py): one that takes
 NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
 any other gets imputed joints, a restart after a 100 ms hole and a full window first.
 
-Every published forecast is scored when its steps' truth arrives, and the radius is rescaled online to
-cover `radius_target_coverage` of the joints at each step (node/calibration.py); each track keeps its
-last H forecasts for that (H the horizon: an older one has no step left), and a lost track's go with it.
+Each forecast's radius is the model's for that window (model/window_radius.py: wider for a fast, noisy,
+holed or short history), and every published forecast is scored when its steps' truth arrives, the
+radius rescaled online to cover `radius_target_coverage` of the joints at each step
+(node/calibration.py); each track keeps its last H forecasts for that (H the horizon: an older one has
+no step left), and a lost track's go with it.
 """
 
 import logging
@@ -63,7 +65,7 @@ class Node:
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
         self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
-        self.calibration = RadiusCalibration(forecaster.radius, radius_target_coverage, radius_learning_rate)
+        self.calibration = RadiusCalibration(forecaster.horizon, radius_target_coverage, radius_learning_rate)
         self.status_every_ns = int(status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
@@ -145,7 +147,9 @@ class Node:
     @staticmethod
     def _snapshot(track, frame):
         buffer = track.buffer
-        return {"history": buffer.window_positions(), "observed": buffer.newest_positions(),
+        history = buffer.window_positions()
+        return {"history": history, "observed": buffer.newest_positions(),
+                "seen_history": np.where(buffer.window_imputed()[..., None], np.nan, history),
                 "confidence": buffer.window_confidence()[-1], "imputed": buffer.window_imputed()[-1],
                 "history_ticks": buffer.seen_ticks, "last_seen_ns": buffer.last_frame_ns,
                 "completed_by_ns": frame.capture_time_ns}
@@ -154,9 +158,9 @@ class Node:
         """One model call for every track whose window ended at `tick_ns`, one message."""
         outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
         present = outputs.get("present", [None] * len(entries))
-        radius = self.calibration.radius()
+        radii = self.calibration.scaled(self._model_radius([snapshot["seen_history"] for _, snapshot in entries]))
         people = []
-        for (track, snapshot), predicted, present_pose in zip(entries, outputs["forecast"], present):
+        for (track, snapshot), predicted, present_pose, radius in zip(entries, outputs["forecast"], present, radii):
             track.person = Person(
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
@@ -170,6 +174,12 @@ class Node:
         self._publish_forecast(tick_ns, people)
         now = self.clock()
         self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
+
+    def _model_radius(self, seen_histories):
+        """(N, H, 17) metres: the model's radius of each window (its seen joints, NaN elsewhere), unscaled."""
+        if self.forecaster.window_radius is None:
+            return np.broadcast_to(self.forecaster.radius, (len(seen_histories), *self.forecaster.radius.shape))
+        return self.forecaster.window_radius(np.stack(seen_histories))
 
     def _score(self, track, tick_ns, forecasts):
         """Score every step of `forecasts` (the track's) that falls on `tick_ns` against what was seen there."""

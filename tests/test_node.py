@@ -25,6 +25,7 @@ from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 
 MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
+SHIPPED_MODEL = MODEL.with_name("mhu_xyz.onnx")  # with per-window radii (model/window_radius.py)
 
 
 def edited_model(tmp_path, **metadata):
@@ -257,7 +258,7 @@ class KeepsInputs:
     def __init__(self, forecaster):
         self.forecaster, self.histories = forecaster, []
         self.horizon, self.radius, self.takes_missing = forecaster.horizon, forecaster.radius, forecaster.takes_missing
-        self.describe = forecaster.describe
+        self.window_radius, self.describe = forecaster.window_radius, forecaster.describe
 
     def predict(self, history):
         self.histories.append(history.copy())
@@ -314,7 +315,7 @@ class NoisyStill:
     """A model of a person standing still: the last pose plus Gaussian noise whose error (a joint's distance)
     has its 95th percentile at `factor` times the model's radius of 0.1 m."""
 
-    horizon, takes_missing = 10, False
+    horizon, takes_missing, window_radius = 10, False, None
     radius = np.full((10, 17), 0.1, np.float32)
     CHI3_95 = 2.7955  # the 95th percentile of the length of a standard normal 3-vector
 
@@ -352,6 +353,22 @@ def test_the_radius_scale_follows_the_true_error(stepped_node, factor):
     people = fresh_people(out)
     np.testing.assert_allclose(people[-1][1]["radius"], 0.1 * np.array(calibration["scale"])[:, None] *
                                np.ones(17), rtol=0.05)  # what is published is the model's radius x the scale
+
+
+def test_the_node_publishes_each_windows_radius_times_the_scale(stepped_node):
+    forecaster = PositionsForecaster(SHIPPED_MODEL)
+    assert forecaster.window_radius is not None
+    out = Collect()
+    node = stepped_node(out, forecaster=forecaster)
+    frames = sorted(walking_frames(1, 40, START, speed=0.0) + walking_frames(2, 40, START, speed=2.0),
+                    key=lambda f: f.capture_time_ns)
+    drive(node, frames)
+    last = {p["track_id"]: p for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"}
+    still, fast = last[1]["radius"], last[2]["radius"]
+    assert (fast > still).all()  # every step and joint
+    history = np.stack([f.positions for f in frames if f.track_id == 2][-30:])[None]
+    scale = np.array(out.kind("status")[-1]["radius_calibration"]["scale"])
+    np.testing.assert_allclose(fast, forecaster.window_radius(history)[0] * scale[:, None], rtol=1e-4)
 
 
 def test_a_forecast_is_scored_once_per_step_when_its_truth_arrives(stepped_node):

@@ -279,11 +279,12 @@ def cmd_bench(args):
 
 
 def cmd_dropout_check(args):
-    """Replay a clip through the node as it is and with frames dropped (seeded: at random, plus bursts):
-    how often a track with a frame got a forecast, and the realised radius coverage per step."""
+    """Replay a session of clips through the node as it is and with frames dropped (seeded: at random, plus
+    bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
     from skelcast.node.dropout_check import run_dropout_check
 
-    print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads))
+    print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads,
+                            args.min_seconds))
     return 0
 
 
@@ -423,8 +424,11 @@ def build_parser():
 
     p = add("dropout-check", cmd_dropout_check, "replay a clip with dropped frames: forecasts kept, radius coverage")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model")
-    p.add_argument("--clip", default=str(DEMO_CLIP), help="recording (.mcap) or Human3.6M / CMU text file "
-                                                          "(default: the demo clip)")
+    p.add_argument("--clip", nargs="+", default=[str(DEMO_CLIP)],
+                   help="recordings (.mcap) or Human3.6M / CMU text files, played one after another as one session "
+                        "(default: the demo clip)")
+    p.add_argument("--min-seconds", type=float, default=0.0,
+                   help="play the clips again until the session lasts this long")
     p.add_argument("--drop-prob", type=float, default=0.05, help="chance that any one frame is dropped")
     p.add_argument("--bursts", type=int, nargs="*", default=[3, 5, 10], help="lengths of runs of frames dropped")
     p.add_argument("--seed", type=int, default=0)

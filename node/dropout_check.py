@@ -1,7 +1,11 @@
 """`skelcast dropout-check`: how often the node still forecasts when frames go missing, and how well its radius covers.
 
-A clip (a recording, or a Human3.6M / CMU text file, read by model/recording.py load_frames) is replayed
-through Node.step on a stepped clock, twice: as it is, and with frames dropped. The node is stepped on
+A session (one or more clips: recordings, or Human3.6M / CMU text files, read by model/recording.py
+load_frames) is replayed through Node.step on a stepped clock, twice: as it is, and with frames dropped.
+The clips of a session follow one another SESSION_GAP_S apart, each clip's people under new track ids
+(someone walks in mid-motion, the last one has left), and the list is played again until the session
+lasts `min_seconds`: one node throughout, so its radius calibration carries over from clip to clip as it
+would in a cell where people come and go. The node is stepped on
 every 25 Hz tick from the clip's first frame to its last, whether a frame came or not (so silent tracks
 coast as they would live), and each frame arrives 1 ms after the grid tick at or after its capture.
 
@@ -32,6 +36,7 @@ from skelcast.node.runner import Node
 ARRIVAL_DELAY_NS = 1_000_000  # capture (or its grid tick) to arrival at the node
 STATUS_EVERY_S = 1e6  # status (and its log line) only at the first step: it is not what this measures
 SETTLE_S = 10.0  # the online radius scale adapts from 1 over about this long; coverage is also given after it
+SESSION_GAP_S = 1.0  # between one clip's last frame and the next one's first
 
 
 @dataclass(frozen=True)
@@ -127,12 +132,30 @@ def replay(forecaster, frames, label, dropped=0):
                   settled, calibration.scale)
 
 
+def session_frames(clips, min_seconds=0.0):
+    """The frames of `clips` (lists of frames, each in time order) as one session: each clip starts
+    SESSION_GAP_S after the previous one ends, its track ids renumbered past every earlier one; the list is
+    repeated until the session spans `min_seconds`."""
+    session, start_ns, next_id = [], None, 0
+    while not session or (session[-1].capture_time_ns - session[0].capture_time_ns) / 1e9 < min_seconds:
+        for frames in clips:
+            start_ns = frames[0].capture_time_ns if start_ns is None else session[-1].capture_time_ns + int(
+                SESSION_GAP_S * 1e9)
+            shift = start_ns - frames[0].capture_time_ns
+            ids = {track: next_id + k for k, track in enumerate(sorted({f.track_id for f in frames}))}
+            session += [replace(f, capture_time_ns=f.capture_time_ns + shift, track_id=ids[f.track_id])
+                        for f in frames]
+            next_id += len(ids)
+    return session
+
+
 @dataclass(frozen=True)
 class DropoutCheck:
-    """A clip replayed through the node without and with drops; str() is the report."""
+    """A session replayed through the node without and with drops; str() is the report."""
 
     model: str
-    clip: str
+    clips: tuple
+    seconds: float  # the session's span
     takes_missing: bool  # the model's contract
     drop_prob: float
     bursts: tuple
@@ -140,8 +163,8 @@ class DropoutCheck:
     replays: list  # [Replay without drops, Replay with drops]
 
     def __str__(self):
-        lines = [f"model {self.model} (takes missing joints: {'yes' if self.takes_missing else 'no'}), "
-                 f"clip {self.clip}",
+        lines = [(f"model {self.model} (takes missing joints: {'yes' if self.takes_missing else 'no'}), "
+                  f"{self.seconds:.1f} s session of " + ", ".join(self.clips)),
                  f"drops: each frame with probability {self.drop_prob:g}, plus bursts of "
                  f"{', '.join(map(str, self.bursts))} frames (seed {self.seed})"]
         for r in self.replays:
@@ -154,14 +177,19 @@ class DropoutCheck:
         return "\n".join(lines)
 
 
-def run_dropout_check(model_path, clip_path, drop_prob=0.05, bursts=(3, 5, 10), seed=0, threads=1):
-    """A DropoutCheck of a clip through the node with the model at `model_path`."""
-    frames = load_frames(clip_path)
-    if not frames:
-        raise RecordingError(f"{clip_path}: no frames to replay")
+def run_dropout_check(model_path, clip_paths, drop_prob=0.05, bursts=(3, 5, 10), seed=0, threads=1,
+                      min_seconds=0.0):
+    """A DropoutCheck of a session of clips (`session_frames`) through the node with the model at `model_path`."""
+    clips = []
+    for path in clip_paths:
+        clips.append(load_frames(path))
+        if not clips[-1]:
+            raise RecordingError(f"{path}: no frames to replay")
+    frames = session_frames(clips, min_seconds)
     forecaster = PositionsForecaster(model_path, threads=threads)
     kept = drop_frames(frames, drop_prob, bursts, seed)
     replays = [replay(forecaster, frames, "no drops"),
                replay(forecaster, kept, "with drops", dropped=len(frames) - len(kept))]
-    return DropoutCheck(str(model_path), str(clip_path), forecaster.takes_missing, drop_prob, tuple(bursts), seed,
-                        replays)
+    seconds = (frames[-1].capture_time_ns - frames[0].capture_time_ns) / 1e9
+    return DropoutCheck(str(model_path), tuple(map(str, clip_paths)), seconds, forecaster.takes_missing, drop_prob,
+                        tuple(bursts), seed, replays)

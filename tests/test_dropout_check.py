@@ -1,5 +1,6 @@
-"""node/dropout_check.py and `skelcast dropout-check`: the demo clip replayed through the node with dropped frames."""
+"""node/dropout_check.py and `skelcast dropout-check`: demo-clip sessions replayed through the node with dropped frames."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 
 from skelcast.model.recording import write_recording
 from skelcast.node.cli import main
-from skelcast.node.dropout_check import dropped_mask, run_dropout_check
+from skelcast.node.dropout_check import SESSION_GAP_S, dropped_mask, run_dropout_check, session_frames
 
 MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
 FRAMES = 200  # 8 s of the demo clip
@@ -36,8 +37,8 @@ def test_the_drops_are_seeded_bursts_in_their_own_parts_plus_random_frames():
 
 
 def test_a_model_that_takes_missing_joints_keeps_forecasting_through_drops(short_clip, camera_model):
-    baseline = run_dropout_check(MODEL, short_clip)
-    camera = run_dropout_check(camera_model, short_clip)
+    baseline = run_dropout_check(MODEL, [short_clip])
+    camera = run_dropout_check(camera_model, [short_clip])
     assert not baseline.takes_missing and camera.takes_missing
     for check, first_forecast in ((baseline, 29), (camera, 7)):  # full window or [node] min_history
         plain, dropped = check.replays
@@ -60,3 +61,23 @@ def test_the_cli_prints_both_replays(short_clip, capsys):
     assert lines[6].startswith("with drops: ") and len(lines) == 10
     assert len(lines[3].split()) == 5 + 10 and len(lines[5].split()) == 4 + 10  # one figure per step
     assert lines[4].startswith("  ... after the first 10 s ") and len(lines[4].split()) == 6 + 10
+
+
+def test_a_session_plays_its_clips_one_after_another_as_new_people(demo_frames):
+    first, second = demo_frames[:50], [replace(f, track_id=7) for f in demo_frames[100:125]]
+    session = session_frames([first, second], min_seconds=5.0)
+    stamps = np.array([f.capture_time_ns for f in session])
+    assert np.all(np.diff(stamps) >= 0) and (stamps[-1] - stamps[0]) / 1e9 >= 5.0
+    gaps = np.diff(stamps)[np.diff(stamps) > 40_000_000]
+    assert len(gaps) >= 3 and np.all(gaps == SESSION_GAP_S * 1e9)
+    assert [f.track_id for f in session[:76]] == [0] * 50 + [1] * 25 + [2]  # a new id per clip played
+    np.testing.assert_array_equal(session[50].positions, second[0].positions)
+
+
+def test_the_cli_replays_a_session_of_several_clips(short_clip, capsys):
+    assert main(["dropout-check", "--model", str(MODEL), "--clip", str(short_clip), str(short_clip),
+                 "--min-seconds", "20", "--drop-prob", "0", "--bursts"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    # The list of two 8-s clips played twice, 1 s apart: 34.8 s.
+    assert "34.8 s session of" in lines[0] and lines[0].count("short.mcap") == 2
+    assert lines[2].startswith(f"no drops: {4 * FRAMES} frames in (0 dropped), a forecast on {4 * (FRAMES - 29)} ")

@@ -9,9 +9,11 @@ would in a cell where people come and go. The node is stepped on
 every 25 Hz tick from the clip's first frame to its last, whether a frame came or not (so silent tracks
 coast as they would live), and each frame arrives 1 ms after the grid tick at or after its capture.
 
-The drops, per track, from one generator seeded with `seed`: every frame is dropped with probability
-`drop_prob`, and for each burst length b one run of b consecutive frames is dropped, the i-th burst at a
-random place inside the i-th of len(bursts) equal parts of the track's frames (so bursts never overlap).
+The drops, over the session's capture instants (a dropped instant loses every person's frame of it, as
+when the camera loses a frame), from one generator seeded with `seed`: every instant is dropped with
+probability `drop_prob`, and for each burst length b one run of b consecutive instants is dropped, the
+i-th burst at a random place inside the i-th of len(bursts) equal parts of the session (so bursts never
+overlap). For a clip of one person at 25 Hz that is the same as dropping its frames.
 
 Reported per replay: of the 25 Hz ticks that had an input frame of a track (the newest tick at or before
 the frame's capture: the one the node forecasts from), the fraction on which a forecast for that track
@@ -95,17 +97,12 @@ def dropped_mask(count, rng, drop_prob, bursts):
 
 
 def drop_frames(frames, drop_prob, bursts, seed):
-    """The frames that remain after the drops, in time order."""
-    rng = np.random.default_rng(seed)
-    by_track = defaultdict(list)
-    for frame in frames:
-        by_track[frame.track_id].append(frame)
-    kept = []
-    for track_id in sorted(by_track):
-        track_frames = by_track[track_id]
-        dropped = dropped_mask(len(track_frames), rng, drop_prob, bursts)
-        kept += [frame for frame, drop in zip(track_frames, dropped) if not drop]
-    return sorted(kept, key=lambda f: f.capture_time_ns)
+    """The frames that remain after the drops (`dropped_mask` over the session's capture instants: a dropped
+    instant loses every person's frame of it, as when a camera frame is lost), in time order."""
+    instants = sorted({frame.capture_time_ns for frame in frames})
+    dropped = dropped_mask(len(instants), np.random.default_rng(seed), drop_prob, bursts)
+    lost = {instant for instant, drop in zip(instants, dropped) if drop}
+    return [frame for frame in frames if frame.capture_time_ns not in lost]
 
 
 def replay(forecaster, frames, label, dropped=0):

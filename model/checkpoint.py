@@ -6,6 +6,7 @@ from that entry and the weights alone, without the trainer, its config schema or
 Checkpoints written before they carried a ModelConfig are not supported: `load_state` refuses them.
 """
 
+import json
 from dataclasses import dataclass
 
 import torch
@@ -15,6 +16,7 @@ from skelcast.model.expmap import ExpmapForecaster
 from skelcast.model.mhu import MotionPredictor
 from skelcast.model.positions import POSE_DIM, PositionsPredictor, WorldPositionsModel
 from skelcast.model.rnn_baselines import BASELINES
+from skelcast.model.runtime import OnnxForecaster
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,7 @@ class ModelConfig:
     columns: tuple[int, ...] | None = None  # exp-map: the modelled columns of the 99, in the model's order
     masked: bool = False  # positions: takes NaN for unseen joints and frames (model/positions.py)
     denoise: bool = False  # positions: estimates the present pose, a second output
+    present_correction: bool = False  # positions, denoise: an MLP corrects the filtered present pose
 
 
 def build_model(config, stats=None):
@@ -44,7 +47,8 @@ def build_model(config, stats=None):
     if config.representation == "positions":
         mean, std = stats if stats is not None else (torch.zeros(2 * POSE_DIM), torch.ones(2 * POSE_DIM))
         return WorldPositionsModel(PositionsPredictor(mean, std, config.embed_dim, config.hidden_dim,
-                                                      config.attention_dim, config.masked, config.denoise))
+                                                      config.attention_dim, config.masked, config.denoise,
+                                                      config.present_correction))
     pose_dim = len(config.columns)
     if config.architecture == "mhu":
         predictor = MotionPredictor(pose_dim, config.embed_dim, config.hidden_dim, config.attention_dim,
@@ -100,19 +104,30 @@ def weights_from_onnx(path, model):
     return state
 
 
-def warm_start(model, path):
-    """Load into a positions `model` the weights of the positions model file `path` (same dimensions, no
-    masking, no denoising: e.g. the shipped mhu_xyz.onnx), so training starts from what that model knows.
+def model_from_onnx(path):
+    """The torch model of a positions model file, rebuilt as its training config describes it (dimensions,
+    masking, denoising) with the file's weights (`weights_from_onnx`), in eval mode."""
+    trained = json.loads(OnnxForecaster(path).metadata.get("training_config", "{}")).get("model")
+    if trained is None:
+        raise ModelFileError(f"{path}: metadata lacks its training_config, so its architecture is unknown")
+    config = ModelConfig("positions", trained["embed_dim"], trained["hidden_dim"], trained["attention_dim"],
+                         masked=trained.get("masked", False), denoise=trained.get("denoise", False),
+                         present_correction=trained.get("present_correction", False))
+    model = build_model(config)
+    model.load_state_dict(weights_from_onnx(path, model))
+    return model.eval()
 
-    The seen-joint flags of a masked model widen some input weights: the donor's columns are copied and
-    the new ones start at zero, so on complete clean windows the started model forecasts as the donor
-    does. Modules the donor lacks (the present filter) keep their initialisation.
+
+def warm_start(model, path):
+    """Load into a positions `model` the weights of the positions model file `path` (same dimensions), so
+    training starts from what that model knows: e.g. the shipped mhu_xyz.onnx, or a camera model.
+
+    The donor is rebuilt as its file describes it (`model_from_onnx`). Where `model` adds the seen-joint
+    flags of a masked model, some input weights widen: the donor's columns are copied and the new ones
+    start at zero, so on complete clean windows the started model forecasts as the donor does. Modules the
+    donor lacks (a present filter, a present correction) keep their initialisation.
     """
-    predictor = model.predictor
-    config = ModelConfig("positions", predictor.embedding.first.out_features, predictor.mhu.context_in.out_features,
-                         predictor.context.query.out_features)
-    donor = build_model(config)
-    weights = weights_from_onnx(path, donor)
+    weights = model_from_onnx(path).state_dict()
     state = model.state_dict()
     for key, array in weights.items():
         if state[key].shape == array.shape:

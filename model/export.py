@@ -7,6 +7,7 @@ becomes history [N, 30, 99] (and action [N, 15] if label-conditioned) -> forecas
 `export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX.
 """
 
+import hashlib
 import json
 import subprocess
 from pathlib import Path
@@ -14,10 +15,11 @@ from pathlib import Path
 import onnx
 import torch
 
-from skelcast.model.checkpoint import load_checkpoint, load_state
-from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, POSITIONS_HORIZON, Contract
+from skelcast.model.checkpoint import load_checkpoint, load_state, model_from_onnx
+from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, HISTORY, POSITIONS_HORIZON, Contract
 from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
 from skelcast.model.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.positions import MocapOrCameraModel
 from skelcast.model.predictors import load_predictor, training_seconds
 from skelcast.model.radius import (
     RADIUS_PERCENTILE,
@@ -139,6 +141,52 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
     return metadata
 
 
+def _positions_figures(predict, h36m_root, cmu_root):
+    """(radius, windows it was measured on, its coverage, the subject-11 validation) of a positions model."""
+    errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON, H36M_VALIDATION_SUBJECT)
+    radius = error_radius(errors)
+    cmu_errors = joint_errors(predict, cmu_windows(cmu_root, POSITIONS_HORIZON))
+    calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
+    return radius, len(errors), calibration, evaluate_positions(predict, h36m_root, H36M_VALIDATION_SUBJECT)
+
+
+def _positions_report(out, calibration, h36m_root, cmu_root, threads):
+    """The printed lines for a written positions file: its table through ONNX, its radius coverage, and its
+    per-window radii, which this fits and writes into it."""
+    return [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, H36M_VALIDATION_SUBJECT)),
+            "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}),
+            str(write_window_radius(out, h36m_root, cmu_root, threads))]
+
+
+def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
+    """`skelcast export --combine`: write `out`, one graph of two positions model files
+    (model/positions.py MocapOrCameraModel), with its figures measured as for a checkpoint.
+    Returns (metadata, the text to print)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model = MocapOrCameraModel(model_from_onnx(mocap), model_from_onnx(camera)).eval()
+    _save_graph(model, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out, ("forecast", "present"))
+    radius, count, calibration, validation = _positions_figures(OnnxForecaster(out, threads), h36m_root, cmu_root)
+    parts = {role: OnnxForecaster(path).metadata for role, path in (("mocap", mocap), ("camera", camera))}
+    metadata = positions_metadata(out.stem, radius, count, " and ".join(
+        f"{role}: {m.get('trained_on', 'unknown')}" for role, m in parts.items()), takes_missing=True) | {
+        "frame_convention": parts["mocap"].get("frame_convention", ""),
+        "combines": json.dumps({role: {"file": Path(path).name, "sha256": sha256(Path(path))}
+                                for role, path in (("mocap", mocap), ("camera", camera))}),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation["mean"]),
+        "radius_calibration": json.dumps(calibration),
+    }
+    _add_metadata(out, metadata)
+    lines = _positions_report(out, calibration, h36m_root, cmu_root, threads)
+    lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {mocap} and {camera}")
+    return metadata, "\n".join(lines)
+
+
+def sha256(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
     """`skelcast export`: write `out` from a trainer checkpoint, with its subject-11 figures measured through
     torch into the metadata and again through the written file for the printed table.
@@ -151,15 +199,9 @@ def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
     out.parent.mkdir(parents=True, exist_ok=True)
     subject = H36M_VALIDATION_SUBJECT
     if load_state(checkpoint)["model_config"]["representation"] == "positions":
-        errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON, subject)
-        radius, count = error_radius(errors), len(errors)
-        cmu_errors = joint_errors(predict, cmu_windows(cmu_root, POSITIONS_HORIZON))
-        calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
-        validation = evaluate_positions(predict, h36m_root, subject)
+        radius, count, calibration, validation = _positions_figures(predict, h36m_root, cmu_root)
         metadata = export_positions_onnx(checkpoint, out, radius, count, validation["mean"], calibration)
-        lines = [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, subject)),
-                 "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}),
-                 str(write_window_radius(out, h36m_root, cmu_root, threads))]
+        lines = _positions_report(out, calibration, h36m_root, cmu_root, threads)
     else:
         validation = evaluate(predict, h36m_root, subject, labelled=predict.labelled)
         metadata = export_onnx(checkpoint, out, validation)

@@ -30,8 +30,10 @@ A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what
   end point of a straight-line fit through the last FIT_FRAMES frames, the blend set by how far those
   frames scatter about a straight line and about a parabola (scatter about both means noise; about the
   line only, a limb turning: a clean joint keeps its observation). The fit's
-  slope is blended into the first velocity the same way. The present is a second output, `present`,
-  trained against the clean pose, and every forecast step is summed from it. (A correction read from the
+  slope is blended into the first velocity the same way. With `[model] present_correction = true` a small
+  MLP over all joints of those frames then corrects the filtered present (`PresentCorrection`). The
+  present is a second output, `present`, trained against the clean pose, and every forecast step is
+  summed from it. (A correction read from the
   motion context instead trained badly: the context summarises the whole window, not the last pose.)
 """
 
@@ -139,6 +141,27 @@ class PresentFilter(nn.Module):
         return (weights * presents).sum(dim=1), (weights * velocities).sum(dim=1)
 
 
+class PresentCorrection(nn.Module):
+    """A correction to the present filter's estimate, read from every joint of the last FIT_FRAMES poses.
+
+    The filter fits each joint on its own. Two things tie the joints together that it cannot use: a
+    real person's bones keep their length, and a stereo camera's error lies along its rays, so the noise
+    of all joints shares one direction. A two-layer MLP sees the recent poses relative to the filtered
+    present, and the present; its output layer starts at zero, so a warm-started model begins where the
+    filter alone was.
+    """
+
+    def __init__(self, hidden=256):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear((FIT_FRAMES + 1) * POSE_DIM, hidden), nn.ReLU(), nn.Linear(hidden, POSE_DIM))
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, poses, present):
+        recent = poses[:, -FIT_FRAMES:] - present[:, None]
+        return present + self.net(torch.cat([recent.flatten(1), present], dim=-1))
+
+
 def observed_joints(history):
     """(N, T, 17) bool: the joints of a world history (N, T, 17, 3) that were seen (not NaN)."""
     return ~torch.isnan(history).any(dim=-1)
@@ -172,12 +195,13 @@ class PositionsPredictor(MHUPredictor):
     (and, when `masked`, the per-joint seen flags)."""
 
     def __init__(self, feature_mean, feature_std, embed_dim, hidden_dim, attention_dim, masked=False,
-                 denoise=False):
+                 denoise=False, present_correction=False):
         super().__init__(2 * POSE_DIM + (NUM_JOINTS if masked else 0), POSE_DIM, embed_dim, hidden_dim, attention_dim)
         self.register_buffer("feature_mean", torch.as_tensor(feature_mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(feature_std, dtype=torch.float32))
         self.masked = masked
         self.denoiser = PresentFilter() if denoise else None
+        self.correction = PresentCorrection() if present_correction else None
 
     def features(self, velocity, pose, seen=None):
         x = (torch.cat([velocity, pose], dim=-1) - self.feature_mean) / self.feature_std
@@ -197,6 +221,8 @@ class PositionsPredictor(MHUPredictor):
         if self.denoiser is None:
             return poses[:, -1], observed[:, -1]
         present, velocity = self.denoiser(poses)
+        if self.correction is not None:
+            present = self.correction(poses, present)
         return present, self.features(velocity, present)
 
     def next_frame(self, state, pose):
@@ -313,3 +339,52 @@ def random_camera(rng):
                   keypoint_drop=rng.uniform(0, 0.05), miss_start=rng.uniform(0, 0.05),
                   miss_mean_frames=rng.uniform(1, 6), jitter_ms=rng.uniform(0, 5),
                   keypoint_offset_m=rng.uniform(0, 0.02))
+
+
+# --- one graph for either sensor ----------------------------------------------------------------------------
+
+# A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
+# canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
+# bones) and of every CMU window by under 0.9 mm, the 120 -> 25 Hz resampling's doing. A stereo camera's
+# keypoints give 9 mm and more even without depth noise (model/sensor.py at 0 %; 23 mm at 2 %). Between
+# the two bounds the forecasts are blended.
+RIGID_BONES_M, CAMERA_BONES_M = 0.002, 0.006
+
+
+def bone_length_jitter(history):
+    """(N,) metres: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the standard
+    deviation of each bone's length, averaged over the 16 bones."""
+    return bone_length_change(history[:, -FIT_FRAMES:].flatten(2))[:, 1:].mean(dim=-1)
+
+
+class MocapOrCameraModel(nn.Module):
+    """Two trained positions models in one graph (N, 30, 17, 3) -> (forecast, present), for either sensor.
+
+    `mocap` (trained on clean mocap, complete windows) forecasts a window whose joints were all seen and
+    whose bones keep their length (`bone_length_jitter` under RIGID_BONES_M); `camera` (masked and
+    denoising, trained on camera-like input) one with a joint or frame unseen or bones changing by over
+    CAMERA_BONES_M; in between the two forecasts are blended linearly. Each sensor so gets the model
+    trained for it: a fine-tuned camera model is less accurate on clean mocap than the mocap model, and
+    the mocap model can neither take missing joints nor denoise. The present of the mocap branch is the
+    last observation.
+    """
+
+    def __init__(self, mocap, camera):
+        super().__init__()
+        self.mocap, self.camera = mocap, camera
+
+    def camera_share(self, filled, seen):
+        """(N,) in [0, 1]: the camera model's weight in each window's forecast."""
+        share = ((bone_length_jitter(filled) - RIGID_BONES_M) / (CAMERA_BONES_M - RIGID_BONES_M)).clamp(0, 1)
+        return torch.where(seen.flatten(1).all(dim=1), share, torch.ones_like(share))
+
+    def forward(self, history, steps: int = POSITIONS_HORIZON):
+        seen = observed_joints(history)
+        filled = fill_missing(history, seen)
+        camera_forecast, camera_present = self.camera(history, steps)
+        mocap_forecast = self.mocap(filled, steps)
+        if self.mocap.predictor.denoiser is not None:  # a denoising model as the mocap part: its forecast only
+            mocap_forecast = mocap_forecast[0]
+        share = self.camera_share(filled, seen).reshape(-1, 1, 1)
+        forecast = share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast
+        return forecast, share * camera_present + (1 - share) * filled[:, -1]

@@ -97,7 +97,8 @@ POSITIONS_SCHEMA = {
     "model": {**{name: key for name, key in TRAIN_SCHEMA["model"].items()
                  if name not in ("architecture", "context", "scaling", "features", "labels")},
               "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
-              "denoise": Key(bool)},  # a `present` output, and decoding from it
+              "denoise": Key(bool),  # a `present` output, and decoding from it
+              "present_correction": Key(bool)},  # denoise: an MLP over all joints corrects the filtered present
     "loss": {**TRAIN_SCHEMA["loss"], "present_weight": Key(float)},
     "augment": {
         "noise_m": Key(float),
@@ -133,7 +134,8 @@ def model_config(config, columns=None):
     m = config["model"]
     dims = {"embed_dim": m["embed_dim"], "hidden_dim": m["hidden_dim"], "attention_dim": m["attention_dim"]}
     if m["representation"] == "positions":
-        return ModelConfig("positions", **dims, masked=m["masked"], denoise=m["denoise"])
+        return ModelConfig("positions", **dims, masked=m["masked"], denoise=m["denoise"],
+                           present_correction=m["present_correction"])
     if m["architecture"] != "mhu" and m["labels"]:
         raise ConfigError(f"[model] labels: only the MHU takes activity labels, not {m['architecture']!r}")
     return ModelConfig("expmap", **dims, architecture=m["architecture"], context=m["context"], features=m["features"],

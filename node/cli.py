@@ -107,13 +107,20 @@ def cmd_evaluate(args):
 def cmd_export(args):
     """Export a trained checkpoint to a self-contained ONNX file, with its subject-11 figures.
 
-    A positions checkpoint also gets its error radii (subject 11) and their coverage on CMU windows.
+    A positions checkpoint also gets its error radii (subject 11), their coverage on CMU windows and its
+    per-window radii. --combine MOCAP CAMERA writes one graph of two positions model files instead: the
+    mocap model for windows with rigid bones and every joint seen, the camera model for the others.
     """
-    from skelcast.model.export import export_checkpoint  # torch and onnx: only for this command
+    from skelcast.model.export import export_checkpoint, export_mocap_or_camera  # torch and onnx
 
     config = load_config(args.config)
-    _, text = export_checkpoint(args.checkpoint, args.out, args.h36m_root or config["data"]["h36m_root"],
-                                config["data"]["cmu_root"], args.threads)
+    roots = (args.h36m_root or config["data"]["h36m_root"], config["data"]["cmu_root"], args.threads)
+    if args.combine:
+        _, text = export_mocap_or_camera(*args.combine, args.out, *roots)
+    elif args.checkpoint:
+        _, text = export_checkpoint(args.checkpoint, args.out, *roots)
+    else:
+        raise CommandError("export needs --checkpoint FILE or --combine MOCAP.onnx CAMERA.onnx")
     print(text)
     return 0
 
@@ -347,8 +354,10 @@ def build_parser():
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     data_options(p, threads=2)
 
-    p = add("export", cmd_export, "export a trained checkpoint to ONNX")
-    p.add_argument("--checkpoint", type=Path, required=True)
+    p = add("export", cmd_export, "export a trained checkpoint to ONNX (or combine two positions models)")
+    p.add_argument("--checkpoint", type=Path)
+    p.add_argument("--combine", type=Path, nargs=2, metavar=("MOCAP", "CAMERA"),
+                   help="positions model files: the mocap model and the camera model, in one graph")
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
     data_options(p, threads=2)
 

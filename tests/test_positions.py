@@ -301,3 +301,76 @@ def test_a_bad_camera_training_key_is_named(h36m_root, tmp_path, section, key, v
     config[section][key] = value
     with pytest.raises(ConfigError, match=re.escape(message)):
         PositionsTrainer(config, tmp_path / "run")
+
+
+# --- one graph for either sensor: MocapOrCameraModel ------------------------------------------------------------
+
+def tiny_model(seed, **config):
+    from skelcast.model.checkpoint import ModelConfig, build_model
+
+    torch.manual_seed(seed)
+    return build_model(ModelConfig("positions", 16, 16, 16, **config)).eval()
+
+
+def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_rest_with_camera(h36m_root):
+    from skelcast.model.positions import CAMERA_BONES_M, RIGID_BONES_M, MocapOrCameraModel, bone_length_jitter
+
+    mocap, camera = tiny_model(0), tiny_model(1, masked=True, denoise=True)
+    combined = MocapOrCameraModel(mocap, camera)
+    sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
+    clean = torch.from_numpy(np.stack([sequence[i:i + 30] for i in (0, 200, 400, 600)]).astype(np.float32))
+    holed, noisy, between = clean.clone(), clean.clone(), clean.clone()
+    holed[1, -3:, 13] = float("nan")  # a wrist unseen for 3 frames
+    noisy[2] += 0.02 * torch.randn(noisy[2].shape, generator=torch.Generator().manual_seed(0))
+    between[3] += 0.0025 * torch.randn(between[3].shape, generator=torch.Generator().manual_seed(1))
+    windows = torch.stack([clean[0], holed[1], noisy[2], between[3]])
+    jitter = bone_length_jitter(torch.nan_to_num(windows))
+    assert jitter[0] < RIGID_BONES_M and jitter[2] > CAMERA_BONES_M and RIGID_BONES_M < jitter[3] < CAMERA_BONES_M
+    with torch.no_grad():
+        forecast, present = combined(windows)
+        camera_forecast, camera_present = camera(windows)
+        filled = fill_missing(windows, observed_joints(windows))
+        mocap_forecast = mocap(filled)
+    torch.testing.assert_close(forecast[0], mocap_forecast[0])  # mocap: rigid bones, every joint seen
+    torch.testing.assert_close(present[0], windows[0, -1])
+    for n in (1, 2):  # a joint unseen, or bones that change length: the camera model
+        torch.testing.assert_close(forecast[n], camera_forecast[n])
+        torch.testing.assert_close(present[n], camera_present[n])
+    share = (jitter[3] - RIGID_BONES_M) / (CAMERA_BONES_M - RIGID_BONES_M)
+    torch.testing.assert_close(forecast[3], share * camera_forecast[3] + (1 - share) * mocap_forecast[3])
+
+
+def test_a_present_correction_starts_as_the_filter_alone():
+    plain = tiny_model(2, masked=True, denoise=True)
+    corrected = tiny_model(3, masked=True, denoise=True, present_correction=True)
+    corrected.load_state_dict(plain.state_dict(), strict=False)  # all but the correction's weights
+    windows = torch.randn(3, 30, 17, 3)
+    with torch.no_grad():
+        for a, b in zip(plain(windows), corrected(windows)):
+            torch.testing.assert_close(a, b)
+    assert any(p.requires_grad for p in corrected.predictor.correction.parameters())
+
+
+def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(camera_model, h36m_root, tmp_path,
+                                                                            capsys):
+    from skelcast.model.checkpoint import model_from_onnx
+    from skelcast.node.cli import main
+
+    out = tmp_path / "combined.onnx"
+    # The tiny camera model plays both parts (a masked model forecasts complete windows too): quick to evaluate.
+    assert main(["export", "--combine", str(camera_model), str(camera_model), "--out", str(out),
+                 "--h36m-root", str(h36m_root), "--threads", "1"]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    combined = PositionsForecaster(out)
+    contract = combined.model.contract()
+    assert contract.takes_missing and combined.window_radius is not None and combined.estimates_present
+    assert set(json.loads(combined.model.metadata["combines"])) == {"mocap", "camera"}
+    sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
+    windows = np.stack([sequence[i:i + 30] for i in (0, 100)]).astype(np.float32)
+    np.testing.assert_allclose(combined(windows), PositionsForecaster(camera_model)(windows), atol=1e-4)
+    windows[1, -2:, 13] = np.nan
+    camera = model_from_onnx(camera_model)
+    with torch.no_grad():
+        expected = camera(torch.from_numpy(windows[1:]))[0].numpy()
+    np.testing.assert_allclose(combined(windows)[1:], expected, atol=1e-4)
+    assert main(["export", "--out", str(out)]) == 2  # neither a checkpoint nor two files to combine

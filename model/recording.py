@@ -4,16 +4,29 @@ One channel, topic `/skelcast/skeleton`, message encoding `msgpack` (schemaless,
 defines it); each message is one person's frame, logged at its capture time. A node recording its own
 session adds the channel `/skelcast/forecast`: the forecast messages it published, as their msgpack
 payloads, logged at their publish time. Readers of frames ignore it.
+
+A recording must survive its writer being killed and must never be replayed corrupt. So the writer
+closes a chunk every CHUNK_BYTES (about 1 s of one person's frames) and hands it to the OS at once: a
+killed writer loses its open chunk, not the file. Every chunk carries a CRC, as does the data section,
+and the reader checks both. It reads the file front to back, without the summary at its end, so a file
+cut short (no footer) yields every complete chunk, with a warning naming the file. And each frame is
+checked for sense (coordinates within MAX_COORDINATE_M, confidence in [0, 1], capture time = log time),
+so even a file written without CRCs is refused when its data is garbage.
 """
 
 import gzip
+import logging
+import os
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import msgpack
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+import zstandard
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from skelcast.model.contract import FRAME_NS, SkeletonFrame
@@ -25,6 +38,13 @@ TOPIC = "/skelcast/skeleton"
 FORECAST_TOPIC = "/skelcast/forecast"
 MESSAGE_SCHEMA = "skelcast/skeleton_frame"
 VERSION = 1
+# Uncompressed bytes per chunk: 25 frames of one person (461 bytes each), so a writer killed loses about
+# 1 s of input at most (less with more people, or with forecasts recorded too).
+CHUNK_BYTES = 12 * 1024
+# No workspace is a kilometre across, while a flipped exponent bit in a float32 coordinate gives 1e38 m.
+MAX_COORDINATE_M = 1000.0
+
+log = logging.getLogger(__name__)
 
 
 class RecordingError(ValueError):
@@ -68,6 +88,12 @@ def decode_frame(data):
     if positions.shape != (n, 3) or confidence.shape != (n,):
         raise WireError(f"positions must be ({n}, 3) and confidence ({n},), "
                         f"got {positions.shape} and {confidence.shape}")
+    reach = np.abs(positions[~np.isnan(positions)]).max(initial=0.0)  # NaN = missing; inf is not
+    if reach > MAX_COORDINATE_M:
+        raise WireError(f"joint coordinates {reach:.3g} m, beyond the {MAX_COORDINATE_M:g} m of any workspace")
+    if not ((confidence >= 0) & (confidence <= 1)).all():
+        worst = confidence[~((confidence >= 0) & (confidence <= 1))][0]
+        raise WireError(f"confidence {worst:.3g} outside [0, 1]")
     for key, kind in (("capture_time_ns", int), ("track_id", int), ("source", str), ("frame_id", str)):
         if type(msg[key]) is not kind:  # exact: a msgpack bool is not an int here
             raise WireError(f"{key} must be {kind.__name__}, got {type(msg[key]).__name__}")
@@ -83,12 +109,18 @@ def decode_frame(data):
 
 
 class RecordingWriter:
-    """Writes frames to a new MCAP recording; use as a context manager."""
+    """Writes frames to a new MCAP recording; use as a context manager.
 
-    def __init__(self, path, metadata=None):
+    With `remove_if_empty`, closing a recording that got no message deletes it: a node or a recorder that
+    failed before its first frame leaves nothing behind that would block the next start (a recording is
+    never overwritten).
+    """
+
+    def __init__(self, path, metadata=None, remove_if_empty=False):
         self.path = Path(path)
+        self.remove_if_empty = remove_if_empty
         self._stream = open(self.path, "wb")
-        self._writer = Writer(self._stream)
+        self._writer = Writer(self._stream, chunk_size=CHUNK_BYTES, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library="skelcast")
         self._channel = self._writer.register_channel(
             topic=TOPIC,
@@ -106,14 +138,21 @@ class RecordingWriter:
         self._sequence = 0
         if metadata:
             self._writer.add_metadata("skelcast.recording", {k: str(v) for k, v in metadata.items()})
+        self._stream.flush()
+
+    def _add(self, channel, log_time, data, publish_time):
+        self._writer.add_message(channel, log_time=log_time, data=data, publish_time=publish_time,
+                                 sequence=self._sequence)
+        self._sequence += 1
+        # A chunk the writer just closed goes to the OS now, not when Python's buffer fills: it must survive
+        # a SIGKILL. (Nothing is buffered between chunks, so this is cheap.)
+        self._stream.flush()
 
     def write(self, frame, publish_time_ns=None):
         """Log `frame` at its capture time; publish_time_ns is when it was recorded (default: same)."""
         stamp = int(frame.capture_time_ns)
-        self._writer.add_message(self._channel, log_time=stamp, data=encode_frame(frame),
-                                 publish_time=stamp if publish_time_ns is None else int(publish_time_ns),
-                                 sequence=self._sequence)
-        self._sequence += 1
+        recorded = stamp if publish_time_ns is None else int(publish_time_ns)
+        self._add(self._channel, stamp, encode_frame(frame), recorded)
 
     def write_forecast(self, payload, publish_time_ns):
         """Log one published forecast message (its msgpack payload, docs/protocol.md) at its publish time."""
@@ -121,17 +160,18 @@ class RecordingWriter:
             self._forecast_channel = self._writer.register_channel(
                 topic=FORECAST_TOPIC, message_encoding="msgpack", schema_id=0,
                 metadata={"skelcast.schema": "skelcast/forecast_stream", "skelcast.version": "1"})
-        stamp = int(publish_time_ns)
-        self._writer.add_message(self._forecast_channel, log_time=stamp, data=payload, publish_time=stamp,
-                                 sequence=self._sequence)
-        self._sequence += 1
+        self._add(self._forecast_channel, int(publish_time_ns), payload, int(publish_time_ns))
 
     def close(self):
-        """Finish the file; closing again does nothing (the node closes its recorder when it stops)."""
+        """Finish the file (or delete it: `remove_if_empty` and no message); closing again does nothing (the node
+        closes its recorder when it stops)."""
         if self._stream.closed:
             return
         self._writer.finish()
         self._stream.close()
+        if self.remove_if_empty and self._sequence == 0:
+            self.path.unlink()
+            log.info("%s removed: nothing was recorded", self.path)
 
     def __enter__(self):
         return self
@@ -146,7 +186,8 @@ def write_recording(path, frames, metadata=None):
             writer.write(frame)
 
 
-_READ_ERRORS = (McapError, EOFError, OSError, ValueError, KeyError, struct.error)
+MAGIC = b"\x89MCAP0\r\n"
+_READ_ERRORS = (McapError, EOFError, OSError, ValueError, KeyError, struct.error, zstandard.ZstdError)
 
 
 def _unreadable(path, exc):
@@ -154,7 +195,6 @@ def _unreadable(path, exc):
 
 
 def _open(path):
-    path = Path(path)
     try:
         return open(path, "rb")
     except FileNotFoundError:
@@ -163,49 +203,88 @@ def _open(path):
         raise _unreadable(path, exc) from None
 
 
-def read_recording(path):
-    """Yield the SkeletonFrames of a recording in log-time order; RecordingError on a bad file."""
+@dataclass
+class Recording:
+    """What a recording file holds, read front to back (`load_recording`)."""
+
+    path: Path
+    frames: list  # SkeletonFrames, in capture-time order
+    forecasts: list  # (publish_time_ns, msgpack payload bytes) of the forecasts a node recorded, in time order
+    metadata: dict  # the `skelcast.recording` metadata map ({} if none)
+    truncated: bool  # cut short (its writer was killed): what is here is every complete chunk, the rest is lost
+
+    def truncation_note(self):
+        return f"truncated: {len(self.frames) + len(self.forecasts)} messages read, the rest lost"
+
+
+def load_recording(path):
+    """A Recording of the file at `path`; RecordingError names the file and what is wrong. A file cut short
+    gives what its complete chunks hold, with a warning; with none, it is an error."""
+    path = Path(path)
+    channels, frames, forecasts, metadata, truncated = {}, [], [], {}, False
     with _open(path) as stream:
+        if stream.read(len(MAGIC)) != MAGIC:
+            raise RecordingError(f"{path}: not a readable MCAP recording (it does not start with the MCAP magic)")
+        stream.seek(0)
         try:
-            reader = make_reader(stream)
-            summary = reader.get_summary()
-            channels = summary.channels if summary else {}
-            ours = [c for c in channels.values() if c.topic == TOPIC]
-            if channels and not ours:
-                raise RecordingError(f"{path}: no {TOPIC} channel (found {[c.topic for c in channels.values()]})")
-            for index, (_, channel, message) in enumerate(reader.iter_messages(topics=[TOPIC])):
-                if channel.message_encoding != "msgpack":
-                    raise RecordingError(f"{path}: channel {TOPIC} is {channel.message_encoding!r}, not msgpack")
-                try:
-                    yield decode_frame(message.data)
-                except WireError as exc:
-                    raise RecordingError(f"{path}: message {index} (log time {message.log_time}): {exc}") from None
+            for record in StreamReader(stream, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata) and record.name == "skelcast.recording":
+                    metadata = dict(record.metadata)
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    if channel.topic == TOPIC:
+                        frames.append(_frame(path, channel, record, len(frames)))
+                    elif channel.topic == FORECAST_TOPIC:
+                        forecasts.append((record.log_time, record.data))
         except RecordingError:
             raise
+        except (EndOfFile, struct.error) as exc:  # a read ran short: the file's end, or a corrupt length
+            if stream.tell() < os.fstat(stream.fileno()).st_size:
+                raise _unreadable(path, exc) from None
+            truncated = True  # its writer stopped (killed) inside a chunk, or before the footer
         except _READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
+    topics = [c.topic for c in channels.values()]
+    if channels and TOPIC not in topics:
+        raise RecordingError(f"{path}: no {TOPIC} channel (found {topics})")
+    recording = Recording(path, sorted(frames, key=lambda f: f.capture_time_ns),
+                          sorted(forecasts, key=lambda f: f[0]), metadata, truncated)
+    if truncated:
+        if not frames and not forecasts:
+            raise RecordingError(f"{path}: not a readable MCAP recording (truncated before its first complete "
+                                 "chunk: nothing to recover)")
+        log.warning("%s: %s (its writer stopped without finishing the file)", path, recording.truncation_note())
+    return recording
+
+
+def _frame(path, channel, message, index):
+    """The SkeletonFrame of the `index`th message on the frames channel; RecordingError says what is wrong."""
+    if channel.message_encoding != "msgpack":
+        raise RecordingError(f"{path}: channel {TOPIC} is {channel.message_encoding!r}, not msgpack")
+    try:
+        frame = decode_frame(message.data)
+        if frame.capture_time_ns != message.log_time:
+            raise WireError(f"capture time {frame.capture_time_ns} differs from the log time")
+    except WireError as exc:
+        raise RecordingError(f"{path}: message {index} (log time {message.log_time}): {exc}") from None
+    return frame
+
+
+def read_recording(path):
+    """Yield the SkeletonFrames of a recording in capture-time order; RecordingError on a bad file."""
+    yield from load_recording(path).frames
 
 
 def read_forecasts(path):
     """Yield (publish_time_ns, msgpack payload bytes) of the forecasts a node recorded, in time order."""
-    with _open(path) as stream:
-        try:
-            for _, _, message in make_reader(stream).iter_messages(topics=[FORECAST_TOPIC]):
-                yield message.log_time, message.data
-        except _READ_ERRORS as exc:
-            raise _unreadable(path, exc) from None
+    yield from load_recording(path).forecasts
 
 
 def read_metadata(path):
     """The `skelcast.recording` metadata map of a recording ({} if it has none)."""
-    with _open(path) as stream:
-        try:
-            for record in make_reader(stream).iter_metadata():
-                if record.name == "skelcast.recording":
-                    return dict(record.metadata)
-        except _READ_ERRORS as exc:
-            raise _unreadable(path, exc) from None
-    return {}
+    return load_recording(path).metadata
 
 
 def _text_frames(path):
@@ -236,11 +315,13 @@ def load_frames(path):
 
 
 def describe_recording(path):
-    """A few lines summing up a recording: metadata, frames, tracks, duration and rate, extent, body size."""
-    path = Path(path)
-    frames = list(read_recording(path))
+    """A few lines summing up a recording: metadata, frames, tracks, duration and rate, extent, body size, and
+    whether it was cut short."""
+    recording = load_recording(path)
+    path, frames = recording.path, recording.frames
+    truncated = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
     if not frames:
-        return f"{path}: no frames"
+        return "\n".join([f"{path}: no frames", *truncated])
     stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
     positions = np.stack([f.positions for f in frames])
     duration = (stamps[-1] - stamps[0]) / 1e9
@@ -248,7 +329,7 @@ def describe_recording(path):
     lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
     return "\n".join([
         f"recording  {path}",
-        *(f"  {key}: {value}" for key, value in read_metadata(path).items()),
+        *(f"  {key}: {value}" for key, value in recording.metadata.items()),
         f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
         f"tracks {sorted({f.track_id for f in frames})}",
         f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
@@ -257,4 +338,5 @@ def describe_recording(path):
         f" (frame {frames[0].frame_id})",
         f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
         f"missing joints {int(np.isnan(positions).any(axis=2).sum())}",
+        *truncated,
     ])

@@ -1,20 +1,26 @@
 """model/recording.py (frames as msgpack, recordings as MCAP) and the shipped demo clip."""
 
+import logging
+import re
 from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
-from mcap.writer import Writer
+from mcap.records import Chunk, DataEnd
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
 from skelcast.model.recording import (
+    CHUNK_BYTES,
     TOPIC,
     RecordingError,
     RecordingWriter,
     decode_frame,
     encode_frame,
+    load_recording,
     read_forecasts,
     read_metadata,
     read_recording,
@@ -102,6 +108,33 @@ def test_decode_rejects_malformed_frames(data, fragment):
     assert fragment in str(caught.value)
 
 
+@pytest.mark.parametrize("positions, confidence, fragment", [
+    ((4, 0, -1.1e38), None, "joint coordinates 1.1e+38 m, beyond the 1000 m of any workspace"),
+    ((0, 2, np.inf), None, "joint coordinates inf m"),
+    ((16, 1, 1000.5), None, "joint coordinates 1e+03 m"),
+    (None, (3, 1.5), "confidence 1.5 outside [0, 1]"),
+    (None, (3, -0.25), "confidence -0.25 outside [0, 1]"),
+    (None, (3, np.nan), "confidence nan outside [0, 1]"),
+])
+def test_decode_refuses_implausible_frames(positions, confidence, fragment):
+    """What a corrupt file decodes to (a flipped exponent bit makes a coordinate 1e38 m) is refused by name."""
+    frame = make_frame()
+    if positions:
+        frame.positions[positions[:2]] = positions[2]
+    if confidence:
+        frame.confidence[confidence[0]] = confidence[1]
+    with pytest.raises(WireError, match=re.escape(fragment)):
+        decode_frame(encode_frame(frame))
+
+
+def test_decode_takes_missing_joints_and_far_but_possible_coordinates():
+    frame = make_frame()
+    frame.positions[:] = np.nan
+    frame.positions[0] = (999.0, -999.0, 0.0)
+    frame.confidence[:] = (0.0, 1.0) * 8 + (0.5,)
+    assert_same_frame(decode_frame(encode_frame(frame)), frame)
+
+
 @pytest.mark.parametrize("changes", [{"capture_time_ns": True}, {"track_id": False}, {"version": True}],
                          ids=["capture_time_ns", "track_id", "version"])
 def test_decode_rejects_booleans_for_int_fields(changes):
@@ -162,21 +195,41 @@ def write_bad_message(path):
 
 
 def write_truncated(path):
+    """A recording cut short inside its first chunk: nothing to recover."""
     write_recording(path, [make_frame(STAMP + k, seed=k) for k in range(50)])
     data = path.read_bytes()
-    path.write_bytes(data[:len(data) // 2])
+    path.write_bytes(data[:300 + CHUNK_BYTES // 2])
+
+
+def write_without_crcs(path, frames):
+    """A recording as another tool might write it: one uncompressed chunk, no CRCs."""
+    with open(path, "wb") as stream:
+        writer = Writer(stream, compression=CompressionType.NONE, enable_crcs=False)
+        writer.start()
+        channel = writer.register_channel(topic=TOPIC, message_encoding="msgpack", schema_id=0)
+        for frame in frames:
+            writer.add_message(channel, log_time=frame.capture_time_ns, publish_time=frame.capture_time_ns,
+                               data=encode_frame(frame))
+        writer.finish()
+
+
+def write_implausible(path):
+    frames = [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(130)]
+    frames[123].positions[4, 0] = -1.1e38
+    write_without_crcs(path, frames)
 
 
 BAD_FILES = {
     "missing": (lambda path: None, "recording not found"),
-    "truncated": (write_truncated, "not a readable MCAP recording"),
+    "truncated": (write_truncated, "truncated before its first complete chunk: nothing to recover"),
     "garbage": (lambda path: path.write_bytes(np.random.default_rng(0).bytes(4096)),
                 "not a readable MCAP recording"),
     "empty-file": (lambda path: path.write_bytes(b""), "not a readable MCAP recording"),
-    "tiny-garbage": (lambda path: path.write_bytes(b"abc"), "not a readable MCAP recording"),
+    "tiny-garbage": (lambda path: path.write_bytes(b"abc"), "does not start with the MCAP magic"),
     "magic-only": (lambda path: path.write_bytes(b"\x89MCAP0\r\n"), "not a readable MCAP recording"),
     "other-topic": (write_other_topic, "no /skelcast/skeleton channel (found ['/camera/image'])"),
     "bad-message": (write_bad_message, "message 0 (log time 77): frame lacks"),
+    "implausible": (write_implausible, "message 123 (log time 1767225605043456789): joint coordinates 1.1e+38 m"),
 }
 @pytest.mark.parametrize("kind", list(BAD_FILES))
 def test_unreadable_recording_names_the_file(tmp_path, kind):
@@ -187,6 +240,106 @@ def test_unreadable_recording_names_the_file(tmp_path, kind):
         list(read_recording(path))
     assert str(path) in str(caught.value)
     assert fragment in str(caught.value)
+
+
+def test_a_recording_cut_short_gives_every_complete_chunk_and_warns(tmp_path, frames_per_second, caplog):
+    written = [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(500)]
+    whole = tmp_path / "whole.mcap"
+    write_recording(whole, written)
+    data = whole.read_bytes()
+    for cut in (len(data) // 3, len(data) // 2, len(data) - 1000, len(data) - 1):
+        path = tmp_path / f"cut-{cut}.mcap"
+        path.write_bytes(data[:cut])
+        caplog.clear()
+        read = list(read_recording(path))
+        expected = round(500 * cut / len(data))  # the frames before the cut, about
+        assert expected - 2 * frames_per_second <= len(read) <= 500, (cut, len(read))
+        for actual, original in zip(read, written):
+            assert_same_frame(actual, original)
+        [warning] = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+        assert warning.startswith(f"{path}: truncated: {len(read)} messages read, the rest lost")
+
+
+@pytest.fixture
+def frames_per_second():
+    """Frames of one person in a chunk: about a second at 25 Hz, the most a killed writer loses."""
+    frames = CHUNK_BYTES // len(encode_frame(make_frame())) + 1
+    assert 20 <= frames <= 30
+    return frames
+
+
+def test_a_killed_writer_loses_only_its_open_chunk(tmp_path, frames_per_second, caplog):
+    path = tmp_path / "killed.mcap"
+    writer = RecordingWriter(path, {"origin": "test"})
+    written = [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(300)]
+    for frame in written:
+        writer.write(frame)
+    writer.write_forecast(b"\x80", STAMP)
+    left = tmp_path / "left.mcap"
+    left.write_bytes(path.read_bytes())  # what a SIGKILL leaves: the file as it is now, never finished
+    recording = load_recording(left)
+    assert recording.truncated and recording.metadata == {"origin": "test"}
+    assert 300 - frames_per_second <= len(recording.frames) < 300
+    assert "truncated: " in caplog.text and str(left) in caplog.text
+    writer.close()
+    assert not load_recording(path).truncated
+
+
+def test_only_an_empty_recording_is_removed_when_asked(tmp_path):
+    empty, kept, default = tmp_path / "empty.mcap", tmp_path / "kept.mcap", tmp_path / "default.mcap"
+    RecordingWriter(empty, {"origin": "test"}, remove_if_empty=True).close()
+    with RecordingWriter(kept, remove_if_empty=True) as writer:
+        writer.write(make_frame())
+    RecordingWriter(default).close()
+    assert not empty.exists() and len(list(read_recording(kept))) == 1 and list(read_recording(default)) == []
+
+
+def inverted(data, start, count=200):
+    out = bytearray(data)
+    out[start:start + count] = bytes(b ^ 0xFF for b in out[start:start + count])
+    return bytes(out)
+
+
+@pytest.mark.parametrize("where", [0.1, 0.5, 0.8])
+def test_a_corrupt_demo_clip_is_refused_naming_the_file(tmp_path, where):
+    path = tmp_path / "corrupt.mcap"
+    data = DEMO_CLIP.read_bytes()
+    path.write_bytes(inverted(data, int(len(data) * where)))
+    with pytest.raises(RecordingError, match=f"^{re.escape(str(path))}: not a readable MCAP recording"):
+        list(read_recording(path))
+
+
+def test_a_corrupt_recording_without_crcs_is_refused_by_its_frames(tmp_path):
+    path = tmp_path / "no-crc.mcap"
+    write_without_crcs(path, [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(130)])
+    data = path.read_bytes()
+    path.write_bytes(inverted(data, len(data) // 2))
+    with pytest.raises(RecordingError, match=f"^{re.escape(str(path))}: "):
+        list(read_recording(path))
+
+
+def test_a_frame_whose_capture_time_is_not_its_log_time_is_refused(tmp_path):
+    path = tmp_path / "stamps.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        channel = writer.register_channel(topic=TOPIC, message_encoding="msgpack", schema_id=0)
+        writer.add_message(channel, log_time=STAMP + 1, publish_time=STAMP, data=encode_frame(make_frame()))
+        writer.finish()
+    with pytest.raises(RecordingError, match=f"message 0 .*: capture time {STAMP} differs from the log time"):
+        list(read_recording(path))
+
+
+def test_recordings_carry_chunk_and_data_crcs_and_so_does_the_demo_clip(tmp_path):
+    path = tmp_path / "new.mcap"
+    write_recording(path, [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(100)])
+    for recording in (path, DEMO_CLIP):
+        with open(recording, "rb") as stream:
+            records = list(StreamReader(stream, emit_chunks=True).records)
+        chunks = [r for r in records if isinstance(r, Chunk)]
+        assert len(chunks) >= 3 and all(c.uncompressed_crc and c.uncompressed_size <= CHUNK_BYTES * 1.1
+                                        for c in chunks)
+        assert [r.data_section_crc != 0 for r in records if isinstance(r, DataEnd)] == [True]
 
 
 @pytest.mark.parametrize("kind", [

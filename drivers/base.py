@@ -23,6 +23,7 @@ class DriverHealth:
     connected: bool = False
     frames: int = 0  # frames yielded
     errors: int = 0  # bad input dropped (corrupt messages, lost device, ...)
+    lost: int = 0  # frames the source numbered that never arrived (a serial bridge's sequence gaps)
     state: str = "stopped"  # a word: stopped, running, reconnecting, finished, failed
     last_error: str = ""
 

@@ -277,7 +277,6 @@ class SerialBridgeDriver(Driver):
         check_joint_map(self.joint_map)
         self.reconnect_s = reconnect_s
         self.receiver = Receiver()
-        self.sequence_gaps = 0
 
     def _open(self):
         delay = self.reconnect_s[0]
@@ -302,7 +301,9 @@ class SerialBridgeDriver(Driver):
                     data = port.read(port.in_waiting or 1)
                     arrival = time.time_ns()
                     for message in self.receiver.feed(data):
-                        self.sequence_gaps += sequence_gap(previous, message.sequence)
+                        # A hello starts the numbering afresh (a restarted bridge counts from 0 again).
+                        if message.kind != HELLO:
+                            self._health.lost += sequence_gap(previous, message.sequence)
                         previous = message.sequence
                         frame = self._frame(message, clock, arrival)
                         if frame is not None:

@@ -4,6 +4,7 @@ import os
 import select
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -341,3 +342,35 @@ def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     frames = list(read_recording(out))
     assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
     np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform
+
+
+def test_lost_frames_reach_the_status_message(tmp_path):
+    """A bridge that skips 15 sequence numbers: status says driver.lost = 15; a hello restarts the count."""
+    from skelcast.drivers.base import SensorTransform
+    from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.protocol import decode
+    from skelcast.node.runner import Node
+
+    bridge = Pty()
+    driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
+    sequences = [*range(0, 10), *range(25, 35)]  # 10..24 never arrive
+    frames, done, thread = collect(driver, len(sequences) + 5)
+    try:
+        time.sleep(0.3)  # the driver opens the port
+        for sequence in sequences:
+            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+        # The bridge restarts: a hello, then numbers from 0 again; no gap.
+        os.write(bridge.master, encode_hello(0, 0, 17, joint_names_hash(), 1, 25))
+        for sequence in range(1, 6):
+            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+        assert done.wait(10), f"got {len(frames)} frames"
+    finally:
+        driver.stop()
+        thread.join(timeout=3)
+        bridge.close()
+    assert driver.health().lost == 15 and driver.health().errors == 0
+    model = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
+    node = Node(driver, PositionsForecaster(model), None, SensorTransform.identity())
+    kind, body = decode(node.status(time.time_ns()).encode())
+    assert kind == "status" and body["driver"]["lost"] == 15
+

@@ -9,12 +9,15 @@ here: the PyPI `cobs` package ships no wheel for this Python.
 
 import binascii
 import hashlib
+import logging
+import os
 import struct
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import serial
+from serial.tools.list_ports import comports
 
 from skelcast.drivers.base import Driver, DriverError
 from skelcast.model.contract import FPS, SkeletonFrame
@@ -30,6 +33,9 @@ MAX_JOINTS = 64
 # a delimiter is noise and is discarded.
 MAX_FRAME_BYTES = 2 * (HEADER.size + MAX_JOINTS * 13 + 2)
 BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
+WARN_EVERY_S = 30.0  # a port that stays closed is warned about again this often (the status says it always)
+
+log = logging.getLogger(__name__)
 
 
 def joint_names_hash(names=CANONICAL_JOINTS):
@@ -266,30 +272,56 @@ class SerialSettings:
 
 
 class SerialBridgeDriver(Driver):
-    """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i."""
+    """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i.
+
+    A port that does not exist when the driver starts is a DriverError (a mistyped port would otherwise
+    wait for ever); one that exists but cannot be opened, or that goes away later (unplugged), is
+    retried with backoff, reported as `reconnecting` with the OS error, and logged at WARNING on the
+    first failure and every `warn_every_s` after.
+    """
 
     name = "serial"
 
-    def __init__(self, port, baud=460800, joint_map=None, track_id=0, reconnect_s=(0.1, 2.0)):
+    def __init__(self, port, baud=460800, joint_map=None, track_id=0, reconnect_s=(0.1, 2.0),
+                 warn_every_s=WARN_EVERY_S):
         super().__init__()
         self.port, self.baud, self.track_id = port, baud, track_id
         self.joint_map = list(range(len(CANONICAL_JOINTS))) if joint_map is None else list(joint_map)
         check_joint_map(self.joint_map)
-        self.reconnect_s = reconnect_s
+        self.reconnect_s, self.warn_every_s = reconnect_s, warn_every_s
         self.receiver = Receiver()
 
+    def _check_port_exists(self):
+        if not os.path.exists(self.port):
+            ports = sorted(p.device for p in comports())
+            self._health.state = "failed"
+            self._health.last_error = f"serial port {self.port} does not exist"
+            raise DriverError(f"{self._health.last_error} (serial ports here: {', '.join(ports) or 'none'}; "
+                              "[driver] serial_port or --port)")
+
     def _open(self):
-        delay = self.reconnect_s[0]
+        delay, failures, warned_at = self.reconnect_s[0], 0, None
         while not self._stopping:
             try:
-                return serial.Serial(self.port, self.baud, timeout=0.05)
+                port = serial.Serial(self.port, self.baud, timeout=0.05)
             except (serial.SerialException, OSError) as exc:
-                self._health.state, self._health.last_error = "reconnecting", f"{self.port}: {exc}"
+                failures += 1
+                self._health.connected, self._health.state = False, "reconnecting"
+                self._health.last_error = f"{self.port}: {exc}"
+                if warned_at is None or time.monotonic() - warned_at >= self.warn_every_s:
+                    log.warning("serial port %s cannot be opened (%d tries so far): %s; retrying", self.port,
+                                failures, exc)
+                    warned_at = time.monotonic()
                 self._pause(delay)
                 delay = min(2 * delay, self.reconnect_s[1])
+                continue
+            if failures:  # at WARNING too: whoever saw the failures sees them end
+                log.warning("serial port %s open after %d failed tries", self.port, failures)
+            return port
         return None
 
     def frames(self):
+        self._check_port_exists()
         clock, previous = DeviceClock(self.baud), None
         while not self._stopping:
             port = self._open()
@@ -313,6 +345,7 @@ class SerialBridgeDriver(Driver):
             except (serial.SerialException, OSError) as exc:  # unplugged: report, then reconnect
                 self._health.connected, self._health.state = False, "reconnecting"
                 self._health.last_error = f"{self.port}: {exc}"
+                log.warning("serial port %s lost: %s; reconnecting", self.port, exc)
             finally:
                 port.close()
         self._health.connected, self._health.state = False, "stopped"

@@ -1,5 +1,6 @@
 """The serial mocap bridge (drivers/serial_bridge.py): codec, receiver, clock, and real pseudo-terminals."""
 
+import logging
 import os
 import select
 import threading
@@ -374,3 +375,52 @@ def test_lost_frames_reach_the_status_message(tmp_path):
     kind, body = decode(node.status(time.time_ns()).encode())
     assert kind == "status" and body["driver"]["lost"] == 15
 
+
+def test_a_port_that_cannot_be_opened_warns_at_once_then_rarely_and_status_says_why(tmp_path, caplog):
+    not_a_tty = tmp_path / "ttyNOT"
+    not_a_tty.write_bytes(b"")  # exists, but is no terminal: every open fails
+    driver = SerialBridgeDriver(str(not_a_tty), reconnect_s=(0.01, 0.02), warn_every_s=0.5)
+    thread = threading.Thread(target=lambda: list(driver.frames()), daemon=True)
+    with caplog.at_level(logging.WARNING, logger="skelcast.drivers.serial_bridge"):
+        thread.start()
+        time.sleep(1.2)
+        health = driver.health()
+        driver.stop()
+        thread.join(timeout=3)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert 2 <= len(warnings) <= 4, warnings  # at 0, 0.5 and 1.0 s; not one per try (there were dozens)
+    assert warnings[0].startswith(f"serial port {not_a_tty} cannot be opened (1 tries so far): ")
+    assert "Inappropriate ioctl for device" in warnings[0]
+    assert (health.connected, health.state) == (False, "reconnecting")
+    assert health.last_error.startswith(f"{not_a_tty}: ") and "Inappropriate ioctl" in health.last_error
+
+
+def test_a_port_that_does_not_exist_fails_the_driver_by_name(tmp_path):
+    driver = SerialBridgeDriver(str(tmp_path / "ttyTYPO"))
+    with pytest.raises(DriverError, match=rf"^serial port {tmp_path / 'ttyTYPO'} does not exist \(serial ports "
+                                          r"here: .*; \[driver\] serial_port or --port\)$"):
+        next(driver.frames())
+    assert driver.health().state == "failed" and not driver.health().connected
+
+
+def test_run_on_a_port_that_cannot_be_opened_warns_and_publishes_why(tmp_path, shipped_config, free_endpoint,
+                                                                     skelcast):
+    """Even at --log-level WARNING a port that never opens is said, and status names it and the OS error."""
+    from skelcast.node.transport import Subscriber
+
+    not_a_tty = tmp_path / "ttyNOT"
+    not_a_tty.write_bytes(b"")
+    node = skelcast.start("--log-level", "WARNING", "run", "--config", shipped_config(), "--driver", "serial",
+                          "--port", not_a_tty, "--endpoint", free_endpoint)
+    status = Subscriber(free_endpoint, "status")
+    try:
+        _, body = status.receive(timeout_s=20)
+        assert skelcast.stop(node) == 0, skelcast.output(node)
+    finally:
+        status.close()
+    driver = body["driver"]
+    assert (driver["connected"], driver["state"], driver["frames"]) == (False, "reconnecting", 0)
+    assert driver["last_error"].startswith(f"{not_a_tty}: ") and "Inappropriate ioctl" in driver["last_error"]
+    output = skelcast.output(node)
+    assert f"WARNING skelcast.drivers.serial_bridge: serial port {not_a_tty} cannot be opened (1 tries so far)" in output
+    assert " INFO " not in output

@@ -214,7 +214,7 @@ class Recording:
     truncated: bool  # cut short (its writer was killed): what is here is every complete chunk, the rest is lost
 
     def truncation_note(self):
-        return f"truncated: {len(self.frames) + len(self.forecasts)} messages read, the rest lost"
+        return f"{len(self.frames) + len(self.forecasts)} messages read, the rest lost"
 
 
 def load_recording(path):
@@ -255,7 +255,8 @@ def load_recording(path):
         if not frames and not forecasts:
             raise RecordingError(f"{path}: not a readable MCAP recording (truncated before its first complete "
                                  "chunk: nothing to recover)")
-        log.warning("%s: %s (its writer stopped without finishing the file)", path, recording.truncation_note())
+        log.warning("%s: truncated: %s (its writer stopped without finishing the file)", path,
+                    recording.truncation_note())
     return recording
 
 

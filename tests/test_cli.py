@@ -281,3 +281,17 @@ def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipp
     messages = " ".join(error_messages(caplog))
     assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages
+
+
+def test_info_and_run_refuse_a_corrupt_demo_clip_naming_the_file(tmp_path, capsys, caplog, shipped_config):
+    corrupt = tmp_path / "corrupt.mcap"
+    data = bytearray(DEMO_CLIP.read_bytes())
+    data[50_000:50_200] = bytes(b ^ 0xFF for b in data[50_000:50_200])  # 200 bytes inverted
+    corrupt.write_bytes(bytes(data))
+    assert main(["info", str(corrupt)]) == 2
+    assert capsys.readouterr().out == ""
+    assert main(["run", "--config", str(shipped_config({"driver.recording": str(corrupt)}))]) == 2
+    messages = error_messages(caplog)
+    assert len(messages) == 2 and all(m.startswith(f"{corrupt}: not a readable MCAP recording (CRCValidationError")
+                                      for m in messages), messages
+

@@ -1,5 +1,6 @@
 """The node end to end: `skelcast run` in its own process replaying the demo clip, subscribers here."""
 
+import logging
 import threading
 import time
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from skelcast.model.demo_clip import DEMO_CLIP
-from skelcast.model.recording import load_frames, read_forecasts, read_recording
+from skelcast.model.recording import load_frames, load_recording, read_forecasts, read_recording
 from skelcast.node.config import load_config
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.transport import Subscriber
@@ -90,3 +91,31 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     model = load_config(folder / "config.toml")["model"]["path"]  # the model the node ran
     expected = PositionsForecaster(model)(clip[k - 29:k + 1][None])[0]
     np.testing.assert_array_equal(person["forecast"], expected)
+
+
+def test_a_session_recording_survives_sigkill(tmp_path, shipped_config, free_endpoint, skelcast, capsys, caplog):
+    """`skelcast run` recording its session, killed with SIGKILL: what it recorded up to its last chunk reads back."""
+    from skelcast.node.cli import main
+
+    out = tmp_path / "session.mcap"
+    config = shipped_config({"publish.endpoint": free_endpoint, "record.path": str(out)})
+    process = skelcast.start("run", "--config", config)
+    forecasts = Subscriber(free_endpoint, "forecast", conflate=False)
+    try:
+        _, first = forecasts.receive(timeout_s=20)  # running: the first forecast, after a 1.2 s window
+        time.sleep(3.0)
+        process.kill()
+        killed_ns = time.time_ns()
+        process.wait(timeout=10)
+    finally:
+        forecasts.close()
+    recording = load_recording(out)
+    frames, published = recording.frames, recording.forecasts
+    [warning] = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert warning.startswith(f"{out}: truncated: {len(frames) + len(published)} messages read, the rest lost")
+    # At 25 Hz from the first frame (30 before the first forecast) to the kill, less at most one chunk (< 1 s).
+    received = 30 + (killed_ns - first["publish_ns"]) / 40e6
+    assert received - 25 <= len(frames) <= received + 2, (len(frames), received)
+    assert len(published) >= len(frames) - 30 - 25 and msgpack.unpackb(published[0][1])["seq"] == 0
+    assert main(["info", str(out)]) == 0
+    assert f"truncated  yes: {len(frames) + len(published)} messages read, the rest lost" in capsys.readouterr().out

@@ -69,13 +69,17 @@ def build_node(config, driver_kind=None, port=None):
         targets = [parse_udp_target(target) for target in config["publish"]["udp_targets"]]
     except ValueError as exc:
         raise ConfigError(f"[publish] {exc}") from None
-    recorder = None
-    if config["record"]["path"]:
-        path = recording_path(config["record"]["path"], time.time_ns())
-        recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}",
-                                          "model": forecaster.name, "model_sha256": forecaster.sha256})
-        log.info("recording input frames and forecasts to %s", path)
     publisher = Publisher(config["publish"]["endpoint"], udp_targets=targets)
+    recorder = None
+    if config["record"]["path"]:  # last: a start that fails must leave no file behind
+        try:
+            path = recording_path(config["record"]["path"], time.time_ns())
+            recorder = RecordingWriter(path, {"origin": f"skelcast run, driver {driver.name}", "model": forecaster.name,
+                                              "model_sha256": forecaster.sha256}, remove_if_empty=True)
+        except OSError:
+            publisher.close()
+            raise
+        log.info("recording input frames and forecasts to %s", path)
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
                 recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],

@@ -187,14 +187,14 @@ def cmd_record(args):
         signal.signal(signum, lambda *_: driver.stop())
     if args.seconds:  # a timer, not a check per frame: a source that sends nothing must stop too
         threading.Timer(args.seconds, driver.stop).start()
-    with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}) as writer:
+    with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}, remove_if_empty=True) as writer:
         count = record_frames(driver, transform, writer)
-    print(f"wrote {path}: {count} frames from {driver.name}")
-    if count == 0:
+    if count == 0:  # the writer removed the empty file
         health = driver.health()
-        log.error("no frames recorded: driver %s %s%s", driver.name, health.state,
+        log.error("no frames recorded, so no %s: driver %s %s%s", path, driver.name, health.state,
                   f" ({health.last_error})" if health.last_error else "")
         return 2
+    print(f"wrote {path}: {count} frames from {driver.name}")
     return 0
 
 

@@ -295,3 +295,25 @@ def test_info_and_run_refuse_a_corrupt_demo_clip_naming_the_file(tmp_path, capsy
     assert len(messages) == 2 and all(m.startswith(f"{corrupt}: not a readable MCAP recording (CRCValidationError")
                                       for m in messages), messages
 
+
+@pytest.mark.parametrize("failure", ["endpoint-taken", "serial-port-typo"])
+def test_a_failed_start_leaves_no_recording_to_block_the_next(tmp_path, caplog, shipped_config, free_endpoint,
+                                                               failure):
+    from skelcast.node.transport import Publisher
+
+    out = tmp_path / "session.mcap"
+    config = shipped_config({"publish.endpoint": free_endpoint, "record.path": str(out)})
+    taken = Publisher(free_endpoint) if failure == "endpoint-taken" else None
+    try:
+        argv = ["run", "--config", str(config)]
+        if failure == "serial-port-typo":
+            argv += ["--driver", "serial", "--port", str(tmp_path / "ttyTYPO")]
+        assert main(argv) == 2
+    finally:
+        if taken:
+            taken.close()
+    assert not out.exists()
+    expected = (f"cannot bind the publisher to {free_endpoint}" if taken
+                else f"driver serial failed: serial port {tmp_path / 'ttyTYPO'} does not exist")
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert any(m.startswith(expected) for m in errors), errors

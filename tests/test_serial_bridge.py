@@ -403,6 +403,26 @@ def test_a_port_that_does_not_exist_fails_the_driver_by_name(tmp_path):
     assert driver.health().state == "failed" and not driver.health().connected
 
 
+@pytest.mark.parametrize("port", ["missing", "silent"])
+def test_record_on_a_bad_port_leaves_no_file_and_says_why(tmp_path, shipped_config, caplog, port):
+    from skelcast.node.cli import main
+
+    bridge = Pty() if port == "silent" else None
+    path = bridge.path if bridge else str(tmp_path / "ttyTYPO")
+    out = tmp_path / "capture.mcap"
+    try:
+        assert main(["record", "--config", str(shipped_config()), "--driver", "serial", "--port", path,
+                     "--seconds", "0.5", "--out", str(out)]) == 2
+    finally:
+        if bridge:
+            bridge.close()
+    assert not out.exists()
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    expected = (f"no frames recorded, so no {out}: driver serial stopped" if bridge
+                else f"serial port {path} does not exist")
+    assert any(message.startswith(expected) for message in errors), errors
+
+
 def test_run_on_a_port_that_cannot_be_opened_warns_and_publishes_why(tmp_path, shipped_config, free_endpoint,
                                                                      skelcast):
     """Even at --log-level WARNING a port that never opens is said, and status names it and the OS error."""

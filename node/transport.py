@@ -1,8 +1,11 @@
 """ZeroMQ transport: the node's PUB socket (plus optional UDP copies) and a planner-side subscriber.
 
 The publisher never blocks: a slow or absent subscriber loses messages (PUB drops at the high-water
-mark), it never slows the node. The subscriber keeps only the newest message (CONFLATE), which is what a
-planner wants: the latest forecast, never a backlog.
+mark), it never slows the node. A subscriber reads one kind of message on a socket of its own and by
+default keeps only the newest (CONFLATE), which is what a planner wants: the latest forecast, never a
+backlog. One kind per socket because CONFLATE keeps one message per socket whatever its topic: a
+conflated socket subscribed to forecasts and statuses hands over whichever came last and loses the
+forecasts behind a status. A planner opens one Subscriber for forecasts and one for status.
 """
 
 import socket
@@ -59,7 +62,12 @@ class Publisher:
 
 
 class Subscriber:
-    """Connects to a node and returns its newest message of one kind, decoded (arrays as numpy)."""
+    """Connects to a node and reads its messages of one kind, decoded (arrays as numpy).
+
+    With `conflate` (the default) only the newest message waits: `receive` returns it. Without, every
+    message waits in order (`skelcast hz`, `echo --all`), and a reader slower than the node falls
+    behind, up to the high-water mark. `latest` never waits and never lags, either way.
+    """
 
     def __init__(self, endpoint=DEFAULT_ENDPOINT, kind="forecast", conflate=True, context=None):
         self._context = context or zmq.Context.instance()
@@ -69,12 +77,29 @@ class Subscriber:
             self._socket.setsockopt(zmq.CONFLATE, 1)  # set before connect: keep the newest message only
         self._socket.setsockopt(zmq.SUBSCRIBE, topic_prefix(kind))
         self._socket.connect(endpoint)
+        self._latest = None
 
     def receive(self, timeout_s=None):
-        """(kind, body) of the newest message, or None after timeout_s (None = wait for ever)."""
+        """(kind, body) of the next message (the newest, with conflate), or None after timeout_s (None = wait for
+        ever)."""
         if timeout_s is not None and not self._socket.poll(int(timeout_s * 1000)):
             return None
-        return decode(self._socket.recv())
+        self._latest = decode(self._socket.recv())
+        return self._latest
+
+    def latest(self):
+        """(kind, body) of the newest message received, without waiting: whatever is waiting is read and all but
+        the newest dropped; when nothing new came, the same message as last time (None before the first). For
+        a planner's loop at its own rate: the newest forecast, never a backlog (its `publish_ns` says how old)."""
+        newest = None
+        while True:
+            try:
+                newest = self._socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+        if newest is not None:
+            self._latest = decode(newest)
+        return self._latest
 
     def close(self):
         self._socket.close()

@@ -52,6 +52,60 @@ def test_conflated_subscriber_sees_only_the_newest_and_other_kinds_are_filtered(
         publisher.close()
 
 
+def test_a_slow_planner_gets_the_newest_forecast_and_the_status_too():
+    """A planner taking 0.3 s a cycle, one conflated socket per kind: each cycle has the newest forecast (no
+    backlog) and the status still arrives, though statuses are rarer than forecasts."""
+    publisher, stop, sent = Publisher("tcp://127.0.0.1:*"), threading.Event(), {"forecast": -1, "status": -1}
+    forecasts, statuses = Subscriber(publisher.endpoint, "forecast"), Subscriber(publisher.endpoint, "status")
+
+    def node():  # forecasts at 25 Hz, a status a second (here 5 a second, for a short test)
+        for seq in range(10_000):
+            if stop.wait(0.04):
+                return
+            publisher.send(encode("forecast", {"seq": seq}))
+            sent["forecast"] = seq
+            if seq % 5 == 0:
+                publisher.send(encode("status", {"seq": seq}))
+                sent["status"] = seq
+
+    thread = threading.Thread(target=node)
+    try:
+        thread.start()
+        assert forecasts.receive(timeout_s=2) is not None and statuses.receive(timeout_s=2) is not None
+        lags, status_seen = [], set()
+        for _ in range(8):
+            time.sleep(0.3)  # planning
+            (_, forecast), (_, status_body) = forecasts.latest(), statuses.latest()
+            lags.append(sent["forecast"] - forecast["seq"])
+            status_seen.add(status_body["seq"])
+    finally:
+        stop.set()
+        thread.join()
+        forecasts.close()
+        statuses.close()
+        publisher.close()
+    assert all(0 <= lag <= 2 for lag in lags), lags  # the newest sent (or one in flight), never 7 behind
+    assert len(status_seen) >= 6  # a new status nearly every cycle
+
+
+def test_latest_without_conflate_drops_the_backlog_and_keeps_the_last_message():
+    publisher = Publisher("tcp://127.0.0.1:*")
+    subscriber = Subscriber(publisher.endpoint, "forecast", conflate=False)
+    try:
+        assert subscriber.latest() is None
+        publish_until_received(publisher, subscriber, encode("forecast", {"seq": -1}))
+        for seq in range(50):  # paced: a burst beyond the publisher's high-water mark would be dropped there
+            publisher.send(encode("forecast", {"seq": seq}))
+            time.sleep(0.002)
+        time.sleep(0.2)
+        assert subscriber.latest()[1]["seq"] == 49
+        assert subscriber.latest()[1]["seq"] == 49  # nothing new: the same message again, at once
+        assert subscriber.receive(timeout_s=0.1) is None  # the backlog is gone
+    finally:
+        subscriber.close()
+        publisher.close()
+
+
 def status(seq, pad=0):
     return encode("status", {"seq": seq, "pad": b"x" * pad})
 

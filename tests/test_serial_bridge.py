@@ -354,7 +354,7 @@ def test_lost_frames_reach_the_status_message(tmp_path):
 
     bridge = Pty()
     driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
-    sequences = [*range(0, 10), *range(25, 35)]  # 10..24 never arrive
+    sequences = [*range(10), *range(25, 35)]  # 10..24 never arrive
     frames, done, thread = collect(driver, len(sequences) + 5)
     try:
         time.sleep(0.3)  # the driver opens the port

@@ -323,7 +323,7 @@ def test_record_with_no_device_stops_on_time_and_says_why(tmp_path, caplog):
     out = tmp_path / "oak.mcap"
     assert main(["record", "--config", str(Path(__file__).parents[1] / "config.toml"), "--driver", "depthai",
                  "--seconds", "0.5", "--out", str(out)]) == 2
-    assert "no OAK device found" in caplog.text and out.exists()
+    assert "no OAK device found" in caplog.text and not out.exists()  # an empty recording is not kept
 
 
 # --- on a real device ---------------------------------------------------------------------------------

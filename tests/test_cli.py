@@ -281,3 +281,39 @@ def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipp
     messages = " ".join(error_messages(caplog))
     assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages
+
+
+def test_info_and_run_refuse_a_corrupt_demo_clip_naming_the_file(tmp_path, capsys, caplog, shipped_config):
+    corrupt = tmp_path / "corrupt.mcap"
+    data = bytearray(DEMO_CLIP.read_bytes())
+    data[50_000:50_200] = bytes(b ^ 0xFF for b in data[50_000:50_200])  # 200 bytes inverted
+    corrupt.write_bytes(bytes(data))
+    assert main(["info", str(corrupt)]) == 2
+    assert capsys.readouterr().out == ""
+    assert main(["run", "--config", str(shipped_config({"driver.recording": str(corrupt)}))]) == 2
+    messages = error_messages(caplog)
+    assert len(messages) == 2 and all(m.startswith(f"{corrupt}: not a readable MCAP recording (CRCValidationError")
+                                      for m in messages), messages
+
+
+@pytest.mark.parametrize("failure", ["endpoint-taken", "serial-port-typo"])
+def test_a_failed_start_leaves_no_recording_to_block_the_next(tmp_path, caplog, shipped_config, free_endpoint,
+                                                               failure):
+    from skelcast.node.transport import Publisher
+
+    out = tmp_path / "session.mcap"
+    config = shipped_config({"publish.endpoint": free_endpoint, "record.path": str(out)})
+    taken = Publisher(free_endpoint) if failure == "endpoint-taken" else None
+    try:
+        argv = ["run", "--config", str(config)]
+        if failure == "serial-port-typo":
+            argv += ["--driver", "serial", "--port", str(tmp_path / "ttyTYPO")]
+        assert main(argv) == 2
+    finally:
+        if taken:
+            taken.close()
+    assert not out.exists()
+    expected = (f"cannot bind the publisher to {free_endpoint}" if taken
+                else f"driver serial failed: serial port {tmp_path / 'ttyTYPO'} does not exist")
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert any(m.startswith(expected) for m in errors), errors

@@ -1,9 +1,11 @@
 """The serial mocap bridge (drivers/serial_bridge.py): codec, receiver, clock, and real pseudo-terminals."""
 
+import logging
 import os
 import select
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -341,3 +343,104 @@ def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     frames = list(read_recording(out))
     assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
     np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform
+
+
+def test_lost_frames_reach_the_status_message(tmp_path):
+    """A bridge that skips 15 sequence numbers: status says driver.lost = 15; a hello restarts the count."""
+    from skelcast.drivers.base import SensorTransform
+    from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.protocol import decode
+    from skelcast.node.runner import Node
+
+    bridge = Pty()
+    driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
+    sequences = [*range(10), *range(25, 35)]  # 10..24 never arrive
+    frames, done, thread = collect(driver, len(sequences) + 5)
+    try:
+        time.sleep(0.3)  # the driver opens the port
+        for sequence in sequences:
+            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+        # The bridge restarts: a hello, then numbers from 0 again; no gap.
+        os.write(bridge.master, encode_hello(0, 0, 17, joint_names_hash(), 1, 25))
+        for sequence in range(1, 6):
+            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+        assert done.wait(10), f"got {len(frames)} frames"
+    finally:
+        driver.stop()
+        thread.join(timeout=3)
+        bridge.close()
+    assert driver.health().lost == 15 and driver.health().errors == 0
+    model = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
+    node = Node(driver, PositionsForecaster(model), None, SensorTransform.identity())
+    kind, body = decode(node.status(time.time_ns()).encode())
+    assert kind == "status" and body["driver"]["lost"] == 15
+
+
+def test_a_port_that_cannot_be_opened_warns_at_once_then_rarely_and_status_says_why(tmp_path, caplog):
+    not_a_tty = tmp_path / "ttyNOT"
+    not_a_tty.write_bytes(b"")  # exists, but is no terminal: every open fails
+    driver = SerialBridgeDriver(str(not_a_tty), reconnect_s=(0.01, 0.02), warn_every_s=0.5)
+    thread = threading.Thread(target=lambda: list(driver.frames()), daemon=True)
+    with caplog.at_level(logging.WARNING, logger="skelcast.drivers.serial_bridge"):
+        thread.start()
+        time.sleep(1.2)
+        health = driver.health()
+        driver.stop()
+        thread.join(timeout=3)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert 2 <= len(warnings) <= 4, warnings  # at 0, 0.5 and 1.0 s; not one per try (there were dozens)
+    assert warnings[0].startswith(f"serial port {not_a_tty} cannot be opened (1 tries so far): ")
+    assert "Inappropriate ioctl for device" in warnings[0]
+    assert (health.connected, health.state) == (False, "reconnecting")
+    assert health.last_error.startswith(f"{not_a_tty}: ") and "Inappropriate ioctl" in health.last_error
+
+
+def test_a_port_that_does_not_exist_fails_the_driver_by_name(tmp_path):
+    driver = SerialBridgeDriver(str(tmp_path / "ttyTYPO"))
+    with pytest.raises(DriverError, match=rf"^serial port {tmp_path / 'ttyTYPO'} does not exist \(serial ports "
+                                          r"here: .*; \[driver\] serial_port or --port\)$"):
+        next(driver.frames())
+    assert driver.health().state == "failed" and not driver.health().connected
+
+
+@pytest.mark.parametrize("port", ["missing", "silent"])
+def test_record_on_a_bad_port_leaves_no_file_and_says_why(tmp_path, shipped_config, caplog, port):
+    from skelcast.node.cli import main
+
+    bridge = Pty() if port == "silent" else None
+    path = bridge.path if bridge else str(tmp_path / "ttyTYPO")
+    out = tmp_path / "capture.mcap"
+    try:
+        assert main(["record", "--config", str(shipped_config()), "--driver", "serial", "--port", path,
+                     "--seconds", "0.5", "--out", str(out)]) == 2
+    finally:
+        if bridge:
+            bridge.close()
+    assert not out.exists()
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    expected = (f"no frames recorded, so no {out}: driver serial stopped" if bridge
+                else f"serial port {path} does not exist")
+    assert any(message.startswith(expected) for message in errors), errors
+
+
+def test_run_on_a_port_that_cannot_be_opened_warns_and_publishes_why(tmp_path, shipped_config, free_endpoint,
+                                                                     skelcast):
+    """Even at --log-level WARNING a port that never opens is said, and status names it and the OS error."""
+    from skelcast.node.transport import Subscriber
+
+    not_a_tty = tmp_path / "ttyNOT"
+    not_a_tty.write_bytes(b"")
+    node = skelcast.start("--log-level", "WARNING", "run", "--config", shipped_config(), "--driver", "serial",
+                          "--port", not_a_tty, "--endpoint", free_endpoint)
+    status = Subscriber(free_endpoint, "status")
+    try:
+        _, body = status.receive(timeout_s=20)
+        assert skelcast.stop(node) == 0, skelcast.output(node)
+    finally:
+        status.close()
+    driver = body["driver"]
+    assert (driver["connected"], driver["state"], driver["frames"]) == (False, "reconnecting", 0)
+    assert driver["last_error"].startswith(f"{not_a_tty}: ") and "Inappropriate ioctl" in driver["last_error"]
+    output = skelcast.output(node)
+    assert f"WARNING skelcast.drivers.serial_bridge: serial port {not_a_tty} cannot be opened (1 tries so far)" in output
+    assert " INFO " not in output

@@ -72,9 +72,6 @@ class DepthAISettings:
         archive = driver["depthai_archive"]
         if archive is not None and not archive.is_file():
             raise DepthAIError(f"[driver] depthai_archive: NN archive {archive} does not exist")
-        if len(driver["depthai_stereo_resolution"]) != 2:
-            raise DriverError(f"[driver] depthai_stereo_resolution must be [width, height], "
-                              f"got {driver['depthai_stereo_resolution']}")
         if not 0 <= driver["depthai_depth_min_m"] < driver["depthai_depth_max_m"]:
             raise DriverError(f"[driver] depthai_depth_min_m ({driver['depthai_depth_min_m']}) must be >= 0 and "
                               f"below depthai_depth_max_m ({driver['depthai_depth_max_m']})")

@@ -1,13 +1,15 @@
 """TOML configuration files read with tomllib and checked against a schema (numpy-free, torch-free).
 
 A schema maps section -> key -> Key. Every key is required and typed; an unknown, missing or mistyped
-key is a ConfigError naming the file and the key. Paths are resolved relative to the config file's
+key is a ConfigError naming the file and the key. A float is finite (no nan or inf: no setting means
+"for ever" or "unknown"), and a list with a `length` has exactly that many items. Paths are resolved relative to the config file's
 folder, so a config works from any working directory; a path written "package:<path>" is relative to
 the installed skelcast packages instead (the shipped model and demo clip), so it also works in a config
 copied anywhere. The node's schema is in node/config.py, the
 trainer's in model/train.py.
 """
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +24,7 @@ class Key:
     choices: tuple = ()
     item: type = None  # the type of a list's items
     optional: bool = False  # a Path that may be "" (read as None)
+    length: int = None  # a list's exact number of items (None: any)
 
 
 class ConfigError(ValueError):
@@ -33,6 +36,8 @@ def _check(path, section, name, key, value):
     if key.kind is list:
         if not isinstance(value, list):
             raise ConfigError(f"{where} must be a list, got {type(value).__name__} {value!r}")
+        if key.length is not None and len(value) != key.length:
+            raise ConfigError(f"{where} must have {key.length} items, got {len(value)}: {value!r}")
         return [_check(path, section, f"{name}[{i}]", Key(key.item, key.choices), v) for i, v in enumerate(value)]
     if key.kind is Path:
         if not isinstance(value, str):
@@ -50,6 +55,8 @@ def _check(path, section, name, key, value):
         value, ok = float(value), True
     if not ok:
         raise ConfigError(f"{where} must be {key.kind.__name__}, got {type(value).__name__} {value!r}")
+    if key.kind is float and not math.isfinite(value):
+        raise ConfigError(f"{where} must be a finite number, got {value!r}")
     if key.choices and value not in key.choices:
         raise ConfigError(f"{where} must be one of {list(key.choices)}, got {value!r}")
     return value

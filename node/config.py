@@ -1,5 +1,7 @@
-"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules) and, for
-the keys with a range, against RANGES."""
+"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules: types,
+finite floats, list lengths), then against RANGES (every number's allowed values) and BELOW (keys that must
+be smaller than another). A bad value is a ConfigError naming the file, the key, the value and what is
+allowed, so `skelcast run` exits with status 2 before it publishes anything."""
 
 from pathlib import Path
 
@@ -21,20 +23,20 @@ SCHEMA = {
         "loop": Key(bool),
         "serial_port": Key(str),
         "serial_baud": Key(int),
-        "serial_joint_map": Key(list, item=int),
+        "serial_joint_map": Key(list, item=int, length=17),
         "depthai_model": Key(str),
         "depthai_archive": Key(Path, optional=True),
         "depthai_device_id": Key(str),
         "depthai_fps": Key(float),
-        "depthai_stereo_resolution": Key(list, item=int),
+        "depthai_stereo_resolution": Key(list, item=int, length=2),
         "depthai_depth_min_m": Key(float),
         "depthai_depth_max_m": Key(float),
         "depthai_detection_confidence": Key(float),
         "depthai_keypoint_confidence": Key(float),
         "depthai_camera_height_m": Key(float),
         "depthai_camera_pitch_deg": Key(float),
-        "sensor_rpy_deg": Key(list, item=float),
-        "sensor_xyz_m": Key(list, item=float),
+        "sensor_rpy_deg": Key(list, item=float, length=3),
+        "sensor_xyz_m": Key(list, item=float, length=3),
     },
     "node": {
         "coast_after_s": Key(float),
@@ -63,13 +65,36 @@ SCHEMA = {
 }
 
 
-# (section, key) -> (lowest, highest) allowed, both included.
+# (section, key) -> (lowest, highest) allowed, both included; for a list, of each item.
 RANGES = {
+    ("driver", "rate"): (0.0, 100.0),  # 0: as fast as frames can be read
+    ("driver", "serial_baud"): (1200, 12_000_000),
+    ("driver", "serial_joint_map"): (0, 63),  # a wire frame has at most 64 joints (docs/protocol.md)
+    ("driver", "depthai_fps"): (1.0, 120.0),
+    ("driver", "depthai_stereo_resolution"): (64, 4096),  # pixels
+    ("driver", "depthai_depth_min_m"): (0.0, 50.0),
+    ("driver", "depthai_depth_max_m"): (0.0, 50.0),
+    ("driver", "depthai_detection_confidence"): (0.0, 1.0),
+    ("driver", "depthai_keypoint_confidence"): (0.0, 1.0),
+    ("driver", "depthai_camera_height_m"): (0.0, 10.0),  # above the floor
+    ("driver", "depthai_camera_pitch_deg"): (-90.0, 90.0),
+    ("driver", "sensor_rpy_deg"): (-360.0, 360.0),
+    ("driver", "sensor_xyz_m"): (-1000.0, 1000.0),
+    ("node", "coast_after_s"): (0.04, 10.0),  # at least one 25 Hz period: a track coasts between two frames
+    ("node", "lost_after_s"): (0.04, 60.0),
+    ("node", "max_age_s"): (0.04, 60.0),  # 0 would drop every frame: none arrives the instant it is captured
+    ("node", "status_every_s"): (0.1, 3600.0),  # at most 10 status lines a second
     ("node", "max_gap_s"): (0.1, 1.2),  # from the 0.1 s the track buffer interpolates across to the 1.2 s window
     ("node", "min_history"): (2, 30),  # two seen ticks give the model one velocity; 30 is the whole window
     ("node", "radius_target_coverage"): (0.5, 0.999),
     ("node", "radius_learning_rate"): (0.0, 0.5),  # 0: the model's radius unchanged
+    ("model", "threads"): (1, 256),
 }
+
+# (smaller, larger): each pair of (section, key) whose first value must be below the second.
+BELOW = [
+    (("node", "coast_after_s"), ("node", "lost_after_s")),  # a track coasts before it is lost
+]
 
 
 # The shipped config.toml, installed with the package (a link to it in a checkout).
@@ -88,6 +113,13 @@ def load_config(path=None):
     config = load_toml(path, SCHEMA)
     for (section, key), (lowest, highest) in RANGES.items():
         value = config.get(section, {}).get(key)
-        if value is not None and not lowest <= value <= highest:
-            raise ConfigError(f"{path}: [{section}] {key} must be {lowest} to {highest}, got {value!r}")
+        for name, item in ([(f"{key}[{i}]", v) for i, v in enumerate(value)] if isinstance(value, list)
+                           else [(key, value)]):
+            if item is not None and not lowest <= item <= highest:
+                raise ConfigError(f"{path}: [{section}] {name} must be {lowest} to {highest}, got {item!r}")
+    for smaller, larger in BELOW:
+        low, high = (config.get(section, {}).get(key) for section, key in (smaller, larger))
+        if low is not None and high is not None and not low < high:
+            raise ConfigError(f"{path}: [{larger[0]}] {larger[1]} ({high!r}) must be above [{smaller[0]}] "
+                              f"{smaller[1]} ({low!r})")
     return config

@@ -196,6 +196,18 @@ def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog,
     assert f"{garbage}: not a loadable ONNX model" in messages and "unknown key [node] speed" in messages
 
 
+@pytest.mark.parametrize("edits, fragment", [
+    ({"driver.rate": -1.0}, "[driver] rate must be 0.0 to 100.0, got -1.0"),
+    ({"driver.sensor_rpy_deg": [0.0, 0.0]}, "[driver] sensor_rpy_deg must have 3 items, got 2"),
+    ({"driver.sensor_xyz_m": [0.0, 0.0, 0.0, 0.0]}, "[driver] sensor_xyz_m must have 3 items, got 4"),
+    ({"node.lost_after_s": 0.1}, "[node] lost_after_s (0.1) must be above [node] coast_after_s (0.2)"),
+])
+def test_run_refuses_an_impossible_setting_with_status_2_before_publishing(caplog, shipped_config, edits, fragment):
+    assert main(["run", "--config", str(shipped_config(edits))]) == 2
+    [message] = error_messages(caplog)
+    assert fragment in message and "publishing" not in caplog.text
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -279,5 +291,5 @@ def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipp
     assert exit_info.value.code == 2
     assert "invalid choice: 'camera' (choose from 'replay', 'serial', 'depthai')" in capsys.readouterr().err
     messages = " ".join(error_messages(caplog))
-    assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
+    assert "[driver] serial_joint_map must have 17 items, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages

@@ -201,3 +201,38 @@ def test_the_shipped_config_fixture_edits_what_is_there_and_fails_on_what_is_not
         shipped_config({"driver.recordings": "typo.mcap"})
     with pytest.raises(AssertionError, match=r"config.toml has 0 \[node\] path lines"):  # [model] and [record] have one
         shipped_config({"node.path": "x"})
+
+
+# --- ranges, finite floats, list lengths and key order: every bad value named with what is allowed ------------
+
+@pytest.mark.parametrize("edits, message", [
+    ({"driver.rate": -1.0}, "[driver] rate must be 0.0 to 100.0, got -1.0"),
+    ({"driver.rate": float("nan")}, "[driver] rate must be a finite number, got nan"),
+    ({"driver.rate": float("inf")}, "[driver] rate must be a finite number, got inf"),
+    ({"node.max_gap_s": float("-inf")}, "[node] max_gap_s must be a finite number, got -inf"),
+    ({"driver.sensor_rpy_deg": [0.0, float("nan"), 0.0]}, "[driver] sensor_rpy_deg[1] must be a finite number, got nan"),
+    ({"driver.sensor_rpy_deg": [0.0, 0.0]}, "[driver] sensor_rpy_deg must have 3 items, got 2: [0.0, 0.0]"),
+    ({"driver.sensor_xyz_m": [0.0, 0.0, 0.0, 1.0]}, "[driver] sensor_xyz_m must have 3 items, got 4"),
+    ({"driver.sensor_rpy_deg": [0.0, 400.0, 0.0]}, "[driver] sensor_rpy_deg[1] must be -360.0 to 360.0, got 400.0"),
+    ({"driver.depthai_stereo_resolution": [640]}, "[driver] depthai_stereo_resolution must have 2 items, got 1"),
+    ({"driver.serial_joint_map": list(range(16))}, "[driver] serial_joint_map must have 17 items, got 16"),
+    ({"driver.serial_joint_map": [0] * 16 + [64]}, "[driver] serial_joint_map[16] must be 0 to 63, got 64"),
+    ({"driver.serial_baud": 0}, "[driver] serial_baud must be 1200 to 12000000, got 0"),
+    ({"node.max_age_s": 0.0}, "[node] max_age_s must be 0.04 to 60.0, got 0.0"),
+    ({"node.status_every_s": 0.0}, "[node] status_every_s must be 0.1 to 3600.0, got 0.0"),
+    ({"node.coast_after_s": -1.0}, "[node] coast_after_s must be 0.04 to 10.0, got -1.0"),
+    ({"node.lost_after_s": 0.1}, "[node] lost_after_s (0.1) must be above [node] coast_after_s (0.2)"),
+    ({"model.threads": -2}, "[model] threads must be 1 to 256, got -2"),
+])
+def test_impossible_values_are_refused_naming_the_key_the_value_and_what_is_allowed(shipped_config, edits, message):
+    path = shipped_config(edits)
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value).startswith(f"{path}: {message}")
+
+
+def test_every_number_of_the_node_config_has_a_range_or_is_a_path_or_choice():
+    """A new numeric key must come with its range: RANGES names every int and float key of SCHEMA."""
+    numeric = {(section, name) for section, keys in node_config.SCHEMA.items() for name, key in keys.items()
+               if key.kind in (int, float) or (key.kind is list and key.item in (int, float))}
+    assert numeric - set(node_config.RANGES) == set()

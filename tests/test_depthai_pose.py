@@ -293,8 +293,6 @@ def test_config_builds_the_driver_and_its_camera_transform(shipped_config):
 
 @pytest.mark.parametrize("changes, message", [
     ({"driver.depthai_archive": "missing.tar.xz"}, r"^\[driver\] depthai_archive: NN archive .* does not exist$"),
-    ({"driver.depthai_stereo_resolution": [640]},
-     r"^\[driver\] depthai_stereo_resolution must be \[width, height\], got \[640\]$"),
     ({"driver.depthai_depth_min_m": 3.0, "driver.depthai_depth_max_m": 1.0},
      r"^\[driver\] depthai_depth_min_m \(3.0\) must be >= 0 and below depthai_depth_max_m \(1.0\)$"),
 ])

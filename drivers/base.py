@@ -77,5 +77,9 @@ class SensorTransform:
         return SensorTransform(outer.rotation @ self.rotation, outer.rotation @ self.translation + outer.translation)
 
     def apply(self, positions):
-        """(..., 3) sensor-frame points -> world frame; NaN stays NaN."""
-        return (np.asarray(positions, dtype=np.float64) @ self.rotation.T + self.translation).astype(np.float32)
+        """(..., 3) sensor-frame points -> world frame. A point with a non-finite coordinate (NaN = missing, or
+        inf) comes out NaN: transformed as it is, an inf would make NaN of its other coordinates (inf x 0)."""
+        points = np.asarray(positions, dtype=np.float64)
+        finite = np.isfinite(points).all(axis=-1, keepdims=True)
+        world = np.where(finite, points, 0.0) @ self.rotation.T + self.translation
+        return np.where(finite, world, np.nan).astype(np.float32)

@@ -59,6 +59,7 @@ def build_node(config, driver_kind=None, port=None):
     """(node, its publisher, bound) of a config: driver, model, publisher, transform, recorder."""
     from skelcast.model.recording import RecordingWriter
     from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.plausibility import Plausibility
     from skelcast.node.runner import Node
     from skelcast.node.transport import Publisher, parse_udp_target
 
@@ -79,7 +80,9 @@ def build_node(config, driver_kind=None, port=None):
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
                 recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],
-                radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"])
+                radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"],
+                plausibility=Plausibility(n["workspace_xy_m"], n["workspace_z_min_m"], n["workspace_z_max_m"],
+                                          n["max_joint_speed_m_s"]))
     return node, publisher
 
 

@@ -47,6 +47,10 @@ SCHEMA = {
         "min_history": Key(int),
         "radius_target_coverage": Key(float),
         "radius_learning_rate": Key(float),
+        "workspace_xy_m": Key(float),
+        "workspace_z_min_m": Key(float),
+        "workspace_z_max_m": Key(float),
+        "max_joint_speed_m_s": Key(float),
     },
     "model": {
         "path": Key(Path),
@@ -88,12 +92,17 @@ RANGES = {
     ("node", "min_history"): (2, 30),  # two seen ticks give the model one velocity; 30 is the whole window
     ("node", "radius_target_coverage"): (0.5, 0.999),
     ("node", "radius_learning_rate"): (0.0, 0.5),  # 0: the model's radius unchanged
+    ("node", "workspace_xy_m"): (1.0, 1000.0),
+    ("node", "workspace_z_min_m"): (-100.0, 100.0),
+    ("node", "workspace_z_max_m"): (-100.0, 100.0),
+    ("node", "max_joint_speed_m_s"): (10.0, 1000.0),  # a brisk walk's ankle moves 5 m/s: never refuse a person
     ("model", "threads"): (1, 256),
 }
 
 # (smaller, larger): each pair of (section, key) whose first value must be below the second.
 BELOW = [
     (("node", "coast_after_s"), ("node", "lost_after_s")),  # a track coasts before it is lost
+    (("node", "workspace_z_min_m"), ("node", "workspace_z_max_m")),
 ]
 
 

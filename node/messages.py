@@ -139,4 +139,5 @@ class Status(_Message):
     dropped_stale: int
     published: int
     errors: int
+    rejected: dict  # reason (node/plausibility.py REASONS) -> count since the start
     radius_calibration: RadiusCalibrationStatus

@@ -20,6 +20,10 @@ The model decides how a track is buffered (node/track_buffer.py): one that takes
 NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
 any other gets imputed joints, a restart after a 100 ms hole and a full window first.
 
+Impossible input never reaches a track and an impossible forecast is never published (node/plausibility.py:
+non-finite joints, frames outside the workspace, joints faster than a person, non-finite or runaway forecasts;
+counted in status `rejected`).
+
 Every published forecast is scored when its steps' truth arrives, and the radius is rescaled online to
 cover `radius_target_coverage` of the joints at each step (node/calibration.py); each track keeps its
 last H forecasts for that (H the horizon: an older one has no step left), and a lost track's go with it.
@@ -38,6 +42,7 @@ import numpy as np
 from skelcast.model.contract import FRAME_NS
 from skelcast.node.calibration import RadiusCalibration
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
+from skelcast.node.plausibility import Plausibility
 from skelcast.node.track_buffer import TrackBuffer
 
 log = logging.getLogger(__name__)
@@ -57,9 +62,11 @@ class Track:
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
                  max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01,
-                 max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03):
+                 max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
+                 plausibility=None):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
+        self.plausibility = plausibility or Plausibility()  # refuses impossible frames, joints and forecasts
         self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
         self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
@@ -103,15 +110,19 @@ class Node:
     def _ingest(self, frame, now_ns):
         """Buffer one frame; returns the grid ticks it completed for its track."""
         self.counters["frames_in"] += 1
-        frame.positions, frame.frame_id = self.transform.apply(frame.positions), "world"
+        positions = self.plausibility.finite_joints(frame.positions, frame.track_id)
+        frame.positions, frame.frame_id = self.transform.apply(positions), "world"
         self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
         if now_ns - frame.capture_time_ns > self.max_age_ns:
             self.counters["dropped_stale"] += 1
+            return []
+        if self.plausibility.outside_workspace(frame):
             return []
         track = self.tracks.get(frame.track_id)
         if track is None:
             track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id),
                                                         deque(maxlen=self.forecaster.horizon))
+        frame.positions = self.plausibility.without_jumps(frame, track.buffer)
         track.last_arrival_ns, track.state = now_ns, "tracked"
         try:
             return track.buffer.add(frame)
@@ -155,8 +166,11 @@ class Node:
         outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
         present = outputs.get("present", [None] * len(entries))
         radius = self.calibration.radius()
-        people = []
+        people, forecast = [], []
         for (track, snapshot), predicted, present_pose in zip(entries, outputs["forecast"], present):
+            if not self.plausibility.possible_forecast(track.buffer.track_id, snapshot["observed"], predicted,
+                                                       present_pose):
+                continue  # counted and logged; a planner never gets it, the track keeps its last forecast
             track.person = Person(
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
@@ -167,9 +181,12 @@ class Node:
                 self._score(track, truth_tick, [track.person])
             track.published.append(track.person)
             people.append(track.person)
+            forecast.append(snapshot)
+        if not people:
+            return
         self._publish_forecast(tick_ns, people)
         now = self.clock()
-        self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for _, snapshot in entries)
+        self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for snapshot in forecast)
 
     def _score(self, track, tick_ns, forecasts):
         """Score every step of `forecasts` (the track's) that falls on `tick_ns` against what was seen there."""
@@ -231,7 +248,7 @@ class Node:
             input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
             latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
-            radius_calibration=self.calibration.status())
+            rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status())
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
         return status
@@ -251,10 +268,11 @@ class Node:
         self.publisher.send(status.encode())
         driver = status.driver
         scale = status.radius_calibration.scale
+        rejected = {reason: count for reason, count in status.rejected.items() if count}
         log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, stale %d, "
-                 "errors %d, driver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50,
+                 "errors %d, %sdriver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50,
                  status.latency_ms.p99, status.tracks, min(scale), max(scale), status.dropped_stale, status.errors,
-                 driver.state,
+                 f"rejected {rejected}, " if rejected else "", driver.state,
                  f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 
     # --- the pump: a driver thread, a queue, and step() ---------------------------------------------

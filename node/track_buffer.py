@@ -196,6 +196,11 @@ class TrackBuffer:
     def last_frame_ns(self):
         return self._last[0] if self._last else None
 
+    @property
+    def last_frame_positions(self):
+        """(17, 3) float64 of the last accepted frame, NaN where missing; None before the first."""
+        return self._last[1] if self._last else None
+
     def _stack(self, field, dtype, before_first):
         """One field of every tick, oldest first; a non-imputing buffer pads the ticks before its first with
         `before_first`, an imputing one needs a full window."""

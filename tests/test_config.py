@@ -176,10 +176,15 @@ def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
 
     config = load_config(shipped_config({"node.max_gap_s": 0.3, "node.min_history": 5,
                                          "node.radius_target_coverage": 0.9, "node.radius_learning_rate": 0.05,
+                                         "node.workspace_xy_m": 20.0, "node.workspace_z_min_m": -1.0,
+                                         "node.workspace_z_max_m": 3.0, "node.max_joint_speed_m_s": 30.0,
                                          "publish.endpoint": free_endpoint}))
     node, publisher = build_node(config)
     try:
         assert (node.max_gap_ns, node.min_history) == (300_000_000, 5)
+        plausibility = node.plausibility
+        assert (plausibility.workspace_xy_m, plausibility.workspace_z_m, plausibility.max_joint_speed_m_s) == (
+            20.0, (-1.0, 3.0), 30.0)
         assert (node.calibration.target_coverage, node.calibration.learning_rate) == (0.9, 0.05)
     finally:
         publisher.close()
@@ -223,6 +228,8 @@ def test_the_shipped_config_fixture_edits_what_is_there_and_fails_on_what_is_not
     ({"node.coast_after_s": -1.0}, "[node] coast_after_s must be 0.04 to 10.0, got -1.0"),
     ({"node.lost_after_s": 0.1}, "[node] lost_after_s (0.1) must be above [node] coast_after_s (0.2)"),
     ({"model.threads": -2}, "[model] threads must be 1 to 256, got -2"),
+    ({"node.workspace_z_max_m": -4.0}, "[node] workspace_z_max_m (-4.0) must be above [node] workspace_z_min_m (-3.0)"),
+    ({"node.max_joint_speed_m_s": 1.0}, "[node] max_joint_speed_m_s must be 10.0 to 1000.0, got 1.0"),
 ])
 def test_impossible_values_are_refused_naming_the_key_the_value_and_what_is_allowed(shipped_config, edits, message):
     path = shipped_config(edits)

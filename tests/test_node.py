@@ -4,6 +4,7 @@ The node's logic is stepped by hand on a fake clock (Node.step: no threads, no w
 run the real threaded pump around it (Node.run).
 """
 
+import dataclasses
 import json
 import re
 import threading
@@ -430,3 +431,110 @@ def test_a_failing_driver_ends_the_run_and_is_reported(fake_clock):
     assert node.driver_error == "driver failing failed: device unplugged"
     assert counters["errors"] == 1 and counters["frames_in"] == 3
     assert out.kind("status")[-1]["errors"] == 1
+
+
+# --- impossible input and output: refused, counted in status, never published (node/plausibility.py) ----------
+
+def tracked_people(out):
+    return [p for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
+
+
+def test_an_inf_coordinate_is_one_missing_joint_not_a_lost_frame(stepped_node, caplog):
+    frames = walking_frames(1, 40, START)
+    frames[35].positions[13, 0] = np.inf  # the left wrist of one frame
+    out = Collect()
+    turned = SensorTransform.from_config([0.0, 0.0, 90.0], [1.0, 2.0, 0.0])  # inf x 0 would spread NaN
+    counters = drive(stepped_node(out, turned), frames)
+    people = tracked_people(out)
+    assert len(people) == 11 and counters["errors"] == 0  # the track went on: no reset, no frame lost
+    assert all(np.isfinite(p["forecast"]).all() for p in people)
+    at_inf = people[35 - 29]
+    assert at_inf["imputed"].tolist() == [j == 13 for j in range(17)]  # that joint only, the node's guess
+    assert out.kind("status")[-1]["rejected"] == {"nonfinite_joints": 1, "workspace_frames": 0, "speed_joints": 0,
+                                                   "forecasts": 0}
+    assert "track 1: joints left_wrist had a non-finite coordinate, taken as missing" in caplog.text
+
+
+@pytest.mark.parametrize("how", ["one frame x 1e6", "every frame + 1 km"])
+def test_frames_outside_the_workspace_are_dropped_counted_and_never_forecast(stepped_node, caplog, how):
+    frames = walking_frames(1, 40, START)
+    for frame in frames[10:11] if how == "one frame x 1e6" else frames:
+        frame.positions = frame.positions * 1e6 if how == "one frame x 1e6" else frame.positions + [1000.0, 0, 0]
+    out = Collect()
+    counters = drive(stepped_node(out), frames)
+    rejected = out.kind("status")[-1]["rejected"]
+    people = tracked_people(out)
+    if how == "one frame x 1e6":  # the frame is dropped, the track interpolates across its 40 ms
+        assert rejected["workspace_frames"] == 1 and len(people) == 11
+        assert max(np.abs(p["forecast"]).max() for p in people) < 5.0
+    else:
+        assert rejected["workspace_frames"] == 40 and people == [] and not out.kind("forecast")
+    assert counters["frames_in"] == 40 and "is outside the workspace (|x|, |y| <= 50 m, z -3 to 6 m)" in caplog.text
+    assert len([r for r in caplog.records if "outside the workspace" in r.getMessage()]) == 1  # once a second
+
+
+def test_a_joint_faster_than_a_person_is_taken_as_missing(stepped_node, caplog):
+    frames = walking_frames(1, 40, START)
+    frames[33].positions[16] += [0.0, 4.0, 0.0]  # the right wrist 4 m aside for 40 ms: 100 m/s
+    out = Collect()
+    drive(stepped_node(out), frames)
+    people = tracked_people(out)
+    assert len(people) == 11 and people[33 - 29]["imputed"][16] and not people[33 - 29]["imputed"][:16].any()
+    assert np.abs(people[33 - 29]["observed"][16, 1]) < 0.01  # carried with the body, not 4 m aside
+    assert out.kind("status")[-1]["rejected"]["speed_joints"] == 1
+    assert "joints right_wrist moved up to 100 m/s since the previous frame (at most 60 m/s)" in caplog.text
+
+
+class Broken:
+    """The baseline model, its forecast replaced: NaN, or thrown 1e8 m away."""
+
+    def __init__(self, how):
+        self.forecaster, self.how = PositionsForecaster(MODEL), how
+        self.horizon, self.radius, self.takes_missing = 10, self.forecaster.radius, False
+        self.describe = self.forecaster.describe
+
+    def predict(self, history):
+        forecast = self.forecaster.predict(history)["forecast"]
+        return {"forecast": np.full_like(forecast, np.nan) if self.how == "nan" else forecast + 1e8}
+
+
+@pytest.mark.parametrize("how, why", [("nan", "is not finite"), ("far", "reaches 1.732e+08 m from the observed pose (at most 60 m/s)")])
+def test_an_impossible_forecast_is_never_published(stepped_node, caplog, how, why):
+    caplog.set_level("INFO")
+    out = Collect()
+    counters = drive(stepped_node(out, forecaster=Broken(how)), walking_frames(1, 40, START))
+    assert tracked_people(out) == [] and not out.kind("forecast") and counters["published"] == 0
+    status = out.kind("status")[-1]
+    assert status["rejected"]["forecasts"] == 11 and status["published"] == 0
+    assert f"track 1: the model's forecast {why}" in caplog.text and "not published" in caplog.text
+    assert "rejected {'forecasts': 11}" in caplog.text  # the status line says so
+
+
+def test_the_demo_clip_is_never_refused(stepped_node, demo_frames):
+    from skelcast.model.tomlconfig import PACKAGE_ROOT
+
+    out = Collect()
+    frames = [dataclasses.replace(f, positions=f.positions.copy()) for f in demo_frames]
+    drive(stepped_node(out, forecaster=PositionsForecaster(PACKAGE_ROOT / "model/weights/mhu_xyz.onnx")), frames)
+    assert set(out.kind("status")[-1]["rejected"].values()) == {0}
+    assert len(tracked_people(out)) > 800
+
+
+def test_human36m_and_cmu_are_never_refused(data_root):
+    from types import SimpleNamespace
+
+    from skelcast.model.data import cmu_files, cmu_positions, h36m_positions
+    from skelcast.node.plausibility import Plausibility
+
+    plausibility = Plausibility()
+    files = sorted((data_root / "h3.6m" / "dataset").glob("S*/*.txt*"))
+    sequences = [h36m_positions(p) for p in files] + [cmu_positions(p) for p in cmu_files(data_root / "cmu/train")]
+    assert len(sequences) > 100
+    for sequence in sequences:
+        previous = SimpleNamespace(last_frame_ns=None, last_frame_positions=None)
+        for k, pose in enumerate(sequence):
+            frame = SkeletonFrame(k * 40_000_000, plausibility.finite_joints(pose, 0), np.ones(17), 0)
+            assert not plausibility.outside_workspace(frame)
+            assert np.array_equal(plausibility.without_jumps(frame, previous), frame.positions, equal_nan=True)
+            previous = SimpleNamespace(last_frame_ns=frame.capture_time_ns, last_frame_positions=frame.positions)
+    assert set(plausibility.rejected.values()) == {0}

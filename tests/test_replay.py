@@ -99,6 +99,14 @@ def test_sensor_transform():
     assert np.isnan(out[1]).all() and out.dtype == np.float32
 
 
+def test_an_inf_coordinate_makes_its_point_missing_and_no_other(recwarn):
+    transform = SensorTransform.from_config([10, 20, 90], [0, 0, 1.2])  # no zero in the rotation: inf x 0 = NaN
+    points = np.array([[1.0, 0.0, 0.0], [np.inf, 0.0, 0.0], [0.0, -np.inf, np.nan]])
+    out = transform.apply(points)
+    np.testing.assert_allclose(out[0], transform.rotation @ [1.0, 0.0, 0.0] + [0, 0, 1.2], atol=1e-6)
+    assert np.isnan(out[1:]).all() and not recwarn.list  # NaN throughout, without "invalid value" warnings
+
+
 def test_settings_come_from_the_driver_section_and_build_the_driver(tmp_path):
     config = load_config(Path(__file__).resolve().parents[1] / "config.toml")
     settings = ReplaySettings.from_config(config["driver"])

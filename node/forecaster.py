@@ -2,15 +2,24 @@
 
 The contract (model/contract.py): input `history` float32 [N, 30, 17, 3] (world metres at 25 Hz,
 canonical joints), output `forecast` [N, H, 17, 3], metadata with the joints, rate, window, horizon H and
-`radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong. A model
+`radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong: the node
+makes one forecast when it loads a file, of a person standing still, so outputs of another shape than the
+metadata says, or NaN, are found then, not at the first person. A model
 that takes missing joints (`takes_missing`) accepts NaN in `history`; one that estimates the present pose
 also has the output `present` [N, 17, 3].
 """
 
 import hashlib
 
-from skelcast.model.contract import ModelFileError, input_shape
+import numpy as np
+
+from skelcast.model.contract import HISTORY, ModelFileError, input_shape
 from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.skeleton import expmap_positions
+
+# The Human3.6M rest pose with its feet on the floor (z = 0): the person of the forecast made at load.
+STANDING = expmap_positions(np.zeros((1, 99)))[0]
+STANDING[:, 2] -= STANDING[:, 2].min()
 
 
 class PositionsForecaster:
@@ -29,6 +38,22 @@ class PositionsForecaster:
             raise ModelFileError(f"{where}: input history is {shape}, expected [N, {expected}]")
         self.name = self.model.metadata.get("name", where.stem)
         self.sha256 = hashlib.sha256(where.read_bytes()).hexdigest()
+        self._forecast_at_load()
+
+    def _forecast_at_load(self):
+        """One forecast of a person standing still for the whole window; ModelFileError if it fails, comes out
+        in another shape than the contract's or is not finite."""
+        window = np.broadcast_to(STANDING, (1, HISTORY, *STANDING.shape)).astype(np.float32)
+        try:
+            outputs = self.predict(window)
+        except ModelFileError:
+            raise
+        except Exception as exc:  # onnxruntime raises its own untyped errors for a graph that cannot run
+            raise ModelFileError(f"{self.model.path}: a forecast at load failed ({exc})") from None
+        for name, value in outputs.items():
+            if not np.isfinite(value).all():
+                raise ModelFileError(f"{self.model.path}: its {name} of a person standing still is not finite "
+                                     f"({int(np.isnan(value).sum())} NaN, {int(np.isinf(value).sum())} inf)")
 
     def __call__(self, history):
         """(N, 30, 17, 3) -> (N, H, 17, 3) float32."""
@@ -39,10 +64,13 @@ class PositionsForecaster:
         estimates it."""
         outputs = self.model.run(history)
         joints = input_shape("positions")[1:]
-        shapes = {"forecast": (len(history), self.horizon, *joints), "present": (len(history), *joints)}
-        for name, expected in shapes.items():
+        meaning = f"windows, the metadata's horizon {self.horizon}, joints, xyz"
+        shapes = {"forecast": ((len(history), self.horizon, *joints), meaning),
+                  "present": ((len(history), *joints), "windows, joints, xyz")}
+        for name, (expected, meaning) in shapes.items():
             if name in outputs and outputs[name].shape != expected:
-                raise ModelFileError(f"{self.model.path}: {name} came out {outputs[name].shape}, expected {expected}")
+                raise ModelFileError(f"{self.model.path}: output {name} came out {outputs[name].shape}, expected "
+                                     f"{expected}: {meaning}")
         return outputs
 
     def describe(self):

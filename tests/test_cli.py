@@ -208,6 +208,21 @@ def test_run_refuses_an_impossible_setting_with_status_2_before_publishing(caplo
     assert fragment in message and "publishing" not in caplog.text
 
 
+def test_run_refuses_a_model_of_another_horizon_than_its_metadata_before_publishing(tmp_path, caplog, shipped_config):
+    import onnx
+
+    model = onnx.load(str(REPO / "model/weights/constant_velocity_xyz.onnx"))  # forecasts 10 steps
+    for entry in model.metadata_props:
+        entry.value = {"horizon": "5", "radius_m": json.dumps([[0.1] * 17] * 5)}.get(entry.key, entry.value)
+    path = tmp_path / "five.onnx"
+    onnx.save(model, str(path))
+    assert main(["run", "--config", str(shipped_config({"model.path": path}))]) == 2
+    [message] = error_messages(caplog)
+    assert message == f"{path}: output forecast came out (1, 10, 17, 3), expected (1, 5, 17, 3): windows, the " \
+                      "metadata's horizon 5, joints, xyz"
+    assert "publishing" not in caplog.text
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()

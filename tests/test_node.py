@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnx.helper
+import onnx.numpy_helper
 import pytest
 
 from skelcast.drivers.base import Driver, SensorTransform
@@ -64,6 +66,32 @@ def test_shipped_baseline_meets_the_contract_and_is_constant_velocity():
 def test_contract_breaks_are_refused_by_name(tmp_path, metadata, fragment):
     with pytest.raises(ModelFileError, match=re.escape(fragment)):
         PositionsForecaster(edited_model(tmp_path, **metadata))
+
+
+def appended_model(tmp_path, name, operator, operand):
+    """The shipped baseline with one more operation on its forecast: `operator`(forecast, `operand`)."""
+    model = onnx.load(str(MODEL))
+    for node in model.graph.node:
+        node.output[:] = ["raw" if output == "forecast" else output for output in node.output]
+    model.graph.initializer.append(onnx.numpy_helper.from_array(operand, "operand"))
+    model.graph.node.append(onnx.helper.make_node(operator, ["raw", "operand"], ["forecast"]))
+    path = tmp_path / name
+    onnx.save(model, str(path))
+    return path
+
+
+def test_a_model_whose_forecast_breaks_the_contract_is_refused_at_load(tmp_path):
+    """One forecast at load, of a person standing still: another horizon than the metadata's, or NaN."""
+    five = edited_model(tmp_path, horizon="5", radius_m=json.dumps([[0.1] * 17] * 5))
+    with pytest.raises(ModelFileError) as caught:
+        PositionsForecaster(five)
+    assert str(caught.value) == (f"{five}: output forecast came out (1, 10, 17, 3), expected (1, 5, 17, 3): windows, "
+                                 "the metadata's horizon 5, joints, xyz")
+    with pytest.raises(ModelFileError, match=r"nan.onnx: its forecast of a person standing still is not finite "
+                                             r"\(510 NaN, 0 inf\)$"):
+        PositionsForecaster(appended_model(tmp_path, "nan.onnx", "Mul", np.array(np.nan, np.float32)))
+    with pytest.raises(ModelFileError, match=r"reshape.onnx: a forecast at load failed \(.*Reshape"):
+        PositionsForecaster(appended_model(tmp_path, "reshape.onnx", "Reshape", np.array([7, 7])))
 
 
 class ListDriver(Driver):

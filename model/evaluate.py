@@ -404,6 +404,7 @@ def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=Non
                               f"got {camera_depth_noise}")
     if not 2 <= seen_frames <= HISTORY:  # constant-velocity needs two frames
         raise EvaluationError(f"--seen-frames must be in [2, {HISTORY}], got {seen_frames}")
+    _require_data(h36m_root, subject, cmu_root)
     predict = load_predictor(model, threads, "positions" if metric == "positions" else None) if model else None
     if seen_frames < HISTORY and isinstance(predict, OnnxForecaster) and not predict.contract().takes_missing:
         raise EvaluationError(f"--seen-frames {seen_frames}: {model} takes complete windows only (its metadata "
@@ -423,6 +424,18 @@ def evaluate_model(model, h36m_root, subject=11, metric="euler", num_windows=Non
     result["model"] = str(model) if model else None
     result["training"] = training_info(model) if model else None
     return result, text
+
+
+def _require_data(h36m_root, subject, cmu_root):
+    """EvaluationError naming where it looked, unless both subactions of some action (and, with `cmu_root`, some
+    CMU files) are there: an empty table is no result."""
+    if not any(None not in (h36m_path(h36m_root, subject, action, 1), h36m_path(h36m_root, subject, action, 2))
+               for action in H36M_ACTIONS):
+        raise EvaluationError(f"no Human3.6M data to evaluate: no action of subject {subject} has both subaction "
+                              f"files (S{subject}/<action>_1.txt and _2.txt, or .txt.gz) in {h36m_root}; set [data] "
+                              "h36m_root or pass --h36m-root")
+    if cmu_root is not None and not cmu_files(cmu_root):
+        raise EvaluationError(f"no CMU data to evaluate: no <action>/<action>_<n>.txt or .txt.gz file in {cmu_root}")
 
 
 def report_tables(named_results, actions):

@@ -49,9 +49,18 @@ def cmd_info(args):
     return 0
 
 
+def data_root(config, key, flag):
+    """A [data] root of a loaded config; CommandError saying how to set it when the config sets none."""
+    root = config["data"][key]
+    if root is None:
+        raise CommandError(f"[data] {key} is not set: the installed package's config (used when there is no "
+                           f"./config.toml) names no data; pass {flag}, or --config with a config.toml that sets it")
+    return root
+
+
 def cmd_make_demo(args):
     """Rebuild the demo clip from the CMU walking files."""
-    cmu_root = args.cmu_root or load_config(args.config)["data"]["cmu_root"]
+    cmu_root = args.cmu_root or data_root(load_config(args.config), "cmu_root", "--cmu-root")
     out, count = build_demo_clip(cmu_root, args.out)
     print(f"wrote {out}: {count} frames, {count / FPS:.1f} s at {FPS} Hz")
     return 0
@@ -60,7 +69,8 @@ def cmd_make_demo(args):
 def cmd_datasets(args):
     """Load every Human3.6M subject and CMU file through the loaders; print sizes and time taken."""
     config = load_config(args.config)
-    print(describe_datasets(config["data"]["h36m_root"], config["data"]["cmu_root"], args.subjects))
+    print(describe_datasets(data_root(config, "h36m_root", "--config"), data_root(config, "cmu_root", "--config"),
+                            args.subjects))
     return 0
 
 
@@ -69,6 +79,9 @@ def print_config(config):
         print(f"[{section}]")
         for key, value in values.items():
             print(f"{key} = {str(value)!r}" if isinstance(value, Path) else f"{key} = {value!r}")
+    if None in config["data"].values():
+        print("# [data] roots are not set: the installed package's config names no data (write a config.toml "
+              "that sets them)")
 
 
 def cmd_config(args):
@@ -94,7 +107,8 @@ def cmd_evaluate(args):
     --metric positions scores a positions model (the node's) by MPJPE, world and root-relative, with
     zero- and constant-velocity beside it; --cmu-root adds the cross-dataset check on CMU windows.
     """
-    result, text = evaluate_model(args.model, args.h36m_root or load_config(args.config)["data"]["h36m_root"],
+    h36m_root = args.h36m_root or data_root(load_config(args.config), "h36m_root", "--h36m-root")
+    result, text = evaluate_model(args.model, h36m_root,
                                   args.subject, args.metric, args.windows, args.noise_m, args.cmu_root, args.camera,
                                   args.threads, args.seen_frames)
     print(text)
@@ -112,8 +126,9 @@ def cmd_export(args):
     from skelcast.model.export import export_checkpoint  # torch and onnx: only for this command
 
     config = load_config(args.config)
-    _, text = export_checkpoint(args.checkpoint, args.out, args.h36m_root or config["data"]["h36m_root"],
-                                config["data"]["cmu_root"], args.threads)
+    _, text = export_checkpoint(args.checkpoint, args.out,
+                                args.h36m_root or data_root(config, "h36m_root", "--h36m-root"),
+                                data_root(config, "cmu_root", "--config"), args.threads)
     print(text)
     return 0
 
@@ -129,7 +144,7 @@ def cmd_baseline(args):
     """Build the constant-velocity positions model (ONNX) with its subject-11 error radii."""
     from skelcast.model.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
 
-    h36m_root = args.h36m_root or load_config(args.config)["data"]["h36m_root"]
+    h36m_root = args.h36m_root or data_root(load_config(args.config), "h36m_root", "--h36m-root")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     metadata = write_constant_velocity_onnx(args.out, h36m_root)
     print(f"wrote {args.out}: {metadata['radius_definition']}")

@@ -116,10 +116,22 @@ def default_config_path():
     return local if local.is_file() else PACKAGED_CONFIG
 
 
+def is_installed_copy(path):
+    """Whether `path` is the packaged config as a package installs it: a file of its own inside the package
+    (in a checkout, node/default_config.toml is a link to the repository's config.toml)."""
+    return Path(path).resolve() == PACKAGED_CONFIG.resolve() and not PACKAGED_CONFIG.is_symlink()
+
+
 def load_config(path=None):
-    """The config at `path`, or at default_config_path() when None."""
+    """The config at `path`, or at default_config_path() when None.
+
+    The installed copy of the packaged config sets no [data] roots (None): its relative paths would name
+    folders inside the installed package, where no data is. A command that needs one then says how to set it.
+    """
     path = default_config_path() if path is None else path
     config = load_toml(path, SCHEMA)
+    if is_installed_copy(path):
+        config["data"] = dict.fromkeys(config["data"])
     for (section, key), (lowest, highest) in RANGES.items():
         value = config.get(section, {}).get(key)
         for name, item in ([(f"{key}[{i}]", v) for i, v in enumerate(value)] if isinstance(value, list)

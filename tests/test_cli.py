@@ -308,3 +308,56 @@ def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipp
     messages = " ".join(error_messages(caplog))
     assert "[driver] serial_joint_map must have 17 items, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages
+
+
+# --- data roots: an evaluation with no data fails, a plain install names no data ------------------------------
+
+def test_evaluate_with_no_data_exits_2_naming_where_it_looked(tmp_path, caplog):
+    assert main(["evaluate", "--h36m-root", str(tmp_path)]) == 2
+    [message] = error_messages(caplog)
+    assert message == (f"no Human3.6M data to evaluate: no action of subject 11 has both subaction files "
+                       f"(S11/<action>_1.txt and _2.txt, or .txt.gz) in {tmp_path}; set [data] h36m_root or pass "
+                       "--h36m-root")
+    assert "skipping" not in caplog.text
+
+
+def test_positions_evaluate_with_an_empty_cmu_root_exits_2_naming_it(tmp_path, caplog, h36m_root):
+    assert main(["evaluate", "--metric", "positions", "--h36m-root", str(h36m_root), "--cmu-root", str(tmp_path)]) == 2
+    [message] = error_messages(caplog)
+    assert message == f"no CMU data to evaluate: no <action>/<action>_<n>.txt or .txt.gz file in {tmp_path}"
+
+
+@pytest.fixture
+def installed_config(tmp_path, monkeypatch):
+    """The packaged config as a plain (non-editable) install has it, a file of its own inside the package, and a
+    working directory without a config.toml."""
+    import skelcast.node.config as node_config
+
+    copy = tmp_path / "site-packages" / "skelcast" / "node" / "default_config.toml"
+    copy.parent.mkdir(parents=True)
+    copy.write_text((REPO / "config.toml").read_text())
+    monkeypatch.setattr(node_config, "PACKAGED_CONFIG", copy)
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    return copy
+
+
+def test_config_after_a_plain_install_sets_no_data_roots(installed_config, capsys):
+    assert main(["config"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:3] == ["[data]", "h36m_root = None", "cmu_root = None"]  # not a folder inside site-packages
+    assert lines[-1] == ("# [data] roots are not set: the installed package's config names no data (write a "
+                         "config.toml that sets them)")
+
+
+@pytest.mark.parametrize("argv, key, flag", [
+    (["evaluate"], "h36m_root", "--h36m-root"),
+    (["baseline"], "h36m_root", "--h36m-root"),
+    (["make-demo", "--out", "demo.mcap"], "cmu_root", "--cmu-root"),
+    (["datasets"], "h36m_root", "--config"),
+])
+def test_data_commands_after_a_plain_install_say_how_to_set_the_root(installed_config, caplog, argv, key, flag):
+    assert main(argv) == 2
+    [message] = error_messages(caplog)
+    assert message == (f"[data] {key} is not set: the installed package's config (used when there is no ./config.toml) "
+                       f"names no data; pass {flag}, or --config with a config.toml that sets it")

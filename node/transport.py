@@ -68,7 +68,12 @@ class Subscriber:
         if conflate:
             self._socket.setsockopt(zmq.CONFLATE, 1)  # set before connect: keep the newest message only
         self._socket.setsockopt(zmq.SUBSCRIBE, topic_prefix(kind))
-        self._socket.connect(endpoint)
+        try:
+            self._socket.connect(endpoint)
+        except zmq.ZMQError as exc:
+            self._socket.close()
+            raise OSError(f"cannot connect a subscriber to {endpoint}: {exc} (an endpoint is like "
+                          f"{DEFAULT_ENDPOINT})") from None
 
     def receive(self, timeout_s=None):
         """(kind, body) of the newest message, or None after timeout_s (None = wait for ever)."""

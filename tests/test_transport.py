@@ -169,3 +169,10 @@ def test_hz_measures_the_rate_and_latency(publishing):
     assert str(Rate((0.0, 0.04, 0.1), (10.0, 20.0, 30.0))) == (
         "rate 20.00 Hz over 3 messages (min gap 40.0 ms, max 60.0 ms); capture-to-receive latency p50 20.0 ms, "
         "p99 29.8 ms")
+
+
+@pytest.mark.parametrize("command", ["echo", "hz"])
+def test_a_malformed_endpoint_is_named_and_exits_2(caplog, command):
+    assert main([command, "--endpoint", "garbage", "--timeout", "0.2"]) == 2
+    assert ("cannot connect a subscriber to garbage: Invalid argument (addr='garbage') (an endpoint is like "
+            "tcp://127.0.0.1:5555)") in caplog.text

@@ -236,9 +236,10 @@ def load_frames(path):
 
 
 def describe_recording(path):
-    """A few lines summing up a recording: metadata, frames, tracks, duration and rate, extent, body size."""
+    """A few lines summing up a replayable file (a recording, or a Human3.6M / CMU text file, as load_frames
+    reads it): metadata, frames, tracks, duration and rate, extent, body size."""
     path = Path(path)
-    frames = list(read_recording(path))
+    frames = load_frames(path)
     if not frames:
         return f"{path}: no frames"
     stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
@@ -248,7 +249,7 @@ def describe_recording(path):
     lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
     return "\n".join([
         f"recording  {path}",
-        *(f"  {key}: {value}" for key, value in read_metadata(path).items()),
+        *(f"  {key}: {value}" for key, value in (read_metadata(path) if path.suffix == ".mcap" else {}).items()),
         f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
         f"tracks {sorted({f.track_id for f in frames})}",
         f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0

@@ -42,7 +42,7 @@ class CommandError(Exception):
 
 
 def cmd_info(args):
-    """Summarise a recording (default: the shipped demo clip)."""
+    """Summarise a recording or a Human3.6M / CMU text file (default: the shipped demo clip)."""
     from skelcast.model.recording import describe_recording
 
     print(describe_recording(args.recording))
@@ -300,8 +300,9 @@ def build_parser():
         p.set_defaults(func=func)
         return p
 
-    p = add("info", cmd_info, "summarise a recording (default: the demo clip)")
-    p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))
+    p = add("info", cmd_info, "summarise a recording or mocap text file (default: the demo clip)")
+    p.add_argument("recording", nargs="?", default=str(DEMO_CLIP),
+                   help="recording (.mcap) or Human3.6M / CMU text file (.txt, .txt.gz)")
 
     p = add("make-demo", cmd_make_demo, "rebuild the demo clip from the CMU walking files")
     p.add_argument("--config", help="config file giving [data] cmu_root" + CONFIG_HELP)

@@ -38,6 +38,19 @@ def test_info_summarises_the_demo_clip(capsys, demo_frames):
     assert "missing joints 0" in out
 
 
+@pytest.mark.parametrize("name", ["walking_1.txt", "walking_1.txt.gz"])
+def test_info_summarises_a_mocap_text_file_as_run_and_render_read_it(tmp_path, capsys, private_cache, name):
+    import gzip
+
+    rows = "\n".join(",".join(["0.0"] * 99) for _ in range(50)) + "\n"  # 1 s of Human3.6M rows at 50 Hz: a rest pose
+    path = tmp_path / name
+    path.write_bytes(gzip.compress(rows.encode()) if name.endswith(".gz") else rows.encode())
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"recording  {path}\nframes     25 from 1 source(s), tracks [0]\n")
+    assert "duration   0.96 s, mean rate 25.00 Hz" in out and "missing joints 0" in out
+
+
 @pytest.mark.parametrize("content", [None, b"not an mcap file at all, just text\n" * 10],
                          ids=["missing", "garbage"])
 def test_info_on_a_bad_file_logs_the_file_and_returns_2(tmp_path, capsys, caplog, content):

@@ -149,17 +149,19 @@ class Node:
                 self._score(track, tick, track.published)
             # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
             if track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
-                pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame)))
+                pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame, now_ns)))
         for tick in sorted(pending):
             self._forecast_tick(tick, pending[tick])
 
     @staticmethod
-    def _snapshot(track, frame):
+    def _snapshot(track, frame, now_ns):
         buffer = track.buffer
         return {"history": buffer.window_positions(), "observed": buffer.newest_positions(),
                 "confidence": buffer.window_confidence()[-1], "imputed": buffer.window_imputed()[-1],
                 "history_ticks": buffer.seen_ticks, "last_seen_ns": buffer.last_frame_ns,
-                "completed_by_ns": frame.capture_time_ns}
+                # Latency runs from the capture, or from the arrival of a frame stamped later than that (a replay
+                # faster than real time, a sensor clock ahead of the host's): never negative.
+                "completed_by_ns": min(frame.capture_time_ns, now_ns)}
 
     def _forecast_tick(self, tick_ns, entries):
         """One model call for every track whose window ended at `tick_ns`, one message."""

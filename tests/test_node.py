@@ -566,3 +566,17 @@ def test_human36m_and_cmu_are_never_refused(data_root):
             assert np.array_equal(plausibility.without_jumps(frame, previous), frame.positions, equal_nan=True)
             previous = SimpleNamespace(last_frame_ns=frame.capture_time_ns, last_frame_positions=frame.positions)
     assert set(plausibility.rejected.values()) == {0}
+
+
+def test_latency_is_never_negative_when_frames_are_stamped_ahead_of_the_host_clock():
+    """A replay at rate 0 stamps frames on the clip's own timeline, which runs ahead of the host clock."""
+    from skelcast.drivers.replay import ReplayDriver
+    from skelcast.model.demo_clip import DEMO_CLIP
+
+    out = Collect()
+    node = Node(ReplayDriver(DEMO_CLIP, rate=0, loop=False), PositionsForecaster(MODEL), out,
+                SensorTransform.identity(), lost_after_s=0.1, queue_wait_s=0.001)
+    node.run()
+    latency = out.kind("status")[-1]["latency_ms"]
+    assert out.kind("status")[-1]["published"] > 800
+    assert 0 <= latency["p50"] <= latency["max"] < 10_000, latency  # not minus the clip's 37 s

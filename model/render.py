@@ -79,7 +79,8 @@ def render(motion, path, title=""):
     try:
         import matplotlib
     except ImportError:
-        raise RenderError("drawing needs matplotlib, in the train extras: pip install 'skelcast[train]'") from None
+        raise RenderError("drawing needs matplotlib, the render extra: pip install 'skelcast[render]' "
+                          "(from a clone: pip install '.[render]')") from None
     matplotlib.use("Agg")  # files only: no display needed
     from matplotlib import pyplot as plt
 

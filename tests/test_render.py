@@ -1,5 +1,6 @@
 """Pictures of motion: model/render.py and `skelcast render`."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -108,3 +109,14 @@ def test_render_command_names_a_short_clip_a_wrong_rate_and_a_missing_track(tmp_
     assert "20 frames; 30 observed frames from --start 0.0 s need 30" in errors
     assert "frames 100.0 ms apart; render draws 25 Hz clips" in errors
     assert "no frames of track 7 (tracks: [0])" in errors
+
+
+def test_without_matplotlib_render_names_the_extra_to_install(monkeypatch, tmp_path, caplog):
+    from skelcast.model.demo_clip import DEMO_CLIP
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails, as after `pip install .`
+    assert main(["render", "--clip", str(DEMO_CLIP), "--out", str(tmp_path / "strip.png")]) == 2
+    assert "drawing needs matplotlib, the render extra: pip install 'skelcast[render]'" in caplog.text
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    [row] = [line for line in readme.splitlines() if line.startswith("| `skelcast render ")]
+    assert "pip install '.[render]'" in row  # the command table names it too

@@ -14,6 +14,7 @@ from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.messages import STATUS_TRACK_STATES, Forecast, Latency, Meta, Person, RadiusCalibrationStatus, Status
+from skelcast.node.plausibility import REASONS
 from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
 from skelcast.node.runner import Node
 
@@ -284,3 +285,4 @@ def test_the_message_classes_have_the_documented_fields_in_order():
     calibration = doc["status"]["radius_calibration"]
     assert [f.name for f in dataclasses.fields(RadiusCalibrationStatus)] == list(calibration.keys)
     assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)
+    assert list(doc["status"]["rejected"].keys) == list(REASONS)  # node/plausibility.py's reasons, in order

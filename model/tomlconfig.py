@@ -2,8 +2,8 @@
 
 A schema maps section -> key -> Key. Every key is required and typed; an unknown, missing or mistyped
 key is a ConfigError naming the file and the key. A float is finite (no nan or inf: no setting means
-"for ever" or "unknown"), and a list with a `length` has exactly that many items. Paths are resolved relative to the config file's
-folder, so a config works from any working directory; a path written "package:<path>" is relative to
+"for ever" or "unknown"), and a list with a `length` has exactly that many items. Paths are resolved
+relative to the config file's folder, so a config works from any working directory; a path written "package:<path>" is relative to
 the installed skelcast packages instead (the shipped model and demo clip), so it also works in a config
 copied anywhere. The node's schema is in node/config.py, the
 trainer's in model/train.py.

@@ -526,7 +526,10 @@ class Broken:
         return {"forecast": np.full_like(forecast, np.nan) if self.how == "nan" else forecast + 1e8}
 
 
-@pytest.mark.parametrize("how, why", [("nan", "is not finite"), ("far", "reaches 1.732e+08 m from the observed pose (at most 60 m/s)")])
+@pytest.mark.parametrize("how, why", [
+    ("nan", "is not finite"),
+    ("far", "reaches 1.732e+08 m from the observed pose (at most 60 m/s)"),
+])
 def test_an_impossible_forecast_is_never_published(stepped_node, caplog, how, why):
     caplog.set_level("INFO")
     out = Collect()

@@ -316,11 +316,15 @@ def load_frames(path):
 
 
 def describe_recording(path):
-    """A few lines summing up a recording: metadata, frames, tracks, duration and rate, extent, body size, and
-    whether it was cut short."""
-    recording = load_recording(path)
-    path, frames = recording.path, recording.frames
-    truncated = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
+    """A few lines summing up a replayable file (a recording, or a Human3.6M / CMU text file, as load_frames
+    reads it): metadata, frames, tracks, duration and rate, extent, body size, and whether it was cut short."""
+    path = Path(path)
+    if path.suffix == ".mcap":
+        recording = load_recording(path)
+        frames, metadata = recording.frames, recording.metadata
+        truncated = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
+    else:
+        frames, metadata, truncated = load_frames(path), {}, []
     if not frames:
         return "\n".join([f"{path}: no frames", *truncated])
     stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
@@ -330,7 +334,7 @@ def describe_recording(path):
     lo, hi = np.nanmin(positions, axis=(0, 1)), np.nanmax(positions, axis=(0, 1))
     return "\n".join([
         f"recording  {path}",
-        *(f"  {key}: {value}" for key, value in recording.metadata.items()),
+        *(f"  {key}: {value}" for key, value in metadata.items()),
         f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
         f"tracks {sorted({f.track_id for f in frames})}",
         f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0

@@ -38,6 +38,19 @@ def test_info_summarises_the_demo_clip(capsys, demo_frames):
     assert "missing joints 0" in out
 
 
+@pytest.mark.parametrize("name", ["walking_1.txt", "walking_1.txt.gz"])
+def test_info_summarises_a_mocap_text_file_as_run_and_render_read_it(tmp_path, capsys, private_cache, name):
+    import gzip
+
+    rows = "\n".join(",".join(["0.0"] * 99) for _ in range(50)) + "\n"  # 1 s of Human3.6M rows at 50 Hz: a rest pose
+    path = tmp_path / name
+    path.write_bytes(gzip.compress(rows.encode()) if name.endswith(".gz") else rows.encode())
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"recording  {path}\nframes     25 from 1 source(s), tracks [0]\n")
+    assert "duration   0.96 s, mean rate 25.00 Hz" in out and "missing joints 0" in out
+
+
 @pytest.mark.parametrize("content", [None, b"not an mcap file at all, just text\n" * 10],
                          ids=["missing", "garbage"])
 def test_info_on_a_bad_file_logs_the_file_and_returns_2(tmp_path, capsys, caplog, content):
@@ -196,6 +209,33 @@ def test_run_refuses_a_corrupt_or_wrong_model_and_a_bad_config(tmp_path, caplog,
     assert f"{garbage}: not a loadable ONNX model" in messages and "unknown key [node] speed" in messages
 
 
+@pytest.mark.parametrize("edits, fragment", [
+    ({"driver.rate": -1.0}, "[driver] rate must be 0.0 to 100.0, got -1.0"),
+    ({"driver.sensor_rpy_deg": [0.0, 0.0]}, "[driver] sensor_rpy_deg must have 3 items, got 2"),
+    ({"driver.sensor_xyz_m": [0.0, 0.0, 0.0, 0.0]}, "[driver] sensor_xyz_m must have 3 items, got 4"),
+    ({"node.lost_after_s": 0.1}, "[node] lost_after_s (0.1) must be above [node] coast_after_s (0.2)"),
+])
+def test_run_refuses_an_impossible_setting_with_status_2_before_publishing(caplog, shipped_config, edits, fragment):
+    assert main(["run", "--config", str(shipped_config(edits))]) == 2
+    [message] = error_messages(caplog)
+    assert fragment in message and "publishing" not in caplog.text
+
+
+def test_run_refuses_a_model_of_another_horizon_than_its_metadata_before_publishing(tmp_path, caplog, shipped_config):
+    import onnx
+
+    model = onnx.load(str(REPO / "model/weights/constant_velocity_xyz.onnx"))  # forecasts 10 steps
+    for entry in model.metadata_props:
+        entry.value = {"horizon": "5", "radius_m": json.dumps([[0.1] * 17] * 5)}.get(entry.key, entry.value)
+    path = tmp_path / "five.onnx"
+    onnx.save(model, str(path))
+    assert main(["run", "--config", str(shipped_config({"model.path": path}))]) == 2
+    [message] = error_messages(caplog)
+    assert message == f"{path}: output forecast came out (1, 10, 17, 3), expected (1, 5, 17, 3): windows, the " \
+                      "metadata's horizon 5, joints, xyz"
+    assert "publishing" not in caplog.text
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -279,7 +319,7 @@ def test_serial_config_and_port_errors_are_named(tmp_path, caplog, capsys, shipp
     assert exit_info.value.code == 2
     assert "invalid choice: 'camera' (choose from 'replay', 'serial', 'depthai')" in capsys.readouterr().err
     messages = " ".join(error_messages(caplog))
-    assert "[driver] serial_joint_map: joint_map needs 17 entries, got 3" in messages
+    assert "[driver] serial_joint_map must have 17 items, got 3" in messages
     assert f"cannot open {tmp_path / 'no-such-port'}" in messages
 
 
@@ -317,3 +357,56 @@ def test_a_failed_start_leaves_no_recording_to_block_the_next(tmp_path, caplog, 
                 else f"driver serial failed: serial port {tmp_path / 'ttyTYPO'} does not exist")
     errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
     assert any(m.startswith(expected) for m in errors), errors
+
+
+# --- data roots: an evaluation with no data fails, a plain install names no data ------------------------------
+
+def test_evaluate_with_no_data_exits_2_naming_where_it_looked(tmp_path, caplog):
+    assert main(["evaluate", "--h36m-root", str(tmp_path)]) == 2
+    [message] = error_messages(caplog)
+    assert message == (f"no Human3.6M data to evaluate: no action of subject 11 has both subaction files "
+                       f"(S11/<action>_1.txt and _2.txt, or .txt.gz) in {tmp_path}; set [data] h36m_root or pass "
+                       "--h36m-root")
+    assert "skipping" not in caplog.text
+
+
+def test_positions_evaluate_with_an_empty_cmu_root_exits_2_naming_it(tmp_path, caplog, h36m_root):
+    assert main(["evaluate", "--metric", "positions", "--h36m-root", str(h36m_root), "--cmu-root", str(tmp_path)]) == 2
+    [message] = error_messages(caplog)
+    assert message == f"no CMU data to evaluate: no <action>/<action>_<n>.txt or .txt.gz file in {tmp_path}"
+
+
+@pytest.fixture
+def installed_config(tmp_path, monkeypatch):
+    """The packaged config as a plain (non-editable) install has it, a file of its own inside the package, and a
+    working directory without a config.toml."""
+    import skelcast.node.config as node_config
+
+    copy = tmp_path / "site-packages" / "skelcast" / "node" / "default_config.toml"
+    copy.parent.mkdir(parents=True)
+    copy.write_text((REPO / "config.toml").read_text())
+    monkeypatch.setattr(node_config, "PACKAGED_CONFIG", copy)
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    return copy
+
+
+def test_config_after_a_plain_install_sets_no_data_roots(installed_config, capsys):
+    assert main(["config"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:3] == ["[data]", "h36m_root = None", "cmu_root = None"]  # not a folder inside site-packages
+    assert lines[-1] == ("# [data] roots are not set: the installed package's config names no data (write a "
+                         "config.toml that sets them)")
+
+
+@pytest.mark.parametrize("argv, key, flag", [
+    (["evaluate"], "h36m_root", "--h36m-root"),
+    (["baseline"], "h36m_root", "--h36m-root"),
+    (["make-demo", "--out", "demo.mcap"], "cmu_root", "--cmu-root"),
+    (["datasets"], "h36m_root", "--config"),
+])
+def test_data_commands_after_a_plain_install_say_how_to_set_the_root(installed_config, caplog, argv, key, flag):
+    assert main(argv) == 2
+    [message] = error_messages(caplog)
+    assert message == (f"[data] {key} is not set: the installed package's config (used when there is no ./config.toml) "
+                       f"names no data; pass {flag}, or --config with a config.toml that sets it")

@@ -536,7 +536,7 @@ class Broken:
     def __init__(self, how):
         self.forecaster, self.how = PositionsForecaster(MODEL), how
         self.horizon, self.radius, self.takes_missing = 10, self.forecaster.radius, False
-        self.describe = self.forecaster.describe
+        self.window_radius, self.describe = None, self.forecaster.describe
 
     def predict(self, history):
         forecast = self.forecaster.predict(history)["forecast"]

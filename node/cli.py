@@ -310,6 +310,37 @@ def cmd_dropout_check(args):
     return 0
 
 
+def robot_stop_and_geometry(args):
+    """(RobotStop from the config's [separation], Robot, its description) of a separation command's arguments."""
+    from skelcast.node.separation import RobotStop, robot_geometry
+
+    try:
+        robot, text = robot_geometry(args.robot, args.link)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    return RobotStop(**load_config(args.config)["separation"]), robot, text
+
+
+def cmd_separation(args):
+    """Speed and separation monitoring (ISO/TS 15066): for every forecast, each person's least distance from the
+    robot over the horizon and the protective separation distance, with the human's travel from the forecast and
+    at the ISO 13855 speed (1.6 m/s); robot figures from the config's [separation]."""
+    from skelcast.node.separation import watch
+
+    robot_stop, robot, _ = robot_stop_and_geometry(args)
+    watch(args.endpoint, robot, robot_stop, args.json, count=args.count, timeout_s=args.timeout)
+    return 0
+
+
+def robot_options(p):
+    """--robot, --link and --config of a separation command."""
+    p.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
+                   help="robot points, world frame metres (x y z, repeated for more points)")
+    p.add_argument("--link", type=float, nargs=7, action="append", metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1", "R"),
+                   help="a robot link as a capsule from (X0, Y0, Z0) to (X1, Y1, Z1) of radius R metres; repeatable")
+    p.add_argument("--config", help="config giving [separation]" + CONFIG_HELP)
+
+
 def data_options(p, threads=None):
     """--config and --h36m-root of a command that reads Human3.6M (and --threads when it runs a model)."""
     p.add_argument("--config", help="config giving [data] h36m_root" + CONFIG_HELP)
@@ -439,6 +470,13 @@ def build_parser():
             p.add_argument("--all", action="store_true", help="every message, not only the newest")
         else:
             p.add_argument("--seconds", type=float, default=5.0)
+
+    p = add("separation", cmd_separation, "distance from a robot and ISO/TS 15066 protective distance per forecast")
+    robot_options(p)
+    p.add_argument("--endpoint", default="tcp://127.0.0.1:5555")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a forecast")
+    p.add_argument("--count", type=int, default=0, help="stop after this many forecasts (0 = never)")
+    p.add_argument("--json", action="store_true", help="one JSON object per person per forecast")
 
     p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")

@@ -66,6 +66,15 @@ SCHEMA = {
     "logging": {
         "level": Key(str, LOG_LEVELS),
     },
+    "separation": {
+        "reaction_time_s": Key(float),
+        "stopping_time_s": Key(float),
+        "stopping_distance_m": Key(float),
+        "robot_speed_m_s": Key(float),
+        "intrusion_distance_m": Key(float),
+        "sensing_uncertainty_m": Key(float),
+        "robot_uncertainty_m": Key(float),
+    },
 }
 
 
@@ -97,6 +106,14 @@ RANGES = {
     ("node", "workspace_z_max_m"): (-100.0, 100.0),
     ("node", "max_joint_speed_m_s"): (10.0, 1000.0),  # a brisk walk's ankle moves 5 m/s: never refuse a person
     ("model", "threads"): (1, 256),
+    # ISO/TS 15066 robot figures: none negative; the upper ends are far beyond any collaborative robot's.
+    ("separation", "reaction_time_s"): (0.0, 2.0),
+    ("separation", "stopping_time_s"): (0.0, 5.0),
+    ("separation", "stopping_distance_m"): (0.0, 5.0),
+    ("separation", "robot_speed_m_s"): (0.0, 5.0),
+    ("separation", "intrusion_distance_m"): (0.0, 2.0),
+    ("separation", "sensing_uncertainty_m"): (0.0, 1.0),
+    ("separation", "robot_uncertainty_m"): (0.0, 1.0),
 }
 
 # (smaller, larger): each pair of (section, key) whose first value must be below the second.

@@ -13,9 +13,9 @@ from skelcast.model.recording import read_metadata, read_recording
 from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "fit-radius", "report", "record", "devices",
-               "render", "transfer", "serial-send", "run", "echo", "hz", "bench", "dropout-check",
-               "baseline", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "fit-radius", "report", "record",
+               "devices", "render", "transfer", "serial-send", "run", "echo", "hz", "separation", "bench",
+               "dropout-check", "baseline", "config"]
 
 
 def error_messages(caplog):

@@ -332,6 +332,19 @@ def cmd_separation(args):
     return 0
 
 
+def cmd_separation_check(args):
+    """Replay clips through the node against a robot: the two protective distances of every forecast, and how
+    often the person's recorded approach exceeded what each allowed for; --picture draws one forecast."""
+    from skelcast.node.separation_check import render_clip_moment, run_separation_check
+
+    robot_stop, robot, text = robot_stop_and_geometry(args)
+    print(run_separation_check(args.model, args.clips, robot, text, robot_stop, args.threads))
+    if args.picture:
+        render_clip_moment(args.model, args.clips[0], args.picture_at, robot, robot_stop, args.picture, args.threads)
+        print(f"wrote {args.picture}: {Path(args.clips[0]).name} at {args.picture_at:g} s")
+    return 0
+
+
 def robot_options(p):
     """--robot, --link and --config of a separation command."""
     p.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
@@ -477,6 +490,15 @@ def build_parser():
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a forecast")
     p.add_argument("--count", type=int, default=0, help="stop after this many forecasts (0 = never)")
     p.add_argument("--json", action="store_true", help="one JSON object per person per forecast")
+
+    p = add("separation-check", cmd_separation_check,
+            "replay clips against a robot: protective distances and how often what happened exceeded them")
+    robot_options(p)
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model")
+    p.add_argument("--clips", nargs="+", required=True, help="recordings (.mcap) or Human3.6M / CMU text files")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
+    p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
+    p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")
 
     p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")

@@ -55,16 +55,18 @@ class Replay:
     scale: np.ndarray  # (H,) the radius scale at the end
 
 
-class _NoDriver(Driver):
-    """The node's driver while frames are handed to step() directly."""
+class NoDriver(Driver):
+    """The node's driver while frames are handed to step() directly; `name` is the messages' source."""
 
-    name = "dropout-check"
+    def __init__(self, name):
+        super().__init__()
+        self.name = name
 
     def frames(self):
         return iter(())
 
 
-class _SteppedClock:
+class SteppedClock:
     """The node's host clock: it reads `now`, which the replay sets."""
 
     def __init__(self):
@@ -107,8 +109,8 @@ def drop_frames(frames, drop_prob, bursts, seed):
 
 def replay(forecaster, frames, label, dropped=0):
     """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span; a Replay."""
-    clock, published = _SteppedClock(), _FreshForecasts()
-    node = Node(_NoDriver(), forecaster, published, SensorTransform.identity(), clock=clock,
+    clock, published = SteppedClock(), _FreshForecasts()
+    node = Node(NoDriver("dropout-check"), forecaster, published, SensorTransform.identity(), clock=clock,
                 status_every_s=STATUS_EVERY_S)
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:

@@ -148,9 +148,10 @@ def capsule_distance(first, second):
     return np.maximum(axis - first.radius - second.radius, 0.0)
 
 
-def _array(value):
-    """A person field as float64 numpy: decoded already, or a raw msgpack array map."""
-    return np.asarray(decode_array(value) if isinstance(value, dict) else value, dtype=np.float64)
+def person_array(person, key):
+    """A person map's array field as float64 numpy, from a decoded map or a raw msgpack one."""
+    value = person[key]
+    return np.asarray(decode_array(value, key) if isinstance(value, dict) else value, dtype=np.float64)
 
 
 def shapes(positions, radius):
@@ -165,12 +166,12 @@ def shapes(positions, radius):
 
 def forecast_volume(person):
     """The Volume a person map's forecast may occupy: H steps, inflated by its published radius."""
-    return shapes(_array(person["forecast"]), _array(person["radius"]))
+    return shapes(person_array(person, "forecast"), person_array(person, "radius"))
 
 
 def body_volume(person):
     """The person's body at the origin (`observed`, no radius) as a one-step Volume."""
-    observed = _array(person["observed"])[None]
+    observed = person_array(person, "observed")[None]
     return shapes(observed, np.zeros(observed.shape[:2]))
 
 
@@ -185,4 +186,4 @@ def distance(volume, robot):
 
 def valid_until_ns(person, dt_ns=FRAME_NS):
     """The time (epoch ns) after which the person's forecast must not be used: its origin + H steps."""
-    return int(person["origin_ns"]) + len(_array(person["radius"])) * dt_ns
+    return int(person["origin_ns"]) + len(person_array(person, "radius")) * dt_ns

@@ -1,16 +1,25 @@
-"""node/separation.py: `skelcast separation`, subscribed to a running node."""
+"""node/separation.py (`skelcast separation`, subscribed to a running node) and node/separation_check.py
+(`skelcast separation-check`, clips replayed through the node)."""
 
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from skelcast.model.contract import FRAME_NS
+from skelcast.model.recording import write_recording
+from skelcast.node.cli import main
 from skelcast.node.config import ConfigError, load_config
+from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.geometry import Robot
 from skelcast.node.messages import Person, wire_map
 from skelcast.node.separation import ISO13855_SPEED_M_S, RobotStop, assess, forecast_travel, robot_geometry
+from skelcast.node.separation_check import check_clip, render_scene
 
+REPO = Path(__file__).resolve().parents[1]
+CONSTANT_VELOCITY = REPO / "model" / "weights" / "constant_velocity_xyz.onnx"
 FAR_AHEAD = Robot.of(points=[(100.0, 0.0, 1.0)])  # far along +x: moving in x changes its distance by as much
 STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
                  intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)
@@ -65,6 +74,47 @@ def test_robot_geometry_takes_points_and_links_and_refuses_anything_else():
     for points, links in (([1, 0], None), (None, None), ([1, 0, 1], [[0, 0, 0, 0, 0, 1, -1]])):
         with pytest.raises(ValueError):
             robot_geometry(points, links)
+
+
+def straight_walk(demo_frames, speed_m_s, count=60):
+    """Frames of the demo clip's first pose carried along +x at `speed_m_s`, 25 Hz."""
+    pose = demo_frames[0].positions
+    return [replace(demo_frames[0], capture_time_ns=i * FRAME_NS,
+                    positions=(pose + [i * FRAME_NS / 1e9 * speed_m_s, 0, 0]).astype(np.float32))
+            for i in range(count)]
+
+
+def test_a_constant_velocity_approach_violates_only_the_iso_speed_when_faster(demo_frames, tmp_path):
+    forecaster = PositionsForecaster(CONSTANT_VELOCITY)
+    for speed, iso_violated in ((1.0, False), (2.5, True)):
+        clip = tmp_path / f"walk_{speed}.mcap"
+        write_recording(clip, straight_walk(demo_frames, speed))
+        check = check_clip(forecaster, clip, FAR_AHEAD, STOP)
+        # forecasts from the 30th frame on, each with 10 recorded frames after it
+        assert len(check.protective_m) == 60 - 29 - 10
+        np.testing.assert_allclose(check.actual_approach_m, speed * 0.4, atol=1e-3)
+        assert (check.actual_approach_m <= check.human_travel_m).all()  # the forecast knew
+        assert ((check.actual_approach_m > STOP.iso13855_travel()).all() if iso_violated
+                else (check.actual_approach_m < STOP.iso13855_travel()).all())
+
+
+def test_the_scene_picture_is_drawn(demo_frames, tmp_path):
+    person = moving_person(demo_frames[0].positions, 1.0, radius_m=0.05)
+    robot = Robot.of(points=[(1.5, 0.0, 1.0)], links=[((1.5, 0.0, 1.0), (1.2, 0.5, 1.2), 0.05)])
+    separation = render_scene(person, robot, STOP, 0.04, tmp_path / "scene.png")
+    assert (tmp_path / "scene.png").stat().st_size > 10_000 and separation.track_id == 7
+
+
+def test_separation_check_command_prints_both_protective_distances(demo_frames, tmp_path, capsys):
+    clip = tmp_path / "walk.mcap"
+    write_recording(clip, straight_walk(demo_frames, 2.5))
+    assert main(["separation-check", "--model", str(CONSTANT_VELOCITY), "--clips", str(clip), "--robot", "100", "0",
+                 "1", "--picture", str(tmp_path / "scene.png"), "--picture-at", "1.5"]) == 0
+    out = capsys.readouterr().out
+    assert "ISO 13855: S_h 1.6 m/s x 0.4 s = 0.640 m, S_p 0.825 m" in out  # the shipped [separation]
+    assert "walk.mcap: 21 forecasts" in out and "allowed for in 0 (0.00 %, by up to 0.000 m), than ISO 13855's in 21 " \
+        "(100.00 %)" in out
+    assert (tmp_path / "scene.png").is_file()
 
 
 @pytest.fixture

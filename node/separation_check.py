@@ -118,8 +118,9 @@ class SeparationCheck:
         over, over_iso, count = int((actual > travel).sum()), int((actual > iso_travel).sum()), len(protective)
         excess = max(0.0, float((actual - travel).max()))
         return (f"{label}: {count} forecasts; S_p from the forecast mean {protective.mean():.3f} m, 5th percentile "
-                f"{np.percentile(protective, 5):.3f} m, 95th {np.percentile(protective, 95):.3f} m (the mean "
-                f"{iso - protective.mean():.3f} m under ISO 13855's); the person came closer than S_h allowed for in "
+                f"{np.percentile(protective, 5):.3f} m, 95th {np.percentile(protective, 95):.3f} m, max "
+                f"{protective.max():.3f} m (the mean {iso - protective.mean():.3f} m under ISO 13855's, above it in "
+                f"{int((protective > iso).sum())}); the person came closer than S_h allowed for in "
                 f"{over} ({100 * over / count:.2f} %, by up to {excess:.3f} m), than ISO 13855's in {over_iso} "
                 f"({100 * over_iso / count:.2f} %); actual approach mean {actual.mean():.3f} m, 95th "
                 f"{np.percentile(actual, 95):.3f} m, max {actual.max():.3f} m")

@@ -23,7 +23,7 @@ import numpy as np
 from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import RecordingError, load_frames
-from skelcast.node.dropout_check import ARRIVAL_DELAY_NS, NoDriver, SteppedClock
+from skelcast.node.dropout_check import ARRIVAL_DELAY_NS, STATUS_EVERY_S, NoDriver, SteppedClock
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.geometry import (
     BONES,
@@ -38,8 +38,6 @@ from skelcast.node.geometry import (
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 from skelcast.node.separation import ISO13855_SPEED_M_S, assess, response_steps
-
-STATUS_EVERY_S = 1e6  # status only at the first step: it is not what this measures
 
 
 class _MadeForecasts:

@@ -55,7 +55,7 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
         late = Subscriber(endpoint, "forecast")  # a late joiner gets the next message
         assert late.receive(timeout_s=1)[0] == "forecast"
         late.close()
-        kind, last_status = status.receive(timeout_s=3)
+        kind, last_status = status.latest()  # the newest: the queue's first was sent while the track warmed up
         assert skelcast.stop(process) == 0, skelcast.output(process)
     finally:
         stop.set()
@@ -83,10 +83,11 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
         assert person["state"] == "tracked" and person["forecast"].dtype == np.float32
     assert kind == "status" and last_status["tracks"] == {"tracked": 1} and last_status["errors"] == 0
 
-    # Replays start on the 25 Hz grid, so the window is 30 consecutive clip frames: find them by the
+    # Replays start on the 25 Hz grid, so a full window is 30 consecutive clip frames: find them by the
     # published pose at the origin and run the model on them here.
     clip = np.stack([f.positions for f in load_frames(DEMO_CLIP)])
-    person = bodies[5]["people"][0]
+    person = bodies[-1]["people"][0]
+    assert person["history_ticks"] == 30
     (k,) = np.flatnonzero((clip == person["observed"]).all(axis=(1, 2)))
     model = load_config(folder / "config.toml")["model"]["path"]  # the model the node ran
     expected = PositionsForecaster(model)(clip[k - 29:k + 1][None])[0]

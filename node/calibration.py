@@ -2,9 +2,9 @@
 
 The model gives each forecast a radius r[k, j] per step k and joint j: its per-window radius
 (model/window_radius.py), which grows with the window's speed, noise, unseen joints and short history,
-or, for a file without one, the 95th percentile of its validation error (`radius_m`). Both were measured
-on mocap seen through a simulated camera. A live sensor is neither (noise, a different body, a camera's
-misses, motion the model never saw), so the node checks its own forecasts as the truth arrives and
+or, for a file without one, the 95th percentile of its validation error (`radius_m`), measured on
+subject 11's mocap (the per-window radius also through a simulated camera). A live sensor is neither
+(noise, a different body, a camera's misses, motion the model never saw), so the node checks its own forecasts as the truth arrives and
 rescales: the published radius is s_k r[k, j], one scale per step. When step k of a forecast can be
 scored (its time has come and the track's tick there has seen joints), err is the fraction of those
 joints whose error exceeds the radius that was published for them, and

@@ -107,20 +107,28 @@ def drop_frames(frames, drop_prob, bursts, seed):
     return [frame for frame in frames if frame.capture_time_ns not in lost]
 
 
-def replay(forecaster, frames, label, dropped=0):
-    """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span; a Replay."""
-    clock, published = SteppedClock(), _FreshForecasts()
-    node = Node(NoDriver("dropout-check"), forecaster, published, SensorTransform.identity(), clock=clock,
+def stepped_replay(forecaster, publisher, name, frames):
+    """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span, each frame arriving
+    ARRIVAL_DELAY_NS after the grid tick at or after its capture; yields (node, tick) after each step."""
+    clock = SteppedClock()
+    node = Node(NoDriver(name), forecaster, publisher, SensorTransform.identity(), clock=clock,
                 status_every_s=STATUS_EVERY_S)
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:
         arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))
-    calibration = node.calibration
-    settled_at = min(arrivals) + int(SETTLE_S * 1e9)
-    before = (calibration.scored.copy(), calibration.covered.copy())
     for tick in range(min(arrivals), max(arrivals) + 1, FRAME_NS):
         clock.now = tick + ARRIVAL_DELAY_NS
         node.step(arrivals.get(tick, []), clock.now)
+        yield node, tick
+
+
+def replay(forecaster, frames, label, dropped=0):
+    """A Replay of `frames` (time order) through a fresh node (`stepped_replay`)."""
+    published = _FreshForecasts()
+    settled_at = frames[0].capture_time_ns + int(SETTLE_S * 1e9)
+    before = (0, 0)
+    for node, tick in stepped_replay(forecaster, published, "dropout-check", frames):
+        calibration = node.calibration
         if tick < settled_at:
             before = (calibration.scored.copy(), calibration.covered.copy())
     with_a_frame = {(f.track_id, f.capture_time_ns // FRAME_NS * FRAME_NS) for f in frames}

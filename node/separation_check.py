@@ -14,16 +14,14 @@ A exceeds its S_h (the person came closer within the robot's response than it al
 one when A exceeds 1.6 m/s x (T_r + T_s). Forecasts whose recorded future ends before T_r + T_s are left out.
 """
 
-from collections import defaultdict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import RecordingError, load_frames
-from skelcast.node.dropout_check import ARRIVAL_DELAY_NS, STATUS_EVERY_S, NoDriver, SteppedClock
+from skelcast.node.dropout_check import stepped_replay
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.geometry import (
     BONES,
@@ -36,7 +34,6 @@ from skelcast.node.geometry import (
     shapes,
 )
 from skelcast.node.protocol import decode
-from skelcast.node.runner import Node
 from skelcast.node.separation import ISO13855_SPEED_M_S, assess, response_steps
 
 
@@ -54,15 +51,9 @@ class _MadeForecasts:
 
 def replay_forecasts(forecaster, frames):
     """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span: [(dt_s, person map)]."""
-    clock, published = SteppedClock(), _MadeForecasts()
-    node = Node(NoDriver("separation-check"), forecaster, published, SensorTransform.identity(), clock=clock,
-                status_every_s=STATUS_EVERY_S)
-    arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
-    for frame in frames:
-        arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))
-    for tick in range(min(arrivals), max(arrivals) + 1, FRAME_NS):
-        clock.now = tick + ARRIVAL_DELAY_NS
-        node.step(arrivals.get(tick, []), clock.now)
+    published = _MadeForecasts()
+    for _ in stepped_replay(forecaster, published, "separation-check", frames):
+        pass
     return published.people
 
 

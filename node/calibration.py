@@ -56,18 +56,21 @@ class RadiusCalibration:
         """(..., H, 17) float32 metres: the model's radius of a forecast times the current scale of each step."""
         return (radius * self.scale[:, None]).astype(np.float32)
 
-    def score(self, step, predicted, radius, truth, seen):
-        """Score one step of a published forecast: its pose `predicted` (17, 3) and `radius` (17,) against the
-        observed `truth` (17, 3) at the `seen` joints (17,) bool; then update that step's scale."""
-        if not seen.any():
+    def score(self, steps, predicted, radius, truth, seen):
+        """Score steps of published forecasts that all fall on one observed tick, each step once: their poses
+        `predicted` (n, 17, 3) and `radius` (n, 17) at `steps` (n,) against the observed `truth` (17, 3) at the
+        `seen` joints (17,) bool; then update those steps' scales (one update each: they are independent)."""
+        if not seen.any() or not len(steps):
             return
-        inside = np.linalg.norm(predicted[seen] - truth[seen], axis=-1) <= radius[seen]
-        missed = 1.0 - inside.mean()
-        updated = self.log_scale[step] + self.learning_rate * (missed - (1.0 - self.target_coverage))
-        self.log_scale[step] = np.clip(updated, np.log(SCALE_MIN), np.log(SCALE_MAX))
-        self.recent[step].extend(inside.tolist())
-        self.scored[step] += len(inside)
-        self.covered[step] += int(inside.sum())
+        steps = np.asarray(steps)
+        inside = np.linalg.norm(predicted[:, seen] - truth[seen], axis=-1) <= radius[:, seen]  # (n, seen)
+        missed = 1.0 - inside.mean(axis=1)
+        updated = self.log_scale[steps] + self.learning_rate * (missed - (1.0 - self.target_coverage))
+        self.log_scale[steps] = np.clip(updated, np.log(SCALE_MIN), np.log(SCALE_MAX))
+        for step, row in zip(steps.tolist(), inside.tolist()):
+            self.recent[step].extend(row)
+        self.scored[steps] += inside.shape[1]
+        self.covered[steps] += inside.sum(axis=1)
 
     def recent_coverage(self):
         """(H,) the fraction of recently scored joint-steps inside their radius, per step; NaN before any."""

@@ -205,10 +205,11 @@ class Node:
         truth = track.buffer.seen_at(tick_ns)
         if truth is None:  # the track restarted since
             return
-        for person in forecasts:
-            step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k is at origin + (k + 1) dt
-            if 0 <= step < len(person.forecast):
-                self.calibration.score(step, person.forecast[step], person.radius[step], *truth)
+        due = [(person, (tick_ns - person.origin_ns) // FRAME_NS - 1) for person in forecasts]  # step k: origin + (k + 1) dt
+        due = [(person, step) for person, step in due if 0 <= step < len(person.forecast)]
+        if due:
+            self.calibration.score([step for _, step in due], np.stack([p.forecast[step] for p, step in due]),
+                                   np.stack([p.radius[step] for p, step in due]), *truth)
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()

@@ -345,6 +345,37 @@ def cmd_separation_check(args):
     return 0
 
 
+def cmd_view(args):
+    """A live 3D view in Foxglove: a Foxglove WebSocket server showing, in the world frame, each person's observed
+    skeleton, forecast (fading with the step) and forecast volume, the robot with its distances (--robot, --link;
+    figures from the config's [separation]) and the node's status; from a running node, or a session recording's
+    forecasts (--recording). --mcap also writes what it shows to an MCAP file Foxglove opens."""
+    try:
+        from skelcast.node.view import View, node_messages, paced, recorded_forecasts, run_view
+    except ImportError as exc:
+        raise CommandError(f"skelcast view needs the view extra ({exc}): pip install 'skelcast[view]'") from None
+
+    if args.rate < 0:
+        raise CommandError(f"--rate {args.rate:g}: a rate is 0 (as fast as possible) or more")
+    robot = robot_stop = None
+    if args.robot or args.link:
+        robot_stop, robot, text = robot_stop_and_geometry(args)
+        log.info("robot: %s", text)
+    recorded = recorded_forecasts(args.recording) if args.recording else None  # a bad file fails before serving
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    view = View(args.host, args.port, args.mcap, robot, robot_stop)
+    log.info("Foxglove WebSocket server on %s (in Foxglove: Open connection, Foxglove WebSocket, this URL)", view.url)
+    try:
+        messages = paced(recorded, args.rate, stop) if recorded else node_messages(args.endpoint, args.timeout, stop)
+        count = run_view(view, messages, stop, args.seconds)
+    finally:
+        view.close()
+    print(f"showed {count} forecasts" + (f"; wrote {args.mcap}" if args.mcap else ""))
+    return 0
+
+
 def robot_options(p):
     """--robot, --link and --config of a separation command."""
     p.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
@@ -499,6 +530,19 @@ def build_parser():
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
     p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")
+
+    p = add("view", cmd_view, "a live 3D view in Foxglove (WebSocket server, optionally an MCAP file)")
+    robot_options(p)
+    p.add_argument("--endpoint", default="tcp://127.0.0.1:5555", help="the node's ZeroMQ endpoint")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node's first forecast")
+    p.add_argument("--recording", type=Path,
+                   help="play the forecasts of a session recording (.mcap, [record] path) instead of a node's")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="--recording: times the recorded pace (0 = as fast as possible)")
+    p.add_argument("--host", default="127.0.0.1", help="address the WebSocket server binds")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (0 = any free one)")
+    p.add_argument("--mcap", type=Path, help="also write what is shown to this new MCAP file")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
 
     p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")

@@ -15,7 +15,7 @@ from skelcast.node.cli import main
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "fit-radius", "report", "record",
                "devices", "render", "transfer", "serial-send", "run", "echo", "hz", "separation", "separation-check",
-               "bench", "dropout-check", "baseline", "config"]
+               "view", "bench", "dropout-check", "baseline", "config"]
 
 
 def error_messages(caplog):

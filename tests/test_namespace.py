@@ -22,7 +22,7 @@ import sys
 
 class NotInstalled:  # as if these packages were not installed: importing one raises ModuleNotFoundError
     def find_spec(self, name, path=None, target=None):
-        if name.partition(".")[0] in ("torch", "onnx", "matplotlib", "depthai"):
+        if name.partition(".")[0] in ("torch", "onnx", "matplotlib", "depthai", "foxglove"):
             raise ModuleNotFoundError(f"No module named {name!r}")
 
 sys.meta_path.insert(0, NotInstalled())
@@ -39,7 +39,7 @@ print(node.forecaster.name, node.driver.name, "torch" in sys.modules)
 """
 
 
-def test_the_node_builds_and_evaluation_imports_without_torch_onnx_matplotlib_or_depthai(tmp_path):
+def test_the_node_builds_and_evaluation_imports_without_torch_onnx_matplotlib_depthai_or_foxglove(tmp_path):
     result = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS], cwd=tmp_path, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.split() == ["mhu_xyz_adaptive", "replay", "False"]

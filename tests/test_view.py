@@ -1,16 +1,29 @@
-"""node/view.py (`skelcast view`): the Foxglove scene of real forecasts, decoded from its protobuf bytes."""
+"""node/view.py (`skelcast view`): the Foxglove scene of real forecasts, decoded from its protobuf bytes, and the
+command end to end, seen by a plain WebSocket client speaking the Foxglove WebSocket protocol."""
 
+import base64
 import json
+import logging
+import socket
+import struct
+import subprocess
+import sys
+import time
 from itertools import groupby
 from pathlib import Path
 
 import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+from websockets.exceptions import WebSocketException
+from websockets.sync.client import connect
 
 from skelcast.drivers.base import SensorTransform
 from skelcast.drivers.replay import ReplayDriver
 from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.model.recording import RecordingWriter
+from skelcast.node.cli import main
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.geometry import BONES, Robot, body_volume, distance, forecast_volume
 from skelcast.node.protocol import decode
@@ -18,6 +31,9 @@ from skelcast.node.runner import Node
 from skelcast.node.separation import RobotStop
 from skelcast.node.view import (
     ENTITY_LIFETIME_S,
+    SCENE_TOPIC,
+    STATUS_TOPIC,
+    TRANSFORMS_TOPIC,
     frame_transforms,
     plain_json,
     scene_update,
@@ -156,3 +172,168 @@ def test_a_lost_person_is_deleted_and_its_frame_follows_the_pelvis(node_forecast
 
 def test_status_json_has_null_for_nan():
     assert json.dumps(plain_json({"coverage": [float("nan"), 0.9], "n": 3})) == '{"coverage": [null, 0.9], "n": 3}'
+
+
+# --- the command --------------------------------------------------------------------------------------------------
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# The Foxglove WebSocket protocol: foxglove-sdk 0.30 speaks it as foxglove.sdk.v1, the same protocol as
+# foxglove.websocket.v1 under a new name, and refuses a client offering only the old name (HTTP 400).
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+def foxglove_client(url, timeout_s=60):
+    """A plain WebSocket connection with the Foxglove subprotocol, retried while the server starts."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return connect(url, subprotocols=SUBPROTOCOLS, open_timeout=5)
+        except (OSError, WebSocketException):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def advertised_channels(ws, topics, timeout_s=30):
+    """{topic: channel} from the server's serverInfo and advertise messages, once `topics` are all advertised."""
+    channels, deadline = {}, time.monotonic() + timeout_s
+    while not set(topics) <= set(channels):
+        message = json.loads(ws.recv(timeout=max(0.1, deadline - time.monotonic())))
+        if message["op"] == "advertise":
+            channels |= {channel["topic"]: channel for channel in message["channels"]}
+    return channels
+
+
+def message_data(ws, timeout_s=30):
+    """Yield (subscription id, timestamp ns, payload) of the server's message data frames (opcode 1, then a uint32
+    subscription id and a uint64 timestamp, little-endian, then the message)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        frame = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+        if isinstance(frame, bytes) and frame[0] == 1:
+            yield *struct.unpack_from("<IQ", frame, 1), frame[13:]
+
+
+def test_view_serves_a_running_nodes_people_to_a_foxglove_websocket_client_and_writes_mcap(
+        shipped_config, free_endpoint, skelcast, tmp_path):
+    config = shipped_config({"publish.endpoint": free_endpoint})
+    node = skelcast.start("run", "--config", config)
+    port, mcap = free_port(), tmp_path / "view.mcap"
+    view = skelcast.start("view", "--endpoint", free_endpoint, "--port", port, "--timeout", 30, "--seconds", 60,
+                          "--robot", "1", "0", "1", "--config", config, "--mcap", mcap)
+    with foxglove_client(f"ws://127.0.0.1:{port}") as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels = advertised_channels(ws, [SCENE_TOPIC, TRANSFORMS_TOPIC, STATUS_TOPIC])
+        scene = channels[SCENE_TOPIC]
+        assert (scene["encoding"], scene["schemaName"], scene["schemaEncoding"]) == (
+            "protobuf", "foxglove.SceneUpdate", "protobuf")
+        assert channels[TRANSFORMS_TOPIC]["schemaName"] == "foxglove.FrameTransforms"
+        assert channels[STATUS_TOPIC]["encoding"] == "json"
+        update_class = message_class("foxglove.SceneUpdate", base64.b64decode(scene["schema"]))
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 7, "channelId": scene["id"]}, {"id": 8, "channelId": channels[STATUS_TOPIC]["id"]}]}))
+        update = status = None
+        for subscription, stamp_ns, payload in message_data(ws):
+            if subscription == 7 and "person/0" in entities_by_id(candidate := update_class.FromString(payload)):
+                update, update_stamp_ns = candidate, stamp_ns
+            elif subscription == 8:
+                assert b"NaN" not in payload  # a coverage not scored yet is null: JSON has no NaN
+                node_status = json.loads(payload)
+                status = node_status if node_status["tracks"] else None  # the first may come before the person
+            if update and status:
+                break
+    assert status["kind"] == "status" and sum(status["tracks"].values()) == 1  # the node's, as JSON
+    people = entities_by_id(update)
+    assert {"person/0/forecast", "person/0/volume", "robot", "robot/distance"} <= set(people)
+    assert people["person/0"].texts[0].text == "track 0 (tracked)" and len(people["person/0/forecast"].lines) == 10
+    assert abs(update_stamp_ns - time.time_ns()) < 30e9  # stamped with the node's publish time: now
+    assert people["robot/distance"].texts[0].text.startswith("track 0: now ")
+
+    assert skelcast.stop(view) == 0, skelcast.output(view)
+    assert skelcast.stop(node) == 0
+    with open(mcap, "rb") as f:
+        written = {channel.topic: schema.name for schema, channel, _ in make_reader(f).iter_messages()}
+    assert written == {SCENE_TOPIC: "foxglove.SceneUpdate", TRANSFORMS_TOPIC: "foxglove.FrameTransforms",
+                       STATUS_TOPIC: "skelcast/status"}
+
+
+def test_view_plays_a_session_recordings_forecasts_into_an_mcap_file(demo_frames, tmp_path, capsys):
+    session = tmp_path / "session.mcap"
+    out, now = Collect(), [0]
+    with RecordingWriter(session) as recorder:
+        node = Node(ReplayDriver(DEMO_CLIP, rate=0, loop=False), PositionsForecaster(MODEL), out,
+                    SensorTransform.identity(), clock=lambda: now[0], recorder=recorder)
+        for capture_ns, batch in groupby(demo_frames[:50], key=lambda f: f.capture_time_ns):
+            now[0] = capture_ns + 5_000_000
+            node.step(list(batch), now[0])
+    published = [body for kind, body in out.messages if kind == "forecast"]
+    mcap = tmp_path / "scene.mcap"
+    assert main(["view", "--recording", str(session), "--rate", "0", "--port", "0", "--mcap", str(mcap),
+                 "--seconds", "0.5"]) == 0
+    assert f"showed {len(published)} forecasts; wrote {mcap}" in capsys.readouterr().out
+    with open(mcap, "rb") as f:
+        messages = [(schema.name, channel.topic, message)
+                    for schema, channel, message in make_reader(f).iter_messages()]
+    scenes = [message for name, topic, message in messages if topic == SCENE_TOPIC]
+    assert {name for name, topic, _ in messages if topic == SCENE_TOPIC} == {"foxglove.SceneUpdate"}
+    # stamped with the recorded publish times, so the file plays back at the recorded pace
+    assert [m.log_time for m in scenes] == [body["publish_ns"] for body in published]
+    update_class = message_class("foxglove.SceneUpdate", type(scene_update(published[0])).get_schema().data)
+    assert "person/0" in entities_by_id(update_class.FromString(scenes[-1].data))
+
+
+def error_messages(caplog):
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR and r.name == "skelcast"]
+
+
+def test_view_names_a_silent_node_a_port_in_use_and_a_bad_recording(tmp_path, free_endpoint, caplog):
+    assert main(["view", "--endpoint", free_endpoint, "--port", "0", "--timeout", "0.2"]) == 2
+    assert error_messages(caplog)[-1].startswith(f"no forecast from {free_endpoint} within 0.2 s")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", "--endpoint", free_endpoint, "--port", str(port)]) == 2
+    assert error_messages(caplog)[-1].startswith(f"cannot serve Foxglove on 127.0.0.1:{port}")
+    corrupt = tmp_path / "corrupt.mcap"
+    corrupt.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    assert main(["view", "--recording", str(corrupt), "--port", "0"]) == 2
+    assert error_messages(caplog)[-1].startswith(f"{corrupt}: not a readable MCAP recording")
+    assert main(["view", "--recording", str(DEMO_CLIP), "--port", "0"]) == 2  # frames, no forecasts
+    assert error_messages(caplog)[-1] == f"{DEMO_CLIP}: no forecasts recorded (a node records its forecasts with " \
+                                         "[record] path)"
+    assert main(["view", "--robot", "1", "0", "--port", "0"]) == 2
+    assert "robot points need x y z each" in error_messages(caplog)[-1]
+    existing = tmp_path / "existing.mcap"
+    existing.write_bytes(b"keep")
+    assert main(["view", "--endpoint", free_endpoint, "--port", "0", "--mcap", str(existing)]) == 2
+    assert error_messages(caplog)[-1].startswith(f"cannot write {existing}: File exists")
+    assert existing.read_bytes() == b"keep"
+
+
+WITHOUT_FOXGLOVE = """
+import sys
+
+class NotInstalled:  # as if foxglove-sdk were not installed
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] == "foxglove":
+            raise ModuleNotFoundError(f"No module named {name!r}")
+
+sys.meta_path.insert(0, NotInstalled())
+from skelcast.node.cli import main
+
+sys.exit(main(["view", "--port", "0"]))
+"""
+
+
+def test_view_without_the_view_extra_says_how_to_install_it(tmp_path):
+    result = subprocess.run([sys.executable, "-c", WITHOUT_FOXGLOVE], cwd=tmp_path, capture_output=True, text=True,
+                            check=False)
+    assert result.returncode == 2
+    assert "skelcast view needs the view extra (No module named 'foxglove'): pip install 'skelcast[view]'" in \
+        result.stderr

@@ -41,6 +41,7 @@ from skelcast.node.view import (
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "model" / "weights" / "mhu_xyz.onnx"
+LAYOUT = REPO / "docs" / "foxglove_layout.json"
 STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
                  intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)
 ROBOT = Robot.of(points=[(1.0, 0.0, 1.0)], links=[((1.0, 0.0, 1.0), (1.0, 0.5, 1.5), 0.05)])
@@ -172,6 +173,18 @@ def test_a_lost_person_is_deleted_and_its_frame_follows_the_pelvis(node_forecast
 
 def test_status_json_has_null_for_nan():
     assert json.dumps(plain_json({"coverage": [float("nan"), 0.9], "n": 3})) == '{"coverage": [null, 0.9], "n": 3}'
+
+
+def test_the_layout_file_is_json_showing_the_views_channels_in_the_world_frame():
+    layout = json.loads(LAYOUT.read_text())
+    panels = layout["configById"]
+    (scene,) = [config for name, config in panels.items() if name.startswith("3D!")]
+    assert scene["followTf"] == "world"
+    assert scene["topics"][SCENE_TOPIC]["visible"]  # frames need no topic setting: the panel reads every transform
+    (status,) = [config for name, config in panels.items() if name.startswith("RawMessages!")]
+    assert status["topicPath"] == STATUS_TOPIC
+    tree = layout["layout"]
+    assert {tree["first"], tree["second"]} == set(panels)
 
 
 # --- the command --------------------------------------------------------------------------------------------------

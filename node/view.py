@@ -14,9 +14,11 @@ What is drawn, in the world frame (x forward, y left, z up, metres), from each f
   distance and the forecast's least over the horizon (node/separation.py `assess`).
 
 A person's entities live ENTITY_LIFETIME_S after its last forecast, so a person the view stops hearing about
-vanishes; a track the node reports `lost` is deleted at once. Everything is stamped with the message's
-`publish_ns`, so a recording played again shows (and writes to MCAP) its own times, and lifetimes hold at any
-playback rate.
+vanishes; a track the node reports `lost` is deleted at once. Foxglove ages entities by the stamps of the
+messages around them, so every message is stamped on one clock: from a running node, the view's host clock when
+the message arrived (a node on another host, its clock off, cannot make entities expire early); from a
+recording, the forecast's recorded `publish_ns`, so a recording played again shows (and writes to MCAP) its own
+times, and lifetimes hold at any playback rate.
 
 Channels, with Foxglove's own schemas: SCENE_TOPIC (`foxglove.SceneUpdate`), TRANSFORMS_TOPIC
 (`foxglove.FrameTransforms`: a frame `track_<id>` per person at its pelvis, under the root `world`, for the 3D
@@ -208,11 +210,10 @@ def robot_entities(robot, separations, stamp_ns):
                         lifetime=Duration.from_secs(ENTITY_LIFETIME_S))]
 
 
-def scene_update(body, robot=None, robot_stop=None):
-    """The SceneUpdate of one forecast message's body (node/protocol.py decode's), stamped with its publish_ns:
-    the people's entities (a `lost` one's deleted instead) and, with a robot (node/geometry.py Robot, and its
-    RobotStop), the robot's."""
-    stamp_ns = body["publish_ns"]
+def scene_update(body, stamp_ns, robot=None, robot_stop=None):
+    """The SceneUpdate of one forecast message's body (node/protocol.py decode's), stamped `stamp_ns`: the people's
+    entities (a `lost` one's deleted instead) and, with a robot (node/geometry.py Robot, and its RobotStop), the
+    robot's."""
     entities, deletions = [], []
     for person in body["people"]:
         if person["state"] == "lost":
@@ -226,10 +227,10 @@ def scene_update(body, robot=None, robot_stop=None):
     return SceneUpdate(entities=entities, deletions=deletions)
 
 
-def frame_transforms(body):
-    """A frame `track_<id>` at each present person's pelvis (joint 0), under `world`."""
+def frame_transforms(body, stamp_ns):
+    """A frame `track_<id>` at each present person's pelvis (joint 0), under `world`, stamped `stamp_ns`."""
     return FrameTransforms(transforms=[
-        FrameTransform(timestamp=timestamp(body["publish_ns"]), parent_frame_id=FRAME_ID,
+        FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=FRAME_ID,
                        child_frame_id=f"track_{p['track_id']}", translation=vector(person_array(p, "observed")[0]),
                        rotation=UPRIGHT)
         for p in body["people"] if p["state"] != "lost"])
@@ -269,14 +270,15 @@ class View:
         self._status = foxglove.Channel(STATUS_TOPIC, schema=STATUS_SCHEMA, context=self._context)
         self.shown = 0
 
-    def show_forecast(self, body):
-        stamp_ns = int(body["publish_ns"])
-        self._scene.log(scene_update(body, self.robot, self.robot_stop), log_time=stamp_ns)
-        self._transforms.log(frame_transforms(body), log_time=stamp_ns)
-        self.shown += 1
-
-    def show_status(self, body, stamp_ns):
-        self._status.log(plain_json(body), log_time=int(stamp_ns))
+    def show(self, kind, body, stamp_ns):
+        """Log one message of the node (a forecast or a status), stamped `stamp_ns`."""
+        stamp_ns = int(stamp_ns)
+        if kind == "forecast":
+            self._scene.log(scene_update(body, stamp_ns, self.robot, self.robot_stop), log_time=stamp_ns)
+            self._transforms.log(frame_transforms(body, stamp_ns), log_time=stamp_ns)
+            self.shown += 1
+        elif kind == "status":
+            self._status.log(plain_json(body), log_time=stamp_ns)
 
     def close(self):
         self.server.stop()
@@ -288,23 +290,24 @@ POLL_S = 0.05  # how long a live view waits for a forecast before it looks at st
 
 
 def node_messages(endpoint, timeout_s, stop):
-    """Yield (kind, body) of a running node's forecasts (the newest only) and statuses (every one) until `stop` is
-    set; TimeoutError when the first forecast does not come within timeout_s."""
+    """Yield (kind, body, arrival on the host clock, epoch ns) of a running node's forecasts (the newest only) and
+    statuses (every one) until `stop` is set; TimeoutError when the first forecast does not come within
+    timeout_s."""
     forecasts, statuses = subscribe(endpoint, "forecast"), subscribe(endpoint, "status")
     try:
         first = forecasts.receive(timeout_s=timeout_s)
         if first is None:
             raise TimeoutError(f"no forecast from {endpoint} within {timeout_s:g} s (is `skelcast run` publishing "
                                "there?)")
-        yield first
+        yield *first, time.time_ns()
         last_ns, warned = time.monotonic_ns(), False
         while not stop.is_set():
             while (status := statuses.receive(timeout_s=0)) is not None:
-                yield status
+                yield *status, time.time_ns()
             message = forecasts.receive(timeout_s=POLL_S)
             if message is not None:
                 last_ns, warned = time.monotonic_ns(), False
-                yield message
+                yield *message, time.time_ns()
             elif not warned and time.monotonic_ns() - last_ns > timeout_s * 1e9:
                 log.warning("no forecast from %s for %g s: nobody in view, or the node stopped", endpoint, timeout_s)
                 warned = True
@@ -329,29 +332,26 @@ def recorded_forecasts(path):
 
 
 def paced(forecasts, rate, stop):
-    """Yield ("forecast", body) of recorded forecasts at `rate` times their recorded pace (0: at once), until
-    `stop` is set."""
+    """Yield ("forecast", body, recorded publish_ns) of recorded forecasts at `rate` times their recorded pace (0: at
+    once), until `stop` is set."""
     start, first_ns = time.monotonic(), forecasts[0][0]
     for publish_ns, body in forecasts:
         due_s = (publish_ns - first_ns) / 1e9 / rate if rate else 0.0
         if stop.wait(max(0.0, due_s - (time.monotonic() - start))):
             return
-        yield "forecast", body
+        yield "forecast", body, publish_ns
 
 
 def run_view(view, messages, stop, seconds=None):
-    """Show `messages` ((kind, body) pairs) in `view` until they end, `stop` is set or `seconds` have passed; then
+    """Show `messages` ((kind, body, stamp_ns)) in `view` until they end, `stop` is set or `seconds` have passed; then
     keep serving what was shown until `stop` or `seconds`. The number of forecasts shown."""
     if seconds:  # a timer, not a check per message: a silent node must stop too
         timer = threading.Timer(seconds, stop.set)
         timer.daemon = True
         timer.start()
     with closing(messages):  # a live source's sockets close here, whatever stopped the loop
-        for kind, body in messages:
-            if kind == "forecast":
-                view.show_forecast(body)
-            elif kind == "status":
-                view.show_status(body, time.time_ns())  # the host clock, as the node's publish_ns
+        for kind, body, stamp_ns in messages:
+            view.show(kind, body, stamp_ns)
             if stop.is_set():
                 break
     if not stop.is_set():

@@ -93,7 +93,7 @@ def entities_by_id(update):
 def test_a_tracked_person_is_its_skeleton_fading_forecast_volume_and_label(node_forecasts):
     body = next(b for b in node_forecasts if b["people"][0]["state"] == "tracked")
     person = body["people"][0]
-    update = decoded(scene_update(body))
+    update = decoded(scene_update(body, body["publish_ns"]))
     scene = entities_by_id(update)
     assert list(scene) == ["person/0", "person/0/forecast", "person/0/volume"] and not update.deletions
     for entity in scene.values():
@@ -136,7 +136,7 @@ def test_a_tracked_person_is_its_skeleton_fading_forecast_volume_and_label(node_
 def test_the_robot_shows_its_distance_from_the_person_now_and_over_the_forecast(node_forecasts):
     body = next(b for b in node_forecasts if b["people"][0]["state"] == "tracked")
     person = body["people"][0]
-    scene = entities_by_id(decoded(scene_update(body, ROBOT, STOP)))
+    scene = entities_by_id(decoded(scene_update(body, body["publish_ns"], ROBOT, STOP)))
     robot = scene["robot"]
     assert len(robot.spheres) == 1 + 2 and len(robot.cylinders) == 1  # the point; the link's ends and body
     assert robot.cylinders[0].size.x == pytest.approx(0.1) and not robot.HasField("lifetime")  # stays until replaced
@@ -150,7 +150,8 @@ def test_the_robot_shows_its_distance_from_the_person_now_and_over_the_forecast(
 def test_a_robot_the_person_walks_into_stops_and_turns_red(node_forecasts):
     body = next(b for b in node_forecasts if b["people"][0]["state"] == "tracked")
     pelvis = body["people"][0]["observed"][0].astype(float)
-    scene = entities_by_id(decoded(scene_update(body, Robot.of(points=[pelvis + [0.3, 0, 0]]), STOP)))
+    in_the_way = Robot.of(points=[pelvis + [0.3, 0, 0]])
+    scene = entities_by_id(decoded(scene_update(body, body["publish_ns"], in_the_way, STOP)))
     assert "STOP (S_p " in scene["robot/distance"].texts[0].text
     assert scene["robot"].spheres[0].color.r > scene["robot"].spheres[0].color.g
 
@@ -158,14 +159,14 @@ def test_a_robot_the_person_walks_into_stops_and_turns_red(node_forecasts):
 def test_a_lost_person_is_deleted_and_its_frame_follows_the_pelvis(node_forecasts):
     last = node_forecasts[-1]
     assert [p["state"] for p in last["people"]] == ["lost"]
-    update = decoded(scene_update(last, ROBOT, STOP))
+    update = decoded(scene_update(last, last["publish_ns"], ROBOT, STOP))
     assert [d.id for d in update.deletions] == ["person/0", "person/0/forecast", "person/0/volume"]
     assert list(entities_by_id(update)) == ["robot", "robot/distance"]
     assert entities_by_id(update)["robot/distance"].texts[0].text == "no people"
-    assert not decoded(frame_transforms(last)).transforms
+    assert not decoded(frame_transforms(last, last["publish_ns"])).transforms
 
     body = node_forecasts[0]
-    (transform,) = decoded(frame_transforms(body)).transforms
+    (transform,) = decoded(frame_transforms(body, body["publish_ns"])).transforms
     assert (transform.parent_frame_id, transform.child_frame_id) == ("world", "track_0")
     t = transform.translation
     np.testing.assert_allclose((t.x, t.y, t.z), body["people"][0]["observed"][0], atol=1e-6)
@@ -264,7 +265,7 @@ def test_view_serves_a_running_nodes_people_to_a_foxglove_websocket_client_and_w
     people = entities_by_id(update)
     assert {"person/0/forecast", "person/0/volume", "robot", "robot/distance"} <= set(people)
     assert people["person/0"].texts[0].text == "track 0 (tracked)" and len(people["person/0/forecast"].lines) == 10
-    assert abs(update_stamp_ns - time.time_ns()) < 30e9  # stamped with the node's publish time: now
+    assert abs(update_stamp_ns - time.time_ns()) < 30e9  # stamped on the view's clock as it arrived: now
     assert people["robot/distance"].texts[0].text.startswith("track 0: now ")
 
     assert skelcast.stop(view) == 0, skelcast.output(view)
@@ -290,14 +291,14 @@ def test_view_plays_a_session_recordings_forecasts_into_an_mcap_file(demo_frames
                  "--seconds", "0.5"]) == 0
     assert f"showed {len(published)} forecasts; wrote {mcap}" in capsys.readouterr().out
     with open(mcap, "rb") as f:
-        messages = [(schema.name, channel.topic, message)
-                    for schema, channel, message in make_reader(f).iter_messages()]
-    scenes = [message for name, topic, message in messages if topic == SCENE_TOPIC]
-    assert {name for name, topic, _ in messages if topic == SCENE_TOPIC} == {"foxglove.SceneUpdate"}
+        scenes = [(schema, message) for schema, channel, message in make_reader(f).iter_messages()
+                  if channel.topic == SCENE_TOPIC]
+    schema = scenes[0][0]
+    assert (schema.name, schema.encoding) == ("foxglove.SceneUpdate", "protobuf")
     # stamped with the recorded publish times, so the file plays back at the recorded pace
-    assert [m.log_time for m in scenes] == [body["publish_ns"] for body in published]
-    update_class = message_class("foxglove.SceneUpdate", type(scene_update(published[0])).get_schema().data)
-    assert "person/0" in entities_by_id(update_class.FromString(scenes[-1].data))
+    assert [message.log_time for _, message in scenes] == [body["publish_ns"] for body in published]
+    update_class = message_class(schema.name, schema.data)  # as a reader of the file decodes it: with its schema
+    assert "person/0" in entities_by_id(update_class.FromString(scenes[-1][1].data))
 
 
 def error_messages(caplog):

@@ -28,15 +28,16 @@ class _NoDriver:
         pass
 
 
-def _ticks(tracks, ticks):
-    """Per tick, the frames of every track (copies of the demo clip 1 m apart), on the 25 Hz grid."""
+def crowd_frames(tracks, ticks):
+    """Per tick, the frames of every track (copies of the demo clip in rows of 16 people 1 m apart, the rows 2 m
+    apart, so 64 tracks stay well inside the node's workspace), on the 25 Hz grid."""
     clip = load_frames(DEMO_CLIP)[: HISTORY + ticks]
     start = -(-time.time_ns() // FRAME_NS) * FRAME_NS
     out = []
     for k, frame in enumerate(clip):
         batch = []
         for track in range(tracks):
-            positions = frame.positions + np.float32([0.0, track * 1.0, 0.0])
+            positions = frame.positions + np.float32([2.0 * (track // 16), track % 16 - 7.5, 0.0])
             batch.append(type(frame)(start + k * FRAME_NS, positions, frame.confidence, track, "bench"))
         out.append(batch)
     return out
@@ -104,7 +105,7 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
     rows = []
     try:
         for tracks in track_counts:
-            batches = _ticks(tracks, ticks)
+            batches = crowd_frames(tracks, ticks)
             for way in ("node", "naive"):
                 node = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
                 started = time.perf_counter()

@@ -236,6 +236,14 @@ def test_run_refuses_a_model_of_another_horizon_than_its_metadata_before_publish
     assert "publishing" not in caplog.text
 
 
+def test_the_bench_crowd_of_64_stays_inside_the_workspace():
+    from skelcast.node.bench import crowd_frames
+    from skelcast.node.plausibility import Plausibility
+
+    plausibility = Plausibility()
+    assert not any(plausibility.outside_workspace(frame) for batch in crowd_frames(64, 5) for frame in batch)
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()

@@ -183,6 +183,18 @@ def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
     return metadata, "\n".join(lines)
 
 
+def quantize_int8(model, out):
+    """`skelcast quantize`: write `out`, `model` with its weights as int8 (onnxruntime's dynamic quantisation:
+    MatMul weights int8, activations quantised per call), its metadata kept. Returns `out`."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8)
+    _add_metadata(out, {"precision": "int8 weights (onnxruntime dynamic quantisation) of " + Path(model).name})
+    return out
+
+
 def sha256(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

@@ -140,6 +140,20 @@ def cmd_export(args):
     return 0
 
 
+def cmd_quantize(args):
+    """Write an int8 copy of an ONNX model (onnxruntime dynamic quantisation, its metadata kept; needs onnx).
+
+    A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
+    """
+    from skelcast.model.export import quantize_int8  # onnx: only for this command
+
+    if args.out.exists():
+        raise CommandError(f"{args.out} exists: quantize writes a new file")
+    print(f"wrote {quantize_int8(args.model, args.out)} ({args.out.stat().st_size / 1e6:.1f} MB, from "
+          f"{args.model.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 def cmd_fit_radius(args):
     """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
 
@@ -451,6 +465,10 @@ def build_parser():
                    help="positions model files: the mocap model and the camera model, in one graph")
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
     data_options(p, threads=2)
+
+    p = add("quantize", cmd_quantize, "write an int8 copy of an ONNX model (a speed option to measure)")
+    p.add_argument("--model", type=Path, required=True, help="ONNX model")
+    p.add_argument("--out", type=Path, required=True, help="the new file")
 
     p = add("fit-radius", cmd_fit_radius, "fit per-window error radii into a positions model file")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (rewritten in place)")

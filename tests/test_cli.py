@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from skelcast.model.demo_clip import DEMO_CLIP
-from skelcast.model.recording import read_metadata, read_recording
+from skelcast.model.recording import load_frames, read_metadata, read_recording
 from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "fit-radius", "report", "record",
-               "devices", "render", "transfer", "serial-send", "run", "echo", "hz", "separation", "separation-check",
-               "view", "bench", "dropout-check", "baseline", "config"]
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "quantize", "fit-radius", "report",
+               "record", "devices", "render", "transfer", "serial-send", "run", "echo", "hz", "separation",
+               "separation-check", "view", "bench", "dropout-check", "baseline", "config"]
 
 
 def error_messages(caplog):
@@ -234,6 +234,22 @@ def test_run_refuses_a_model_of_another_horizon_than_its_metadata_before_publish
     assert message == f"{path}: output forecast came out (1, 10, 17, 3), expected (1, 5, 17, 3): windows, the " \
                       "metadata's horizon 5, joints, xyz"
     assert "publishing" not in caplog.text
+
+
+def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_path, capsys, caplog):
+    model = REPO / "model" / "weights" / "mhu_xyz.onnx"
+    out = tmp_path / "int8.onnx"
+    assert main(["quantize", "--model", str(model), "--out", str(out)]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out and out.stat().st_size < model.stat().st_size / 2
+    from skelcast.node.forecaster import PositionsForecaster
+
+    fp32, int8 = PositionsForecaster(model), PositionsForecaster(out)
+    assert int8.model.metadata["precision"].startswith("int8 weights") and int8.window_radius is not None
+    windows = np.stack([f.positions for f in load_frames(DEMO_CLIP)[:30]])[None]
+    change = np.abs(int8(windows) - fp32(windows))  # metres: changed, and only a little
+    assert 0 < change.mean() < 0.01 and change.max() < 0.05  # the forecast errs by 11-58 mm on S11
+    assert main(["quantize", "--model", str(model), "--out", str(out)]) == 2
+    assert f"{out} exists" in caplog.text
 
 
 def test_the_bench_crowd_of_64_stays_inside_the_workspace():

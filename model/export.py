@@ -12,13 +12,17 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import onnx
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from skelcast.model.checkpoint import load_checkpoint, load_state, model_from_onnx
-from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, HISTORY, POSITIONS_HORIZON, Contract
+from skelcast.model.contract import EXPMAP_COLUMNS, EXPMAP_HORIZON, HISTORY, POSITIONS_HORIZON, Contract, ModelFileError
 from skelcast.model.data import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
+from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.lean import lean
 from skelcast.model.positions import MocapOrCameraModel
 from skelcast.model.predictors import load_predictor, training_seconds
 from skelcast.model.radius import (
@@ -29,8 +33,10 @@ from skelcast.model.radius import (
     joint_errors,
     positions_metadata,
     radius_coverage,
+    sensor_histories,
     subject_errors,
 )
+from skelcast.model.recording import load_frames
 from skelcast.model.runtime import OnnxForecaster
 
 
@@ -84,6 +90,18 @@ def _save_graph(forecaster, horizon, examples, out, outputs=("forecast",)):
         output_names=list(outputs), dynamo=True, dynamic_shapes={name: {0: batch} for name in examples},
         external_data=False)
     program.save(str(out))
+    model = onnx.load(str(out))
+    _drop_node_metadata(model.graph)
+    onnx.save(model, str(out))
+
+
+def _drop_node_metadata(graph):
+    """The exporter's per-node notes (a Python stack trace each: most of a file with branches)."""
+    for node in graph.node:
+        del node.metadata_props[:]
+        for attribute in node.attribute:
+            if attribute.type == onnx.AttributeProto.GRAPH:
+                _drop_node_metadata(attribute.g)
 
 
 def _add_metadata(path, metadata):
@@ -193,6 +211,72 @@ def quantize_int8(model, out):
     quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8)
     _add_metadata(out, {"precision": "int8 weights (onnxruntime dynamic quantisation) of " + Path(model).name})
     return out
+
+
+LEAN_TOLERANCE_M = 1e-4
+
+
+def lean_check_windows(rng):
+    """Windows (n, 30, 17, 3) of the demo clip as mocap and through the simulated camera, holes included, in
+    one batch: every part of a combined model runs on them, alone and mixed."""
+    clip = np.stack([frame.positions for frame in load_frames(DEMO_CLIP)])
+    windows = np.stack([clip[i:i + HISTORY + POSITIONS_HORIZON] for i in range(0, len(clip) - 40, 7)])
+    return sensor_histories(windows, True, rng)[0]
+
+
+def _parts_of(path):
+    """The torch model of a positions file: a trained model, or a combined one rebuilt from its two part files
+    (next to it, as its `combines` metadata names them, each checked by its sha256)."""
+    combines = OnnxForecaster(path).metadata.get("combines")
+    if combines is None:
+        return model_from_onnx(path)
+    parts = {}
+    for role, part in json.loads(combines).items():
+        part_path = Path(path).parent / part["file"]
+        if not part_path.is_file() or sha256(part_path) != part["sha256"]:
+            raise ModelFileError(f"{path}: combines {part['file']} (sha256 {part['sha256'][:12]}), not found "
+                                 f"beside it as that file")
+        parts[role] = model_from_onnx(part_path)
+    return MocapOrCameraModel(parts["mocap"], parts["camera"]).eval()
+
+
+def forecast_cost(model):
+    """{part: {"flops_per_window", "weight_bytes"}} of a positions torch model (one part unless combined):
+    multiply-adds counted by torch's FlopCounterMode on one window (2 FLOPs each), and the fp32 bytes of its
+    weights, all of which a forecast reads."""
+    parts = {"mocap": model.mocap, "camera": model.camera} if isinstance(model, MocapOrCameraModel) else {"model": model}
+    cost = {}
+    for role, part in parts.items():
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            part(torch.zeros(1, HISTORY, 17, 3), POSITIONS_HORIZON)
+        cost[role] = {"flops_per_window": int(counter.get_total_flops()),
+                      "weight_bytes": int(sum(t.numel() * 4 for t in part.state_dict().values()))}
+    return cost
+
+
+def write_lean(model, out, threads=1):
+    """`skelcast lean`: write `out`, the lean twin (model/lean.py) of the positions model file `model`, with its
+    metadata and figures (the forecasts are the same to LEAN_TOLERANCE_M, which this checks on
+    `lean_check_windows`, else ModelFileError) and its `cost`. Returns (out, the largest difference in metres)."""
+    model, out = Path(model), Path(out)
+    folded = lean(_parts_of(model))
+    _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
+                [o for o in OnnxForecaster(model).outputs])
+    windows = lean_check_windows(np.random.default_rng(0))
+    original = OnnxForecaster(model, threads)
+    if not original.contract().takes_missing:
+        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    difference = float(np.abs(OnnxForecaster(out, threads)(windows) - original(windows)).max())
+    if not difference <= LEAN_TOLERANCE_M:
+        out.unlink()
+        raise ModelFileError(f"{out}: the lean graph forecasts up to {difference:.2e} m from {model.name}'s, more "
+                             f"than {LEAN_TOLERANCE_M} m; not written")
+    _add_metadata(out, dict(original.metadata) | {
+        "name": out.stem,
+        "graph": json.dumps({"lean_of": model.name, "sha256": sha256(model), "max_difference_m": difference,
+                             "checked_on": f"{len(windows)} demo-clip windows, mocap and camera-like"}),
+        "cost": json.dumps(forecast_cost(folded))})
+    return out, difference
 
 
 def sha256(path):

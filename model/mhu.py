@@ -64,11 +64,15 @@ class MotionContext(nn.Module):
 
     def forward(self, pose, embeddings, keys, frames=None):
         """`frames` (N, T) bool, if given: the observed frames attention may look at (a missed frame is not)."""
+        alpha = self.weights(pose, keys, frames)
+        return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
+
+    def weights(self, pose, keys, frames=None):
+        """Eq. 3-4: alpha (N, T) from the query pose and the prepared keys."""
         beta = self.score(torch.tanh(self.query(pose).unsqueeze(1) + keys)).squeeze(-1)  # eq. 3
         if frames is not None:
             beta = torch.where(frames, beta, torch.full_like(beta, -1e4))
-        alpha = torch.softmax(beta, dim=1)  # eq. 4
-        return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
+        return torch.softmax(beta, dim=1)  # eq. 4
 
 
 class EncoderContext(nn.Module):
@@ -126,7 +130,11 @@ class MHU(nn.Module):
         nn.init.constant_(self.gate_out.bias, GATE_BIAS)
 
     def forward(self, pose, context):
-        v = self.context_out(torch.relu(self.context_in(context))) + self.pose_skip(pose)  # eq. 6
+        return self.update(pose, self.context_in(context))
+
+    def update(self, pose, context_in):
+        """Eq. 6-8 given U_vh h_mc + b_v (model/lean.py computes that without forming h_mc)."""
+        v = self.context_out(torch.relu(context_in)) + self.pose_skip(pose)  # eq. 6
         z = torch.sigmoid(self.gate_out(torch.relu(self.gate_in(pose))))  # eq. 7
         return (1 - z) * v + z * pose[..., :self.state_dim], z  # eq. 8
 

@@ -101,7 +101,8 @@ def bone_length_change(recent):
     """(N, 17) metres: the standard deviation over the frames of each joint's bone to its parent (the
     pelvis, which has none, takes the mean of the others)."""
     joints = recent.unflatten(-1, (NUM_JOINTS, 3))
-    bones = joints[:, :, 1:] - joints[:, :, list(CANONICAL_PARENTS[1:])]
+    parents = torch.stack([joints[:, :, parent] for parent in CANONICAL_PARENTS[1:]], dim=2)  # no index tensor:
+    bones = joints[:, :, 1:] - parents  # torch.export cannot put a constant one into a branch (MocapOrCameraModel)
     change = torch.linalg.vector_norm(bones, dim=-1).std(dim=1)  # (N, 16)
     return torch.cat([change.mean(dim=-1, keepdim=True), change], dim=-1)
 
@@ -379,12 +380,26 @@ class MocapOrCameraModel(nn.Module):
         return torch.where(seen.flatten(1).all(dim=1), share, torch.ones_like(share))
 
     def forward(self, history, steps: int = POSITIONS_HORIZON):
+        """A part runs only when some window of the batch needs it (an ONNX If in the exported graph), so a
+        cell of cameras, or a mocap stage, pays for one model."""
         seen = observed_joints(history)
         filled = fill_missing(history, seen)
-        camera_forecast, camera_present = self.camera(history, steps)
-        mocap_forecast = self.mocap(filled, steps)
-        if self.mocap.predictor.denoiser is not None:  # a denoising model as the mocap part: its forecast only
-            mocap_forecast = mocap_forecast[0]
-        share = self.camera_share(filled, seen).reshape(-1, 1, 1)
-        forecast = share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast
-        return forecast, share * camera_present + (1 - share) * filled[:, -1]
+        share = self.camera_share(filled, seen)
+
+        def camera(history, filled):
+            return self.camera(history, steps)
+
+        def mocap(history, filled):
+            forecast = self.mocap(filled, steps)
+            if self.mocap.predictor.denoiser is not None:  # a denoising model as the mocap part: its forecast only
+                forecast = forecast[0]
+            return forecast, filled[:, -1].clone()  # a branch may not return a view of its input
+
+        def unused(history, filled):
+            return torch.zeros_like(history[:, :steps]), torch.zeros_like(history[:, -1])
+
+        camera_forecast, camera_present = torch.cond((share > 0).any(), camera, unused, (history, filled))
+        mocap_forecast, mocap_present = torch.cond((share < 1).any(), mocap, unused, (history, filled))
+        share = share.reshape(-1, 1, 1)
+        return (share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast,
+                share * camera_present + (1 - share) * mocap_present)

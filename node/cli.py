@@ -154,6 +154,18 @@ def cmd_quantize(args):
     return 0
 
 
+def cmd_lean(args):
+    """Write the lean twin of a positions model (model/lean.py): the same forecasts to 0.1 mm, checked, in
+    fewer operations; its metadata kept, with what a forecast costs (needs the train extras: torch, onnx)."""
+    from skelcast.model.export import write_lean  # torch and onnx: only for this command
+
+    if args.out.exists():
+        raise CommandError(f"{args.out} exists: lean writes a new file")
+    out, difference = write_lean(args.model, args.out)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): forecasts within {difference:.1e} m of {args.model}")
+    return 0
+
+
 def cmd_fit_radius(args):
     """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
 
@@ -468,6 +480,11 @@ def build_parser():
 
     p = add("quantize", cmd_quantize, "write an int8 copy of an ONNX model (a speed option to measure)")
     p.add_argument("--model", type=Path, required=True, help="ONNX model")
+    p.add_argument("--out", type=Path, required=True, help="the new file")
+
+    p = add("lean", cmd_lean, "write the lean twin of a positions model: the same forecasts, fewer operations")
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model (a combined one needs its parts "
+                                                             "beside it)")
     p.add_argument("--out", type=Path, required=True, help="the new file")
 
     p = add("fit-radius", cmd_fit_radius, "fit per-window error radii into a positions model file")

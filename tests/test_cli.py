@@ -13,7 +13,7 @@ from skelcast.model.recording import load_frames, read_metadata, read_recording
 from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "quantize", "fit-radius", "report",
+SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "quantize", "lean", "fit-radius", "report",
                "record", "devices", "render", "transfer", "serial-send", "run", "echo", "hz", "separation",
                "separation-check", "view", "bench", "dropout-check", "baseline", "config"]
 

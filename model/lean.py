@@ -1,0 +1,85 @@
+"""The node's lean graph: a trained positions model's forecast with the linear maps around the embedding folded.
+
+Why not a per-frame encoder cached in the track buffer: the positions model sees every window in the
+canonical frame of its newest frame (model/positions.py `window_frame`: origin the last pelvis, heading the
+last hips), so when a frame arrives the skeleton x of all 29 older frames changes, and with it every
+embedding. Only the first embedding layer is linear in the world positions and could be cached per frame
+(a sixth of the work); everything after its ReLU depends on the whole window.
+
+What does not depend on the window is the algebra. With h1_t = W_e1 x_t + b_e1 and r_t = ReLU(h1_t), the
+embedding is e_t = W_e2a h1_t + W_e2b r_t + b_e2 (Sec. 3.2, W_e2 = [W_e2a W_e2b]), and it is only ever used
+linearly: as the attention keys U_be e_t + b_b (eq. 3) and, summed over frames, as the context
+h_mc = sum_t alpha_t e_t (eq. 5) that the MHU reads through U_vh h_mc + b_v (eq. 6). Since the alphas sum to 1,
+
+    keys_t            = (U_be W_e2a W_e1) x_t + (U_be W_e2b) r_t + U_be (W_e2a b_e1 + b_e2) + b_b
+    U_vh h_mc + b_v   = (U_vh W_e2a W_e1) x^ + (U_vh W_e2b) r^ + U_vh (W_e2a b_e1 + b_e2) + b_v,
+                        x^ = sum_t alpha_t x_t, r^ = sum_t alpha_t r_t
+
+so the embeddings are never formed: per window the keys cost one (x_dim + E) x A product per frame instead of
+(x_dim x E) + (2E x E) + (E x A), and each decoding step sums x and r under alpha instead of e. The products
+are folded in float64 once, when the lean model is built. tests/test_lean.py checks it against the model it
+was made from.
+"""
+
+import copy
+
+import torch
+from torch import nn
+
+from skelcast.model.mhu import MotionContext
+from skelcast.model.positions import MocapOrCameraModel, WorldPositionsModel
+
+
+def _linear(weight, bias=None):
+    layer = nn.Linear(weight.shape[1], weight.shape[0], bias=bias is not None)
+    with torch.no_grad():
+        layer.weight.copy_(weight)
+        if bias is not None:
+            layer.bias.copy_(bias)
+    return layer
+
+
+class FoldedPredictor(nn.Module):
+    """A trained attention-context MHUPredictor's `decode`, with the embedding folded into keys and context."""
+
+    def __init__(self, predictor):
+        super().__init__()
+        if not isinstance(predictor.context, MotionContext) or predictor.label_context is not None:
+            raise ValueError("only an attention-context model without labels folds (the node's positions models)")
+        embed, context, mhu = predictor.embedding, predictor.context, predictor.mhu
+        e = embed.first.out_features
+        with torch.no_grad():
+            w1, b1 = embed.first.weight.double(), embed.first.bias.double()
+            w2a, w2b = embed.second.weight.double()[:, :e], embed.second.weight.double()[:, e:]
+            e_of_x, e_bias = w2a @ w1, w2a @ b1 + embed.second.bias.double()  # e_t = e_of_x x_t + w2b r_t + e_bias
+            for name, layer in (("key", context.key), ("context_in", mhu.context_in)):
+                w, b = layer.weight.double(), layer.bias.double()
+                setattr(self, f"{name}_of_x", _linear((w @ e_of_x).float(), (w @ e_bias + b).float()))
+                setattr(self, f"{name}_of_r", _linear((w @ w2b).float()))
+        self.predictor = copy.deepcopy(predictor)  # without the layers folded away, so its weights are what runs
+        self.predictor.embedding.second = self.predictor.context.key = self.predictor.mhu.context_in = None
+        self.masked, self.denoiser = self.predictor.masked, self.predictor.denoiser
+
+    def decode(self, history, steps, label=None, mask=None):
+        """As MHUPredictor.decode: (starting pose (N, D), predicted poses (N, steps, D))."""
+        p = self.predictor
+        observed = p.observe(history, mask)
+        rectified = torch.relu(p.embedding.first(observed))  # r_t
+        keys = self.key_of_x(observed) + self.key_of_r(rectified)
+        frames = p.frames(mask)
+        start, x = p.start(history, observed, None)
+        pose, predictions = start, []
+        for _ in range(steps):
+            alpha = p.context.weights(x, keys, frames).unsqueeze(1)  # (N, 1, T)
+            context_in = self.context_in_of_x(alpha @ observed) + self.context_in_of_r(alpha @ rectified)
+            state, _ = p.mhu.update(x, context_in.squeeze(1))
+            pose, x = p.next_frame(state, pose)
+            predictions.append(pose)
+        return start, torch.stack(predictions, dim=1)
+
+
+def lean(model):
+    """The lean twin of a positions model (WorldPositionsModel or MocapOrCameraModel), in eval mode."""
+    if isinstance(model, MocapOrCameraModel):
+        return MocapOrCameraModel(lean(model.mocap), lean(model.camera)).eval()
+    return WorldPositionsModel(FoldedPredictor(model.predictor)).eval()

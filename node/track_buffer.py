@@ -60,6 +60,7 @@ class _Tick(NamedTuple):
     positions: np.ndarray  # (17, 3) float64, imputed where `imputed`
     imputed: np.ndarray  # (17,) bool: missing before imputation
     confidence: np.ndarray  # (17,) float64, 0 where imputed
+    seen_joints: int  # joints not imputed: counted once, read at every tick by `ready` and `seen_ticks`
 
 
 class TrackBuffer:
@@ -150,7 +151,8 @@ class TrackBuffer:
 
     def _store(self, tick_ns, positions, confidence):
         missing = np.isnan(positions[:, 0])
-        tick = _Tick(tick_ns, positions.copy(), missing, np.where(missing, 0.0, confidence))
+        tick = _Tick(tick_ns, positions.copy(), missing, np.where(missing, 0.0, confidence),
+                     _NUM_JOINTS - int(missing.sum()))
         self._ticks.append(tick)
         if missing.any():
             earlier = list(self._ticks)[:-1]  # the ticks that share the window with this one
@@ -170,23 +172,19 @@ class TrackBuffer:
         present = ~tick.imputed  # a pelvis never seen: the centre of what is seen, if anything is
         return tick.positions[present].mean(axis=0) if present.any() else np.zeros(3)
 
-    @staticmethod
-    def _seen_joints(tick):
-        return _NUM_JOINTS - int(tick.imputed.sum())
-
     @property
     def ready(self):
         """Imputing: `window` consecutive ticks are held, each with at least `min_joints` real joints.
         Otherwise: `min_history` seen ticks, the newest with at least `min_joints` real joints."""
         if self.impute:
             return len(self._ticks) == self.window and all(
-                self._seen_joints(tick) >= self.min_joints for tick in self._ticks)
-        return (self.seen_ticks >= self.min_history and self._seen_joints(self._ticks[-1]) >= self.min_joints)
+                tick.seen_joints >= self.min_joints for tick in self._ticks)
+        return (self.seen_ticks >= self.min_history and self._ticks[-1].seen_joints >= self.min_joints)
 
     @property
     def seen_ticks(self):
         """How many of the window's ticks had at least one joint seen (not a hole, not before the track began)."""
-        return sum(self._seen_joints(tick) > 0 for tick in self._ticks)
+        return sum(tick.seen_joints > 0 for tick in self._ticks)
 
     @property
     def last_tick_ns(self):

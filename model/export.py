@@ -201,15 +201,28 @@ def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
     return metadata, "\n".join(lines)
 
 
-def quantize_int8(model, out):
-    """`skelcast quantize`: write `out`, `model` with its weights as int8 (onnxruntime's dynamic quantisation:
-    MatMul weights int8, activations quantised per call), its metadata kept. Returns `out`."""
-    from onnxruntime.quantization import QuantType, quantize_dynamic
+PRECISIONS = ("int8", "fp16")
 
+
+def lower_precision(model, out, precision):
+    """`skelcast quantize`: write `out`, `model` in a lower precision, its metadata kept, every branch of the graph
+    included. "int8": onnxruntime's dynamic quantisation (MatMul weights int8, activations quantised per call);
+    "fp16": onnxruntime's float16 conversion, inputs and outputs kept float32. Returns `out`."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8)
-    _add_metadata(out, {"precision": "int8 weights (onnxruntime dynamic quantisation) of " + Path(model).name})
+    if precision == "int8":
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8, extra_options={"EnableSubgraph": True})
+        described = "int8 weights (onnxruntime dynamic quantisation)"
+    elif precision == "fp16":
+        from onnxruntime.transformers.float16 import convert_float_to_float16
+
+        onnx.save(convert_float_to_float16(onnx.load(str(model)), keep_io_types=True), str(out))
+        described = "float16 weights and arithmetic (onnxruntime float16 conversion)"
+    else:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    _add_metadata(out, {"precision": f"{described} of {Path(model).name}"})
     return out
 
 

@@ -141,15 +141,15 @@ def cmd_export(args):
 
 
 def cmd_quantize(args):
-    """Write an int8 copy of an ONNX model (onnxruntime dynamic quantisation, its metadata kept; needs onnx).
+    """Write an int8 or float16 copy of an ONNX model (its metadata kept; needs onnx).
 
     A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
     """
-    from skelcast.model.export import quantize_int8  # onnx: only for this command
+    from skelcast.model.export import lower_precision  # onnx: only for this command
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: quantize writes a new file")
-    print(f"wrote {quantize_int8(args.model, args.out)} ({args.out.stat().st_size / 1e6:.1f} MB, from "
+    print(f"wrote {lower_precision(args.model, args.out, args.to)} ({args.out.stat().st_size / 1e6:.1f} MB, from "
           f"{args.model.stat().st_size / 1e6:.1f} MB)")
     return 0
 
@@ -322,7 +322,9 @@ def cmd_bench(args):
     from skelcast.node.bench import format_rows, run_bench
 
     model = args.model or load_config(args.config)["model"]["path"]
-    print(format_rows(run_bench(model, args.tracks, args.ticks, args.threads), model, args.threads))
+    rows, rates, part = run_bench(model, args.tracks, args.ticks, args.threads, camera_noise=args.camera,
+                                  naive=not args.no_naive)
+    print(format_rows(rows, rates, part, model, args.threads, args.camera))
     return 0
 
 
@@ -478,9 +480,10 @@ def build_parser():
     p.add_argument("--out", type=Path, default=Path("model/weights/mhu_h36m.onnx"))
     data_options(p, threads=2)
 
-    p = add("quantize", cmd_quantize, "write an int8 copy of an ONNX model (a speed option to measure)")
+    p = add("quantize", cmd_quantize, "write an int8 or float16 copy of an ONNX model (a speed option to measure)")
     p.add_argument("--model", type=Path, required=True, help="ONNX model")
     p.add_argument("--out", type=Path, required=True, help="the new file")
+    p.add_argument("--to", choices=("int8", "fp16"), default="int8", help="the precision (default int8)")
 
     p = add("lean", cmd_lean, "write the lean twin of a positions model: the same forecasts, fewer operations")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (a combined one needs its parts "
@@ -585,6 +588,10 @@ def build_parser():
     p.add_argument("--tracks", type=int, nargs="+", default=[1, 4, 16])
     p.add_argument("--ticks", type=int, default=200)
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (1 = one core)")
+    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
+                   help="feed each person as a stereo camera with this depth noise sees them (e.g. 0.02; "
+                        "model/sensor.py): noise and missing joints")
+    p.add_argument("--no-naive", action="store_true", help="only the node's way (skip the per-track naive way)")
 
     p = add("dropout-check", cmd_dropout_check, "replay a clip with dropped frames: forecasts kept, radius coverage")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model")

@@ -252,6 +252,22 @@ def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_p
     assert f"{out} exists" in caplog.text
 
 
+def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_path):
+    from skelcast.model.export import lean_check_windows
+    from skelcast.node.forecaster import PositionsForecaster
+
+    model = REPO / "model" / "weights" / "mhu_xyz_adaptive_lean.onnx"  # its weights are used inside ONNX If branches
+    windows = lean_check_windows(np.random.default_rng(0))
+    fp32 = PositionsForecaster(model)(windows)
+    for precision in ("int8", "fp16"):
+        out = tmp_path / f"{precision}.onnx"
+        assert main(["quantize", "--model", str(model), "--out", str(out), "--to", precision]) == 0
+        lowered = PositionsForecaster(out)
+        assert lowered.model.metadata["precision"].startswith({"int8": "int8", "fp16": "float16"}[precision])
+        change = np.abs(lowered(windows) - fp32)
+        assert 0 < change.mean() < 0.01, precision  # changed (a skipped branch would leave it at 0), a little
+
+
 def test_the_bench_crowd_of_64_stays_inside_the_workspace():
     from skelcast.node.bench import crowd_frames
     from skelcast.node.plausibility import Plausibility
@@ -260,12 +276,25 @@ def test_the_bench_crowd_of_64_stays_inside_the_workspace():
     assert not any(plausibility.outside_workspace(frame) for batch in crowd_frames(64, 5) for frame in batch)
 
 
+def test_the_bench_camera_crowd_is_noisy_and_holed_and_seeded_per_person():
+    from skelcast.node.bench import crowd_frames
+
+    clean, camera = crowd_frames(2, 40), crowd_frames(2, 40, camera_noise=0.02)
+    seen = np.stack([[f.positions for f in batch] for batch in camera])  # (ticks, tracks, 17, 3)
+    truth = np.stack([[f.positions for f in batch] for batch in clean])
+    assert np.isnan(seen).any() and 0.005 < np.nanmean(np.abs(seen - truth)) < 0.2
+    assert not np.allclose(np.nan_to_num(seen[:, 0] - truth[:, 0]), np.nan_to_num(seen[:, 1] - truth[:, 1]))
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    rows = [line.split() for line in lines[2:]]
+    assert "GFLOP/s" in lines[1] and "GB/s" in lines[1]  # the core's measured rates, for the bound
+    rows = [line.split() for line in lines[3:]]
     assert [(r[0], r[1]) for r in rows] == [("1", "node"), ("1", "naive"), ("3", "node"), ("3", "naive")]
-    assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 8  # the naive rows carry a ratio
+    assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 11  # the naive rows carry a ratio
+    for node_row in rows[::2]:  # memory per track, and the default (lean) model's bound with the ratio to it
+        assert float(node_row[7]) > 0 and float(node_row[8].rstrip("ms")) > 0 and float(node_row[9]) > 1
 
 
 def test_run_names_a_bad_udp_target(caplog, shipped_config):

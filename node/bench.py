@@ -7,7 +7,11 @@ once per track. Reported per tick: the model call alone and frame arrival to pub
 the sustained tick rate with no pacing (ticks per second the node could keep up with).
 """
 
+import os
+import subprocess
+import sys
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -15,6 +19,7 @@ from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import load_frames
+from skelcast.model.sensor import Camera, observe
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node
 from skelcast.node.track_buffer import TrackBuffer
@@ -28,19 +33,52 @@ class _NoDriver:
         pass
 
 
-def crowd_frames(tracks, ticks):
+def crowd_frames(tracks, ticks, camera_noise=None):
     """Per tick, the frames of every track (copies of the demo clip in rows of 16 people 1 m apart, the rows 2 m
-    apart, so 64 tracks stay well inside the node's workspace), on the 25 Hz grid."""
+    apart, so 64 tracks stay well inside the node's workspace), on the 25 Hz grid. With `camera_noise` each
+    track is what a stereo camera with that depth noise makes of it (model/sensor.py, every effect on, seeded
+    per track): noisy, with joints and frames missing (NaN)."""
     clip = load_frames(DEMO_CLIP)[: HISTORY + ticks]
     start = -(-time.time_ns() // FRAME_NS) * FRAME_NS
-    out = []
-    for k, frame in enumerate(clip):
-        batch = []
-        for track in range(tracks):
-            positions = frame.positions + np.float32([2.0 * (track // 16), track % 16 - 7.5, 0.0])
-            batch.append(type(frame)(start + k * FRAME_NS, positions, frame.confidence, track, "bench"))
-        out.append(batch)
-    return out
+    positions = np.stack([f.positions for f in clip])[None] + np.stack(
+        [np.float32([2.0 * (track // 16), track % 16 - 7.5, 0.0]) for track in range(tracks)])[:, None, None]
+    if camera_noise is not None:
+        positions = np.concatenate([observe(track[None], np.random.default_rng(k), Camera(depth_noise=camera_noise))
+                                    for k, track in enumerate(positions)]).astype(np.float32)
+    return [[type(frame)(start + k * FRAME_NS, positions[track, k], frame.confidence, track, "bench")
+             for track in range(tracks)] for k, frame in enumerate(clip)]
+
+
+def core_rates():
+    """(GFLOP/s, GB/s) of one core of this machine: the best of a few float32 1024^3 matrix products, and of
+    copies of a 256 MB array (bytes read and written), in a child process whose BLAS has one thread."""
+    code = ("import time, numpy as np\n"
+            "a = np.ones((1024, 1024), np.float32); b = a.copy(); big = np.ones(2 ** 26, np.float32); out = big.copy()\n"
+            "def best(f, n):\n    t = []\n    for _ in range(n):\n"
+            "        s = time.perf_counter(); f(); t.append(time.perf_counter() - s)\n    return min(t)\n"
+            "print(2 * 1024 ** 3 / best(lambda: a @ b, 10) / 1e9, 2 * big.nbytes / best(lambda: np.copyto(out, big), 5) / 1e9)")
+    single = {**os.environ, **{k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}}
+    flops, bandwidth = subprocess.run([sys.executable, "-c", code], env=single, capture_output=True, text=True,
+                                      check=True).stdout.split()
+    return float(flops), float(bandwidth)
+
+
+def bound_ms(cost, part, tracks, rates):
+    """The least time one tick's forecasts could take on this core: the FLOPs of `tracks` windows of the model's
+    `part` at the core's matrix-product rate, or reading its weights once at its copy bandwidth, the larger."""
+    flops, bandwidth = rates
+    return max(tracks * cost[part]["flops_per_window"] / flops / 1e6, cost[part]["weight_bytes"] / bandwidth / 1e6)
+
+
+def bytes_per_track(node, batches, tracks):
+    """Python memory the node holds per track after `batches` (buffers, calibration, state), by tracemalloc."""
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for batch in batches:
+        node.process(batch, batch[0].capture_time_ns)
+    held = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    return held / tracks
 
 
 def _node_way(node, batches, forecaster):
@@ -87,6 +125,7 @@ class _TimedForecaster:
         self._forecaster, self.calls = forecaster, []
         self.horizon, self.radius, self.describe = forecaster.horizon, forecaster.radius, forecaster.describe
         self.takes_missing, self.window_radius = forecaster.takes_missing, forecaster.window_radius
+        self.cost = forecaster.cost
 
     def __call__(self, history):
         return self.predict(history)["forecast"]
@@ -98,15 +137,19 @@ class _TimedForecaster:
         return out
 
 
-def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoint="tcp://127.0.0.1:*"):
-    """Rows of figures, one per (track count, way)."""
+def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoint="tcp://127.0.0.1:*",
+              camera_noise=None, naive=True):
+    """(rows of figures, one per (track count, way), the core's rates); `camera_noise`: see crowd_frames."""
     forecaster = _TimedForecaster(PositionsForecaster(model_path, threads=threads))
+    cost = forecaster.cost
+    part = None if cost is None else ("model" if "model" in cost else "camera" if camera_noise is not None else "mocap")
+    rates = core_rates()
     publisher = Publisher(endpoint)
     rows = []
     try:
         for tracks in track_counts:
-            batches = crowd_frames(tracks, ticks)
-            for way in ("node", "naive"):
+            batches = crowd_frames(tracks, ticks, camera_noise)
+            for way in ("node", "naive") if naive else ("node",):
                 node = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
                 started = time.perf_counter()
                 if way == "node":
@@ -114,25 +157,37 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
                 else:
                     model_ms, total_ms = _naive_way(batches, forecaster, publisher, node)
                 elapsed = time.perf_counter() - started
-                rows.append({"tracks": tracks, "way": way, "ticks": len(total_ms),
-                             "model_p50_ms": float(np.percentile(model_ms, 50)),
-                             "model_p99_ms": float(np.percentile(model_ms, 99)),
-                             "publish_p50_ms": float(np.percentile(total_ms, 50)),
-                             "publish_p99_ms": float(np.percentile(total_ms, 99)),
-                             "ticks_per_s": len(batches) / elapsed})
+                row = {"tracks": tracks, "way": way, "ticks": len(total_ms),
+                       "model_p50_ms": float(np.percentile(model_ms, 50)),
+                       "model_p99_ms": float(np.percentile(model_ms, 99)),
+                       "publish_p50_ms": float(np.percentile(total_ms, 50)),
+                       "publish_p99_ms": float(np.percentile(total_ms, 99)),
+                       "ticks_per_s": len(batches) / elapsed}
+                if way == "node":
+                    fresh = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
+                    row["bytes_per_track"] = bytes_per_track(fresh, batches[:HISTORY + 10], tracks)
+                    row["bound_ms"] = None if part is None else bound_ms(cost, part, tracks, rates)
+                rows.append(row)
     finally:
         publisher.close()
-    return rows
+    return rows, rates, part
 
 
-def format_rows(rows, model_path, threads):
-    lines = [f"model {model_path}, onnxruntime threads {threads}",
+def format_rows(rows, rates, part, model_path, threads, camera_noise=None):
+    source = "the demo clip" if camera_noise is None else f"the demo clip through a camera, {camera_noise:g} depth noise"
+    lines = [f"model {model_path}, onnxruntime threads {threads}, input {source}",
+             f"one core: {rates[0]:.0f} GFLOP/s (float32 matrix product), {rates[1]:.1f} GB/s (copy)"
+             + ("" if part is None else f"; bound: the {part} part's FLOPs and weights at those rates"),
              f"{'tracks':>6} {'way':>6} {'model p50':>10} {'p99':>7} {'arrival->publish p50':>21} {'p99':>7} "
-             f"{'ticks/s':>8} {'naive/node p99':>15}"]
+             f"{'ticks/s':>8} {'KiB/track':>10} {'bound':>8} {'p50/bound':>10} {'naive/node p99':>15}"]
     by_key = {(r["tracks"], r["way"]): r for r in rows}
     for r in rows:
         ratio = (f"{r['publish_p99_ms'] / by_key[(r['tracks'], 'node')]['publish_p99_ms']:.2f}"
                  if r["way"] == "naive" else "")
+        memory = f"{r['bytes_per_track'] / 1024:.0f}" if "bytes_per_track" in r else "-"
+        bound = f"{r['bound_ms']:.3f}ms" if r.get("bound_ms") else "-"
+        over = f"{r['model_p50_ms'] / r['bound_ms']:.1f}" if r.get("bound_ms") else "-"
         lines.append(f"{r['tracks']:>6} {r['way']:>6} {r['model_p50_ms']:>8.3f}ms {r['model_p99_ms']:>5.3f}ms "
-                     f"{r['publish_p50_ms']:>19.3f}ms {r['publish_p99_ms']:>5.3f}ms {r['ticks_per_s']:>8.0f} {ratio:>15}")
+                     f"{r['publish_p50_ms']:>19.3f}ms {r['publish_p99_ms']:>5.3f}ms {r['ticks_per_s']:>8.0f} "
+                     f"{memory:>10} {bound:>8} {over:>10} {ratio:>15}")
     return "\n".join(lines)

@@ -11,6 +11,7 @@ radius (model/window_radius.py); without it every window gets `radius_m`.
 """
 
 import hashlib
+import json
 
 import numpy as np
 
@@ -34,6 +35,8 @@ class PositionsForecaster:
         self.window_radius = contract.window_radius  # (N, 30, 17, 3) seen joints -> (N, H, 17) radii, or None
         self.takes_missing = contract.takes_missing  # NaN in `history` for unseen joints and ticks
         self.estimates_present = "present" in self.model.outputs
+        # {part: {"flops_per_window", "weight_bytes"}} of a lean file (skelcast lean), for the bench; or None
+        self.cost = json.loads(self.model.metadata["cost"]) if "cost" in self.model.metadata else None
         shape = self.model.session.get_inputs()[0].shape
         if list(shape[1:]) != input_shape("positions"):
             expected = ", ".join(map(str, input_shape("positions")))

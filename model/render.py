@@ -74,8 +74,7 @@ def _legend(figure, motion):
                   loc="lower center", ncol=len(kinds), frameon=False)
 
 
-def render(motion, path, title=""):
-    """Write `motion` to `path` (.png strip, .gif or .mp4 animation); returns the number of frames drawn."""
+def _pyplot():
     try:
         import matplotlib
     except ImportError:
@@ -83,6 +82,13 @@ def render(motion, path, title=""):
                           "(from a clone: pip install '.[render]')") from None
     matplotlib.use("Agg")  # files only: no display needed
     from matplotlib import pyplot as plt
+
+    return plt
+
+
+def render(motion, path, title=""):
+    """Write `motion` to `path` (.png strip, .gif or .mp4 animation); returns the number of frames drawn."""
+    plt = _pyplot()
 
     suffix = path.suffix.lower()
     if suffix not in (".png", ".gif", ".mp4"):
@@ -123,3 +129,37 @@ def render(motion, path, title=""):
     animation.FuncAnimation(figure, draw, frames=len(frames)).save(path, writer=writer)
     plt.close(figure)
     return len(frames)
+
+
+COMPARISON_STEPS = (2, 4, 8, 10, 14, 18, 25)  # 80, 160, 320, 400, 560, 720 and 1000 ms: the paper's horizons
+
+
+def render_comparison(motions, path, title=""):
+    """A .png grid in the manner of the paper's Fig. 3: the last observed pose, then the ground truth (first
+    row) and each model's forecast (a row each) at COMPARISON_STEPS. `motions` {model label: Motion} of one
+    clip and start (the same observed frames and truth). Returns the number of panels drawn."""
+    plt = _pyplot()
+    if path.suffix.lower() != ".png":
+        raise RenderError(f"{path}: a comparison of models is a .png grid")
+    first = next(iter(motions.values()))
+    steps = [k for k in COMPARISON_STEPS if first.truth is not None and k <= len(first.truth)
+             and all(m.forecast is not None and k <= len(m.forecast) for m in motions.values())]
+    if not steps:
+        raise RenderError("no step of the truth and every forecast to compare: the clip or a forecast is too short")
+    rows = [("ground truth", "truth", first.truth)] + [(label, "forecast", m.forecast) for label, m in motions.items()]
+    cube = _cube(Motion(first.observed, first.truth, np.concatenate([m.forecast for m in motions.values()]),
+                        first.dt_s))
+    columns = len(steps) + 1
+    figure = plt.figure(figsize=(PANEL_INCHES * 0.8 * columns, PANEL_INCHES * 0.8 * len(rows) + 0.6))
+    for row, (label, kind, poses) in enumerate(rows):
+        ax = figure.add_subplot(len(rows), columns, row * columns + 1, projection="3d")
+        _draw(ax, {"observed": first.observed[-1]}, cube, 0.0, axis_labels=False)
+        ax.text2D(-0.1, 0.5, label, transform=ax.transAxes, rotation=90, va="center", fontsize=11)
+        for column, k in enumerate(steps):
+            ax = figure.add_subplot(len(rows), columns, row * columns + column + 2, projection="3d")
+            _draw(ax, {kind: poses[k - 1]}, cube, k * first.dt_s, axis_labels=False)
+    figure.suptitle(title)
+    figure.subplots_adjust(left=0.03, right=0.99, bottom=0.02, top=0.92, wspace=0.02, hspace=0.15)
+    figure.savefig(path, dpi=80)
+    plt.close(figure)
+    return len(rows) * columns

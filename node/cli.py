@@ -239,7 +239,14 @@ def cmd_render(args):
     from skelcast.model.clips import clip_motion
     from skelcast.model.render import render
 
-    motion, title = clip_motion(args.clip, args.model, args.start, args.track)
+    if len(args.model or []) > 1:
+        from skelcast.model.render import render_comparison
+
+        motions = {Path(m).stem: clip_motion(args.clip, m, args.start, args.track)[0] for m in args.model}
+        title = f"{Path(args.clip).name} from {args.start:.2f} s"
+        print(f"wrote {args.out}: {render_comparison(motions, args.out, title)} panels")
+        return 0
+    motion, title = clip_motion(args.clip, args.model[0] if args.model else None, args.start, args.track)
     print(f"wrote {args.out}: {render(motion, args.out, title)} frames")
     return 0
 
@@ -513,7 +520,8 @@ def build_parser():
 
     p = add("render", cmd_render, "draw observed frames, ground truth and a forecast (PNG strip, GIF, MP4)")
     p.add_argument("--clip", required=True, help="recording (.mcap) or Human3.6M / CMU text file")
-    p.add_argument("--model", help="ONNX model (positions or exp-map) whose forecast is drawn")
+    p.add_argument("--model", nargs="+", help="ONNX model (positions or exp-map) whose forecast is drawn; several: a "
+                                              ".png grid of the truth and each model's forecast (the paper's Fig. 3)")
     p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
     p.add_argument("--track", type=int, help="recording: the track to draw (default: the lowest id)")
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")

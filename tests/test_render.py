@@ -120,3 +120,14 @@ def test_without_matplotlib_render_names_the_extra_to_install(monkeypatch, tmp_p
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     [row] = [line for line in readme.splitlines() if line.startswith("| `skelcast render ")]
     assert "pip install '.[render]'" in row  # the command table names it too
+
+
+def test_render_command_compares_models_in_a_grid_of_the_truth_and_each_forecast(tmp_path, capsys):
+    out = tmp_path / "compare.png"
+    models = [str(XYZ_MODEL), str(REPO / "model/weights/constant_velocity_xyz.onnx")]
+    assert main(["render", "--clip", str(DEMO), "--model", *models, "--start", "3", "--out", str(out)]) == 0
+    # 3 rows (truth, two models) x (the last observed pose + 80, 160, 320, 400 ms: a 10-step forecast)
+    assert f"wrote {out}: 15 panels" in capsys.readouterr().out
+    with Image.open(out) as image:
+        assert image.format == "PNG" and image.width > image.height
+    assert main(["render", "--clip", str(DEMO), "--model", *models, "--out", str(tmp_path / "compare.gif")]) == 2

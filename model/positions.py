@@ -242,19 +242,20 @@ class WorldPositionsModel(nn.Module):
         super().__init__()
         self.predictor = predictor
 
-    def forward(self, history, steps: int = POSITIONS_HORIZON):
-        frame, present, predicted = self.decode_canonical(history, steps)
+    def forward(self, history, steps: int = POSITIONS_HORIZON, filled=None):
+        frame, present, predicted = self.decode_canonical(history, steps, filled)
         forecast = from_window_frame(predicted.unflatten(2, (NUM_JOINTS, 3)), *frame)
         if self.predictor.denoiser is None:
             return forecast
         return forecast, from_window_frame(present.reshape(-1, 1, NUM_JOINTS, 3), *frame)[:, 0]
 
-    def decode_canonical(self, history, steps):
-        """(window frame, starting pose (N, 51), predicted poses (N, steps, 51)), canonical metres."""
+    def decode_canonical(self, history, steps, filled=None):
+        """(window frame, starting pose (N, 51), predicted poses (N, steps, 51)), canonical metres. `filled`: the
+        history's `fill_missing`, when the caller has it already (MocapOrCameraModel)."""
         mask = None
         if self.predictor.masked:
             mask = observed_joints(history)
-            history = fill_missing(history, mask)
+            history = fill_missing(history, mask) if filled is None else filled
         frame = window_frame(history[:, -1])
         canonical = to_window_frame(history, *frame)
         present, predicted = self.predictor.decode(canonical.flatten(2), steps, mask=mask)
@@ -387,7 +388,7 @@ class MocapOrCameraModel(nn.Module):
         share = self.camera_share(filled, seen)
 
         def camera(history, filled):
-            return self.camera(history, steps)
+            return self.camera(history, steps, filled)
 
         def mocap(history, filled):
             forecast = self.mocap(filled, steps)

@@ -341,7 +341,7 @@ def cmd_dropout_check(args):
     from skelcast.node.dropout_check import run_dropout_check
 
     print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads,
-                            args.min_seconds))
+                            args.min_seconds, args.camera))
     return 0
 
 
@@ -612,6 +612,9 @@ def build_parser():
     p.add_argument("--bursts", type=int, nargs="*", default=[3, 5, 10], help="lengths of runs of frames dropped")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
+    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
+                   help="replay every clip as a stereo camera with this depth noise sees it (e.g. 0.02; "
+                        "model/sensor.py, every effect on): noise, missing keypoints and frames, before the drops")
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))

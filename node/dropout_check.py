@@ -21,6 +21,10 @@ was published from that tick; and per forecast step, the realised coverage of th
 every joint-step the node scored during the replay, node/calibration.py, the fraction inside it; the scale
 starts at 1, so the replay's first seconds of adaptation count) and the scale at the end. The node runs
 with its defaults ([node] max_gap_s 0.4, min_history 8, radius target 0.95, learning rate 0.03).
+
+With `camera_noise` every clip is first seen by a simulated stereo camera (`through_camera`): what a robot
+cell's camera would feed the node, before the drops. Coverage is then scored, as in the node, against what
+the camera saw at each step (noise included), not against the true joints.
 """
 
 from collections import defaultdict
@@ -31,6 +35,7 @@ import numpy as np
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import RecordingError, load_frames
+from skelcast.model.sensor import Camera, observe
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
@@ -168,10 +173,12 @@ class DropoutCheck:
     bursts: tuple
     seed: int
     replays: list  # [Replay without drops, Replay with drops]
+    camera_noise: float | None = None  # the clips as a simulated camera with this depth noise saw them
 
     def __str__(self):
+        seen = "" if self.camera_noise is None else f", through a camera with {self.camera_noise:g} depth noise"
         lines = [(f"model {self.model} (takes missing joints: {'yes' if self.takes_missing else 'no'}), "
-                  f"{self.seconds:.1f} s session of " + ", ".join(self.clips)),
+                  f"{self.seconds:.1f} s session of " + ", ".join(self.clips) + seen),
                  f"drops: each frame with probability {self.drop_prob:g}, plus bursts of "
                  f"{', '.join(map(str, self.bursts))} frames (seed {self.seed})"]
         for r in self.replays:
@@ -184,14 +191,30 @@ class DropoutCheck:
         return "\n".join(lines)
 
 
+def through_camera(frames, depth_noise, rng):
+    """`frames` (time order) as a stereo camera with `depth_noise` and every other effect of model/sensor.py at
+    its default sees each track: noisy, with keypoints and whole frames missing (NaN). One camera per track,
+    3 m from where the track ends, at a random bearing."""
+    out = list(frames)
+    for track in sorted({f.track_id for f in frames}):
+        index = [k for k, f in enumerate(frames) if f.track_id == track]
+        seen = observe(np.stack([frames[k].positions for k in index])[None], rng, Camera(depth_noise=depth_noise))[0]
+        for k, positions in zip(index, seen):
+            out[k] = replace(frames[k], positions=positions)
+    return out
+
+
 def run_dropout_check(model_path, clip_paths, drop_prob=0.05, bursts=(3, 5, 10), seed=0, threads=1,
-                      min_seconds=0.0):
-    """A DropoutCheck of a session of clips (`session_frames`) through the node with the model at `model_path`."""
-    clips = []
+                      min_seconds=0.0, camera_noise=None):
+    """A DropoutCheck of a session of clips (`session_frames`) through the node with the model at `model_path`;
+    with `camera_noise`, each clip as a simulated camera sees it (`through_camera`, seeded by `seed`)."""
+    clips, rng = [], np.random.default_rng(seed)
     for path in clip_paths:
         clips.append(load_frames(path))
         if not clips[-1]:
             raise RecordingError(f"{path}: no frames to replay")
+        if camera_noise is not None:
+            clips[-1] = through_camera(clips[-1], camera_noise, rng)
     frames = session_frames(clips, min_seconds)
     forecaster = PositionsForecaster(model_path, threads=threads)
     kept = drop_frames(frames, drop_prob, bursts, seed)
@@ -199,4 +222,4 @@ def run_dropout_check(model_path, clip_paths, drop_prob=0.05, bursts=(3, 5, 10),
                replay(forecaster, kept, "with drops", dropped=len(frames) - len(kept))]
     seconds = (frames[-1].capture_time_ns - frames[0].capture_time_ns) / 1e9
     return DropoutCheck(str(model_path), tuple(map(str, clip_paths)), seconds, forecaster.takes_missing, drop_prob,
-                        tuple(bursts), seed, replays)
+                        tuple(bursts), seed, replays, camera_noise)

@@ -81,3 +81,19 @@ def test_the_cli_replays_a_session_of_several_clips(short_clip, capsys):
     # The list of two 8-s clips played twice, 1 s apart: 34.8 s.
     assert "34.8 s session of" in lines[0] and lines[0].count("short.mcap") == 2
     assert lines[2].startswith(f"no drops: {4 * FRAMES} frames in (0 dropped), a forecast on {4 * (FRAMES - 29)} ")
+
+
+def test_the_camera_option_replays_what_a_camera_feeds_and_the_default_model_keeps_forecasting(short_clip):
+    from skelcast.model.recording import load_frames
+    from skelcast.node.dropout_check import through_camera
+
+    frames = load_frames(short_clip)
+    seen = through_camera(frames, 0.02, np.random.default_rng(0))
+    truth, observed = np.stack([f.positions for f in frames]), np.stack([f.positions for f in seen])
+    assert [(f.capture_time_ns, f.track_id) for f in seen] == [(f.capture_time_ns, f.track_id) for f in frames]
+    assert np.isnan(observed).any() and 0.005 < np.nanmean(np.abs(observed - truth)) < 0.2
+    default = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz_adaptive_lean.onnx"
+    check = run_dropout_check(default, [short_clip], camera_noise=0.02)
+    assert "through a camera with 0.02 depth noise" in str(check).splitlines()[0]
+    plain, dropped = check.replays
+    assert plain.forecast_ticks / plain.ticks_with_a_frame > 0.8 and dropped.forecast_ticks > 0

@@ -29,7 +29,7 @@ from skelcast.model.predictors import load_predictor, training_info
 from skelcast.model.rotations import expmap_to_euler_h36m
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.sensor import Camera, observe
-from skelcast.model.skeleton import forward_kinematics
+from skelcast.model.skeleton import expmap_positions, forward_kinematics
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +101,15 @@ def mpjpe(pred_rows, true_rows):
     return distance_mm.mean(axis=-1).reshape(shape)
 
 
+def joint_speed(last_rows, rows):
+    """The mean joint speed (m/s) of exp-map windows (n, T, 99) after their last observed rows (n, 99), over
+    windows, frames and joints of the canonical root-relative skeleton: how much motion a forecast keeps (a
+    model that slows to a halt tends to 0, zero-velocity is 0)."""
+    rows = np.concatenate([np.asarray(last_rows)[:, None], np.asarray(rows)], axis=1).astype(np.float64)
+    joints = expmap_positions(rows.reshape(-1, rows.shape[-1])).reshape(*rows.shape[:2], -1, 3)
+    return float(np.linalg.norm(np.diff(joints, axis=1), axis=-1).mean() * FPS)
+
+
 def zero_velocity(history_rows, horizon=EXPMAP_HORIZON):
     """(n, horizon, ...): every future frame is the last observed frame (exp-map rows or positions)."""
     history_rows = np.asarray(history_rows)
@@ -157,6 +166,8 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
         {"subject", "metric", "units", "num_windows", "horizons_ms": [...],
          "actions": {action: {"model": [per horizon] or None, "zero_velocity": [per horizon]}},
          "mean": {"model": ..., "zero_velocity": ...}   (plain mean over the evaluated actions),
+         "speed_m_s": {"actions": {action: {"model", "truth"}}, "mean": {"model", "truth"}}  (`joint_speed` of
+                      the forecast and of the recorded future over the whole horizon; "model" None without one),
          "skipped": [actions missing a subaction]}
     """
     if metric not in METRICS:
@@ -165,19 +176,27 @@ def evaluate(predict, h36m_root, subject, metric="euler", num_windows=8, actions
     result = {
         "subject": subject, "metric": metric, "units": "rad" if metric == "euler" else "mm",
         "num_windows": num_windows, "horizons_ms": list(HORIZONS_MS),
-        "actions": {}, "mean": {"model": None, "zero_velocity": None}, "skipped": [],
+        "actions": {}, "mean": {"model": None, "zero_velocity": None},
+        "speed_m_s": {"actions": {}, "mean": {"model": None, "truth": None}}, "skipped": [],
     }
     for action, paths in _actions_with_both_subactions(h36m_root, subject, actions, result["skipped"]):
         history, future = protocol_windows(*(load_h36m(p) for p in paths), num_windows=num_windows)
+        predicted = None if predict is None else _predict(predict, history, action if labelled else None)
         result["actions"][action] = {
-            "model": None if predict is None else _at_horizons(
-                error(_predict(predict, history, action if labelled else None), future)),
+            "model": None if predicted is None else _at_horizons(error(predicted, future)),
             "zero_velocity": _at_horizons(error(zero_velocity(history, EXPMAP_HORIZON), future)),
         }
+        result["speed_m_s"]["actions"][action] = {
+            "model": None if predicted is None else joint_speed(history[:, -1], predicted),
+            "truth": joint_speed(history[:, -1], future)}
     evaluated = list(result["actions"].values())
     for key in ("model", "zero_velocity"):
         if evaluated and evaluated[0][key] is not None:
             result["mean"][key] = [float(v) for v in np.mean([a[key] for a in evaluated], axis=0)]
+    speeds = list(result["speed_m_s"]["actions"].values())
+    for key in ("model", "truth"):
+        if speeds and speeds[0][key] is not None:
+            result["speed_m_s"]["mean"][key] = float(np.mean([a[key] for a in speeds]))
     return result
 
 
@@ -194,6 +213,10 @@ def format_table(result):
             if scores[key] is not None:
                 values = "".join(f"{v:>8.{decimals}f}" for v in scores[key])
                 lines.append(action.ljust(name_width) + label.ljust(15) + values)
+    speed = result.get("speed_m_s", {}).get("mean", {})
+    if speed.get("model") is not None:
+        lines.append(f"mean joint speed over the {result['horizons_ms'][-1]} ms: model {speed['model']:.3f} m/s, "
+                     f"recorded {speed['truth']:.3f} m/s")
     if result["skipped"]:
         lines.append("skipped (a subaction is missing): " + ", ".join(result["skipped"]))
     return "\n".join(lines)

@@ -326,3 +326,17 @@ def test_cmu_positions_windows_are_seeded(cmu_root):
     assert "walking" in first["actions"] and first["skipped"] == []
     world = first["mean"]["world"]
     assert world["constant_velocity"][0] < world["zero_velocity"][0]  # people move: 80 ms
+
+
+def test_the_joint_speed_of_the_truth_is_the_oracles_and_a_frozen_forecast_has_none(fake_root):
+    from skelcast.model.evaluate import joint_speed
+
+    result = evaluate(oracle(fake_root), fake_root, 11, actions=("walking",))
+    speed = result["speed_m_s"]["mean"]
+    assert speed["model"] == pytest.approx(speed["truth"]) and speed["truth"] > 0.05  # a walk moves
+    assert "mean joint speed over the 1000 ms: model" in format_table(result)
+    frozen = evaluate(lambda batch: zero_velocity(batch, 25), fake_root, 11, actions=("walking",))
+    assert frozen["speed_m_s"]["mean"]["model"] == 0.0
+    rows = np.zeros((1, 3, 99))
+    rows[0, :, 0] = [0.0, 0.04, 0.08]  # the root moves 4 cm a frame: root-relative, no joint does
+    assert joint_speed(rows[:, 0], rows[:, 1:]) == 0.0

@@ -34,7 +34,7 @@ The camera stands `distance_m` from the person's last observed pelvis, at a rand
 `camera_height_m`, looking level at the person (the driver's level frame; its pitch only turns the rays).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -164,15 +164,16 @@ def keypoint_offsets(windows, offset_std, rng):
     return windows + world[:, None]
 
 
-def observe(windows, rng, camera=Camera()):
+def observe(windows, rng, camera=Camera(), watched=None):
     """Camera-like keypoints of clean world windows (n, T, 17, 3) metres: same shape, NaN = missing.
 
-    The camera of each window is placed from its last frame's pelvis (`camera_poses`); the effects are
-    applied in the order light and the pipeline meet them (definition, timing, depth, pixels, outliers,
-    then what the detector drops).
+    The camera of each window is placed `distance_m` from `watched` (n, 3), by default its last frame's
+    pelvis (`camera_poses`); the effects are applied in the order light and the pipeline meet them
+    (definition, timing, depth, pixels, outliers, then what the detector drops).
     """
     windows = np.asarray(windows, dtype=np.float64)
-    rotation, position = camera_poses(windows[:, -1, _J["pelvis"]], camera.distance_m, camera.camera_height_m, rng)
+    watched = windows[:, -1, _J["pelvis"]] if watched is None else np.asarray(watched, dtype=np.float64)
+    rotation, position = camera_poses(watched, camera.distance_m, camera.camera_height_m, rng)
     seen = keypoint_offsets(windows, camera.keypoint_offset_m, rng) if camera.keypoint_offset_m else windows
     seen = jittered(seen, camera.jitter_ms, rng) if camera.jitter_ms else seen
     optical = np.einsum("nij,ntkj->ntki", rotation, seen - position[:, None, None])
@@ -184,3 +185,14 @@ def observe(windows, rng, camera=Camera()):
     world = np.einsum("nji,ntkj->ntki", rotation, optical) + position[:, None, None]
     world[missing] = np.nan
     return world.astype(np.float32)
+
+
+def observe_track(positions, rng, camera=Camera()):
+    """A whole recorded track (T, 17, 3) as one fixed camera sees it: looking at the mean of its pelvis path
+    from `distance_m` beyond the farthest the pelvis goes from that mean, so the person is never nearer than
+    `distance_m` (a camera placed from one frame would be walked past, or through, by someone crossing a
+    room)."""
+    pelvis = positions[:, _J["pelvis"]]
+    centre = np.nanmean(pelvis, axis=0)
+    reach = float(np.nanmax(np.linalg.norm((pelvis - centre)[:, :2], axis=-1)))
+    return observe(positions[None], rng, replace(camera, distance_m=camera.distance_m + reach), centre[None])[0]

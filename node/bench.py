@@ -19,7 +19,7 @@ from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FRAME_NS, HISTORY
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import load_frames
-from skelcast.model.sensor import Camera, observe
+from skelcast.model.sensor import Camera, observe_track
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node
 from skelcast.node.track_buffer import TrackBuffer
@@ -37,14 +37,15 @@ def crowd_frames(tracks, ticks, camera_noise=None):
     """Per tick, the frames of every track (copies of the demo clip in rows of 16 people 1 m apart, the rows 2 m
     apart, so 64 tracks stay well inside the node's workspace), on the 25 Hz grid. With `camera_noise` each
     track is what a stereo camera with that depth noise makes of it (model/sensor.py, every effect on, seeded
-    per track): noisy, with joints and frames missing (NaN)."""
+    per track, one fixed camera watching each: model/sensor.py observe_track): noisy, with joints and frames
+    missing (NaN)."""
     clip = load_frames(DEMO_CLIP)[: HISTORY + ticks]
     start = -(-time.time_ns() // FRAME_NS) * FRAME_NS
     positions = np.stack([f.positions for f in clip])[None] + np.stack(
         [np.float32([2.0 * (track // 16), track % 16 - 7.5, 0.0]) for track in range(tracks)])[:, None, None]
     if camera_noise is not None:
-        positions = np.concatenate([observe(track[None], np.random.default_rng(k), Camera(depth_noise=camera_noise))
-                                    for k, track in enumerate(positions)]).astype(np.float32)
+        positions = np.stack([observe_track(track, np.random.default_rng(k), Camera(depth_noise=camera_noise))
+                              for k, track in enumerate(positions)]).astype(np.float32)
     return [[type(frame)(start + k * FRAME_NS, positions[track, k], frame.confidence, track, "bench")
              for track in range(tracks)] for k, frame in enumerate(clip)]
 

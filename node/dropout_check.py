@@ -35,7 +35,7 @@ import numpy as np
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.recording import RecordingError, load_frames
-from skelcast.model.sensor import Camera, observe
+from skelcast.model.sensor import Camera, observe_track
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
@@ -193,12 +193,12 @@ class DropoutCheck:
 
 def through_camera(frames, depth_noise, rng):
     """`frames` (time order) as a stereo camera with `depth_noise` and every other effect of model/sensor.py at
-    its default sees each track: noisy, with keypoints and whole frames missing (NaN). One camera per track,
-    3 m from where the track ends, at a random bearing."""
+    its default sees each track: noisy, with keypoints and whole frames missing (NaN). One fixed camera per
+    track, never nearer than 3 m to it (model/sensor.py `observe_track`)."""
     out = list(frames)
     for track in sorted({f.track_id for f in frames}):
         index = [k for k, f in enumerate(frames) if f.track_id == track]
-        seen = observe(np.stack([frames[k].positions for k in index])[None], rng, Camera(depth_noise=depth_noise))[0]
+        seen = observe_track(np.stack([frames[k].positions for k in index]), rng, Camera(depth_noise=depth_noise))
         for k, positions in zip(index, seen):
             out[k] = replace(frames[k], positions=positions)
     return out

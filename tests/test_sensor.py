@@ -112,3 +112,20 @@ def test_evaluate_names_a_bad_camera_or_seen_frames_value(h36m_root, caplog, arg
 
     assert main(["evaluate", "--metric", "positions", "--h36m-root", str(h36m_root), *argv]) == 2
     assert message in caplog.text
+
+
+def test_a_camera_watching_a_whole_track_is_never_nearer_than_its_distance():
+    from skelcast.model.sensor import Camera, observe_track
+
+    track = np.zeros((100, 17, 3))
+    track[..., 2] = 1.0
+    track[:, :, 0] = np.linspace(-5, 5, 100)[:, None]  # a walk of 10 m along x
+    rng = np.random.default_rng(0)
+    seen = observe_track(track, rng, Camera(depth_noise=0.0, lateral_px=0.0, edge_outlier_prob=0.0, far_side_drop=0.0,
+                                            keypoint_drop=0.0, miss_start=0.0, jitter_ms=0.0, keypoint_offset_m=0.0))
+    np.testing.assert_allclose(seen, track, atol=1e-6)  # every effect off: what was there
+    noisy = observe_track(track, np.random.default_rng(1), Camera(depth_noise=0.02, keypoint_drop=0.0, miss_start=0.0,
+                                                                  far_side_drop=0.0, edge_outlier_prob=0.0))
+    # 2 % of at least 3 m, along the ray: no frame is seen from nearer than the camera's distance
+    error = np.linalg.norm(noisy - track, axis=-1)
+    assert np.nanmedian(error) > 0.02

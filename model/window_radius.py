@@ -40,6 +40,16 @@ ROUGHNESS_UNKNOWN = 20.0  # m/s^2, for a window with no three consecutive ticks 
 SPEED_TICKS, ROUGHNESS_TICKS, UNSEEN_TICKS = 5, 10, 10
 
 
+def nan_median(values, axis):
+    """np.nanmedian along `axis` (NaN where all are NaN), by one sort: NaN sort last. numpy's own takes its
+    masked-array path for arrays this small, about 1 ms per call: most of the node's own time at one track."""
+    ordered = np.sort(values, axis=axis)
+    count = np.isfinite(values).sum(axis=axis, keepdims=True)
+    low = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis)
+    high = np.take_along_axis(ordered, count // 2, axis)
+    return np.where(count > 0, (low + high) / 2, np.nan).squeeze(axis)
+
+
 def window_features(history):
     """(n, 17, len(FEATURES)) float64 of histories (n, 30, 17, 3) metres, NaN where unseen."""
     history = np.asarray(history, dtype=np.float64)
@@ -47,11 +57,11 @@ def window_features(history):
     with warnings.catch_warnings(), np.errstate(all="ignore"):  # all-NaN slices: nothing seen there, filled below
         warnings.simplefilter("ignore", RuntimeWarning)
         steps = np.linalg.norm(np.diff(history[:, -SPEED_TICKS - 1:], axis=1), axis=-1) * FPS
-        joint_speed = np.nanmedian(steps, axis=1)  # (n, 17)
+        joint_speed = nan_median(steps, axis=1)  # (n, 17)
         body_speed = np.nanmean(joint_speed, axis=1, keepdims=True)
         recent = history[:, -ROUGHNESS_TICKS:]
         second = np.linalg.norm(recent[:, 2:] - 2 * recent[:, 1:-1] + recent[:, :-2], axis=-1) * FPS**2
-        roughness = np.nanmedian(second.reshape(len(history), -1), axis=1)
+        roughness = nan_median(second.reshape(len(history), -1), axis=1)
     body_speed = np.nan_to_num(body_speed, nan=0.0)
     joint_speed = np.where(np.isnan(joint_speed), body_speed, joint_speed)  # an unseen joint moves with the body
     roughness = np.nan_to_num(roughness, nan=ROUGHNESS_UNKNOWN)

@@ -100,3 +100,18 @@ def test_fit_radius_writes_a_radius_model_the_node_uses(tmp_path, h36m_root, cap
     windows = moving_windows([0.0, 2.0]).astype(np.float32)
     radius = forecaster.window_radius(windows)
     assert (radius[1] > radius[0]).all()  # faster, wider
+
+
+@pytest.mark.parametrize("share_unseen", [0.0, 0.3, 0.9, 1.0])
+def test_nan_median_is_numpys_bit_for_bit(share_unseen):
+    import warnings
+
+    from skelcast.model.window_radius import nan_median
+
+    rng = np.random.default_rng(1)
+    for shape, axis in (((64, 5, 17), 1), ((2, 136), 1), ((3, 4), 0)):
+        values = rng.normal(size=shape)
+        values[rng.random(shape) < share_unseen] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # numpy warns of all-NaN slices
+            np.testing.assert_array_equal(nan_median(values, axis), np.nanmedian(values, axis=axis))

@@ -158,10 +158,10 @@ class Node:
     @staticmethod
     def _snapshot(track, frame, now_ns):
         buffer = track.buffer
-        history = buffer.window_positions()
+        history, imputed = buffer.window_positions(), buffer.window_imputed()
         return {"history": history, "observed": buffer.newest_positions(),
-                "seen_history": np.where(buffer.window_imputed()[..., None], np.nan, history),
-                "confidence": buffer.window_confidence()[-1], "imputed": buffer.window_imputed()[-1],
+                "seen_history": np.where(imputed[..., None], np.nan, history),
+                "confidence": buffer.newest_confidence(), "imputed": imputed[-1],
                 "history_ticks": buffer.seen_ticks, "last_seen_ns": buffer.last_frame_ns,
                 # Latency runs from the capture, or from the arrival of a frame stamped later than that (a replay
                 # faster than real time, a sensor clock ahead of the host's): never negative.

@@ -228,6 +228,10 @@ class TrackBuffer:
         """(window, 17) float32, interpolated like the positions; 0 for imputed joints."""
         return self._stack("confidence", np.float32, lambda back: np.zeros(_NUM_JOINTS))
 
+    def newest_confidence(self):
+        """(17,) float32: the newest tick's confidence (`window_confidence()[-1]` without the window)."""
+        return self._ticks[-1].confidence.astype(np.float32)
+
     def newest_positions(self):
         """(17, 3) float32: the newest tick's pose, missing joints imputed (no NaN), whatever the model takes."""
         return self._ticks[-1].positions.astype(np.float32)

@@ -59,6 +59,7 @@ def test_25hz_on_the_grid_passes_through_unchanged():
     assert buffer.window_positions().dtype == np.float32
     assert buffer.window_positions().tobytes() == np.stack([f.positions for f in last]).tobytes()
     assert buffer.window_confidence().tobytes() == np.stack([f.confidence for f in last]).tobytes()
+    assert buffer.newest_confidence().tobytes() == last[-1].confidence.tobytes()
     assert not buffer.window_imputed().any()
     assert buffer.window_ticks().tolist() == [f.capture_time_ns for f in last]
     assert buffer.last_tick_ns == buffer.last_frame_ns == frames[-1].capture_time_ns

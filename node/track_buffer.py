@@ -60,7 +60,7 @@ class _Tick(NamedTuple):
     positions: np.ndarray  # (17, 3) float64, imputed where `imputed`
     imputed: np.ndarray  # (17,) bool: missing before imputation
     confidence: np.ndarray  # (17,) float64, 0 where imputed
-    seen_joints: int  # joints not imputed: counted once, read at every tick by `ready` and `seen_ticks`
+    seen_joints: int  # joints not imputed
 
 
 class TrackBuffer:
@@ -89,6 +89,9 @@ class TrackBuffer:
         self.impute = impute
         self.min_history = min_history
         self._ticks = deque(maxlen=window)
+        # Held ticks with fewer than min_joints seen, and with any seen: kept as ticks come and go, since
+        # `ready` and `seen_ticks` are asked at every frame of every track.
+        self._thin_ticks = self._seen_ticks = 0
         self._last = None  # (capture_time_ns, positions, confidence) of the last accepted frame
         self.frames = 0  # accepted frames
         self.rejected_out_of_order = 0
@@ -126,6 +129,7 @@ class TrackBuffer:
         if previous is not None and time_ns - previous[0] > self.max_gap_ns:
             self.gaps += 1
             self._ticks.clear()
+            self._thin_ticks = self._seen_ticks = 0
             previous = None
         # Ticks up to the previous frame were completed by it; alone, a frame completes only its own time.
         after = time_ns - 1 if previous is None else previous[0]
@@ -153,7 +157,10 @@ class TrackBuffer:
         missing = np.isnan(positions[:, 0])
         tick = _Tick(tick_ns, positions.copy(), missing, np.where(missing, 0.0, confidence),
                      _NUM_JOINTS - int(missing.sum()))
+        if len(self._ticks) == self.window:
+            self._count(self._ticks[0], -1)  # about to leave the window
         self._ticks.append(tick)
+        self._count(tick, 1)
         if missing.any():
             earlier = list(self._ticks)[:-1]  # the ticks that share the window with this one
             for joint in np.flatnonzero(missing):  # parents first: CANONICAL_PARENTS lists them so
@@ -177,14 +184,17 @@ class TrackBuffer:
         """Imputing: `window` consecutive ticks are held, each with at least `min_joints` real joints.
         Otherwise: `min_history` seen ticks, the newest with at least `min_joints` real joints."""
         if self.impute:
-            return len(self._ticks) == self.window and all(
-                tick.seen_joints >= self.min_joints for tick in self._ticks)
+            return len(self._ticks) == self.window and self._thin_ticks == 0
         return (self.seen_ticks >= self.min_history and self._ticks[-1].seen_joints >= self.min_joints)
 
     @property
     def seen_ticks(self):
         """How many of the window's ticks had at least one joint seen (not a hole, not before the track began)."""
-        return sum(tick.seen_joints > 0 for tick in self._ticks)
+        return self._seen_ticks
+
+    def _count(self, tick, sign):
+        self._thin_ticks += sign * (tick.seen_joints < self.min_joints)
+        self._seen_ticks += sign * (tick.seen_joints > 0)
 
     @property
     def last_tick_ns(self):

@@ -400,3 +400,23 @@ def test_only_a_buffer_for_a_model_that_takes_missing_joints_bridges_or_starts_s
         TrackBuffer(0, min_history=8)
     with pytest.raises(ValueError, match="min_history must be 1..30, got 31"):
         TrackBuffer(0, impute=False, min_history=31)
+
+
+@pytest.mark.parametrize("impute", [True, False])
+def test_ready_and_seen_ticks_follow_the_held_ticks_through_holes_gaps_and_restarts(impute):
+    rng = np.random.default_rng(3)
+    buffer = TrackBuffer(0, impute=impute, **({} if impute else {"max_gap_ns": 400_000_000, "min_history": 8}))
+    time_ns = 0
+    for _ in range(400):
+        time_ns += int(rng.choice([FRAME_NS, FRAME_NS, FRAME_NS, 3 * FRAME_NS, 15 * FRAME_NS]))
+        positions = motion([time_ns])[0].copy()
+        positions[rng.random(17) < rng.choice([0.0, 0.2, 0.8])] = np.nan
+        buffer.add(make_frame(time_ns, positions))
+        if not len(buffer):
+            continue
+        seen = np.array([17 - tick.imputed.sum() for tick in buffer._ticks])  # counted afresh from the held ticks
+        assert buffer.seen_ticks == int((seen > 0).sum())
+        if impute:
+            assert buffer.ready == (len(buffer) == HISTORY and bool((seen >= MIN_JOINTS).all()))
+        else:
+            assert buffer.ready == ((seen > 0).sum() >= 8 and seen[-1] >= MIN_JOINTS)

@@ -78,6 +78,7 @@ def test_the_shipped_lean_model_forecasts_as_its_reference_and_the_node_takes_it
         assert np.abs(shipped[name] - reference[name]).max() < LEAN_TOLERANCE_M
     forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_lean.onnx")
     assert forecaster.takes_missing and forecaster.window_radius is not None
+    assert forecaster.name == "mhu_xyz_adaptive_lean"  # what the node's messages and status call it
 
 
 def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_without_its_parts(tmp_path, monkeypatch):

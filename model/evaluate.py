@@ -243,6 +243,15 @@ def markdown_tables(named_results, actions, decimals=3):
 
     sections = [f"Mean over {len(first['actions'])} actions\n\n" + table(lambda r: r["mean"])]
     sections += [f"{action}\n\n" + table(lambda r, a=action: r["actions"][a]) for action in actions]
+    with_speed = {label: r["speed_m_s"] for label, r in named_results.items()
+                  if r.get("speed_m_s", {}).get("mean", {}).get("model") is not None}  # older results lack it
+    if with_speed:
+        truth = next(iter(with_speed.values()))["mean"]["truth"]
+        lines = [f"Mean joint speed of the {first['horizons_ms'][-1]}-ms forecast (m/s; the recorded future: {truth:.3f})",
+                 "", "| | mean | share of the recorded |", "|---|---|---|"]
+        lines += [f"| {label} | {speed['mean']['model']:.3f} | {speed['mean']['model'] / truth:.0%} |"
+                  for label, speed in with_speed.items()]
+        sections.append("\n".join(lines))
     return "\n\n".join(sections)
 
 

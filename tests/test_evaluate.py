@@ -19,6 +19,7 @@ from skelcast.model.evaluate import (
     evaluate_positions,
     format_positions_table,
     format_table,
+    markdown_tables,
     mpjpe,
     position_errors,
     protocol_windows,
@@ -335,6 +336,7 @@ def test_the_joint_speed_of_the_truth_is_the_oracles_and_a_frozen_forecast_has_n
     speed = result["speed_m_s"]["mean"]
     assert speed["model"] == pytest.approx(speed["truth"]) and speed["truth"] > 0.05  # a walk moves
     assert "mean joint speed over the 1000 ms: model" in format_table(result)
+    assert "| oracle | " + f"{speed['model']:.3f} | 100% |" in markdown_tables({"oracle": result}, [])
     frozen = evaluate(lambda batch: zero_velocity(batch, 25), fake_root, 11, actions=("walking",))
     assert frozen["speed_m_s"]["mean"]["model"] == 0.0
     rows = np.zeros((1, 3, 99))

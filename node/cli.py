@@ -340,6 +340,13 @@ def cmd_dropout_check(args):
     bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
     from skelcast.node.dropout_check import run_dropout_check
 
+    ranges = (("--drop-prob", args.drop_prob, 0.0, 1.0), ("--min-seconds", args.min_seconds, 0.0, 3600.0),
+              ("--camera", args.camera, 0.0, 0.2))
+    for name, value, low, high in ranges:
+        if value is not None and not low <= value <= high:  # NaN fails too
+            raise CommandError(f"{name} must be in [{low:g}, {high:g}], got {value}")
+    if any(length < 1 for length in args.bursts):
+        raise CommandError(f"--bursts lengths must be at least 1 frame, got {args.bursts}")
     print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads,
                             args.min_seconds, args.camera))
     return 0

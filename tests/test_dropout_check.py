@@ -97,3 +97,15 @@ def test_the_camera_option_replays_what_a_camera_feeds_and_the_default_model_kee
     assert "through a camera with 0.02 depth noise" in str(check).splitlines()[0]
     plain, dropped = check.replays
     assert plain.forecast_ticks / plain.ticks_with_a_frame > 0.8 and dropped.forecast_ticks > 0
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--min-seconds", "-5", "--min-seconds must be in [0, 3600], got -5.0"),
+    ("--min-seconds", "nan", "--min-seconds must be in [0, 3600], got nan"),
+    ("--drop-prob", "1.5", "--drop-prob must be in [0, 1], got 1.5"),
+    ("--camera", "-0.02", "--camera must be in [0, 0.2], got -0.02"),
+    ("--bursts", "0", "--bursts lengths must be at least 1 frame, got [0]"),
+])
+def test_the_cli_names_an_option_out_of_range(short_clip, caplog, flag, value, message):
+    assert main(["dropout-check", "--model", str(MODEL), "--clip", str(short_clip), flag, value]) == 2
+    assert message in caplog.text

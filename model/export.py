@@ -257,7 +257,8 @@ def forecast_cost(model):
     """{part: {"flops_per_window", "weight_bytes"}} of a positions torch model (one part unless combined):
     multiply-adds counted by torch's FlopCounterMode on one window (2 FLOPs each), and the fp32 bytes of its
     weights, all of which a forecast reads."""
-    parts = {"mocap": model.mocap, "camera": model.camera} if isinstance(model, MocapOrCameraModel) else {"model": model}
+    combined = isinstance(model, MocapOrCameraModel)
+    parts = {"mocap": model.mocap, "camera": model.camera} if combined else {"model": model}
     cost = {}
     for role, part in parts.items():
         with torch.no_grad(), FlopCounterMode(display=False) as counter:

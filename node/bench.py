@@ -54,10 +54,12 @@ def core_rates():
     """(GFLOP/s, GB/s) of one core of this machine: the best of a few float32 1024^3 matrix products, and of
     copies of a 256 MB array (bytes read and written), in a child process whose BLAS has one thread."""
     code = ("import time, numpy as np\n"
-            "a = np.ones((1024, 1024), np.float32); b = a.copy(); big = np.ones(2 ** 26, np.float32); out = big.copy()\n"
+            "a = np.ones((1024, 1024), np.float32); b = a.copy()\n"
+            "big = np.ones(2 ** 26, np.float32); out = big.copy()\n"
             "def best(f, n):\n    t = []\n    for _ in range(n):\n"
             "        s = time.perf_counter(); f(); t.append(time.perf_counter() - s)\n    return min(t)\n"
-            "print(2 * 1024 ** 3 / best(lambda: a @ b, 10) / 1e9, 2 * big.nbytes / best(lambda: np.copyto(out, big), 5) / 1e9)")
+            "print(2 * 1024 ** 3 / best(lambda: a @ b, 10) / 1e9,\n"
+            "      2 * big.nbytes / best(lambda: np.copyto(out, big), 5) / 1e9)")
     single = {**os.environ, **{k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}}
     flops, bandwidth = subprocess.run([sys.executable, "-c", code], env=single, capture_output=True, text=True,
                                       check=True).stdout.split()
@@ -175,7 +177,7 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
 
 
 def format_rows(rows, rates, part, model_path, threads, camera_noise=None):
-    source = "the demo clip" if camera_noise is None else f"the demo clip through a camera, {camera_noise:g} depth noise"
+    source = "the demo clip" + ("" if camera_noise is None else f" through a camera, {camera_noise:g} depth noise")
     lines = [f"model {model_path}, onnxruntime threads {threads}, input {source}",
              f"one core: {rates[0]:.0f} GFLOP/s (float32 matrix product), {rates[1]:.1f} GB/s (copy)"
              + ("" if part is None else f"; bound: the {part} part's FLOPs and weights at those rates"),

@@ -273,6 +273,9 @@ def write_lean(model, out, threads=1):
     metadata and figures (the forecasts are the same to LEAN_TOLERANCE_M, which this checks on
     `lean_check_windows`, else ModelFileError) and its `cost`. Returns (out, the largest difference in metres)."""
     model, out = Path(model), Path(out)
+    representation = OnnxForecaster(model).contract().representation
+    if representation != "positions":
+        raise ModelFileError(f"{model}: a {representation} model; lean folds the node's positions models")
     folded = lean(_parts_of(model))
     _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
                 [o for o in OnnxForecaster(model).outputs])

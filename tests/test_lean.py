@@ -90,6 +90,8 @@ def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_witho
     with pytest.raises(ModelFileError, match="more than 0.0 m; not written"):
         export.write_lean(WEIGHTS / "mhu_xyz.onnx", tmp_path / "lean.onnx")
     assert not (tmp_path / "lean.onnx").exists()
+    with pytest.raises(ModelFileError, match="mhu_h36m.onnx: a expmap model; lean folds the node's positions models"):
+        export.write_lean(WEIGHTS / "mhu_h36m.onnx", tmp_path / "lean.onnx")
     shutil.copy(WEIGHTS / "mhu_xyz_adaptive.onnx", tmp_path / "alone.onnx")
     with pytest.raises(ModelFileError, match="combines mhu_xyz.onnx .* not found beside it"):
         export.write_lean(tmp_path / "alone.onnx", tmp_path / "lean.onnx")

@@ -328,6 +328,7 @@ def cmd_bench(args):
     """Forecast and arrival-to-publish latency for 1, 4 and 16 tracks, the node's way and the naive way."""
     from skelcast.node.bench import format_rows, run_bench
 
+    check_ranges(("--camera", args.camera, 0.0, CAMERA_NOISE_MAX))
     model = args.model or load_config(args.config)["model"]["path"]
     rows, rates, part = run_bench(model, args.tracks, args.ticks, args.threads, camera_noise=args.camera,
                                   naive=not args.no_naive)
@@ -335,16 +336,23 @@ def cmd_bench(args):
     return 0
 
 
+CAMERA_NOISE_MAX = 0.2  # a depth error of 20 % of the distance: past any stereo camera worth simulating
+
+
+def check_ranges(*ranges):
+    """CommandError naming the first (option, value, low, high) whose value is outside [low, high] (NaN too)."""
+    for name, value, low, high in ranges:
+        if value is not None and not low <= value <= high:
+            raise CommandError(f"{name} must be in [{low:g}, {high:g}], got {value}")
+
+
 def cmd_dropout_check(args):
     """Replay a session of clips through the node as it is and with frames dropped (seeded: at random, plus
     bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
     from skelcast.node.dropout_check import run_dropout_check
 
-    ranges = (("--drop-prob", args.drop_prob, 0.0, 1.0), ("--min-seconds", args.min_seconds, 0.0, 3600.0),
-              ("--camera", args.camera, 0.0, 0.2))
-    for name, value, low, high in ranges:
-        if value is not None and not low <= value <= high:  # NaN fails too
-            raise CommandError(f"{name} must be in [{low:g}, {high:g}], got {value}")
+    check_ranges(("--drop-prob", args.drop_prob, 0.0, 1.0), ("--min-seconds", args.min_seconds, 0.0, 3600.0),
+                 ("--camera", args.camera, 0.0, CAMERA_NOISE_MAX))
     if any(length < 1 for length in args.bursts):
         raise CommandError(f"--bursts lengths must be at least 1 frame, got {args.bursts}")
     print(run_dropout_check(args.model, args.clip, args.drop_prob, args.bursts, args.seed, args.threads,

@@ -286,6 +286,11 @@ def test_the_bench_camera_crowd_is_noisy_and_holed_and_seeded_per_person():
     assert not np.allclose(np.nan_to_num(seen[:, 0] - truth[:, 0]), np.nan_to_num(seen[:, 1] - truth[:, 1]))
 
 
+def test_bench_names_a_camera_noise_out_of_range(caplog):
+    assert main(["bench", "--tracks", "1", "--ticks", "5", "--camera", "-0.1"]) == 2
+    assert "--camera must be in [0, 0.2], got -0.1" in caplog.text
+
+
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()

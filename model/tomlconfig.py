@@ -1,7 +1,8 @@
 """TOML configuration files read with tomllib and checked against a schema (numpy-free, torch-free).
 
-A schema maps section -> key -> Key. Every key is required and typed; an unknown, missing or mistyped
-key is a ConfigError naming the file and the key. A float is finite (no nan or inf: no setting means
+A schema maps section -> key -> Key. Every key is typed and required unless it has a default (a key added
+after files and trained models already existed without it, whose behaviour then was the default); an
+unknown, missing or mistyped key is a ConfigError naming the file and the key. A float is finite (no nan or inf: no setting means
 "for ever" or "unknown"), and a list with a `length` has exactly that many items. Paths are resolved
 relative to the config file's folder, so a config works from any working directory; a path written "package:<path>" is relative to
 the installed skelcast packages instead (the shipped model and demo clip), so it also works in a config
@@ -25,6 +26,7 @@ class Key:
     item: type = None  # the type of a list's items
     optional: bool = False  # a Path that may be "" (read as None)
     length: int = None  # a list's exact number of items (None: any)
+    default: object = None  # the value of a key the file leaves out (None: the key is required)
 
 
 class ConfigError(ValueError):
@@ -91,7 +93,8 @@ def load_toml(path, schema, overrides=()):
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the config file: {exc}") from None
     for section, key, value in overrides:
-        if not isinstance(raw.get(section), dict) or key not in raw[section]:
+        defaulted = key in schema.get(section, {}) and schema[section][key].default is not None
+        if not isinstance(raw.get(section), dict) or (key not in raw[section] and not defaulted):
             raise ConfigError(f"{path}: override of [{section}] {key}: the file has no such key")
         raw[section][key] = value
     unknown = sorted(set(raw) - set(schema))
@@ -107,8 +110,16 @@ def load_toml(path, schema, overrides=()):
         extra = sorted(set(table) - set(keys))
         if extra:
             raise ConfigError(f"{path}: unknown key [{section}] {extra[0]} (known: {', '.join(keys)})")
-        missing = [name for name in keys if name not in table]
+        missing = [name for name, key in keys.items() if name not in table and key.default is None]
         if missing:
             raise ConfigError(f"{path}: missing key [{section}] {missing[0]}")
-        config[section] = {name: _check(path, section, name, key, table[name]) for name, key in keys.items()}
+        config[section] = {name: _check(path, section, name, key, table.get(name, key.default))
+                           for name, key in keys.items()}
     return config
+
+
+def with_defaults(config, schema):
+    """A config saved before some keys existed ({section: {key: value}}), with those keys at their defaults."""
+    return {section: {**{name: key.default for name, key in keys.items() if key.default is not None},
+                      **config.get(section, {})} for section, keys in schema.items()} | {
+        section: values for section, values in config.items() if section not in schema}

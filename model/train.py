@@ -37,7 +37,7 @@ from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.sensor import Camera
-from skelcast.model.tomlconfig import ConfigError, Key, load_toml
+from skelcast.model.tomlconfig import ConfigError, Key, load_toml, with_defaults
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +83,9 @@ TRAIN_SCHEMA = {
         "validate_every": Key(int),
         "checkpoint_every": Key(int),
         "threads": Key(int),
+        # "bf16": the training forward pass under bfloat16 autocast (AMX), about half the step time of the
+        # recurrent baselines on the development machine; validation and export stay float32
+        "precision": Key(str, ("fp32", "bf16"), default="fp32"),
     },
 }
 
@@ -240,7 +243,9 @@ class Trainer:
 
     def resume(self):
         state = load_state(self.checkpoint_path)
-        differs = config_differences(state["config"], json.loads(json.dumps(self.config, default=str)))
+        schema = POSITIONS_SCHEMA if self.config["model"]["representation"] == "positions" else TRAIN_SCHEMA
+        differs = config_differences(with_defaults(state["config"], schema),
+                                     json.loads(json.dumps(self.config, default=str)))
         if differs:
             raise ConfigError(f"{self.checkpoint_path} was trained with another config ({', '.join(differs)}): "
                               "resume with the same config and --set overrides")
@@ -264,7 +269,8 @@ class Trainer:
     def train_step(self):
         data, train = self.config["data"], self.config["train"]
         windows, picks = sample_windows(self.sequences, data["history"] + data["future"], train["batch_size"], self.rng)
-        loss = self.batch_loss(windows, picks[:, 0])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=train["precision"] == "bf16"):
+            loss = self.batch_loss(windows, picks[:, 0])
         if not torch.isfinite(loss):  # no update from this batch; the schedule still counts it
             self.schedule.step()
             self.step += 1
@@ -337,6 +343,9 @@ class PositionsTrainer(Trainer):
         self.model_config = model_config(self.config)
         self.forecaster = build_model(self.model_config, feature_stats(canonical[:, :data["history"]]))
         check_augmentation(self.config["augment"], data["history"])
+        if self.config["train"]["precision"] != "fp32":  # canonical frames are metres rotated by matmuls
+            raise ConfigError("[train] precision: a positions model trains in fp32 only (bf16 is measured for "
+                              f"the exp-map models), got {self.config['train']['precision']!r}")
         donor = self.config["train"]["init_from"]
         if donor:  # the donor's feature statistics come with its weights
             if not donor.is_file():

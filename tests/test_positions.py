@@ -293,6 +293,7 @@ def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_f
     ("augment", "clean_prob", -0.1, "[augment] clean_prob is a probability in [0, 1], got -0.1"),
     ("augment", "min_history", 1, "[augment] min_history must be in [2, 30] frames, got 1"),
     ("train", "init_from", Path("/nonexistent/model.onnx"), "[train] init_from: model file /nonexistent/model.onnx"),
+    ("train", "precision", "bf16", "[train] precision: a positions model trains in fp32 only"),
 ])
 def test_a_bad_camera_training_key_is_named(h36m_root, tmp_path, section, key, value, message):
     from skelcast.model.tomlconfig import ConfigError

@@ -17,8 +17,8 @@ from skelcast.model.evaluate import evaluate
 from skelcast.model.expmap import offset_poses, training_loss
 from skelcast.model.export import export_onnx
 from skelcast.model.runtime import OnnxForecaster
-from skelcast.model.tomlconfig import ConfigError, parse_override
-from skelcast.model.train import Trainer, load_train_config
+from skelcast.model.tomlconfig import ConfigError, parse_override, with_defaults
+from skelcast.model.train import TRAIN_SCHEMA, Trainer, load_train_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "model" / "configs"
@@ -145,6 +145,33 @@ def test_resume_refuses_another_config(h36m_root, tmp_path):
     changed["train"]["threads"] = 2  # a machine setting: allowed to differ
     with pytest.raises(ConfigError, match=r"\[loss\] gram_weight: 1.0 -> 0.0"):
         Trainer(changed, tmp_path / "run").resume()
+
+
+def test_bf16_precision_trains_under_autocast_and_defaults_to_fp32_for_older_files_and_runs(h36m_root, tmp_path):
+    assert load_train_config(CONFIGS / "mhu_full.toml")["train"]["precision"] == "fp32"  # the file has no key
+    override = load_train_config(CONFIGS / "mhu_full.toml", [parse_override('train.precision="bf16"')])
+    assert override["train"]["precision"] == "bf16"
+    with pytest.raises(ConfigError, match=r"\[train\] precision must be one of \['fp32', 'bf16'\], got 'fp16'"):
+        load_train_config(CONFIGS / "mhu_full.toml", [parse_override('train.precision="fp16"')])
+    config = small_config(h36m_root, "mhu_full.toml", learning_rate=0.003)
+    config["model"].update(architecture="erd", hidden_dim=64)
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        config["train"]["precision"] = precision
+        runs[precision] = Trainer(copy.deepcopy(config), tmp_path / precision)
+        runs[precision].run(steps=20, log_every=10)
+    fp32, bf16 = losses(tmp_path / "fp32"), losses(tmp_path / "bf16")
+    assert bf16[1] < bf16[0] and fp32[1] < fp32[0]
+    assert fp32 != bf16 and np.allclose(fp32, bf16, rtol=0.1)  # same seed and data: only the arithmetic differs
+    # A run saved before the key existed resumes as fp32, and refuses to go on in bf16.
+    state = torch.load(tmp_path / "fp32" / "checkpoint.pt", weights_only=False)
+    del state["config"]["train"]["precision"]
+    torch.save(state, tmp_path / "fp32" / "checkpoint.pt")
+    config["train"]["precision"] = "fp32"
+    Trainer(copy.deepcopy(config), tmp_path / "fp32").resume()
+    config["train"]["precision"] = "bf16"
+    with pytest.raises(ConfigError, match=r"\[train\] precision: 'fp32' -> 'bf16'"):
+        Trainer(config, tmp_path / "fp32").resume()
 
 
 @pytest.mark.parametrize("architecture", ["res_gru", "erd", "lstm3lr"])
@@ -315,7 +342,7 @@ def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_
     shipped_config = json.loads(model.metadata["training_config"])
     config = json.loads(json.dumps(load_train_config(CONFIGS / "mhu_full_offset.toml"), default=str))
     shipped_config["data"]["h36m_root"] = config["data"]["h36m_root"]  # the exporting machine's path
-    assert shipped_config == config  # `skelcast train --config model/configs/mhu_full_offset.toml` retrains it
+    assert with_defaults(shipped_config, TRAIN_SCHEMA) == config  # `skelcast train --config model/configs/mhu_full_offset.toml` retrains it
     assert model.metadata["history"] == "30" and model.metadata["horizon"] == "25"
 
 

@@ -396,8 +396,8 @@ class MocapOrCameraModel(nn.Module):
                 forecast = forecast[0]
             return forecast, filled[:, -1].clone()  # a branch may not return a view of its input
 
-        def unused(history, filled):
-            return torch.zeros_like(history[:, :steps]), torch.zeros_like(history[:, -1])
+        def unused(history, filled):  # contiguous, as the other branch's outputs, whatever the input's strides
+            return history.new_zeros(history[:, :steps].shape), history.new_zeros(history[:, -1].shape)
 
         camera_forecast, camera_present = torch.cond((share > 0).any(), camera, unused, (history, filled))
         mocap_forecast, mocap_present = torch.cond((share < 1).any(), mocap, unused, (history, filled))

@@ -65,6 +65,9 @@ def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
         torch.testing.assert_close(torch.cat([alone[0][k], alone[1][k]]), mixed[k])
     torch.testing.assert_close(alone[0][0], parts[0])  # rigid, complete: the mocap part's forecast
     torch.testing.assert_close(alone[1][0], parts[1][0])
+    strided = torch.cat([mocap, camera]).permute(0, 1, 3, 2).contiguous().permute(0, 1, 3, 2)  # as numpy may give
+    with torch.no_grad():
+        torch.testing.assert_close(combined(strided)[0], mixed[0])  # torch.cond wants alike branches
 
 
 def test_the_shipped_lean_model_forecasts_as_its_reference_and_the_node_takes_it():

@@ -268,31 +268,46 @@ def forecast_cost(model):
     return cost
 
 
-def write_lean(model, out, threads=1):
+def write_lean(model, out, threads=1, widths=None, roots=None):
     """`skelcast lean`: write `out`, the lean twin (model/lean.py) of the positions model file `model`, with its
     metadata and figures (the forecasts are the same to LEAN_TOLERANCE_M, which this checks on
-    `lean_check_windows`, else ModelFileError) and its `cost`. Returns (out, the largest difference in metres)."""
+    `lean_check_windows`, else ModelFileError) and its `cost`. Returns (out, the largest difference in metres).
+
+    With `widths` (attention dimensions, MHU context units) the twin is also narrowed to them, chosen on the same
+    windows. That is an approximation: the difference is recorded, not held to the tolerance, and the figures
+    that depend on the forecasts (subject-11 validation, radii and their coverage, per-window radii) are
+    measured again on `roots` (h36m_root, cmu_root), as `skelcast export` measures them."""
     model, out = Path(model), Path(out)
     representation = OnnxForecaster(model).contract().representation
     if representation != "positions":
         raise ModelFileError(f"{model}: a {representation} model; lean folds the node's positions models")
-    folded = lean(_parts_of(model))
-    _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
-                [o for o in OnnxForecaster(model).outputs])
-    windows = lean_check_windows(np.random.default_rng(0))
     original = OnnxForecaster(model, threads)
+    windows = lean_check_windows(np.random.default_rng(0))
     if not original.contract().takes_missing:
         windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    folded = lean(_parts_of(model), widths, torch.from_numpy(windows))
+    _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
+                [o for o in original.outputs])
     difference = float(np.abs(OnnxForecaster(out, threads)(windows) - original(windows)).max())
-    if not difference <= LEAN_TOLERANCE_M:
+    if not widths and not difference <= LEAN_TOLERANCE_M:
         out.unlink()
         raise ModelFileError(f"{out}: the lean graph forecasts up to {difference:.2e} m from {model.name}'s, more "
                              f"than {LEAN_TOLERANCE_M} m; not written")
-    _add_metadata(out, dict(original.metadata) | {
-        "name": out.stem,
-        "graph": json.dumps({"lean_of": model.name, "sha256": sha256(model), "max_difference_m": difference,
-                             "checked_on": f"{len(windows)} demo-clip windows, mocap and camera-like"}),
-        "cost": json.dumps(forecast_cost(folded))})
+    graph = {"lean_of": model.name, "sha256": sha256(model), "max_difference_m": difference,
+             "checked_on": f"{len(windows)} demo-clip windows, mocap and camera-like"}
+    metadata = dict(original.metadata)
+    if widths:
+        graph["narrowed"] = {"attention_width": widths[0], "context_width": widths[1],
+                             "chosen_on": graph["checked_on"]}
+        radius, count, calibration, validation = _positions_figures(OnnxForecaster(out, threads), *roots)
+        metadata |= positions_metadata(out.stem, radius, count, metadata.get("trained_on", "unknown"),
+                                       takes_missing=original.contract().takes_missing) | {
+            "git_commit": git_commit(), "validation": json.dumps(validation["mean"]),
+            "radius_calibration": json.dumps(calibration)}
+    _add_metadata(out, metadata | {"name": out.stem, "graph": json.dumps(graph),
+                                   "cost": json.dumps(forecast_cost(folded))})
+    if widths:
+        write_window_radius(out, *roots, threads)
     return out, difference
 
 

@@ -19,6 +19,13 @@ so the embeddings are never formed: per window the keys cost one (x_dim + E) x A
 (x_dim x E) + (2E x E) + (E x A), and each decoding step sums x and r under alpha instead of e. The products
 are folded in float64 once, when the lean model is built. tests/test_lean.py checks it against the model it
 was made from.
+
+Narrowing (`FoldedPredictor.narrow`, `skelcast lean --attention-width A --context-width H`) is the one
+approximation here: a trained model uses few of its attention dimensions and MHU context units, so the
+others are cut. An attention dimension j enters the score as w_j tanh(.)_j (eq. 3), and the softmax (eq. 4)
+ignores what is the same for every frame, so it counts as |w_j| times the spread of tanh(.)_j over the frames
+of a window; an MHU context unit i enters v (eq. 6) as W_v[:, i] ReLU(.)_i, so it counts as ||W_v[:, i]|| times
+the root mean square of ReLU(.)_i. Both are measured on the windows given, and the largest are kept.
 """
 
 import copy
@@ -26,6 +33,7 @@ import copy
 import torch
 from torch import nn
 
+from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.mhu import MotionContext
 from skelcast.model.positions import MocapOrCameraModel, WorldPositionsModel
 
@@ -59,6 +67,38 @@ class FoldedPredictor(nn.Module):
         self.predictor = copy.deepcopy(predictor)  # without the layers folded away, so its weights are what runs
         self.predictor.embedding.second = self.predictor.context.key = self.predictor.mhu.context_in = None
         self.masked, self.denoiser = self.predictor.masked, self.predictor.denoiser
+        self.trace = None  # while `narrow` measures: the attention features and context units of each step
+
+    @property
+    def widths(self):
+        """(attention dimensions, MHU context units) the forecast uses."""
+        return self.key_of_r.out_features, self.context_in_of_r.out_features
+
+    def narrow(self, run, attention_width, context_width):
+        """Keep the `attention_width` attention dimensions and `context_width` MHU context units that count most
+        (the module docstring says how) in the forecasts of `run()`, a call of the model on typical windows."""
+        for name, width, now in zip(("attention_width", "context_width"), (attention_width, context_width),
+                                    self.widths):
+            if not 1 <= width <= now:
+                raise ValueError(f"{name} must be 1 to {now}, the model's, got {width}")
+        self.trace = {"attention": [], "context": []}
+        with torch.no_grad():
+            run()
+        trace, self.trace = self.trace, None
+        p = self.predictor
+        features = torch.cat(trace["attention"])
+        spread = (features - features.mean(1, keepdim=True)).pow(2).mean((0, 1)).sqrt()
+        attention = _largest(p.context.score.weight[0].abs() * spread, attention_width)
+        context = _largest(torch.cat(trace["context"]).pow(2).mean(0).sqrt() * p.mhu.context_out.weight.norm(dim=0),
+                           context_width)
+        with torch.no_grad():
+            p.context.query = _linear(p.context.query.weight[attention])
+            p.context.score = _linear(p.context.score.weight[:, attention])
+            self.key_of_x = _linear(self.key_of_x.weight[attention], self.key_of_x.bias[attention])
+            self.key_of_r = _linear(self.key_of_r.weight[attention])
+            self.context_in_of_x = _linear(self.context_in_of_x.weight[context], self.context_in_of_x.bias[context])
+            self.context_in_of_r = _linear(self.context_in_of_r.weight[context])
+            p.mhu.context_out = _linear(p.mhu.context_out.weight[:, context])
 
     def decode(self, history, steps, label=None, mask=None):
         """As MHUPredictor.decode: (starting pose (N, D), predicted poses (N, steps, D))."""
@@ -72,14 +112,29 @@ class FoldedPredictor(nn.Module):
         for _ in range(steps):
             alpha = p.context.weights(x, keys, frames).unsqueeze(1)  # (N, 1, T)
             context_in = self.context_in_of_x(alpha @ observed) + self.context_in_of_r(alpha @ rectified)
+            if self.trace is not None:
+                self.trace["attention"].append(p.context.features(x, keys))
+                self.trace["context"].append(torch.relu(context_in.squeeze(1)))
             state, _ = p.mhu.update(x, context_in.squeeze(1))
             pose, x = p.next_frame(state, pose)
             predictions.append(pose)
         return start, torch.stack(predictions, dim=1)
 
 
-def lean(model):
-    """The lean twin of a positions model (WorldPositionsModel or MocapOrCameraModel), in eval mode."""
+def _largest(importance, count):
+    """The indices of the `count` largest entries, in their original order."""
+    return torch.argsort(importance, descending=True)[:count].sort().values
+
+
+def lean(model, widths=None, windows=None):
+    """The lean twin of a positions model (WorldPositionsModel or MocapOrCameraModel), in eval mode.
+
+    With `widths` (attention dimensions, MHU context units), narrowed to them on `windows` (N, 30, 17, 3, NaN
+    where unseen): a combined model's mocap part on those seen whole, its camera part on all of them."""
     if isinstance(model, MocapOrCameraModel):
-        return MocapOrCameraModel(lean(model.mocap), lean(model.camera)).eval()
-    return WorldPositionsModel(FoldedPredictor(model.predictor)).eval()
+        whole = None if windows is None else windows[~torch.isnan(windows).flatten(1).any(1)]
+        return MocapOrCameraModel(lean(model.mocap, widths, whole), lean(model.camera, widths, windows)).eval()
+    twin = WorldPositionsModel(FoldedPredictor(model.predictor)).eval()
+    if widths:
+        twin.predictor.narrow(lambda: twin(windows, POSITIONS_HORIZON), *widths)
+    return twin

@@ -67,9 +67,13 @@ class MotionContext(nn.Module):
         alpha = self.weights(pose, keys, frames)
         return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
 
+    def features(self, pose, keys):
+        """tanh(U_bv v + U_be e + b_b) of eq. 3, (N, T, attention_dim), from the query pose and prepared keys."""
+        return torch.tanh(self.query(pose).unsqueeze(1) + keys)
+
     def weights(self, pose, keys, frames=None):
         """Eq. 3-4: alpha (N, T) from the query pose and the prepared keys."""
-        beta = self.score(torch.tanh(self.query(pose).unsqueeze(1) + keys)).squeeze(-1)  # eq. 3
+        beta = self.score(self.features(pose, keys)).squeeze(-1)  # eq. 3
         if frames is not None:
             beta = torch.where(frames, beta, torch.full_like(beta, -1e4))
         return torch.softmax(beta, dim=1)  # eq. 4

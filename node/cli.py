@@ -161,8 +161,30 @@ def cmd_lean(args):
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: lean writes a new file")
-    out, difference = write_lean(args.model, args.out)
+    if (args.attention_width is None) != (args.context_width is None):
+        raise CommandError("--attention-width and --context-width narrow the model together: give both or neither")
+    widths, roots = None, None
+    if args.attention_width is not None:
+        widths = args.attention_width, args.context_width
+        config = load_config(args.config)
+        roots = args.h36m_root or data_root(config, "h36m_root", "--h36m-root"), data_root(config, "cmu_root",
+                                                                                           "--config")
+    try:
+        out, difference = write_lean(args.model, args.out, args.threads, widths, roots)
+    except ModelFileError:
+        raise
+    except ValueError as exc:  # a width out of range
+        raise CommandError(str(exc)) from None
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): forecasts within {difference:.1e} m of {args.model}")
+    if widths:
+        from skelcast.model.runtime import OnnxForecaster
+
+        metadata = OnnxForecaster(out).metadata
+        world = json.loads(metadata["validation"])["world"]["model"]
+        coverage = {name: round(c["overall"], 4) for name, c in json.loads(metadata["radius_calibration"]).items()}
+        print(f"narrowed to {widths[0]} attention dimensions and {widths[1]} MHU context units; measured again: "
+              f"subject 11 world MPJPE {' / '.join(f'{e:.1f}' for e in world)} mm at 80-400 ms, radius coverage "
+              f"{coverage}, per-window radii refitted")
     return 0
 
 
@@ -511,6 +533,9 @@ def build_parser():
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (a combined one needs its parts "
                                                              "beside it)")
     p.add_argument("--out", type=Path, required=True, help="the new file")
+    p.add_argument("--attention-width", type=int, help="narrow: keep this many attention dimensions (model/lean.py)")
+    p.add_argument("--context-width", type=int, help="narrow: keep this many MHU context units")
+    data_options(p, threads=1)  # narrowing measures the new file's figures on the data
 
     p = add("fit-radius", cmd_fit_radius, "fit per-window error radii into a positions model file")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (rewritten in place)")

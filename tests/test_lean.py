@@ -98,3 +98,74 @@ def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_witho
     shutil.copy(WEIGHTS / "mhu_xyz_adaptive.onnx", tmp_path / "alone.onnx")
     with pytest.raises(ModelFileError, match="combines mhu_xyz.onnx .* not found beside it"):
         export.write_lean(tmp_path / "alone.onnx", tmp_path / "lean.onnx")
+
+
+def test_narrowing_cuts_what_the_forecast_does_not_use_and_keeps_what_it_does():
+    model = trained_looking(0, masked=True, denoise=True)
+    torch.manual_seed(0)  # frames far apart, so that attention has something to choose between
+    windows = moving_people(8, 4, rigid=False) + 0.5 * torch.randn(8, 30, 17, 3)
+    with torch.no_grad():
+        p = model.predictor
+        p.context.score.weight[:, 3:] = 0.0  # attention dimensions 3.. never change the scores
+        p.context.score.weight[:, :3] = torch.tensor([3.0, -2.0, 4.0])  # ... and 0-2 change them much
+        p.mhu.context_out.weight[:, 5:] = 0.0  # MHU context units 5.. never reach v
+        p.mhu.context_out.weight[:, :5] *= 20.0
+        expected = model(windows)
+    twin = lean(model, (3, 5), windows)
+    assert twin.predictor.widths == (3, 5)
+    with torch.no_grad():
+        for a, b in zip(expected, twin(windows)):
+            torch.testing.assert_close(b, a, atol=1e-4, rtol=0)
+        for widths in (2, 5), (3, 3):  # now a dimension the scores use, or a unit v uses, is cut
+            assert (lean(model, widths, windows)(windows)[0] - expected[0]).abs().max() > 1e-3
+    assert lean(model, (16, 20), windows).predictor.widths == (16, 20)  # the model's own widths: nothing cut
+    with pytest.raises(ValueError, match="attention_width must be 1 to 16, the model's, got 17"):
+        lean(model, (17, 5), windows)
+    with pytest.raises(ValueError, match="context_width must be 1 to 20, the model's, got 0"):
+        lean(model, (3, 0), windows)
+
+
+def test_a_combined_model_narrows_its_mocap_part_on_the_windows_seen_whole():
+    combined = MocapOrCameraModel(trained_looking(0), trained_looking(1, masked=True, denoise=True))
+    windows = torch.cat([moving_people(3, 2, rigid=True), moving_people(3, 3, rigid=False)])
+    windows[4, :10] = float("nan")
+    twin = lean(combined, (8, 10), windows)
+    assert twin.mocap.predictor.widths == twin.camera.predictor.widths == (8, 10)
+    with torch.no_grad():
+        forecast, _ = twin(windows)
+    assert torch.isfinite(forecast).all()
+
+
+def test_lean_narrow_needs_both_widths_and_names_a_width_out_of_range(tmp_path, caplog, h36m_root):
+    from skelcast.node.cli import main
+
+    lean_command = ["lean", "--model", str(WEIGHTS / "mhu_xyz.onnx"), "--out", str(tmp_path / "n.onnx")]
+    assert main([*lean_command, "--attention-width", "64"]) == 2
+    assert "give both or neither" in caplog.text
+    assert main([*lean_command, "--attention-width", "600", "--context-width", "64", "--h36m-root",
+                 str(h36m_root)]) == 2
+    assert "attention_width must be 1 to 512, the model's, got 600" in caplog.text
+    assert not (tmp_path / "n.onnx").exists()
+
+
+def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(camera_model, h36m_root, cmu_root,
+                                                                            tmp_path):
+    import json
+
+    from skelcast.model.export import write_lean
+
+    full, _ = write_lean(camera_model, tmp_path / "lean.onnx")
+    narrow, difference = write_lean(camera_model, tmp_path / "narrow.onnx", widths=(8, 16),
+                                    roots=(h36m_root, cmu_root))
+    full_meta, meta = OnnxForecaster(full).metadata, OnnxForecaster(narrow).metadata
+    assert json.loads(meta["graph"])["narrowed"] == {"attention_width": 8, "context_width": 16,
+                                                     "chosen_on": json.loads(meta["graph"])["checked_on"]}
+    assert json.loads(meta["graph"])["max_difference_m"] == difference > 0.0
+    flops = [json.loads(m["cost"])["model"]["flops_per_window"] for m in (full_meta, meta)]
+    assert flops[1] < flops[0]
+    # The camera_model fixture was exported with a 0.25 m radius everywhere and no figures: measured now.
+    assert not np.allclose(OnnxForecaster(narrow).contract().radius_m, 0.25)
+    world = json.loads(meta["validation"])["world"]["model"]
+    assert len(world) == 5 and all(np.isfinite(world))
+    assert set(json.loads(meta["radius_calibration"])) == {"h36m_s11", "cmu_train"}
+    assert PositionsForecaster(narrow).window_radius is not None

@@ -169,3 +169,24 @@ def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(came
     assert len(world) == 5 and all(np.isfinite(world))
     assert set(json.loads(meta["radius_calibration"])) == {"h36m_s11", "cmu_train"}
     assert PositionsForecaster(narrow).window_radius is not None
+
+
+def test_the_shipped_narrowed_default_reproduces_its_figures_within_one_percent_of_its_reference(h36m_root):
+    import json
+
+    from skelcast.model.evaluate import evaluate_positions
+    from skelcast.model.sensor import Camera
+
+    narrowed, reference = (OnnxForecaster(WEIGHTS / name) for name in ("mhu_xyz_adaptive_narrow.onnx",
+                                                                       "mhu_xyz_adaptive.onnx"))
+    assert json.loads(narrowed.metadata["graph"])["narrowed"]["attention_width"] == 256
+    clean = evaluate_positions(narrowed, h36m_root, 11)["mean"]["world"]["model"]
+    np.testing.assert_allclose(clean, json.loads(narrowed.metadata["validation"])["world"]["model"], atol=1e-3)
+    camera = Camera.for_evaluation(0.02)
+    for input_camera, errors in ((None, clean), (camera, None)):
+        errors = errors or evaluate_positions(narrowed, h36m_root, 11, camera=input_camera)["mean"]["world"]["model"]
+        original = evaluate_positions(reference, h36m_root, 11, camera=input_camera)["mean"]["world"]["model"]
+        assert all(e <= 1.01 * o for e, o in zip(errors, original)), (input_camera, errors, original)
+    forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx")
+    assert forecaster.takes_missing and forecaster.window_radius is not None
+    assert forecaster.name == "mhu_xyz_adaptive_narrow"

@@ -231,6 +231,21 @@ def test_fill_missing_keeps_a_complete_window_and_fills_holes_as_documented():
     torch.testing.assert_close(filled[2, :, 13], history[2, :, CANONICAL_PARENTS[13]])
 
 
+def test_fill_missing_carries_each_joint_from_its_last_sighting_or_back_from_its_first():
+    rng = np.random.default_rng(7)
+    history = random_history(n=6, seed=5)
+    holed = history.clone()
+    holed[torch.from_numpy(rng.random((6, 30, 17)) < 0.4)] = float("nan")
+    holed[0, :, 3] = float("nan")  # never seen: on its parent, checked above
+    filled = fill_missing(holed, observed_joints(holed))
+    seen = ~torch.isnan(holed).any(-1)
+    for n, j in zip(*torch.nonzero(seen.any(dim=1), as_tuple=True)):  # each joint seen somewhere in its window
+        sightings = torch.nonzero(seen[n, :, j]).flatten().tolist()
+        for t in range(30):
+            source = max([s for s in sightings if s <= t], default=sightings[0])
+            assert torch.equal(filled[n, t, j], holed[n, source, j]), (n, t, j)
+
+
 def camera_config(h36m_root):
     config = small_config(h36m_root)
     config["model"].update(masked=True, denoise=True)

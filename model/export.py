@@ -226,6 +226,18 @@ def lower_precision(model, out, precision):
     return out
 
 
+def batch_dependence(path, threads=1):
+    """The largest change (m) of a positions model's forecast of one `lean_check_windows` window between running it
+    alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8 quantises each call's activations
+    with one scale for the whole batch, so there one person's forecast moves with who else is in the tick."""
+    model = OnnxForecaster(path, threads)
+    windows = lean_check_windows(np.random.default_rng(0))
+    if not model.contract().takes_missing:
+        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    alone = np.concatenate([model(windows[i:i + 1]) for i in range(len(windows))])
+    return float(np.linalg.norm(model(windows) - alone, axis=-1).max())
+
+
 LEAN_TOLERANCE_M = 1e-4
 
 

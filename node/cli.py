@@ -145,12 +145,17 @@ def cmd_quantize(args):
 
     A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
     """
-    from skelcast.model.export import lower_precision  # onnx: only for this command
+    from skelcast.model.export import batch_dependence, lower_precision  # onnx: only for this command
+    from skelcast.model.runtime import OnnxForecaster
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: quantize writes a new file")
     print(f"wrote {lower_precision(args.model, args.out, args.to)} ({args.out.stat().st_size / 1e6:.1f} MB, from "
           f"{args.model.stat().st_size / 1e6:.1f} MB)")
+    if OnnxForecaster(args.out).contract().representation == "positions":
+        print(f"batch dependence: a demo-clip window's forecast alone and in a batch of 129 differs by up to "
+              f"{batch_dependence(args.out) * 1e3:.1f} mm (under 0.01 mm for float32: one person's forecast must "
+              "not move with who else is in the tick)")
     return 0
 
 

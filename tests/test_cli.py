@@ -253,7 +253,7 @@ def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_p
 
 
 def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_path):
-    from skelcast.model.export import lean_check_windows
+    from skelcast.model.export import batch_dependence, lean_check_windows
     from skelcast.node.forecaster import PositionsForecaster
 
     model = REPO / "model" / "weights" / "mhu_xyz_adaptive_lean.onnx"  # its weights are used inside ONNX If branches
@@ -266,6 +266,8 @@ def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_
         assert lowered.model.metadata["precision"].startswith({"int8": "int8", "fp16": "float16"}[precision])
         change = np.abs(lowered(windows) - fp32)
         assert 0 < change.mean() < 0.01, precision  # changed (a skipped branch would leave it at 0), a little
+    assert batch_dependence(model) < 1e-5  # float32: the same forecast alone or in a batch, up to rounding
+    assert batch_dependence(tmp_path / "int8.onnx") > 0.01  # activations quantised with one scale per batch
 
 
 def test_the_bench_crowd_of_64_stays_inside_the_workspace():

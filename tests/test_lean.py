@@ -190,3 +190,6 @@ def test_the_shipped_narrowed_default_reproduces_its_figures_within_one_percent_
     forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx")
     assert forecaster.takes_missing and forecaster.window_radius is not None
     assert forecaster.name == "mhu_xyz_adaptive_narrow"
+    from skelcast.model.export import batch_dependence
+
+    assert batch_dependence(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx") < 1e-5  # a person's forecast is their own

@@ -57,20 +57,26 @@ class RadiusCalibration:
         return (radius * self.scale[:, None]).astype(np.float32)
 
     def score(self, steps, predicted, radius, truth, seen):
-        """Score steps of published forecasts that all fall on one observed tick, each step once: their poses
-        `predicted` (n, 17, 3) and `radius` (n, 17) at `steps` (n,) against the observed `truth` (17, 3) at the
-        `seen` joints (17,) bool; then update those steps' scales (one update each: they are independent)."""
-        if not seen.any() or not len(steps):
+        """Score steps of published forecasts, in order: their poses `predicted` (n, 17, 3) and `radius` (n, 17) at
+        `steps` (n,) against the observed `truth` (n, 17, 3) at the `seen` joints (n, 17) bool, each entry updating
+        its step's scale in turn (so a tick's entries of all tracks are one call; an entry with no joint seen
+        scores nothing)."""
+        scored = seen.any(axis=1)
+        if not scored.all():
+            steps, predicted, radius, truth, seen = (a[scored] for a in (steps, predicted, radius, truth, seen))
+        if not len(steps):
             return
-        steps = np.asarray(steps)
-        inside = np.linalg.norm(predicted[:, seen] - truth[seen], axis=-1) <= radius[:, seen]  # (n, seen)
-        missed = 1.0 - inside.mean(axis=1)
-        updated = self.log_scale[steps] + self.learning_rate * (missed - (1.0 - self.target_coverage))
-        self.log_scale[steps] = np.clip(updated, np.log(SCALE_MIN), np.log(SCALE_MAX))
-        for step, row in zip(steps.tolist(), inside.tolist()):
-            self.recent[step].extend(row)
-        self.scored[steps] += inside.shape[1]
-        self.covered[steps] += inside.sum(axis=1)
+        inside = (np.linalg.norm(predicted - truth, axis=-1) <= radius) & seen  # (n, 17); unseen: not counted
+        counts, hits = seen.sum(axis=1), inside.sum(axis=1)
+        miss_rate = 1.0 - hits / counts
+        low, high, target_miss = np.log(SCALE_MIN), np.log(SCALE_MAX), 1.0 - self.target_coverage
+        log_scale = self.log_scale.tolist()
+        for step, missed, row, joints in zip(steps.tolist(), miss_rate.tolist(), inside.tolist(), seen.tolist()):
+            log_scale[step] = min(max(log_scale[step] + self.learning_rate * (missed - target_miss), low), high)
+            self.recent[step].extend(hit for hit, counted in zip(row, joints) if counted)
+        self.log_scale[:] = log_scale
+        np.add.at(self.scored, steps, counts)
+        np.add.at(self.covered, steps, hits)
 
     def recent_coverage(self):
         """(H,) the fraction of recently scored joint-steps inside their radius, per step; NaN before any."""

@@ -141,17 +141,18 @@ class Node:
     def process(self, frames, now_ns):
         """Buffer `frames`, scoring the forecasts each completed tick is the truth for, and forecast every tick
         they completed: one model call and one message per tick."""
-        pending = {}  # tick -> [(track, window snapshot)]
+        pending, due = {}, []  # tick -> [(track, window snapshot)]; forecast steps to score, in arrival order
         for frame in frames:
             ticks = self._ingest(frame, now_ns)
             if not ticks:
                 continue
             track = self.tracks[frame.track_id]
             for tick in ticks:
-                self._score(track, tick, track.published)
+                self._due(track, tick, track.published, due)
             # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
             if track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
                 pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame, now_ns)))
+        self._score(due)
         for tick in sorted(pending):
             self._forecast_tick(tick, pending[tick])
 
@@ -172,7 +173,7 @@ class Node:
         outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
         present = outputs.get("present", [None] * len(entries))
         radii = self.calibration.scaled(self._model_radius([snapshot["seen_history"] for _, snapshot in entries]))
-        people, forecast = [], []
+        people, forecast, due = [], [], []
         for (track, snapshot), predicted, present_pose, radius in zip(entries, outputs["forecast"], present, radii):
             if not self.plausibility.possible_forecast(track.buffer.track_id, snapshot["observed"], predicted,
                                                        present_pose):
@@ -184,10 +185,11 @@ class Node:
                 present=present_pose)
             # A later frame of this batch may already hold the truth of its first steps.
             for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
-                self._score(track, truth_tick, [track.person])
+                self._due(track, truth_tick, [track.person], due)
             track.published.append(track.person)
             people.append(track.person)
             forecast.append(snapshot)
+        self._score(due)
         if not people:
             return
         self._publish_forecast(tick_ns, people)
@@ -200,16 +202,22 @@ class Node:
             return np.broadcast_to(self.forecaster.radius, (len(seen_histories), *self.forecaster.radius.shape))
         return self.forecaster.window_radius(np.stack(seen_histories))
 
-    def _score(self, track, tick_ns, forecasts):
-        """Score every step of `forecasts` (the track's) that falls on `tick_ns` against what was seen there."""
+    @staticmethod
+    def _due(track, tick_ns, forecasts, due):
+        """Append to `due` each step of `forecasts` (the track's) that falls on `tick_ns`, with what was seen there."""
         truth = track.buffer.seen_at(tick_ns)
         if truth is None:  # the track restarted since
             return
-        due = [(person, (tick_ns - person.origin_ns) // FRAME_NS - 1) for person in forecasts]  # step k: origin + (k + 1) dt
-        due = [(person, step) for person, step in due if 0 <= step < len(person.forecast)]
+        for person in forecasts:
+            step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k: origin + (k + 1) dt
+            if 0 <= step < len(person.forecast):
+                due.append((step, person.forecast[step], person.radius[step], *truth))
+
+    def _score(self, due):
+        """Score the `due` forecast steps against their truth: one calibration call for all tracks."""
         if due:
-            self.calibration.score([step for _, step in due], np.stack([p.forecast[step] for p, step in due]),
-                                   np.stack([p.radius[step] for p, step in due]), *truth)
+            steps, predicted, radius, truth, seen = zip(*due)
+            self.calibration.score(np.array(steps), *map(np.stack, (predicted, radius, truth, seen)))
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()

@@ -600,3 +600,25 @@ def test_latency_is_never_negative_when_frames_are_stamped_ahead_of_the_host_clo
     latency = out.kind("status")[-1]["latency_ms"]
     assert out.kind("status")[-1]["published"] > 800
     assert 0 <= latency["p50"] <= latency["max"] < 10_000, latency  # not minus the clip's 37 s
+
+
+def test_one_calibration_call_for_many_tracks_scores_as_one_call_per_entry_in_order():
+    from skelcast.node.calibration import RadiusCalibration
+
+    rng = np.random.default_rng(3)
+    n = 200
+    steps = rng.integers(0, 10, n)
+    predicted, truth = rng.normal(size=(n, 17, 3)), rng.normal(size=(n, 17, 3))
+    radius = rng.uniform(0.5, 3.0, (n, 17))
+    seen = rng.random((n, 17)) < 0.8
+    seen[5] = False  # nothing seen at that tick: scores nothing
+    together, one_by_one = RadiusCalibration(10, learning_rate=0.3), RadiusCalibration(10, learning_rate=0.3)
+    together.score(steps, predicted, radius, truth, seen)
+    for i in range(n):
+        one_by_one.score(steps[i:i + 1], predicted[i:i + 1], radius[i:i + 1], truth[i:i + 1], seen[i:i + 1])
+    assert together.log_scale.max() == np.log(10.0)  # the clip was reached on the way: order matters there
+    np.testing.assert_array_equal(together.log_scale, one_by_one.log_scale)
+    np.testing.assert_array_equal(together.scored, one_by_one.scored)
+    np.testing.assert_array_equal(together.covered, one_by_one.covered)
+    assert [list(r) for r in together.recent] == [list(r) for r in one_by_one.recent]
+    assert together.scored.sum() == seen.sum()

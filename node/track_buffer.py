@@ -92,6 +92,11 @@ class TrackBuffer:
         # Held ticks with fewer than min_joints seen, and with any seen: kept as ticks come and go, since
         # `ready` and `seen_ticks` are asked at every frame of every track.
         self._thin_ticks = self._seen_ticks = 0
+        # The model's input window, shifted by one row as each tick is stored, for the same reason: it is read
+        # at every tick of every track, and stacking 30 ticks each time was most of that.
+        self._positions = np.empty((window, _NUM_JOINTS, 3), np.float32)
+        self._imputed = np.empty((window, _NUM_JOINTS), bool)
+        self._clear()
         self._last = None  # (capture_time_ns, positions, confidence) of the last accepted frame
         self.frames = 0  # accepted frames
         self.rejected_out_of_order = 0
@@ -128,8 +133,7 @@ class TrackBuffer:
 
         if previous is not None and time_ns - previous[0] > self.max_gap_ns:
             self.gaps += 1
-            self._ticks.clear()
-            self._thin_ticks = self._seen_ticks = 0
+            self._clear()
             previous = None
         # Ticks up to the previous frame were completed by it; alone, a frame completes only its own time.
         after = time_ns - 1 if previous is None else previous[0]
@@ -153,6 +157,13 @@ class TrackBuffer:
         # A joint missing in either frame comes out NaN; _store zeroes its confidence.
         return (1 - w) * before_positions + w * positions, (1 - w) * before_confidence + w * confidence
 
+    def _clear(self):
+        """Hold no ticks: the window before a track's first tick is unseen (NaN, imputed)."""
+        self._ticks.clear()
+        self._thin_ticks = self._seen_ticks = 0
+        self._positions.fill(np.nan)
+        self._imputed.fill(True)
+
     def _store(self, tick_ns, positions, confidence):
         missing = np.isnan(positions[:, 0])
         tick = _Tick(tick_ns, positions.copy(), missing, np.where(missing, 0.0, confidence),
@@ -165,6 +176,10 @@ class TrackBuffer:
             earlier = list(self._ticks)[:-1]  # the ticks that share the window with this one
             for joint in np.flatnonzero(missing):  # parents first: CANONICAL_PARENTS lists them so
                 tick.positions[joint] = self._impute(joint, tick, earlier)
+        self._positions[:-1], self._imputed[:-1] = self._positions[1:], self._imputed[1:]
+        self._positions[-1], self._imputed[-1] = tick.positions, missing
+        if not self.impute:
+            self._positions[-1, missing] = np.nan
 
     @staticmethod
     def _impute(joint, tick, earlier):
@@ -222,17 +237,20 @@ class TrackBuffer:
         """(window,) int64 tick times, oldest first (a short track's window reaches back before its first)."""
         return self._stack("time_ns", np.int64, lambda back: self._ticks[0].time_ns - back * self.grid_ns)
 
+    def _held_window(self):
+        if not self._ticks or (self.impute and len(self._ticks) < self.window):
+            raise ValueError(f"track {self.track_id} holds {len(self._ticks)} of {self.window} ticks")
+
     def window_positions(self):
         """(window, 17, 3) float32 metres, oldest first: the model's input. Imputing: imputed (no NaN);
         otherwise NaN for unseen joints and for the ticks before the track's first."""
-        positions = self._stack("positions", np.float32, lambda back: np.full((_NUM_JOINTS, 3), np.nan))
-        if not self.impute:
-            positions[self.window_imputed()] = np.nan
-        return positions
+        self._held_window()
+        return self._positions.copy()
 
     def window_imputed(self):
         """(window, 17) bool: True where the joint was missing (its position imputed, or NaN for the model)."""
-        return self._stack("imputed", bool, lambda back: np.ones(_NUM_JOINTS, bool))
+        self._held_window()
+        return self._imputed.copy()
 
     def window_confidence(self):
         """(window, 17) float32, interpolated like the positions; 0 for imputed joints."""

@@ -420,3 +420,26 @@ def test_ready_and_seen_ticks_follow_the_held_ticks_through_holes_gaps_and_resta
             assert buffer.ready == (len(buffer) == HISTORY and bool((seen >= MIN_JOINTS).all()))
         else:
             assert buffer.ready == ((seen > 0).sum() >= 8 and seen[-1] >= MIN_JOINTS)
+
+
+@pytest.mark.parametrize("impute", [True, False])
+def test_the_window_is_its_ticks_through_holes_gaps_and_restarts(impute):
+    """The window arrays kept row by row are the held ticks, as `window_ticks` and `seen_at` give them."""
+    rng = np.random.default_rng(11 if impute else 12)
+    buffer = TrackBuffer(0, impute=impute, **({} if impute else {"max_gap_ns": 400_000_000, "min_history": 8}))
+    time_ns, checked = 10 * FRAME_NS, 0
+    for _ in range(400):
+        gaps = [0.01, 0.005] if impute else [0.07, 0.03]  # an imputing buffer restarts at each: rarer
+        time_ns += int(rng.choice([FRAME_NS, 33_000_000, 3 * FRAME_NS, 15 * FRAME_NS], p=[0.6, 0.4 - sum(gaps), *gaps]))
+        positions = rng.normal(size=(len(CANONICAL_JOINTS), 3))
+        positions[rng.random(len(CANONICAL_JOINTS)) < (0.03 if impute else 0.1)] = np.nan  # imputing: ready
+        buffer.add(make_frame(time_ns, positions))
+        if not (buffer.ready or (not impute and len(buffer))):
+            continue
+        held = [buffer.seen_at(t) for t in buffer.window_ticks()]
+        expected = np.stack([np.full((17, 3), np.nan) if h is None else np.where(impute | h[1][:, None], h[0], np.nan)
+                             for h in held]).astype(np.float32)
+        assert buffer.window_positions().tobytes() == expected.tobytes()
+        assert (buffer.window_imputed() == np.stack([np.ones(17, bool) if h is None else ~h[1] for h in held])).all()
+        checked += 1
+    assert checked > 100 and buffer.gaps > 0

@@ -13,7 +13,7 @@ import numpy as np
 
 from skelcast.model.clips import observed_window
 from skelcast.model.contract import FPS, HISTORY
-from skelcast.model.data import load_h36m
+from skelcast.model.data import H36M_ACTIONS, load_h36m
 from skelcast.model.evaluate import action_one_hot
 from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.skeleton import expmap_positions
@@ -34,6 +34,61 @@ def generate_with_label(model, observed_rows, label, frames):
 def mean_joint_speed(positions, fps=FPS):
     """Mean over frames and joints of |position change| x fps, in m/s (positions (T, joints, 3) in metres)."""
     return float(np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean() * fps)
+
+
+SEGMENT_STRIDE = 5  # frames between the starts of the real segments a generation is compared with
+
+
+def activity_clips(h36m_root, subject, action):
+    """Root-relative positions (T, 17, 3) of each of `subject`'s Human3.6M clips of `action` (at 25 Hz)."""
+    paths = sorted(Path(h36m_root, f"S{subject}").glob(f"{action}_*.txt*"))
+    if not paths:
+        raise TransferError(f"no {action} clips of subject {subject} under {h36m_root}")
+    return [expmap_positions(load_h36m(path)) for path in paths]
+
+
+def nearest_segment_distance(motion, clips):
+    """Mean joint distance (m, as `transfer`'s) from `motion` (T, 17, 3) to the nearest T-frame segment of
+    `clips`, segments starting every SEGMENT_STRIDE frames: how much the motion looks like that activity."""
+    frames, best = len(motion), np.inf
+    for clip in clips:
+        if len(clip) < frames:
+            continue
+        segments = np.lib.stride_tricks.sliding_window_view(clip, frames, axis=0)[::SEGMENT_STRIDE]
+        distance = np.linalg.norm(segments.transpose(0, 3, 1, 2) - motion, axis=-1).mean(axis=(1, 2))
+        best = min(best, float(distance.min()))
+    return best
+
+
+@dataclass
+class ActivityComparison:
+    """A generated motion against the real clips of the activity it should have, and of the observed one."""
+
+    activity: str  # the generated activity
+    observed_activity: str
+    speed: float  # mean joint speed of the activity's clips (m/s)
+    distance: float  # to the nearest segment of the activity's clips (m)
+    observed_distance: float  # to the nearest segment of the observed activity's clips (m)
+
+    def describe(self, generated_speed, subject):
+        return (f"subject {subject}'s {self.activity} clips: mean joint speed {self.speed:.3f} m/s (generated / that: "
+                f"{generated_speed / self.speed:.2f}); nearest real segment: {self.activity} {self.distance:.3f} m, "
+                f"{self.observed_activity} {self.observed_distance:.3f} m")
+
+
+def compare_with_activities(generated, activity, observed_activity, h36m_root, subject):
+    """How a generated motion (T, 17, 3) compares with `subject`'s clips of `activity` and `observed_activity`."""
+    clips = activity_clips(h36m_root, subject, activity)
+    speed = float(np.mean([mean_joint_speed(clip) for clip in clips]))
+    observed = clips if observed_activity == activity else activity_clips(h36m_root, subject, observed_activity)
+    return ActivityComparison(activity, observed_activity, speed, nearest_segment_distance(generated, clips),
+                              nearest_segment_distance(generated, observed))
+
+
+def clip_activity(clip):
+    """The Human3.6M activity of a clip file named <activity>_<subaction>.txt[.gz], or None."""
+    activity = Path(clip).name.split("_")[0]
+    return activity if activity in H36M_ACTIONS else None
 
 
 class TransferError(ValueError):

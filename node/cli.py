@@ -251,13 +251,20 @@ LABEL_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_label.onnx"
 def cmd_transfer(args):
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
     from skelcast.model.render import Motion, render
-    from skelcast.model.transfer import transfer_clip
+    from skelcast.model.transfer import clip_activity, compare_with_activities, mean_joint_speed, transfer_clip
 
     result = transfer_clip(args.model, args.clip, args.start, args.seconds, args.to, args.against)
     count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), args.out,
                    f"{Path(args.clip).name} from {args.start:.2f} s, then {args.to}")
     print(f"wrote {args.out}: {count} frames ({len(result.generated)} generated)")
     print(result.describe(args.against))
+    h36m_root, observed = args.h36m_root or load_config(args.config)["data"]["h36m_root"], clip_activity(args.clip)
+    if h36m_root is None or observed is None:
+        print("(no comparison with real clips: " + ("no [data] h36m_root; pass --h36m-root)" if h36m_root is None
+                                                    else f"{Path(args.clip).name} names no Human3.6M activity)"))
+    else:
+        comparison = compare_with_activities(result.generated, args.to, observed, h36m_root, args.subject)
+        print(comparison.describe(mean_joint_speed(result.generated), args.subject))
     return 0
 
 
@@ -580,6 +587,9 @@ def build_parser():
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
     p.add_argument("--against", help="also generate this activity (e.g. the clip's own) and print how far "
                                      "the two motions are apart: the label's effect")
+    p.add_argument("--subject", type=int, default=11, help="whose real clips of the generated and the observed "
+                                                           "activity the motion is compared with (default 11)")
+    data_options(p)
 
     p = add("serial-send", cmd_serial_send, "stream a recording over a serial port in the bridge's wire format")
     p.add_argument("--port", required=True)

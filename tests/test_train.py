@@ -259,8 +259,11 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     gif = tmp_path / "transfer.gif"
     clip = next((h36m_root / "S11").glob("walking_1.txt*"))
     assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "2", "--model", str(out),
-                 "--out", str(gif), "--against", "walking"]) == 0
+                 "--out", str(gif), "--against", "walking", "--h36m-root", str(h36m_root)]) == 0
     printed = capsys.readouterr().out
+    compared = re.search(r"subject 11's sitting clips: mean joint speed (\S+) m/s \(generated / that: (\S+)\); nearest "
+                         r"real segment: sitting (\S+) m, walking (\S+) m", printed)
+    assert compared and all(float(v) > 0 for v in compared.groups()), printed
     assert "80 frames (50 generated)" in printed
     assert re.search(r"mean joint speed: observed 0\.\d{3} m/s, generated \d\.\d{3} m/s", printed)
     apart = re.search(r"from the walking generation: 0.4 s (\S+) m, 1 s (\S+) m, 2 s (\S+) m$", printed, re.M)

@@ -148,8 +148,14 @@ def test_resume_refuses_another_config(h36m_root, tmp_path):
 
 
 def test_bf16_precision_trains_under_autocast_and_defaults_to_fp32_for_older_files_and_runs(h36m_root, tmp_path):
-    assert load_train_config(CONFIGS / "mhu_full.toml")["train"]["precision"] == "fp32"  # the file has no key
-    override = load_train_config(CONFIGS / "mhu_full.toml", [parse_override('train.precision="bf16"')])
+    older = tmp_path / "older.toml"  # a config written before the key existed
+    older.write_text("".join(line for line in (CONFIGS / "mhu_full.toml").read_text().splitlines(keepends=True)
+                             if not line.startswith(("precision", "  "))))
+    older_config = load_train_config(older)
+    assert older_config["train"]["precision"] == "fp32"
+    assert {**older_config["data"], "h36m_root": None} == {
+        **load_train_config(CONFIGS / "mhu_full.toml")["data"], "h36m_root": None}
+    override = load_train_config(older, [parse_override('train.precision="bf16"')])
     assert override["train"]["precision"] == "bf16"
     with pytest.raises(ConfigError, match=r"\[train\] precision must be one of \['fp32', 'bf16'\], got 'fp16'"):
         load_train_config(CONFIGS / "mhu_full.toml", [parse_override('train.precision="fp16"')])

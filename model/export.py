@@ -228,8 +228,9 @@ def lower_precision(model, out, precision):
 
 def batch_dependence(path, threads=1):
     """The largest change (m) of a positions model's forecast of one `lean_check_windows` window between running it
-    alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8 quantises each call's activations
-    with one scale for the whole batch, so there one person's forecast moves with who else is in the tick."""
+    alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8
+    quantises each call's activations with one scale for the whole batch, so there one person's forecast moves
+    with who else is in the tick."""
     model = OnnxForecaster(path, threads)
     windows = lean_check_windows(np.random.default_rng(0))
     if not model.contract().takes_missing:
@@ -293,6 +294,8 @@ def write_lean(model, out, threads=1, widths=None, roots=None):
     representation = OnnxForecaster(model).contract().representation
     if representation != "positions":
         raise ModelFileError(f"{model}: a {representation} model; lean folds the node's positions models")
+    if widths and roots is None:
+        raise ValueError("a narrowed file's figures are measured again: it needs the data roots")
     original = OnnxForecaster(model, threads)
     windows = lean_check_windows(np.random.default_rng(0))
     if not original.contract().takes_missing:

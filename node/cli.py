@@ -161,7 +161,11 @@ def cmd_quantize(args):
 
 def cmd_lean(args):
     """Write the lean twin of a positions model (model/lean.py): the same forecasts to 0.1 mm, checked, in
-    fewer operations; its metadata kept, with what a forecast costs (needs the train extras: torch, onnx)."""
+    fewer operations; its metadata kept, with what a forecast costs (needs the train extras: torch, onnx).
+
+    With --attention-width and --context-width, also narrowed to the attention dimensions and MHU context units
+    that count most: an approximation, so its figures and radii are measured again on the data.
+    """
     from skelcast.model.export import write_lean  # torch and onnx: only for this command
 
     if args.out.exists():

@@ -232,9 +232,7 @@ def batch_dependence(path, threads=1):
     quantises each call's activations with one scale for the whole batch, so there one person's forecast moves
     with who else is in the tick."""
     model = OnnxForecaster(path, threads)
-    windows = lean_check_windows(np.random.default_rng(0))
-    if not model.contract().takes_missing:
-        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    windows = check_windows_for(model)
     alone = np.concatenate([model(windows[i:i + 1]) for i in range(len(windows))])
     return float(np.linalg.norm(model(windows) - alone, axis=-1).max())
 
@@ -248,6 +246,14 @@ def lean_check_windows(rng):
     clip = np.stack([frame.positions for frame in load_frames(DEMO_CLIP)])
     windows = np.stack([clip[i:i + HISTORY + POSITIONS_HORIZON] for i in range(0, len(clip) - 40, 7)])
     return sensor_histories(windows, True, rng)[0]
+
+
+def check_windows_for(forecaster):
+    """`lean_check_windows` (seed 0) that `forecaster` takes: without the holed ones unless it takes missing joints."""
+    windows = lean_check_windows(np.random.default_rng(0))
+    if not forecaster.contract().takes_missing:
+        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    return windows
 
 
 def _parts_of(path):
@@ -297,9 +303,7 @@ def write_lean(model, out, threads=1, widths=None, roots=None):
     if widths and roots is None:
         raise ValueError("a narrowed file's figures are measured again: it needs the data roots")
     original = OnnxForecaster(model, threads)
-    windows = lean_check_windows(np.random.default_rng(0))
-    if not original.contract().takes_missing:
-        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    windows = check_windows_for(original)
     folded = lean(_parts_of(model), widths, torch.from_numpy(windows))
     _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
                 [o for o in original.outputs])

@@ -53,6 +53,13 @@ RIGHT_HIP = CANONICAL_JOINTS.index("right_hip")
 POSE_DIM = NUM_JOINTS * 3
 
 
+def _depth(joint):
+    return 0 if CANONICAL_PARENTS[joint] < 0 else 1 + _depth(CANONICAL_PARENTS[joint])
+
+
+SKELETON_DEPTH = max(map(_depth, range(NUM_JOINTS)))  # bones from the pelvis to the farthest joint
+
+
 def window_frame(last_pose):
     """Origin (N, 1, 1, 3) and heading (cos, sin), each (N, 1, 1), of the canonical frame of a window.
 
@@ -169,26 +176,39 @@ def observed_joints(history):
 
 
 def fill_missing(history, seen):
-    """`history` with every unseen joint filled, frame by frame so the graph has no data-dependent shape.
+    """`history` with every unseen joint filled, in a few whole-window steps on indices, so the graph is small and
+    has no data-dependent shape.
 
     A joint is carried forward from its last sighting, or back from its first; a joint never seen in the
-    window sits on its parent (a zero-length bone, as the node's track buffer does), and a pelvis never
-    seen on the mean of the joints that were.
+    window sits on its nearest seen ancestor (a zero-length bone, as the node's track buffer does), and a
+    pelvis never seen on the mean of the joints that were. Which frame a joint comes from is a running max
+    (last sighting) and min (first) of the frames it was seen in, by doubling: after the step that looks
+    `shift` frames away each frame holds the extreme within 2 * shift, so five steps cover 30 frames. Which
+    joint is the nearest seen ancestor, the same by pointer jumping up the skeleton. Its index constant cannot go
+    into a torch.cond branch (see bone_length_change): call it before one.
     """
-    frames, flags = list(history.unbind(1)), list(seen.unbind(1))
-    for t in range(1, len(frames)):
-        frames[t] = torch.where(flags[t].unsqueeze(-1), frames[t], frames[t - 1])
-        flags[t] = flags[t] | flags[t - 1]
-    for t in range(len(frames) - 2, -1, -1):
-        frames[t] = torch.where(flags[t].unsqueeze(-1), frames[t], frames[t + 1])
-        flags[t] = flags[t] | flags[t + 1]
-    filled, ever = torch.stack(frames, dim=1), flags[0]  # ever: (N, 17) seen anywhere in the window
-    weight = ever.to(history.dtype).unsqueeze(1).unsqueeze(-1)
+    frames = history.shape[1]
+    frame = torch.arange(frames, device=history.device).view(1, frames, 1)
+    last, first, shift = torch.where(seen, frame, -1), torch.where(seen, frame, frames), 1
+    while shift < frames:
+        last = torch.cat([last[:, :shift], torch.maximum(last[:, shift:], last[:, :-shift])], dim=1)
+        first = torch.cat([torch.minimum(first[:, :-shift], first[:, shift:]), first[:, -shift:]], dim=1)
+        shift *= 2
+    source = torch.where(last >= 0, last, first.clamp_max(frames - 1))  # (N, T, 17): the frame each joint is from
+    rows = history.flatten(0, 2)  # one row per (window, frame, joint), gathered whole: no index per coordinate
+    window = (torch.ones_like(source[:, :1, :1]).cumsum(0) - 1) * frames  # (N, 1, 1): each window's first row
+    joints = torch.arange(NUM_JOINTS, device=history.device)
+    filled = rows[(window + source) * NUM_JOINTS + joints]
+    ever = first[:, :1] < frames  # (N, 1, 17): seen anywhere in the window
+    weight = ever.to(history.dtype).unsqueeze(-1)
     centre = torch.where(weight > 0, filled, torch.zeros_like(filled)).sum(dim=2) / weight.sum(dim=2).clamp_min(1)
-    joints = [torch.where(ever[:, None, PELVIS, None], filled[:, :, PELVIS], centre)]
-    for joint in range(1, NUM_JOINTS):  # parents come first in the canonical order
-        joints.append(torch.where(ever[:, None, joint, None], filled[:, :, joint], joints[CANONICAL_PARENTS[joint]]))
-    return torch.stack(joints, dim=2)
+    pelvis = torch.where(ever[:, :, :1, None], filled[:, :, :1], centre.unsqueeze(2))  # joint 0, the root
+    rows = torch.cat([pelvis, filled[:, :, 1:]], dim=2).flatten(0, 2)
+    parents = torch.tensor([max(parent, 0) for parent in CANONICAL_PARENTS], device=history.device)
+    ancestor = torch.where(ever | (joints == 0), joints, parents)  # (N, 1, 17)
+    for _ in range(SKELETON_DEPTH.bit_length()):  # 2^k jumps reach the root from the deepest joint
+        ancestor = ancestor.gather(2, ancestor)
+    return rows[(window + frame) * NUM_JOINTS + ancestor]
 
 
 class PositionsPredictor(MHUPredictor):
@@ -391,7 +411,7 @@ class MocapOrCameraModel(nn.Module):
             return self.camera(history, steps, filled)
 
         def mocap(history, filled):
-            forecast = self.mocap(filled, steps)
+            forecast = self.mocap(filled, steps, filled)  # a masked mocap part: fill_missing may not run in a branch
             if self.mocap.predictor.denoiser is not None:  # a denoising model as the mocap part: its forecast only
                 forecast = forecast[0]
             return forecast, filled[:, -1].clone()  # a branch may not return a view of its input

@@ -231,6 +231,21 @@ def test_fill_missing_keeps_a_complete_window_and_fills_holes_as_documented():
     torch.testing.assert_close(filled[2, :, 13], history[2, :, CANONICAL_PARENTS[13]])
 
 
+def test_fill_missing_puts_a_joint_never_seen_on_its_nearest_seen_ancestor_and_a_lost_pelvis_on_the_mean():
+    history = random_history(n=2, seed=6)
+    holed = history.clone()
+    arm = [11, 12, 13]  # a shoulder, elbow and wrist never seen: all on the thorax (8), their nearest seen ancestor
+    holed[0, :, arm] = float("nan")
+    holed[1, :, 0] = float("nan")  # a pelvis never seen: on the mean of the other joints
+    holed[1, :, 1] = float("nan")  # and a hip never seen: on that pelvis
+    filled = fill_missing(holed, observed_joints(holed))
+    for joint in arm:
+        torch.testing.assert_close(filled[0, :, joint], history[0, :, 8], rtol=0, atol=0)
+    torch.testing.assert_close(filled[0, :, 14:], history[0, :, 14:], rtol=0, atol=0)  # the other arm as seen
+    torch.testing.assert_close(filled[1, :, 0], history[1, :, 2:].mean(dim=1))
+    torch.testing.assert_close(filled[1, :, 1], filled[1, :, 0], rtol=0, atol=0)
+
+
 def test_fill_missing_carries_each_joint_from_its_last_sighting_or_back_from_its_first():
     rng = np.random.default_rng(7)
     history = random_history(n=6, seed=5)

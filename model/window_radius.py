@@ -26,7 +26,6 @@ they had in the fit are clipped to it: the fit says nothing beyond it, and the n
 """
 
 import json
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,35 +42,39 @@ SPEED_TICKS, ROUGHNESS_TICKS, UNSEEN_TICKS = 5, 10, 10
 def nan_median(values, axis):
     """np.nanmedian along `axis` (NaN where all are NaN), by one sort: NaN sort last. numpy's own takes its
     masked-array path for arrays this small, about 1 ms per call: most of the node's own time at one track."""
-    ordered = np.sort(values, axis=axis)
-    count = np.isfinite(values).sum(axis=axis, keepdims=True)
-    low = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis)
-    high = np.take_along_axis(ordered, count // 2, axis)
-    return np.where(count > 0, (low + high) / 2, np.nan).squeeze(axis)
+    ordered = np.sort(np.moveaxis(values, axis, -1), axis=-1)
+    rows = ordered.reshape(-1, ordered.shape[-1])
+    count = np.isfinite(rows).sum(axis=-1)
+    row = np.arange(len(rows))
+    median = (rows[row, np.maximum(count - 1, 0) // 2] + rows[row, count // 2]) / 2
+    return np.where(count > 0, median, np.nan).reshape(ordered.shape[:-1])
+
+
+def _norm(vectors):
+    """np.linalg.norm over the last axis, by its own formula, without its checks (the node calls this per tick)."""
+    return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
 
 
 def window_features(history):
     """(n, 17, len(FEATURES)) float64 of histories (n, 30, 17, 3) metres, NaN where unseen."""
     history = np.asarray(history, dtype=np.float64)
     seen = np.isfinite(history).all(axis=-1)  # (n, 30, 17)
-    with warnings.catch_warnings(), np.errstate(all="ignore"):  # all-NaN slices: nothing seen there, filled below
-        warnings.simplefilter("ignore", RuntimeWarning)
-        steps = np.linalg.norm(np.diff(history[:, -SPEED_TICKS - 1:], axis=1), axis=-1) * FPS
-        joint_speed = nan_median(steps, axis=1)  # (n, 17)
-        body_speed = np.nanmean(joint_speed, axis=1, keepdims=True)
+    features = np.empty((len(history), history.shape[2], len(FEATURES)))
+    with np.errstate(all="ignore"):  # NaN where nothing was seen: filled below
         recent = history[:, -ROUGHNESS_TICKS:]
-        second = np.linalg.norm(recent[:, 2:] - 2 * recent[:, 1:-1] + recent[:, :-2], axis=-1) * FPS**2
+        joint_speed = nan_median(_norm(recent[:, -SPEED_TICKS:] - recent[:, -SPEED_TICKS - 1:-1]) * FPS, axis=1)
+        speeds = ~np.isnan(joint_speed)  # (n, 17)
+        body_speed = np.where(speeds, joint_speed, 0.0).sum(axis=1) / speeds.sum(axis=1)
+        second = _norm(recent[:, 2:] - 2 * recent[:, 1:-1] + recent[:, :-2]) * FPS**2
         roughness = nan_median(second.reshape(len(history), -1), axis=1)
     body_speed = np.nan_to_num(body_speed, nan=0.0)
-    joint_speed = np.where(np.isnan(joint_speed), body_speed, joint_speed)  # an unseen joint moves with the body
-    roughness = np.nan_to_num(roughness, nan=ROUGHNESS_UNKNOWN)
-    unseen_share = 1.0 - seen[:, -UNSEEN_TICKS:].mean(axis=(1, 2))
-    short_history = 1.0 - seen.any(axis=-1).mean(axis=1)
-    per_window = [np.log(body_speed[:, 0] + SPEED_FLOOR), np.log(roughness + ROUGHNESS_FLOOR), unseen_share,
-                  short_history]
-    columns = [np.log(joint_speed + SPEED_FLOOR)] + [np.broadcast_to(f[:, None], joint_speed.shape)
-                                                     for f in per_window]
-    return np.stack(columns, axis=-1)
+    joint_speed = np.where(np.isnan(joint_speed), body_speed[:, None], joint_speed)  # unseen: moves with the body
+    features[..., 0] = np.log(joint_speed + SPEED_FLOOR)
+    features[..., 1] = np.log(body_speed + SPEED_FLOOR)[:, None]
+    features[..., 2] = np.log(np.nan_to_num(roughness, nan=ROUGHNESS_UNKNOWN) + ROUGHNESS_FLOOR)[:, None]
+    features[..., 3] = 1.0 - seen[:, -UNSEEN_TICKS:].mean(axis=(1, 2))[:, None]
+    features[..., 4] = 1.0 - seen.any(axis=-1).mean(axis=1)[:, None]
+    return features
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ read as a float, a driver's division by zero), a frame in the wrong units or fra
 metres, an offset of a kilometre), a joint that jumps metres between two frames (a depth outlier, a
 tracker that swapped people), a forecast that is NaN or flies off. A planner that gets such a forecast as
 `tracked` would steer around a ghost, or not around a person. So the node checks, per frame (in the world
-frame, after the sensor transform) and per forecast:
+frame, after the sensor transform; all frames of a batch at once) and per forecast:
 
 - a joint with a non-finite coordinate (inf, or NaN in some of x, y, z) is a missing joint, like a NaN one;
 - a frame with a seen joint outside the workspace (|x|, |y| <= `workspace_xy_m`, z from `workspace_z_min_m`
@@ -50,30 +50,33 @@ class Plausibility:
             self._warned_s[reason] = now
             log.warning(message + " (%s: %d since the start)", *args, reason, self.rejected[reason])
 
-    def finite_joints(self, positions, track_id):
-        """`positions` (17, 3) with each joint that has a non-finite coordinate (not all NaN: that is a plain
-        missing joint) made missing: NaN throughout."""
+    def finite_joints(self, positions, track_ids):
+        """`positions` (F, 17, 3) of frames of `track_ids` with each joint that has a non-finite coordinate (not all
+        NaN: that is a plain missing joint) made missing: NaN throughout. float32."""
         positions = np.array(positions, dtype=np.float32)
         nonfinite = ~np.isfinite(positions).all(axis=-1) & ~np.isnan(positions).all(axis=-1)
         if nonfinite.any():
             positions[nonfinite] = np.nan
+            frame = int(np.flatnonzero(nonfinite.any(axis=1))[0])
             self._reject("nonfinite_joints", nonfinite.sum(), "track %s: joints %s had a non-finite coordinate, "
-                         "taken as missing", track_id, _names(nonfinite))
+                         "taken as missing", track_ids[frame], _names(nonfinite[frame]))
         return positions
 
-    def outside_workspace(self, frame):
-        """Whether a seen joint of `frame` (world frame) lies outside the workspace; such a frame is dropped."""
-        x, y, z = frame.positions.T
+    def outside_workspace(self, positions, track_ids):
+        """(F,) bool: whether a seen joint of each frame (F, 17, 3) world frame, of `track_ids`, lies outside the
+        workspace; such a frame is dropped."""
+        x, y, z = np.moveaxis(positions, -1, 0)
         low, high = self.workspace_z_m
         with np.errstate(invalid="ignore"):  # NaN (missing) compares False: never outside
             outside = (np.abs(x) > self.workspace_xy_m) | (np.abs(y) > self.workspace_xy_m) | (z < low) | (z > high)
-        if not outside.any():
-            return False
-        joint = int(np.flatnonzero(outside)[0])
-        self._reject("workspace_frames", 1, "dropped a frame of track %s: its %s at (%.4g, %.4g, %.4g) m is outside "
-                     "the workspace (|x|, |y| <= %g m, z %g to %g m)", frame.track_id, CANONICAL_JOINTS[joint],
-                     *frame.positions[joint], self.workspace_xy_m, low, high)
-        return True
+        dropped = outside.any(axis=1)
+        if dropped.any():
+            frame = int(np.flatnonzero(dropped)[0])
+            joint = int(np.flatnonzero(outside[frame])[0])
+            self._reject("workspace_frames", dropped.sum(), "dropped a frame of track %s: its %s at (%.4g, %.4g, %.4g) m "
+                         "is outside the workspace (|x|, |y| <= %g m, z %g to %g m)", track_ids[frame],
+                         CANONICAL_JOINTS[joint], *positions[frame, joint], self.workspace_xy_m, low, high)
+        return dropped
 
     def without_jumps(self, frame, buffer):
         """`frame.positions` with each joint that moved faster than max_joint_speed_m_s since the last frame
@@ -93,19 +96,22 @@ class Plausibility:
         positions[fast] = np.nan
         return positions
 
-    def possible_forecast(self, track_id, observed, forecast, present=None):
-        """Whether a forecast (H, 17, 3) from the `observed` pose (17, 3), and the model's `present` pose if it
-        has one, is finite and within max_joint_speed_m_s of the observed pose at every step."""
-        reach = self.max_joint_speed_m_s * FRAME_NS / 1e9 * np.arange(1, len(forecast) + 1)[:, None]
+    def possible_forecasts(self, track_ids, observed, forecasts, present=None):
+        """(N,) bool: whether each forecast (N, H, 17, 3) from its `observed` pose (N, 17, 3), and the model's
+        `present` pose (N, 17, 3) if it has one, is finite and within max_joint_speed_m_s of the observed pose at
+        every step."""
+        reach = self.max_joint_speed_m_s * FRAME_NS / 1e9 * np.arange(1, forecasts.shape[1] + 1)[:, None]
         with np.errstate(invalid="ignore"):
-            distance = np.linalg.norm(forecast - observed, axis=-1)
-        finite = np.isfinite(forecast).all() and (present is None or np.isfinite(present).all())
-        if finite and (distance <= reach).all():
-            return True
-        self._reject("forecasts", 1, "track %s: the model's forecast %s, not published", track_id,
-                     "is not finite" if not finite else f"reaches {np.max(distance):.4g} m from the observed pose "
-                     f"(at most {self.max_joint_speed_m_s:g} m/s)")
-        return False
+            distance = np.linalg.norm(forecasts - observed[:, None], axis=-1)  # (N, H, 17)
+        finite = np.isfinite(forecasts).all(axis=(1, 2, 3))
+        if present is not None:
+            finite &= np.isfinite(present).all(axis=(1, 2))
+        possible = finite & (distance <= reach).all(axis=(1, 2))
+        for n in np.flatnonzero(~possible):
+            self._reject("forecasts", 1, "track %s: the model's forecast %s, not published", track_ids[n],
+                         "is not finite" if not finite[n] else f"reaches {np.max(distance[n]):.4g} m from the "
+                         f"observed pose (at most {self.max_joint_speed_m_s:g} m/s)")
+        return possible
 
 
 def _names(joints):

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS
+from skelcast.model.contract import FRAME_NS, JOINT_NAMES
 from skelcast.node.calibration import RadiusCalibration
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.plausibility import Plausibility
@@ -50,6 +50,7 @@ from skelcast.node.track_buffer import TrackBuffer
 log = logging.getLogger(__name__)
 
 QUEUE_FRAMES = 256
+JOINTS_XYZ = (len(JOINT_NAMES), 3)
 
 
 @dataclass
@@ -109,29 +110,46 @@ class Node:
             self.send_status(now_ns)
             self._next_status_ns = now_ns + self.status_every_ns
 
-    def _ingest(self, frame, now_ns):
-        """Buffer one frame; returns the grid ticks it completed for its track."""
-        self.counters["frames_in"] += 1
-        positions = self.plausibility.finite_joints(frame.positions, frame.track_id)
-        frame.positions, frame.frame_id = self.transform.apply(positions), "world"
-        if self.plausibility.outside_workspace(frame):  # counted; not recorded either, or no replay could read it
-            return []
-        self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
-        if now_ns - frame.capture_time_ns > self.max_age_ns:
-            self.counters["dropped_stale"] += 1
-            return []
-        track = self.tracks.get(frame.track_id)
-        if track is None:
-            track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id),
-                                                        deque(maxlen=self.forecaster.horizon))
-        frame.positions = self.plausibility.without_jumps(frame, track.buffer)
-        track.last_arrival_ns, track.state = now_ns, "tracked"
-        try:
-            return track.buffer.add(frame)
-        except ValueError as exc:
-            log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
-            self.counters["errors"] += 1
-            return []
+    def _ingest(self, frames, now_ns):
+        """Buffer `frames`, yielding each buffered frame with the grid ticks it completed for its track, right after
+        it was added (so the buffer holds it and no later frame). The checks that need no track run on all frames
+        at once: one frame at a time they were most of the node's own time with many people."""
+        self.counters["frames_in"] += len(frames)
+        shaped = []
+        for frame in frames:
+            if np.shape(frame.positions) == JOINTS_XYZ:
+                shaped.append(frame)
+            else:
+                log.warning("dropped a frame of track %s: positions must be %s, got %s", frame.track_id, JOINTS_XYZ,
+                            np.shape(frame.positions))
+                self.counters["errors"] += 1
+        if not shaped:
+            return
+        ids = [frame.track_id for frame in shaped]
+        world = self.transform.apply(self.plausibility.finite_joints([frame.positions for frame in shaped], ids))
+        outside = self.plausibility.outside_workspace(world, ids)
+        for frame, positions, dropped in zip(shaped, world, outside):
+            frame.positions, frame.frame_id = positions, "world"
+            if dropped:  # counted; not recorded either, or no replay could read it
+                continue
+            self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
+            if now_ns - frame.capture_time_ns > self.max_age_ns:
+                self.counters["dropped_stale"] += 1
+                continue
+            track = self.tracks.get(frame.track_id)
+            if track is None:
+                track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id),
+                                                            deque(maxlen=self.forecaster.horizon))
+            frame.positions = self.plausibility.without_jumps(frame, track.buffer)
+            track.last_arrival_ns, track.state = now_ns, "tracked"
+            try:
+                ticks = track.buffer.add(frame)
+            except ValueError as exc:
+                log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
+                self.counters["errors"] += 1
+                continue
+            if ticks:
+                yield frame, ticks
 
     def _new_buffer(self, track_id):
         if self.forecaster.takes_missing:
@@ -142,10 +160,7 @@ class Node:
         """Buffer `frames`, scoring the forecasts each completed tick is the truth for, and forecast every tick
         they completed: one model call and one message per tick."""
         pending, due = {}, []  # tick -> [(track, window snapshot)]; forecast steps to score, in arrival order
-        for frame in frames:
-            ticks = self._ingest(frame, now_ns)
-            if not ticks:
-                continue
+        for frame, ticks in self._ingest(frames, now_ns):
             track = self.tracks[frame.track_id]
             for tick in ticks:
                 self._due(track, tick, track.published, due)
@@ -173,11 +188,14 @@ class Node:
         outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
         present = outputs.get("present", [None] * len(entries))
         radii = self.calibration.scaled(self._model_radius([snapshot["seen_history"] for _, snapshot in entries]))
+        possible = self.plausibility.possible_forecasts(
+            [track.buffer.track_id for track, _ in entries], np.stack([snapshot["observed"] for _, snapshot in entries]),
+            outputs["forecast"], outputs.get("present"))
         people, forecast, due = [], [], []
-        for (track, snapshot), predicted, present_pose, radius in zip(entries, outputs["forecast"], present, radii):
-            if not self.plausibility.possible_forecast(track.buffer.track_id, snapshot["observed"], predicted,
-                                                       present_pose):
-                continue  # counted and logged; a planner never gets it, the track keeps its last forecast
+        for (track, snapshot), predicted, present_pose, radius, publish in zip(entries, outputs["forecast"], present,
+                                                                               radii, possible):
+            if not publish:  # counted and logged; a planner never gets it, the track keeps its last forecast
+                continue
             track.person = Person(
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],

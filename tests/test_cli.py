@@ -275,7 +275,8 @@ def test_the_bench_crowd_of_64_stays_inside_the_workspace():
     from skelcast.node.plausibility import Plausibility
 
     plausibility = Plausibility()
-    assert not any(plausibility.outside_workspace(frame) for batch in crowd_frames(64, 5) for frame in batch)
+    for batch in crowd_frames(64, 5):
+        assert not plausibility.outside_workspace(np.stack([f.positions for f in batch]), range(64)).any()
 
 
 def test_the_bench_camera_crowd_is_noisy_and_holed_and_seeded_per_person():

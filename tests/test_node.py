@@ -484,6 +484,18 @@ def tracked_people(out):
     return [p for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
 
 
+def test_a_frame_of_the_wrong_shape_is_dropped_and_counted_and_the_others_of_its_batch_go_on(stepped_node, caplog):
+    frames = sorted(walking_frames(1, 40, START) + walking_frames(2, 40, START), key=lambda f: f.capture_time_ns)
+    broken = next(f for f in frames if f.track_id == 1 and f.capture_time_ns == START + 35 * 40_000_000)
+    broken.positions = broken.positions[:16]  # a driver that lost a joint's row
+    out = Collect()
+    counters = drive(stepped_node(out), frames)
+    assert counters["errors"] == 1
+    assert "dropped a frame of track 1: positions must be (17, 3), got (16, 3)" in caplog.text
+    per_track = [sum(p["track_id"] == track for p in tracked_people(out)) for track in (1, 2)]
+    assert per_track == [10, 11]  # track 1's next frame completes both ticks and is forecast from the newest
+
+
 def test_an_inf_coordinate_is_one_missing_joint_not_a_lost_frame(stepped_node, caplog):
     frames = walking_frames(1, 40, START)
     frames[35].positions[13, 0] = np.inf  # the left wrist of one frame
@@ -581,8 +593,8 @@ def test_human36m_and_cmu_are_never_refused(data_root):
     for sequence in sequences:
         previous = SimpleNamespace(last_frame_ns=None, last_frame_positions=None)
         for k, pose in enumerate(sequence):
-            frame = SkeletonFrame(k * 40_000_000, plausibility.finite_joints(pose, 0), np.ones(17), 0)
-            assert not plausibility.outside_workspace(frame)
+            frame = SkeletonFrame(k * 40_000_000, plausibility.finite_joints(pose[None], [0])[0], np.ones(17), 0)
+            assert not plausibility.outside_workspace(frame.positions[None], [0]).any()
             assert np.array_equal(plausibility.without_jumps(frame, previous), frame.positions, equal_nan=True)
             previous = SimpleNamespace(last_frame_ns=frame.capture_time_ns, last_frame_positions=frame.positions)
     assert set(plausibility.rejected.values()) == {0}

@@ -29,6 +29,7 @@ once the scale fits it jitters by a few per cent. A larger rate adapts faster bu
 """
 
 from collections import deque
+from itertools import compress
 
 import numpy as np
 
@@ -73,7 +74,7 @@ class RadiusCalibration:
         log_scale = self.log_scale.tolist()
         for step, missed, row, joints in zip(steps.tolist(), miss_rate.tolist(), inside.tolist(), seen.tolist()):
             log_scale[step] = min(max(log_scale[step] + self.learning_rate * (missed - target_miss), low), high)
-            self.recent[step].extend(hit for hit, counted in zip(row, joints) if counted)
+            self.recent[step].extend(compress(row, joints))  # the seen joints' hits
         self.log_scale[:] = log_scale
         np.add.at(self.scored, steps, counts)
         np.add.at(self.covered, steps, hits)

@@ -7,6 +7,7 @@ once per track. Reported per tick: the model call alone and frame arrival to pub
 the sustained tick rate with no pacing (ticks per second the node could keep up with).
 """
 
+import gc
 import os
 import subprocess
 import sys
@@ -16,12 +17,12 @@ import tracemalloc
 import numpy as np
 
 from skelcast.drivers.base import SensorTransform
-from skelcast.model.contract import FRAME_NS, HISTORY
+from skelcast.model.contract import FPS, FRAME_NS, HISTORY
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.model.recording import load_frames
 from skelcast.model.sensor import Camera, observe_track
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.runner import Node
+from skelcast.node.runner import Node, collected_between_ticks
 from skelcast.node.track_buffer import TrackBuffer
 from skelcast.node.transport import Publisher
 
@@ -85,14 +86,19 @@ def bytes_per_track(node, batches, tracks):
 
 
 def _node_way(node, batches, forecaster):
-    """The node's path; returns (model ms, arrival-to-publish ms) of the ticks that forecast."""
+    """The node's path, its garbage collected as Node.run does (once per second of ticks, after a tick's work:
+    in the sustained rate, not in a tick's latency); returns (model ms, arrival-to-publish ms) of the ticks that
+    forecast."""
     model_ms, total_ms = [], []
-    for batch in batches:
-        arrived, before = time.perf_counter(), len(forecaster.calls)
-        node.process(batch, batch[0].capture_time_ns)
-        if len(forecaster.calls) > before:
-            model_ms.append(sum(forecaster.calls[before:]))
-            total_ms.append((time.perf_counter() - arrived) * 1e3)
+    with collected_between_ticks():
+        for k, batch in enumerate(batches):
+            arrived, before = time.perf_counter(), len(forecaster.calls)
+            node.process(batch, batch[0].capture_time_ns)
+            if len(forecaster.calls) > before:
+                model_ms.append(sum(forecaster.calls[before:]))
+                total_ms.append((time.perf_counter() - arrived) * 1e3)
+            if k % FPS == FPS - 1:
+                gc.collect()
     return model_ms, total_ms
 
 

@@ -31,12 +31,14 @@ radius rescaled online to cover `radius_target_coverage` of the joints at each s
 no step left), and a lost track's go with it.
 """
 
+import gc
 import logging
 import queue
 import threading
 import time
 import uuid
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +53,21 @@ log = logging.getLogger(__name__)
 
 QUEUE_FRAMES = 256
 JOINTS_XYZ = (len(JOINT_NAMES), 3)
+
+
+@contextmanager
+def collected_between_ticks():
+    """Python's automatic garbage collection off, and what exists now (modules, the model, the config) frozen out
+    of it, while the node runs; Node.step collects once per status period instead, just after a tick's work.
+    Left automatic, a collection falls inside a tick now and then: one track's p99 arrival-to-publish went from
+    2.76-2.80 to 2.32-2.74 ms with this (`skelcast bench --tracks 1 --ticks 1000`, three runs each)."""
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 @dataclass
@@ -109,6 +126,8 @@ class Node:
         if now_ns >= self._next_status_ns:
             self.send_status(now_ns)
             self._next_status_ns = now_ns + self.status_every_ns
+            if not gc.isenabled():  # run(): collected here, just after a tick's work, not whenever allocations trip it
+                gc.collect()
 
     def _ingest(self, frames, now_ns):
         """Buffer `frames`, yielding each buffered frame with the grid ticks it completed for its track, right after
@@ -346,16 +365,18 @@ class Node:
             self.queue.put(None)  # end of stream
 
     def run(self):
-        """Run until stop() or the driver ends and its tracks are lost; returns the counters."""
-        self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
-        self._reader.start()
+        """Run until stop() or the driver ends and its tracks are lost; returns the counters. Garbage is collected
+        once per status period (`collected_between_ticks`)."""
         finished = False
-        while not self.stop_event.is_set():
-            frames = self._drain()
-            finished = finished or any(f is None for f in frames)
-            self.step([f for f in frames if f is not None], self.clock())
-            if finished and not self.tracks and self.queue.empty():
-                break
+        with collected_between_ticks():
+            self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
+            self._reader.start()
+            while not self.stop_event.is_set():
+                frames = self._drain()
+                finished = finished or any(f is None for f in frames)
+                self.step([f for f in frames if f is not None], self.clock())
+                if finished and not self.tracks and self.queue.empty():
+                    break
         self.stop()
         self.send_status(self.clock())
         return dict(self.counters)

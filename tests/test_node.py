@@ -460,6 +460,23 @@ def test_stop_ends_a_run_whose_driver_went_quiet():
     assert counters["frames_in"] == 40 and len(out.kind("forecast")) >= 11
 
 
+def test_a_run_collects_garbage_itself_and_gives_automatic_collection_back_when_it_ends():
+    import gc
+
+    class Watching(ListDriver):
+        def frames(self):
+            self.automatic = gc.isenabled()
+            yield from super().frames()
+
+    frames = walking_frames(1, 40, time.time_ns() // 40_000_000 * 40_000_000 - 2_000_000_000)
+    driver = Watching(frames, then_wait=False)
+    node = Node(driver, PositionsForecaster(MODEL), Collect(), SensorTransform.identity(), max_age_s=10.0,
+                lost_after_s=0.1)
+    assert gc.isenabled()
+    node.run()
+    assert driver.automatic is False and gc.isenabled() and gc.get_freeze_count() == 0
+
+
 class FailingDriver(Driver):
     name = "failing"
 

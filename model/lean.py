@@ -35,7 +35,7 @@ from torch import nn
 
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.mhu import MotionContext
-from skelcast.model.positions import MocapOrCameraModel, WorldPositionsModel
+from skelcast.model.positions import MocapOrCameraModel, PositionsPredictor, WorldPositionsModel
 
 
 def _linear(weight, bias=None):
@@ -52,8 +52,9 @@ class FoldedPredictor(nn.Module):
 
     def __init__(self, predictor):
         super().__init__()
-        if not isinstance(predictor.context, MotionContext) or predictor.label_context is not None:
-            raise ValueError("only an attention-context model without labels folds (the node's positions models)")
+        if (not isinstance(predictor, PositionsPredictor) or not isinstance(predictor.context, MotionContext)
+                or predictor.label_context is not None):
+            raise ValueError("only an attention-context positions model without labels folds (the node's models)")
         embed, context, mhu = predictor.embedding, predictor.context, predictor.mhu
         e = embed.first.out_features
         with torch.no_grad():
@@ -68,6 +69,24 @@ class FoldedPredictor(nn.Module):
         self.predictor.embedding.second = self.predictor.context.key = self.predictor.mhu.context_in = None
         self.masked, self.denoiser = self.predictor.masked, self.predictor.denoiser
         self.trace = None  # while `narrow` measures: the attention features and context units of each step
+        self._fold_step_input()
+
+    def _fold_step_input(self):
+        """`step_in`: the three layers that read a predicted pose's x (the attention query U_bv, the MHU's U_vx and
+        U_zx) as one, reading [velocity; pose] in metres: x's standardisation is folded into its weights, and its
+        seen flags, 1 for a predicted pose, into its bias. One product instead of three, and no per-step
+        standardising or flags."""
+        p = self.predictor
+        layers = (p.context.query, p.mhu.pose_skip, p.mhu.gate_in)
+        with torch.no_grad():
+            weight = torch.cat([layer.weight.double() for layer in layers])
+            bias = torch.cat([torch.zeros(layer.out_features, dtype=torch.float64) if layer.bias is None
+                              else layer.bias.double() for layer in layers])
+            std, mean = p.feature_std.double(), p.feature_mean.double()
+            of_metres = weight[:, :len(std)] / std
+            bias = bias + weight[:, len(std):].sum(dim=1) - of_metres @ mean
+            self.step_in = _linear(of_metres.float(), bias.float())
+        self.step_widths = [layer.out_features for layer in layers]
 
     @property
     def widths(self):
@@ -99,6 +118,7 @@ class FoldedPredictor(nn.Module):
             self.context_in_of_x = _linear(self.context_in_of_x.weight[context], self.context_in_of_x.bias[context])
             self.context_in_of_r = _linear(self.context_in_of_r.weight[context])
             p.mhu.context_out = _linear(p.mhu.context_out.weight[:, context])
+        self._fold_step_input()
 
     def decode(self, history, steps, label=None, mask=None):
         """As MHUPredictor.decode: (starting pose (N, D), predicted poses (N, steps, D))."""
@@ -108,15 +128,21 @@ class FoldedPredictor(nn.Module):
         keys = self.key_of_x(observed) + self.key_of_r(rectified)
         frames = p.frames(mask)
         start, x = p.start(history, observed, None)
-        pose, predictions = start, []
-        for _ in range(steps):
-            alpha = p.context.weights(x, keys, frames).unsqueeze(1)  # (N, 1, T)
-            context_in = self.context_in_of_x(alpha @ observed) + self.context_in_of_r(alpha @ rectified)
+        carried = x[..., :start.shape[-1]]  # the highway's state: the standardised velocity
+        pose, velocity, predictions = start, None, []
+        for step in range(steps):
+            if step:  # a predicted pose
+                query, skip, gate_in = self.step_in(torch.cat([velocity, pose], dim=-1)).split(self.step_widths, -1)
+            else:  # the starting pose's x as it is (its seen flags may not all be 1)
+                query, skip, gate_in = p.context.query(x), p.mhu.pose_skip(x), p.mhu.gate_in(x)
+            alpha = p.context.weights(query, keys, frames).unsqueeze(1)  # (N, 1, T)
+            context_in = (self.context_in_of_x((alpha @ observed).squeeze(1))
+                          + self.context_in_of_r((alpha @ rectified).squeeze(1)))
             if self.trace is not None:
-                self.trace["attention"].append(p.context.features(x, keys))
-                self.trace["context"].append(torch.relu(context_in.squeeze(1)))
-            state, _ = p.mhu.update(x, context_in.squeeze(1))
-            pose, x = p.next_frame(state, pose)
+                self.trace["attention"].append(p.context.features(query, keys))
+                self.trace["context"].append(torch.relu(context_in))
+            carried, _ = p.mhu.highway(skip, gate_in, carried, context_in)
+            pose, velocity = p.advance(carried, pose)
             predictions.append(pose)
         return start, torch.stack(predictions, dim=1)
 

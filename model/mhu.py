@@ -64,18 +64,19 @@ class MotionContext(nn.Module):
 
     def forward(self, pose, embeddings, keys, frames=None):
         """`frames` (N, T) bool, if given: the observed frames attention may look at (a missed frame is not)."""
-        alpha = self.weights(pose, keys, frames)
+        alpha = self.weights(self.query(pose), keys, frames)
         return torch.einsum("nt,nte->ne", alpha, embeddings), alpha  # eq. 5
 
-    def features(self, pose, keys):
-        """tanh(U_bv v + U_be e + b_b) of eq. 3, (N, T, attention_dim), from the query pose and prepared keys."""
-        return torch.tanh(self.query(pose).unsqueeze(1) + keys)
+    def features(self, query, keys):
+        """tanh(U_bv v + U_be e + b_b) of eq. 3, (N, T, attention_dim), from the projected query U_bv v (N,
+        attention_dim) and the prepared keys."""
+        return torch.tanh(query.unsqueeze(1) + keys)
 
-    def weights(self, pose, keys, frames=None):
-        """Eq. 3-4: alpha (N, T) from the query pose and the prepared keys."""
-        beta = self.score(self.features(pose, keys)).squeeze(-1)  # eq. 3
+    def weights(self, query, keys, frames=None):
+        """Eq. 3-4: alpha (N, T) from the projected query and the prepared keys."""
+        beta = self.score(self.features(query, keys)).squeeze(-1)  # eq. 3
         if frames is not None:
-            beta = torch.where(frames, beta, torch.full_like(beta, -1e4))
+            beta = torch.where(frames, beta, -1e4)
         return torch.softmax(beta, dim=1)  # eq. 4
 
 
@@ -138,9 +139,14 @@ class MHU(nn.Module):
 
     def update(self, pose, context_in):
         """Eq. 6-8 given U_vh h_mc + b_v (model/lean.py computes that without forming h_mc)."""
-        v = self.context_out(torch.relu(context_in)) + self.pose_skip(pose)  # eq. 6
-        z = torch.sigmoid(self.gate_out(torch.relu(self.gate_in(pose))))  # eq. 7
-        return (1 - z) * v + z * pose[..., :self.state_dim], z  # eq. 8
+        return self.highway(self.pose_skip(pose), self.gate_in(pose), pose[..., :self.state_dim], context_in)
+
+    def highway(self, skip, gate_in, carried, context_in):
+        """Eq. 6-8 from the input's projections U_vx x + b_vh and U_zx x + b_z, its carried part and U_vh h_mc + b_v
+        (model/lean.py projects the input its own way)."""
+        v = self.context_out(torch.relu(context_in)) + skip  # eq. 6
+        z = torch.sigmoid(self.gate_out(torch.relu(gate_in)))  # eq. 7
+        return (1 - z) * v + z * carried, z  # eq. 8
 
 
 def gram_loss(predicted, target, last_observed, last_true=None):

@@ -246,9 +246,13 @@ class PositionsPredictor(MHUPredictor):
             present = self.correction(poses, present)
         return present, self.features(velocity, present)
 
-    def next_frame(self, state, pose):
+    def advance(self, state, pose):
+        """(next pose, its velocity), metres, from the MHU's output and the pose before it."""
         velocity = state * self.feature_std[:POSE_DIM] + self.feature_mean[:POSE_DIM]  # the highway's is standardised
-        pose = pose + velocity
+        return pose + velocity, velocity
+
+    def next_frame(self, state, pose):
+        pose, velocity = self.advance(state, pose)
         return pose, self.features(velocity, pose)
 
 

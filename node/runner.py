@@ -151,7 +151,7 @@ class Node:
             frame.positions, frame.frame_id = positions, "world"
             if dropped:  # counted; not recorded either, or no replay could read it
                 continue
-            self._record(lambda: self.recorder.write(frame, publish_time_ns=now_ns))
+            self._record(lambda frame=frame: self.recorder.write(frame, publish_time_ns=now_ns))
             if now_ns - frame.capture_time_ns > self.max_age_ns:
                 self.counters["dropped_stale"] += 1
                 continue

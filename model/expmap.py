@@ -75,6 +75,23 @@ def offset_poses(poses, rng, std):
     return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
 
 
+# Rows over which a changed activity's future is moved from where the observed one left off to its own
+# poses: 0.4 s, about the time Human3.6M's actors take to settle into a new pose.
+BLEND_ROWS = 10
+
+
+def change_activity(windows, others, history_len, blend_rows=BLEND_ROWS):
+    """Raw rows (N, history + future, 99): the history of `windows`, then the future of `others` (windows of
+    other activities) moved by the gap between the two histories' last rows, the shift fading linearly to
+    nothing over `blend_rows` rows. So the first predicted row continues the observed pose with the other
+    activity's motion, and by `blend_rows` the future is the other activity's own: what motion transfer
+    (model/transfer.py) asks of a label model, which windows of a single activity never show it."""
+    gap = windows[:, history_len - 1] - others[:, history_len - 1]
+    fade = np.clip(1.0 - np.arange(1, windows.shape[1] - history_len + 1) / blend_rows, 0.0, 1.0)
+    future = others[:, history_len:] + fade[None, :, None] * gap[:, None]
+    return np.concatenate([windows[:, :history_len], future], axis=1).astype(windows.dtype)
+
+
 def training_loss(forecaster, windows, config, rng=None, labels=None):
     """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
 

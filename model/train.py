@@ -32,7 +32,7 @@ from skelcast.model.checkpoint import ModelConfig, build_model, load_state, warm
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
-from skelcast.model.expmap import normalisation_stats, training_loss
+from skelcast.model.expmap import change_activity, normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
@@ -68,6 +68,9 @@ TRAIN_SCHEMA = {
     },
     "augment": {
         "pose_offset": Key(float),
+        # a label model: the share of training windows whose future (and label) is another activity's
+        # (model/expmap.py change_activity)
+        "activity_change": Key(float, default=0.0),
     },
     "train": {
         "steps": Key(int),
@@ -198,8 +201,13 @@ class Trainer:
         config = self.config
         sequences = load_h36m_subjects(config["data"]["h36m_root"], config["data"]["train_subjects"], H36M_ACTIONS)
         self.sequences = list(sequences.values())
-        actions = [H36M_ACTIONS.index(action) for _, action, _ in sequences]
-        self.labels = np.eye(len(H36M_ACTIONS), dtype=np.float32)[actions]  # one-hot per sequence
+        self.lengths = np.array([len(sequence) for sequence in self.sequences])
+        self.actions = np.array([H36M_ACTIONS.index(action) for _, action, _ in sequences])
+        self.labels = np.eye(len(H36M_ACTIONS), dtype=np.float32)[self.actions]  # one-hot per sequence
+        change = config["augment"]["activity_change"]
+        if not 0.0 <= change <= 1.0 or (change and not config["model"]["labels"]):
+            raise ConfigError(f"[augment] activity_change is a share in [0, 1] of a label model's windows "
+                              f"([model] labels = true), got {change}")
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.model_config = model_config(config, columns)
         self.forecaster = build_model(self.model_config, (lo, hi))
@@ -210,8 +218,29 @@ class Trainer:
         return self.forecaster if self.average is None else self.average.module
 
     def batch_loss(self, windows, sequence_ids):
-        labels = torch.from_numpy(self.labels[sequence_ids]) if self.config["model"]["labels"] else None
+        labels = None
+        if self.config["model"]["labels"]:
+            windows, sequence_ids = self.changed_activities(windows, sequence_ids)
+            labels = torch.from_numpy(self.labels[sequence_ids])
         return training_loss(self.forecaster, torch.from_numpy(windows), self.config, self.rng, labels)
+
+    def changed_activities(self, windows, sequence_ids):
+        """(windows, the sequence whose activity each one's future and label are): [augment] activity_change of
+        them given the future of a window of another activity (model/expmap.py change_activity)."""
+        changed = np.flatnonzero(self.rng.random(len(windows)) < self.config["augment"]["activity_change"])
+        if not len(changed):
+            return windows, sequence_ids
+        others, picks = [], []
+        for own in self.actions[sequence_ids[changed]]:
+            candidates = np.flatnonzero((self.actions != own) & (self.lengths >= windows.shape[1]))
+            other = self.rng.choice(candidates)
+            start = self.rng.integers(0, self.lengths[other] - windows.shape[1] + 1)
+            others.append(self.sequences[other][start:start + windows.shape[1]])
+            picks.append(other)
+        windows, sequence_ids = windows.copy(), sequence_ids.copy()
+        windows[changed] = change_activity(windows[changed], np.stack(others), self.config["data"]["history"])
+        sequence_ids[changed] = picks
+        return windows, sequence_ids
 
     def validate(self):
         """(validation record for the metrics log, one-line summary for the progress bar)."""

@@ -229,6 +229,36 @@ def test_a_checkpoint_rebuilds_from_its_model_config_and_one_without_is_refused(
         Trainer(config, tmp_path / "run").resume()
 
 
+def test_a_changed_activity_continues_the_observed_pose_and_becomes_the_other_activity():
+    from skelcast.model.expmap import BLEND_ROWS, change_activity
+
+    rng = np.random.default_rng(3)
+    windows, others = rng.normal(size=(2, 4, 40, 99)).astype(np.float32)
+    changed = change_activity(windows, others, history_len=30)
+    assert changed.dtype == np.float32 and changed.shape == windows.shape
+    np.testing.assert_array_equal(changed[:, :30], windows[:, :30])  # what was observed stays
+    first_step = changed[:, 30] - changed[:, 29]  # the other activity's motion from the observed pose on
+    np.testing.assert_allclose(first_step, others[:, 30] - others[:, 29] - (windows[:, 29] - others[:, 29]) / BLEND_ROWS,
+                               atol=1e-5)
+    np.testing.assert_allclose(changed[:, 30 + BLEND_ROWS - 1:], others[:, 30 + BLEND_ROWS - 1:], atol=1e-6)
+
+
+def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root, tmp_path):
+    config = small_config(h36m_root, "mhu_full_velocity.toml")
+    config["model"]["labels"] = True
+    config["augment"]["activity_change"] = 1.0
+    trainer = Trainer(config, tmp_path / "run")
+    windows, picks = sample_windows(trainer.sequences, 35, 32, np.random.default_rng(5))
+    changed, sequence_ids = trainer.changed_activities(windows, picks[:, 0])
+    assert (trainer.actions[sequence_ids] != trainer.actions[picks[:, 0]]).all()  # every label now another's
+    np.testing.assert_array_equal(changed[:, :config["data"]["history"]], windows[:, :config["data"]["history"]])
+    assert not np.allclose(changed, windows)
+    trainer.run(steps=2)
+    config["model"]["labels"] = False
+    with pytest.raises(ConfigError, match=r"\[augment\] activity_change is a share in \[0, 1\] of a label model"):
+        Trainer(config, tmp_path / "other")
+
+
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):
     from skelcast.model.evaluate import action_one_hot, evaluate
     from skelcast.node.cli import main

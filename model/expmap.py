@@ -92,8 +92,22 @@ def change_activity(windows, others, history_len, blend_rows=BLEND_ROWS):
     return np.concatenate([windows[:, :history_len], future], axis=1).astype(windows.dtype)
 
 
+SPEED_FLOOR = 1e-3  # normalised units per row: below it a column counts as still (median change: 0.003)
+
+
+def speed_loss(predicted, target, last_observed):
+    """The squared log ratio of the predicted to the true mean |row-to-row change| per window and column,
+    from the last observed row on: a forecast that slows to a held pose pays for it even where its positions
+    are near the truth's mean (not in the paper: an MSE-trained model regresses to the mean, and feeding its
+    forecasts back, as motion transfer does, compounds the slowing)."""
+    def speed(rows):
+        return torch.diff(torch.cat([last_observed.unsqueeze(1), rows], dim=1), dim=1).abs().mean(dim=1)
+
+    return ((torch.log(speed(predicted) + SPEED_FLOOR) - torch.log(speed(target) + SPEED_FLOOR)) ** 2).mean()
+
+
 def training_loss(forecaster, windows, config, rng=None, labels=None):
-    """Weighted MSE + gram loss of one batch of raw (N, history + future, 99) windows, normalised space.
+    """Weighted MSE + gram (+ speed) loss of one batch of raw (N, history + future, 99) windows, normalised space.
 
     With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none);
     `labels` (N, 15) one-hot activities, for a label-conditioned model.
@@ -111,4 +125,6 @@ def training_loss(forecaster, windows, config, rng=None, labels=None):
         loss = loss + weights["mse_weight"] * mse_loss(predicted, target)
     if weights["gram_weight"]:
         loss = loss + weights["gram_weight"] * gram_loss(predicted, target, history[:, -1])
+    if weights["speed_weight"]:
+        loss = loss + weights["speed_weight"] * speed_loss(predicted, target, history[:, -1])
     return loss

@@ -65,6 +65,7 @@ TRAIN_SCHEMA = {
     "loss": {
         "mse_weight": Key(float),
         "gram_weight": Key(float),
+        "speed_weight": Key(float, default=0.0),  # an exp-map model: model/expmap.py speed_loss
     },
     "augment": {
         "pose_offset": Key(float),
@@ -105,7 +106,7 @@ POSITIONS_SCHEMA = {
               "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
               "denoise": Key(bool),  # a `present` output, and decoding from it
               "present_correction": Key(bool)},  # denoise: an MLP over all joints corrects the filtered present
-    "loss": {**TRAIN_SCHEMA["loss"], "present_weight": Key(float)},
+    "loss": {"mse_weight": Key(float), "gram_weight": Key(float), "present_weight": Key(float)},
     "augment": {
         "noise_m": Key(float),
         "missing_prob": Key(float),

@@ -243,6 +243,20 @@ def test_a_changed_activity_continues_the_observed_pose_and_becomes_the_other_ac
     np.testing.assert_allclose(changed[:, 30 + BLEND_ROWS - 1:], others[:, 30 + BLEND_ROWS - 1:], atol=1e-6)
 
 
+def test_the_speed_loss_charges_a_forecast_that_slows_down_not_one_that_keeps_the_pace():
+    from skelcast.model.expmap import speed_loss
+
+    rng = np.random.default_rng(4)
+    last = torch.from_numpy(rng.normal(size=(8, 60)).astype(np.float32))
+    target = last[:, None] + torch.cumsum(torch.from_numpy(rng.normal(0, 0.02, (8, 25, 60)).astype(np.float32)), 1)
+    assert speed_loss(target, target, last).item() == 0.0
+    slowed = last[:, None] + 0.3 * (target - last[:, None])  # the same path at 30 % of the pace
+    held = last[:, None].expand_as(target)
+    assert 0.5 < speed_loss(slowed, target, last).item() < speed_loss(held, target, last).item()
+    config = load_train_config(CONFIGS / "mhu_full_offset.toml")
+    assert config["loss"]["speed_weight"] == 0.0  # off unless a config asks
+
+
 def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root, tmp_path):
     config = small_config(h36m_root, "mhu_full_velocity.toml")
     config["model"]["labels"] = True

@@ -20,6 +20,11 @@ so the embeddings are never formed: per window the keys cost one (x_dim + E) x A
 are folded in float64 once, when the lean model is built. tests/test_lean.py checks it against the model it
 was made from.
 
+A predicted pose's x, the standardised [velocity; pose] with seen flags of 1, is read only by linear layers
+(the query U_bv of eq. 3, U_vx and U_zx of eq. 6-7), so those three are one product on [velocity; pose] in
+metres, the standardisation in its weights and the flags in its bias (`_fold_step_input`); the highway
+carries the MHU's state itself, which is that velocity standardised.
+
 Narrowing (`FoldedPredictor.narrow`, `skelcast lean --attention-width A --context-width H`) is the one
 approximation here: a trained model uses few of its attention dimensions and MHU context units, so the
 others are cut. An attention dimension j enters the score as w_j tanh(.)_j (eq. 3), and the softmax (eq. 4)

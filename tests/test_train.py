@@ -271,6 +271,9 @@ def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root,
     config["model"]["labels"] = False
     with pytest.raises(ConfigError, match=r"\[augment\] activity_change is a share in \[0, 1\] of a label model"):
         Trainer(config, tmp_path / "other")
+    config["model"]["labels"], config["augment"]["activity_change"] = True, 1.5
+    with pytest.raises(ConfigError, match=r"activity_change is a share in \[0, 1\] .*, got 1.5"):
+        Trainer(config, tmp_path / "third")
 
 
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):

@@ -76,8 +76,9 @@ def load_checkpoint(path):
     return forecaster.eval(), state
 
 
-def weights_from_onnx(path, model):
-    """`model`'s state_dict filled from an exported ONNX file of the same architecture (a warm start).
+def weights_from_onnx(path, model, keys=None):
+    """`model`'s state_dict (or its entries named in `keys`) filled from an exported ONNX file of the same
+    architecture (a warm start).
 
     The exporter keeps most weights under their module names ("forecaster." + state_dict key); a few it
     stores transposed for a MatMul under generated names, so each missing key takes the one unnamed 2-D
@@ -91,6 +92,8 @@ def weights_from_onnx(path, model):
     unnamed = {name: array for name, array in initializers.items() if not name.startswith("forecaster.")}
     state = {}
     for key, tensor in model.state_dict().items():
+        if keys is not None and key not in keys:
+            continue
         if "forecaster." + key in initializers:
             array = initializers["forecaster." + key]
         else:
@@ -139,3 +142,28 @@ def warm_start(model, path):
             raise ModelFileError(f"{path}: {key} is {tuple(array.shape)} there, {tuple(state[key].shape)} here")
     model.load_state_dict(state)
     return model
+
+
+WARM_START_TOLERANCE = 1e-4  # rad: float32 rounding between torch and onnxruntime is ~1e-6
+
+
+def expmap_warm_start(forecaster, path, probe_rows, probe_label=None):
+    """Load into an exp-map `forecaster` the trained weights of the exp-map model file `path` (same
+    architecture, dimensions and labels), so training starts from what that model knows.
+
+    The file's column selection and scaling are folded into its graph, so the forecaster keeps the ones
+    computed from this run's training data; if those differ from the file's, the two forecast `probe_rows`
+    (N, history, 99 raw rows; `probe_label` (N, 15) for a label model) differently: ModelFileError.
+    """
+    parameters = dict(forecaster.named_parameters())
+    forecaster.load_state_dict(weights_from_onnx(path, forecaster, keys=parameters), strict=False)
+    expected = OnnxForecaster(path)(probe_rows, action=probe_label)
+    with torch.no_grad():
+        got = forecaster.eval()(torch.from_numpy(probe_rows), action=None if probe_label is None
+                                else torch.from_numpy(probe_label)).numpy()
+    forecaster.train()
+    gap = float(abs(got - expected).max())
+    if gap > WARM_START_TOLERANCE:
+        raise ModelFileError(f"{path}: started from its weights, this run's model forecasts up to {gap:.2g} rad "
+                             "away from the file's: it was trained on other data or another [model] scaling")
+    return forecaster

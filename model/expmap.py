@@ -106,19 +106,32 @@ def speed_loss(predicted, target, last_observed):
     return ((torch.log(speed(predicted) + SPEED_FLOOR) - torch.log(speed(target) + SPEED_FLOOR)) ** 2).mean()
 
 
+def decode_in_chunks(predictor, history, steps, chunk, labels=None):
+    """`steps` normalised poses (N, steps, D) decoded `chunk` at a time, each call observing the last
+    len(history) poses, observed or decoded: how motion transfer (model/transfer.py) generates past one
+    forecast, so a loss on them sees its slowing compound. Gradients flow through the poses fed back."""
+    window, decoded = history, []
+    for done in range(0, steps, chunk):
+        rows = min(chunk, steps - done)
+        decoded.append(predictor(window, rows) if labels is None else predictor(window, rows, labels))
+        window = torch.cat([window, decoded[-1]], dim=1)[:, -history.shape[1]:]
+    return torch.cat(decoded, dim=1)
+
+
 def training_loss(forecaster, windows, config, rng=None, labels=None):
     """Weighted MSE + gram (+ speed) loss of one batch of raw (N, history + future, 99) windows, normalised space.
 
     With an `rng`, the poses get the [augment] pose_offset shift (training; validation passes none);
-    `labels` (N, 15) one-hot activities, for a label-conditioned model.
+    `labels` (N, 15) one-hot activities, for a label-conditioned model. With [data] future_chunk, the
+    future is decoded that many rows at a time (`decode_in_chunks`), else in one call.
     """
     history_len = config["data"]["history"]
     poses = forecaster.normalise(windows)
     if rng is not None and config["augment"]["pose_offset"]:
         poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
     history, target = poses[:, :history_len], poses[:, history_len:]
-    predicted = (forecaster.predictor(history, target.shape[1]) if labels is None
-                 else forecaster.predictor(history, target.shape[1], labels))
+    predicted = decode_in_chunks(forecaster.predictor, history, target.shape[1],
+                                 config["data"]["future_chunk"] or target.shape[1], labels)
     weights = config["loss"]
     loss = torch.zeros(())
     if weights["mse_weight"]:

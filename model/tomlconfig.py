@@ -118,8 +118,13 @@ def load_toml(path, schema, overrides=()):
     return config
 
 
+def _read_default(key):
+    """A key's default as a config holds it: an optional Path's "" reads as None, as in a file."""
+    return None if key.kind is Path and key.optional and key.default == "" else key.default
+
+
 def with_defaults(config, schema):
     """A config saved before some keys existed ({section: {key: value}}), with those keys at their defaults."""
-    return {section: {**{name: key.default for name, key in keys.items() if key.default is not None},
+    return {section: {**{name: _read_default(key) for name, key in keys.items() if key.default is not None},
                       **config.get(section, {})} for section, keys in schema.items()} | {
         section: values for section, values in config.items() if section not in schema}

@@ -28,7 +28,7 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
-from skelcast.model.checkpoint import ModelConfig, build_model, load_state, warm_start
+from skelcast.model.checkpoint import ModelConfig, build_model, expmap_warm_start, load_state, warm_start
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
@@ -50,6 +50,9 @@ TRAIN_SCHEMA = {
         "validation_subject": Key(int),
         "history": Key(int),
         "future": Key(int),
+        # rows decoded per call, each call observing the last `history` rows, observed or decoded, as motion
+        # transfer generates (model/expmap.py decode_in_chunks); 0 = the whole future in one call
+        "future_chunk": Key(int, default=0),
     },
     "model": {
         "representation": Key(str, REPRESENTATIONS),
@@ -90,6 +93,9 @@ TRAIN_SCHEMA = {
         # "bf16": the training forward pass under bfloat16 autocast (AMX), about half the step time of the
         # recurrent baselines on the development machine; validation and export stay float32
         "precision": Key(str, ("fp32", "bf16"), default="fp32"),
+        # a model file (.onnx) of the same representation and dimensions whose weights training starts from
+        # (a positions model: model/checkpoint.py warm_start; an exp-map one: expmap_warm_start); "" = none
+        "init_from": Key(Path, optional=True, default=""),
     },
 }
 
@@ -100,7 +106,7 @@ STATS_STRIDE = 10  # frames between the windows the positions feature statistics
 
 
 POSITIONS_SCHEMA = {
-    "data": TRAIN_SCHEMA["data"],
+    "data": {name: key for name, key in TRAIN_SCHEMA["data"].items() if name != "future_chunk"},
     "model": {**{name: key for name, key in TRAIN_SCHEMA["model"].items()
                  if name not in ("architecture", "context", "scaling", "features", "labels")},
               "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
@@ -117,8 +123,7 @@ POSITIONS_SCHEMA = {
         "min_history": Key(int),
         "clean_prob": Key(float),
     },
-    # a positions model file whose weights training starts from (model/checkpoint.py warm_start); "" = none
-    "train": {**TRAIN_SCHEMA["train"], "init_from": Key(Path, optional=True)},
+    "train": TRAIN_SCHEMA["train"],
 }
 
 
@@ -209,9 +214,18 @@ class Trainer:
         if not 0.0 <= change <= 1.0 or (change and not config["model"]["labels"]):
             raise ConfigError(f"[augment] activity_change is a share in [0, 1] of a label model's windows "
                               f"([model] labels = true), got {change}")
+        if config["data"]["future_chunk"] < 0:
+            raise ConfigError(f"[data] future_chunk is a number of rows (0: the whole future in one call), "
+                              f"got {config['data']['future_chunk']}")
         columns, lo, hi = normalisation_stats(self.sequences, config["model"]["scaling"])
         self.model_config = model_config(config, columns)
         self.forecaster = build_model(self.model_config, (lo, hi))
+        donor = config["train"]["init_from"]
+        if donor:
+            if not donor.is_file():
+                raise ConfigError(f"[train] init_from: model file {donor} does not exist")
+            probe = self.sequences[0][None, :config["data"]["history"]].astype(np.float32)
+            expmap_warm_start(self.forecaster, donor, probe, self.labels[:1] if config["model"]["labels"] else None)
 
     @property
     def evaluated(self):

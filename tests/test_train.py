@@ -276,6 +276,55 @@ def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root,
         Trainer(config, tmp_path / "third")
 
 
+def test_a_future_decoded_in_chunks_observes_its_own_output_as_transfer_does():
+    from skelcast.model.expmap import decode_in_chunks
+    from skelcast.model.mhu import MotionPredictor
+
+    torch.manual_seed(6)
+    predictor = MotionPredictor(12, 16, 16, 16, features="pose_velocity", num_labels=3).eval()
+    history = torch.randn(2, 30, 12)
+    label = torch.eye(3)[[0, 2]]
+    with torch.no_grad():
+        whole = decode_in_chunks(predictor, history, 25, 25, label)
+        chunked = decode_in_chunks(predictor, history, 25, 10, label)
+        np.testing.assert_array_equal(whole.numpy(), predictor(history, 25, label).numpy())
+        first = predictor(history, 10, label)
+        second = predictor(torch.cat([history, first], dim=1)[:, -30:], 10, label)
+        third = predictor(torch.cat([history, first, second], dim=1)[:, -30:], 5, label)
+    assert chunked.shape == (2, 25, 12)
+    np.testing.assert_allclose(chunked.numpy(), torch.cat([first, second, third], dim=1).numpy(), atol=1e-6)
+    assert not np.allclose(chunked.numpy(), whole.numpy(), atol=1e-3)  # fed back, the later rows change
+    assert load_train_config(CONFIGS / "mhu_full_offset.toml")["data"]["future_chunk"] == 0  # off unless asked
+
+
+def test_an_expmap_run_starts_from_a_model_file_and_refuses_one_trained_otherwise(h36m_root, tmp_path):
+    config = small_config(h36m_root, "mhu_full_velocity.toml")
+    config["model"]["labels"] = True
+    donor = Trainer(config, tmp_path / "donor")
+    donor.run(steps=5)
+    donor_file = tmp_path / "donor.onnx"
+    export_onnx(donor.checkpoint_path, donor_file)
+    started = Trainer({**config, "train": {**config["train"], "init_from": donor_file}}, tmp_path / "started")
+    windows = np.stack([s[200:230] for s in started.sequences[:3]])
+    labels = started.labels[:3]
+    with torch.no_grad():
+        got = started.forecaster.eval()(torch.from_numpy(windows), action=torch.from_numpy(labels)).numpy()
+    np.testing.assert_allclose(got, OnnxForecaster(donor_file)(windows, action=labels), atol=1e-4)
+    config["data"].update(future=50, future_chunk=25)  # and it trains on a longer future, fed back
+    Trainer({**config, "train": {**config["train"], "init_from": donor_file}}, tmp_path / "longer").run(steps=2)
+
+    other_scaling = {**config, "model": {**config["model"], "scaling": "minmax"},
+                     "train": {**config["train"], "init_from": donor_file}}
+    with pytest.raises(ModelFileError, match=r"forecasts up to .* rad away from the file's: .*\[model\] scaling"):
+        Trainer(other_scaling, tmp_path / "refused")
+    missing = {**config, "train": {**config["train"], "init_from": tmp_path / "none.onnx"}}
+    with pytest.raises(ConfigError, match=r"\[train\] init_from: model file .*none.onnx does not exist"):
+        Trainer(missing, tmp_path / "missing")
+    config["data"]["future_chunk"] = -1
+    with pytest.raises(ConfigError, match=r"\[data\] future_chunk is a number of rows .*got -1"):
+        Trainer(config, tmp_path / "negative")
+
+
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):
     from skelcast.model.evaluate import action_one_hot, evaluate
     from skelcast.node.cli import main

@@ -249,7 +249,7 @@ def cmd_devices(args):
     return 0
 
 
-LABEL_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_label.onnx"
+TRANSFER_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_transfer.onnx"
 
 
 def cmd_transfer(args):
@@ -587,7 +587,8 @@ def build_parser():
     p.add_argument("--to", required=True, help="activity to generate: " + ", ".join(H36M_ACTIONS))
     p.add_argument("--seconds", type=float, default=2.0, help="how long to generate")
     p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
-    p.add_argument("--model", default=str(LABEL_MODEL), help="label-conditioned exp-map ONNX model")
+    p.add_argument("--model", default=str(TRANSFER_MODEL),
+                   help="label-conditioned exp-map ONNX model (default: the one fine-tuned for transfer)")
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
     p.add_argument("--against", help="also generate this activity (e.g. the clip's own) and print how far "
                                      "the two motions are apart: the label's effect")

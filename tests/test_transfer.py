@@ -1,4 +1,7 @@
-"""Motion transfer's comparison with real clips (model/transfer.py): numpy only, on subject 11's files."""
+"""Motion transfer (model/transfer.py): the comparison with real clips and the shipped transfer model's bar, on
+subject 11's files (numpy and onnxruntime, no torch)."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +14,7 @@ from skelcast.model.transfer import (
     compare_with_activities,
     mean_joint_speed,
     nearest_segment_distance,
+    transfer_clip,
 )
 
 
@@ -32,3 +36,33 @@ def test_clip_activities_are_read_from_the_file_name_and_a_missing_one_is_named(
     assert clip_activity("S11/walkingdog_2.txt.gz") == "walkingdog" and clip_activity("demo.mcap") is None
     with pytest.raises(TransferError, match="no walking clips of subject 3 under"):
         activity_clips(tmp_path, 3, "walking")
+
+
+TRANSFER_MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_h36m_transfer.onnx"
+NOT_NEARER_YET = pytest.mark.xfail(strict=True, reason="issue 18: its generated walk stays nearer to directions")
+README_EXAMPLES = [("walking", "directions", None), ("sitting", "walking", None),
+                   ("directions", "walking", NOT_NEARER_YET), ("walking", "sitting", None)]
+
+
+@pytest.mark.parametrize("observed,generated", [example[:2] for example in README_EXAMPLES])
+def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_root, observed, generated):
+    """Issue 18's bar, first half: over 4 s, a mean joint speed within a factor of 2 of the target
+    activity's on subject 11."""
+    comparison, speed = _transfer_example(h36m_root, observed, generated)
+    assert 0.5 <= speed / comparison.speed <= 2.0, comparison
+
+
+@pytest.mark.parametrize("observed,generated", [pytest.param(*example[:2], marks=example[2] or ())
+                                                for example in README_EXAMPLES])
+def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_root, observed, generated):
+    """Issue 18's bar, second half: the generated 4 s nearer to a real segment of the target activity than
+    of the observed one (the example marked xfail does not meet it; strict, so meeting it is noticed)."""
+    comparison, _ = _transfer_example(h36m_root, observed, generated)
+    assert comparison.distance < comparison.observed_distance, comparison
+
+
+def _transfer_example(h36m_root, observed, generated):
+    """A README example: 4 s of `generated` after subject 11's `observed`_1 clip from 4 s, against real clips."""
+    result = transfer_clip(TRANSFER_MODEL, h36m_root / "S11" / f"{observed}_1.txt.gz", 4.0, 4.0, generated)
+    comparison = compare_with_activities(result.generated, generated, observed, h36m_root, 11)
+    return comparison, mean_joint_speed(result.generated)

@@ -451,6 +451,20 @@ def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_
     assert model.metadata["history"] == "30" and model.metadata["horizon"] == "25"
 
 
+def test_shipped_transfer_model_reproduces_its_results_and_is_retrained_by_its_config(h36m_root):
+    model = OnnxForecaster(ROOT / "model" / "weights" / "mhu_h36m_transfer.onnx")
+    result = evaluate(model, h36m_root, 11, labelled=True)
+    recorded = json.loads((ROOT / "docs" / "results" / "mhu_h36m_transfer_s11.json").read_text())
+    np.testing.assert_allclose(result["mean"]["model"], recorded["mean"]["model"], atol=1e-5)
+    shipped_config = json.loads(model.metadata["training_config"])
+    config = json.loads(json.dumps(load_train_config(CONFIGS / "mhu_label_transfer.toml"), default=str))
+    for section, key in (("data", "h36m_root"), ("train", "init_from"), ("train", "threads")):  # the machine's
+        shipped_config[section][key] = config[section][key]
+    assert config["train"]["init_from"].endswith("mhu_h36m_label.onnx")
+    assert with_defaults(shipped_config, TRAIN_SCHEMA) == config
+    assert model.metadata["training_steps"] == "1000"
+
+
 def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):
     from skelcast.model.data import load_h36m
     from skelcast.model.evaluate import action_one_hot

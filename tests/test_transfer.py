@@ -1,6 +1,7 @@
 """Motion transfer (model/transfer.py): the comparison with real clips and the shipped transfer model's bar, on
 subject 11's files (numpy and onnxruntime, no torch)."""
 
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,7 @@ def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_roo
     assert comparison.distance < comparison.observed_distance, comparison
 
 
+@cache  # both halves of the bar read the same generation
 def _transfer_example(h36m_root, observed, generated):
     """A README example: 4 s of `generated` after subject 11's `observed`_1 clip from 4 s, against real clips."""
     result = transfer_clip(TRANSFER_MODEL, h36m_root / "S11" / f"{observed}_1.txt.gz", 4.0, 4.0, generated)

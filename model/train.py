@@ -32,7 +32,7 @@ from skelcast.model.checkpoint import ModelConfig, build_model, expmap_warm_star
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
-from skelcast.model.expmap import change_activity, normalisation_stats, training_loss
+from skelcast.model.expmap import BLEND_ROWS, change_activity, normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
@@ -75,6 +75,8 @@ TRAIN_SCHEMA = {
         # a label model: the share of training windows whose future (and label) is another activity's
         # (model/expmap.py change_activity)
         "activity_change": Key(float, default=0.0),
+        # rows over which a changed future moves from the observed pose to the other activity's own
+        "blend_rows": Key(int, default=BLEND_ROWS),
     },
     "train": {
         "steps": Key(int),
@@ -214,6 +216,8 @@ class Trainer:
         if not 0.0 <= change <= 1.0 or (change and not config["model"]["labels"]):
             raise ConfigError(f"[augment] activity_change is a share in [0, 1] of a label model's windows "
                               f"([model] labels = true), got {change}")
+        if config["augment"]["blend_rows"] < 1:
+            raise ConfigError(f"[augment] blend_rows is a number of rows, at least 1, got {config['augment']['blend_rows']}")
         if config["data"]["future_chunk"] < 0:
             raise ConfigError(f"[data] future_chunk is a number of rows (0: the whole future in one call), "
                               f"got {config['data']['future_chunk']}")
@@ -253,7 +257,8 @@ class Trainer:
             others.append(self.sequences[other][start:start + windows.shape[1]])
             picks.append(other)
         windows, sequence_ids = windows.copy(), sequence_ids.copy()
-        windows[changed] = change_activity(windows[changed], np.stack(others), self.config["data"]["history"])
+        windows[changed] = change_activity(windows[changed], np.stack(others), self.config["data"]["history"],
+                                           self.config["augment"]["blend_rows"])
         sequence_ids[changed] = picks
         return windows, sequence_ids
 

@@ -241,6 +241,9 @@ def test_a_changed_activity_continues_the_observed_pose_and_becomes_the_other_ac
     np.testing.assert_allclose(first_step, others[:, 30] - others[:, 29] - (windows[:, 29] - others[:, 29]) / BLEND_ROWS,
                                atol=1e-5)
     np.testing.assert_allclose(changed[:, 30 + BLEND_ROWS - 1:], others[:, 30 + BLEND_ROWS - 1:], atol=1e-6)
+    quick = change_activity(windows, others, history_len=30, blend_rows=3)  # [augment] blend_rows
+    np.testing.assert_allclose(quick[:, 32:], others[:, 32:], atol=1e-6)
+    assert not np.allclose(quick[:, 31], others[:, 31])
 
 
 def test_the_speed_loss_charges_a_forecast_that_slows_down_not_one_that_keeps_the_pace():
@@ -274,6 +277,9 @@ def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root,
     config["model"]["labels"], config["augment"]["activity_change"] = True, 1.5
     with pytest.raises(ConfigError, match=r"activity_change is a share in \[0, 1\] .*, got 1.5"):
         Trainer(config, tmp_path / "third")
+    config["augment"]["activity_change"], config["augment"]["blend_rows"] = 1.0, 0
+    with pytest.raises(ConfigError, match=r"\[augment\] blend_rows is a number of rows, at least 1, got 0"):
+        Trainer(config, tmp_path / "fourth")
 
 
 def test_a_future_decoded_in_chunks_observes_its_own_output_as_transfer_does():

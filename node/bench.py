@@ -4,17 +4,22 @@ For 1, 4 and 16 tracks (copies of the demo clip, shifted apart) every 25 Hz tick
 the node's own path: buffers updated incrementally, one batched model call, one encoded message on a
 real ZeroMQ socket. The naive way rebuilds every track's window from its last frames and calls the model
 once per track. Reported per tick: the model call alone and frame arrival to publish (p50, p99), and
-the sustained tick rate with no pacing (ticks per second the node could keep up with).
+the sustained tick rate with no pacing (ticks per second the node could keep up with). And how many
+onnxruntime kernels one call runs: with few tracks the model's time is their dispatch, not its arithmetic
+(the bound), so that count is what a faster graph at one track would have to cut.
 """
 
 import gc
+import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 
 import numpy as np
+import onnxruntime as ort
 
 from skelcast.drivers.base import SensorTransform
 from skelcast.model.contract import FPS, FRAME_NS, HISTORY
@@ -72,6 +77,25 @@ def bound_ms(cost, part, tracks, rates):
     `part` at the core's matrix-product rate, or reading its weights once at its copy bandwidth, the larger."""
     flops, bandwidth = rates
     return max(tracks * cost[part]["flops_per_window"] / flops / 1e6, cost[part]["weight_bytes"] / bandwidth / 1e6)
+
+
+def kernels_per_call(model_path, history, threads=1):
+    """How many onnxruntime kernels one call of the model on `history` runs (those inside an `If` branch, not the
+    `If`), from the profile of the second of two calls. At one window the arithmetic is tiny and each kernel
+    costs about the same fixed time to dispatch, so model time / kernels is that cost on this core."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+    with tempfile.TemporaryDirectory() as folder:
+        options.enable_profiling, options.profile_file_prefix = True, os.path.join(folder, "bench")
+        session = ort.InferenceSession(str(model_path), options, providers=["CPUExecutionProvider"])
+        feeds = {"history": np.ascontiguousarray(history, dtype=np.float32)}
+        for _ in range(2):
+            session.run(None, feeds)
+        with open(session.end_profiling()) as f:
+            events = json.load(f)
+    last = max((e for e in events if e.get("name") == "model_run"), key=lambda e: e["ts"])
+    return sum(1 for e in events if e.get("cat") == "Node" and e["name"].endswith("_kernel_time")
+               and e["args"].get("op_name") != "If" and last["ts"] <= e["ts"] <= last["ts"] + last["dur"])
 
 
 def bytes_per_track(node, batches, tracks):
@@ -173,6 +197,8 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
                        "publish_p99_ms": float(np.percentile(total_ms, 99)),
                        "ticks_per_s": len(batches) / elapsed}
                 if way == "node":
+                    windows = [t.buffer.window_positions() for t in node.tracks.values() if t.buffer.ready]
+                    row["kernels"] = kernels_per_call(model_path, windows[:1], threads)
                     fresh = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
                     row["bytes_per_track"] = bytes_per_track(fresh, batches[:HISTORY + 10], tracks)
                     row["bound_ms"] = None if part is None else bound_ms(cost, part, tracks, rates)
@@ -199,4 +225,7 @@ def format_rows(rows, rates, part, model_path, threads, camera_noise=None):
         lines.append(f"{r['tracks']:>6} {r['way']:>6} {r['model_p50_ms']:>8.3f}ms {r['model_p99_ms']:>5.3f}ms "
                      f"{r['publish_p50_ms']:>19.3f}ms {r['publish_p99_ms']:>5.3f}ms {r['ticks_per_s']:>8.0f} "
                      f"{memory:>10} {bound:>8} {over:>10} {ratio:>15}")
+    fewest = min((r for r in rows if r["way"] == "node"), key=lambda r: r["tracks"])
+    lines.append(f"one call runs {fewest['kernels']} onnxruntime kernels: at {fewest['tracks']} track(s) the model "
+                 f"p50 is {fewest['model_p50_ms'] * 1e3 / fewest['kernels']:.2f} us per kernel")
     return "\n".join(lines)

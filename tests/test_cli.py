@@ -298,11 +298,14 @@ def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert "GFLOP/s" in lines[1] and "GB/s" in lines[1]  # the core's measured rates, for the bound
-    rows = [line.split() for line in lines[3:]]
+    rows = [line.split() for line in lines[3:-1]]
     assert [(r[0], r[1]) for r in rows] == [("1", "node"), ("1", "naive"), ("3", "node"), ("3", "naive")]
     assert all(float(r[2].rstrip("ms")) > 0 for r in rows) and len(rows[1]) == 11  # the naive rows carry a ratio
     for node_row in rows[::2]:  # memory per track, and the default (lean) model's bound with the ratio to it
         assert float(node_row[7]) > 0 and float(node_row[8].rstrip("ms")) > 0 and float(node_row[9]) > 1
+    kernels = re.fullmatch(r"one call runs (\d+) onnxruntime kernels: at 1 track\(s\) the model p50 is (\S+) us "
+                           r"per kernel", lines[-1])
+    assert kernels and int(kernels[1]) > 100 and float(kernels[2]) > 0, lines[-1]
 
 
 def test_run_names_a_bad_udp_target(caplog, shipped_config):

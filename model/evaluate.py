@@ -247,8 +247,8 @@ def markdown_tables(named_results, actions, decimals=3):
                   if r.get("speed_m_s", {}).get("mean", {}).get("model") is not None}  # older results lack it
     if with_speed:
         truth = next(iter(with_speed.values()))["mean"]["truth"]
-        lines = [f"Mean joint speed of the {first['horizons_ms'][-1]}-ms forecast "
-                 f"(m/s; the recorded future: {truth:.3f})",
+        lines = [(f"Mean joint speed of the {first['horizons_ms'][-1]}-ms forecast "
+                 f"(m/s; the recorded future: {truth:.3f})"),
                  "", "| | mean | share of the recorded |", "|---|---|---|"]
         lines += [f"| {label} | {speed['mean']['model']:.3f} | {speed['mean']['model'] / truth:.0%} |"
                   for label, speed in with_speed.items()]

@@ -119,7 +119,7 @@ class RecordingWriter:
     def __init__(self, path, metadata=None, remove_if_empty=False):
         self.path = Path(path)
         self.remove_if_empty = remove_if_empty
-        self._stream = open(self.path, "wb")
+        self._stream = open(self.path, "wb")  # noqa: SIM115 (the writer holds it open until close())
         self._writer = Writer(self._stream, chunk_size=CHUNK_BYTES, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library="skelcast")
         self._channel = self._writer.register_channel(
@@ -335,13 +335,13 @@ def describe_recording(path):
     return "\n".join([
         f"recording  {path}",
         *(f"  {key}: {value}" for key, value in metadata.items()),
-        f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
-        f"tracks {sorted({f.track_id for f in frames})}",
+        (f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
+        f"tracks {sorted({f.track_id for f in frames})}"),
         f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
         else "duration   0 s",
-        f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
-        f" (frame {frames[0].frame_id})",
-        f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
-        f"missing joints {int(np.isnan(positions).any(axis=2).sum())}",
+        (f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
+        f" (frame {frames[0].frame_id})"),
+        (f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
+        f"missing joints {int(np.isnan(positions).any(axis=2).sum())}"),
         *truncated,
     ])

@@ -21,7 +21,7 @@ class OnnxForecaster:
         options.inter_op_num_threads = 1
         try:
             self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own untyped errors for a bad file
+        except Exception as exc:  # noqa: BLE001 (onnxruntime raises its own untyped errors for a bad file)
             raise ModelFileError(f"{self.path}: not a loadable ONNX model ({exc})") from None
         self.metadata = self.session.get_modelmeta().custom_metadata_map
         inputs = [i.name for i in self.session.get_inputs()]

@@ -340,41 +340,40 @@ class Trainer:
         target = train["steps"] if steps is None else steps
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(self.config, indent=2, default=str))
-        metrics = open(self.run_dir / "metrics.jsonl", "a")
-        started, result, latest = time.perf_counter() - self.elapsed, None, "n/a"
-        bar = tqdm(total=target, initial=self.step, desc=self.run_dir.name, dynamic_ncols=True)
-        losses, in_a_row = [], 0
-        while self.step < target:
-            loss, grad_norm = self.train_step()
-            self.elapsed = time.perf_counter() - started
-            if math.isfinite(loss):
-                losses.append(loss)
-                in_a_row = 0
-            else:
-                self.skipped_updates, in_a_row = self.skipped_updates + 1, in_a_row + 1
-                log.warning("step %d: training loss %s, update skipped (%d so far)", self.step, loss,
-                            self.skipped_updates)
-                if in_a_row >= MAX_NONFINITE_IN_A_ROW:
-                    raise FloatingPointError(f"training loss not finite for {in_a_row} steps in a row, up to "
-                                             f"step {self.step}: the run diverged")
-            record = None
-            if self.step % log_every == 0:
-                record = {"step": self.step, "loss": float(np.mean(losses)) if losses else math.nan,
-                          "grad_norm": grad_norm, "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed,
-                          "skipped_updates": self.skipped_updates}
-                losses = []
-            if self.step % train["validate_every"] == 0 or self.step == target:
-                result, latest = self.validate()
-                record = (record or {"step": self.step}) | result
-            if record:
-                metrics.write(json.dumps(record) + "\n")
-                metrics.flush()
-            if self.step % train["checkpoint_every"] == 0 or self.step == target:
-                self.save()
-            bar.set_postfix_str(f"loss {loss:.4f} val {latest}")
-            bar.update(1)
+        with open(self.run_dir / "metrics.jsonl", "a") as metrics:
+            started, result, latest = time.perf_counter() - self.elapsed, None, "n/a"
+            bar = tqdm(total=target, initial=self.step, desc=self.run_dir.name, dynamic_ncols=True)
+            losses, in_a_row = [], 0
+            while self.step < target:
+                loss, grad_norm = self.train_step()
+                self.elapsed = time.perf_counter() - started
+                if math.isfinite(loss):
+                    losses.append(loss)
+                    in_a_row = 0
+                else:
+                    self.skipped_updates, in_a_row = self.skipped_updates + 1, in_a_row + 1
+                    log.warning("step %d: training loss %s, update skipped (%d so far)", self.step, loss,
+                                self.skipped_updates)
+                    if in_a_row >= MAX_NONFINITE_IN_A_ROW:
+                        raise FloatingPointError(f"training loss not finite for {in_a_row} steps in a row, up to "
+                                                 f"step {self.step}: the run diverged")
+                record = None
+                if self.step % log_every == 0:
+                    record = {"step": self.step, "loss": float(np.mean(losses)) if losses else math.nan,
+                              "grad_norm": grad_norm, "lr": self.schedule.get_last_lr()[0], "seconds": self.elapsed,
+                              "skipped_updates": self.skipped_updates}
+                    losses = []
+                if self.step % train["validate_every"] == 0 or self.step == target:
+                    result, latest = self.validate()
+                    record = (record or {"step": self.step}) | result
+                if record:
+                    metrics.write(json.dumps(record) + "\n")
+                    metrics.flush()
+                if self.step % train["checkpoint_every"] == 0 or self.step == target:
+                    self.save()
+                bar.set_postfix_str(f"loss {loss:.4f} val {latest}")
+                bar.update(1)
         bar.close()
-        metrics.close()
         return result
 
 

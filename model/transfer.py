@@ -105,8 +105,8 @@ class Transfer:
 
     def describe(self, against=None):
         """The printed figures: mean joint speeds, and the distance from the `against` generation."""
-        lines = [f"mean joint speed: observed {mean_joint_speed(self.observed):.3f} m/s, "
-                 f"generated {mean_joint_speed(self.generated):.3f} m/s"]
+        lines = [(f"mean joint speed: observed {mean_joint_speed(self.observed):.3f} m/s, "
+                 f"generated {mean_joint_speed(self.generated):.3f} m/s")]
         if self.distance_from_against is not None:
             lines.append(f"mean joint distance from the {against} generation: "
                          + ", ".join(f"{s:g} s {d:.3f} m" for s, d in self.distance_from_against.items()))

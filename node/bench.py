@@ -213,8 +213,8 @@ def format_rows(rows, rates, part, model_path, threads, camera_noise=None):
     lines = [f"model {model_path}, onnxruntime threads {threads}, input {source}",
              f"one core: {rates[0]:.0f} GFLOP/s (float32 matrix product), {rates[1]:.1f} GB/s (copy)"
              + ("" if part is None else f"; bound: the {part} part's FLOPs and weights at those rates"),
-             f"{'tracks':>6} {'way':>6} {'model p50':>10} {'p99':>7} {'arrival->publish p50':>21} {'p99':>7} "
-             f"{'ticks/s':>8} {'KiB/track':>10} {'bound':>8} {'p50/bound':>10} {'naive/node p99':>15}"]
+             (f"{'tracks':>6} {'way':>6} {'model p50':>10} {'p99':>7} {'arrival->publish p50':>21} {'p99':>7} "
+             f"{'ticks/s':>8} {'KiB/track':>10} {'bound':>8} {'p50/bound':>10} {'naive/node p99':>15}")]
     by_key = {(r["tracks"], r["way"]): r for r in rows}
     for r in rows:
         ratio = (f"{r['publish_p99_ms'] / by_key[(r['tracks'], 'node')]['publish_p99_ms']:.2f}"

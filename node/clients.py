@@ -36,8 +36,8 @@ def describe_message(kind, body):
     if kind != "forecast":
         return f"{kind}: " + json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")},
                                         default=str)
-    lines = [f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
-             f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}"]
+    lines = [(f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
+             f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}")]
     for person in body["people"]:
         pelvis_now, pelvis_end = person["observed"][0], person["forecast"][-1, 0]
         lines.append(f"  track {person['track_id']} {person['state']}: pelvis "

@@ -179,12 +179,12 @@ class DropoutCheck:
         seen = "" if self.camera_noise is None else f", through a camera with {self.camera_noise:g} depth noise"
         lines = [(f"model {self.model} (takes missing joints: {'yes' if self.takes_missing else 'no'}), "
                   f"{self.seconds:.1f} s session of " + ", ".join(self.clips) + seen),
-                 f"drops: each frame with probability {self.drop_prob:g}, plus bursts of "
-                 f"{', '.join(map(str, self.bursts))} frames (seed {self.seed})"]
+                 (f"drops: each frame with probability {self.drop_prob:g}, plus bursts of "
+                 f"{', '.join(map(str, self.bursts))} frames (seed {self.seed})")]
         for r in self.replays:
             share = 100 * r.forecast_ticks / r.ticks_with_a_frame
-            lines += [f"{r.label}: {r.frames_in} frames in ({r.dropped} dropped), a forecast on {r.forecast_ticks} "
-                      f"of {r.ticks_with_a_frame} ticks with a frame ({share:.1f} %)",
+            lines += [(f"{r.label}: {r.frames_in} frames in ({r.dropped} dropped), a forecast on {r.forecast_ticks} "
+                      f"of {r.ticks_with_a_frame} ticks with a frame ({share:.1f} %)"),
                       "  radius coverage % by step " + " ".join(f"{100 * c:5.1f}" for c in r.coverage),
                       f"  ... after the first {SETTLE_S:g} s " + " ".join(f"{100 * c:5.1f}" for c in r.settled_coverage),
                       "  radius scale by step      " + " ".join(f"{s:5.2f}" for s in r.scale)]

@@ -53,7 +53,7 @@ class PositionsForecaster:
             outputs = self.predict(window)
         except ModelFileError:
             raise
-        except Exception as exc:  # onnxruntime raises its own untyped errors for a graph that cannot run
+        except Exception as exc:  # noqa: BLE001 (onnxruntime raises its own untyped errors for a graph that cannot run)
             raise ModelFileError(f"{self.model.path}: a forecast at load failed ({exc})") from None
         for name, value in outputs.items():
             if not np.isfinite(value).all():

@@ -357,7 +357,7 @@ class Node:
                         continue
                 if self.stop_event.is_set():
                     break
-        except Exception as exc:  # a driver failure must reach the status line, not kill the node silently
+        except Exception as exc:  # noqa: BLE001 (a driver failure must reach the status line, not kill the node silently)
             log.error("driver %s failed: %s", self.driver.name, exc)
             self.counters["errors"] += 1
             self.driver_error = f"driver {self.driver.name} failed: {exc}"

@@ -24,9 +24,9 @@ def error_messages(caplog):
 
 def assert_demo_summary(out, frame_count):
     # The installed package may hold its own copy of the clip: match the file, not the folder.
-    assert re.search(rf"^recording  \S*/{DEMO_CLIP.name}$", out, re.M)
-    assert re.search(rf"^frames     {frame_count} from 1 source\(s\), tracks \[0\]$", out, re.M)
-    assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz$", out, re.M)
+    assert re.search(rf"^recording  \S*/{DEMO_CLIP.name}$", out, re.MULTILINE)
+    assert re.search(rf"^frames     {frame_count} from 1 source\(s\), tracks \[0\]$", out, re.MULTILINE)
+    assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz$", out, re.MULTILINE)
     assert "  licence: CMU mocap" in out
 
 
@@ -99,7 +99,7 @@ def test_top_level_help_lists_every_subcommand(capsys):
     assert caught.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: skelcast")
-    listed = re.findall(r"^    (\S+)\s", out, re.M)
+    listed = re.findall(r"^    (\S+)\s", out, re.MULTILINE)
     assert listed == SUBCOMMANDS
 
 
@@ -319,7 +319,7 @@ def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(free_end
     from skelcast.node.transport import Subscriber
 
     printed = skelcast.run("run", "--print-config", check=True).stdout
-    paths = dict(re.findall(r"^(recording|path) = '(.+)'$", printed, re.M))
+    paths = dict(re.findall(r"^(recording|path) = '(.+)'$", printed, re.MULTILINE))
     assert paths["recording"].endswith("cmu_walking.mcap") and paths["path"].endswith(".onnx")
     assert all(Path(p).is_file() for p in paths.values())
     process = skelcast.start("run", "--endpoint", free_endpoint)

@@ -40,14 +40,14 @@ print(node.forecaster.name, node.driver.name, "torch" in sys.modules)
 
 
 def test_the_node_builds_and_evaluation_imports_without_torch_onnx_matplotlib_depthai_or_foxglove(tmp_path):
-    result = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS], cwd=tmp_path, capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS], cwd=tmp_path, capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
     assert result.stdout.split() == ["mhu_xyz_adaptive_narrow", "replay", "False"]
 
 
 def test_no_top_level_model_node_or_drivers_package_is_installed(tmp_path):
     for name in ("model", "node", "drivers"):
-        result = subprocess.run([sys.executable, "-c", f"import {name}"], cwd=tmp_path, capture_output=True, text=True)
+        result = subprocess.run([sys.executable, "-c", f"import {name}"], cwd=tmp_path, capture_output=True, text=True, check=False)
         assert result.returncode != 0 and f"No module named '{name}'" in result.stderr
 
 
@@ -56,7 +56,7 @@ def test_node_and_client_run_beside_a_planners_own_model_node_and_drivers_module
         (tmp_path / f"{name}.py").write_text(JUNK.format(name=name))
     node = skelcast.start("run", "--endpoint", free_endpoint)
     client = subprocess.run([sys.executable, "-c", CLIENT.format(endpoint=free_endpoint)], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=60, check=False)
     assert client.returncode == 0, client.stderr + skelcast.output(node)
     assert client.stdout.split() == ["forecast", "(10,", "17,", "3)", "(10,", "17)"]
     assert skelcast.stop(node) == 0 and "junk" not in skelcast.output(node)

@@ -139,9 +139,9 @@ MS = 1_000_000  # the node's fake clock: every reading is 1 ms after the previou
 def stepped_node(fake_clock):
     """make(out, transform=identity, forecaster=None, **settings): a node with the shipped baseline model (or
     `forecaster`), a fake clock at START and no driver thread, to drive with step()."""
-    def make(out, transform=SensorTransform.identity(), forecaster=None, **settings):
+    def make(out, transform=None, forecaster=None, **settings):
         settings = {"max_age_s": 10.0} | settings
-        return Node(ListDriver([]), forecaster or PositionsForecaster(MODEL), out, transform,
+        return Node(ListDriver([]), forecaster or PositionsForecaster(MODEL), out, transform or SensorTransform.identity(),
                     clock=fake_clock(START, MS), **settings)
     return make
 

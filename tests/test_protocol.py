@@ -144,16 +144,16 @@ def documented_stream():
     text = DOC.read_text()
     start = text.index("## Forecast stream (ZeroMQ), version 1")
     section = text[start:text.index("\n## ", start + 1)]
-    envelope = re.search(r"Every map carries (.*?)\.\s", section, re.S)[1]
+    envelope = re.search(r"Every map carries (.*?)\.\s", section, re.DOTALL)[1]
     doc = {"envelope": {m[1]: Field(m[1], choices=(m[2],) if m[2] else None)
                         for m in re.finditer(r"`(\w+)`(?: = `([^`]+)`)?", envelope)}}
-    forecast = re.search(r"^### `forecast`.*?\n\n(\|.*?)\n\n", section, re.S | re.M)[1]
+    forecast = re.search(r"^### `forecast`.*?\n\n(\|.*?)\n\n", section, re.DOTALL | re.MULTILINE)[1]
     rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in forecast.splitlines()[2:]]
     doc["forecast"] = {row[0].strip("`"): _field(row[0].strip("`"), row[1], row[2]) for row in rows}
-    person = re.search(r"^Each person: (.*?)\n\n", section, re.S | re.M)[1]
+    person = re.search(r"^Each person: (.*?)\n\n", section, re.DOTALL | re.MULTILINE)[1]
     doc["person"] = _prose_fields(person, ";")
     for kind in ("meta", "status"):
-        body = re.search(rf"^### `{kind}`[^\n]*\n(.*?)(?:\n\n|\Z)", section, re.S | re.M)[1]
+        body = re.search(rf"^### `{kind}`[^\n]*\n(.*?)(?:\n\n|\Z)", section, re.DOTALL | re.MULTILINE)[1]
         doc[kind] = _prose_fields(body, ",")
     for name, spec in doc["meta"].items():  # "as above": a meta field the forecast table has is typed there
         if spec.type is None and name in doc["forecast"]:

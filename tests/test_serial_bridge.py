@@ -305,7 +305,7 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_con
         assert forecasts.receive(timeout_s=10) is not None
         start, count = time.monotonic(), 0
         while time.monotonic() - start < 4.0:
-            kind, body = forecasts.receive(timeout_s=2)
+            _kind, body = forecasts.receive(timeout_s=2)
             assert np.isfinite(body["people"][0]["forecast"]).all()
             count += 1
         _, health = status.receive(timeout_s=3)

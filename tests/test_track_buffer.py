@@ -1,5 +1,7 @@
 """node/track_buffer.py: resampling frames onto the 25 Hz grid, gaps, rejections, imputation, readiness."""
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -298,7 +300,7 @@ def test_ticks_match_an_independent_oracle(intervals, start, impute):
     max_gap_ns = MAX_GAP_NS if impute else BRIDGE_NS
     buffer = TrackBuffer(0, window=5, impute=impute, max_gap_ns=max_gap_ns, min_history=None if impute else 2)
     expected, gaps = grid_between(times[0], times[0]), 0
-    for previous, t in zip(times, times[1:]):
+    for previous, t in itertools.pairwise(times):
         if t - previous > max_gap_ns:
             expected, gaps = expected + grid_between(t, t), gaps + 1
         else:

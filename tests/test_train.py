@@ -374,7 +374,7 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     assert compared and all(float(v) > 0 for v in compared.groups()), printed
     assert "80 frames (50 generated)" in printed
     assert re.search(r"mean joint speed: observed 0\.\d{3} m/s, generated \d\.\d{3} m/s", printed)
-    apart = re.search(r"from the walking generation: 0.4 s (\S+) m, 1 s (\S+) m, 2 s (\S+) m$", printed, re.M)
+    apart = re.search(r"from the walking generation: 0.4 s (\S+) m, 1 s (\S+) m, 2 s (\S+) m$", printed, re.MULTILINE)
     assert apart and all(float(d) > 0 for d in apart.groups()), printed
     assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "1", "--model", str(out),
                  "--out", str(tmp_path / "same.png"), "--against", "sitting"]) == 0

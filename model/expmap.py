@@ -66,13 +66,21 @@ def normalisation_stats(sequences, scaling):
     return columns, mean - spread, mean + spread
 
 
-def offset_poses(poses, rng, std):
+def offset_poses(poses, rng, std, fade_after=None, blend_rows=None):
     """Each window's poses shifted by a constant per column, N(0, std) in normalised units.
 
     The same motion from another starting pose: S11's posing holds joints outside the training range,
     and a model that learned the future from the absolute pose let them drift (docs/results.md).
+    With `fade_after` (the history's length), the shift fades linearly out of the future over `blend_rows`
+    rows, as `change_activity`'s gap does: the observed pose's offset from the activity's own is then what a
+    forecast leaves behind, not what it keeps (motion transfer: a raised arm comes down when walking starts).
     """
-    return poses + torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
+    shift = torch.from_numpy(rng.normal(0.0, std, (len(poses), 1, poses.shape[-1])).astype(np.float32))
+    if fade_after is None:
+        return poses + shift
+    profile = np.ones(poses.shape[1], np.float32)
+    profile[fade_after:] = np.clip(1.0 - np.arange(1, poses.shape[1] - fade_after + 1) / blend_rows, 0.0, 1.0)
+    return poses + shift * torch.from_numpy(profile)[None, :, None]
 
 
 # Rows over which a changed activity's future is moved from where the observed one left off to its own
@@ -128,7 +136,9 @@ def training_loss(forecaster, windows, config, rng=None, labels=None):
     history_len = config["data"]["history"]
     poses = forecaster.normalise(windows)
     if rng is not None and config["augment"]["pose_offset"]:
-        poses = offset_poses(poses, rng, config["augment"]["pose_offset"])
+        fading = config["augment"]["offset_fades"]
+        poses = offset_poses(poses, rng, config["augment"]["pose_offset"], history_len if fading else None,
+                             config["augment"]["blend_rows"])
     history, target = poses[:, :history_len], poses[:, history_len:]
     predicted = decode_in_chunks(forecaster.predictor, history, target.shape[1],
                                  config["data"]["future_chunk"] or target.shape[1], labels)

@@ -72,6 +72,8 @@ TRAIN_SCHEMA = {
     },
     "augment": {
         "pose_offset": Key(float),
+        # the offset fades out of the future over blend_rows (model/expmap.py offset_poses): a transfer generator's
+        "offset_fades": Key(bool, default=False),
         # a label model: the share of training windows whose future (and label) is another activity's
         # (model/expmap.py change_activity)
         "activity_change": Key(float, default=0.0),

@@ -108,6 +108,10 @@ def test_pose_offset_shifts_each_window_by_a_constant_and_keeps_its_motion():
     shift = shifted - poses
     torch.testing.assert_close(shift, shift[:, :1].expand_as(shift))  # constant over time: same motion
     assert shift[:, 0].std() > 0.1 and not torch.allclose(shift[0, 0], shift[1, 0])  # per window and column
+    faded = offset_poses(poses, np.random.default_rng(0), 0.3, fade_after=30, blend_rows=4) - poses  # offset_fades
+    torch.testing.assert_close(faded[:, :30], shift[:, :30])  # the history keeps the whole offset
+    torch.testing.assert_close(faded[:, 30], 0.75 * shift[:, 30])  # then it fades out over blend_rows rows
+    assert faded[:, 33:].abs().max() == 0
 
 
 def test_pose_offset_applies_in_training_only(h36m_root):

@@ -471,8 +471,9 @@ def test_shipped_transfer_model_reproduces_its_results_and_is_retrained_by_its_c
     for section, key in (("data", "h36m_root"), ("train", "init_from"), ("train", "threads")):  # the machine's
         shipped_config[section][key] = config[section][key]
     assert config["train"]["init_from"].endswith("mhu_h36m_label.onnx")
+    shipped_config["train"]["steps"] = int(model.metadata["training_steps"])  # a run taken on with --resume --steps
     assert with_defaults(shipped_config, TRAIN_SCHEMA) == config
-    assert model.metadata["training_steps"] == "1000"
+    assert model.metadata["training_steps"] == "1100"
 
 
 def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):

@@ -40,12 +40,10 @@ def test_clip_activities_are_read_from_the_file_name_and_a_missing_one_is_named(
 
 
 TRANSFER_MODEL = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_h36m_transfer.onnx"
-NOT_NEARER_YET = pytest.mark.xfail(strict=True, reason="issue 18: its generated walk stays nearer to directions")
-README_EXAMPLES = [("walking", "directions", None), ("sitting", "walking", None),
-                   ("directions", "walking", NOT_NEARER_YET), ("walking", "sitting", None)]
+README_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directions", "walking"), ("walking", "sitting")]
 
 
-@pytest.mark.parametrize("observed,generated", [example[:2] for example in README_EXAMPLES])
+@pytest.mark.parametrize("observed,generated", README_EXAMPLES)
 def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_root, observed, generated):
     """Issue 18's bar, first half: over 4 s, a mean joint speed within a factor of 2 of the target
     activity's on subject 11."""
@@ -53,11 +51,10 @@ def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_roo
     assert 0.5 <= speed / comparison.speed <= 2.0, comparison
 
 
-@pytest.mark.parametrize("observed,generated", [pytest.param(*example[:2], marks=example[2] or ())
-                                                for example in README_EXAMPLES])
+@pytest.mark.parametrize("observed,generated", README_EXAMPLES)
 def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_root, observed, generated):
     """Issue 18's bar, second half: the generated 4 s nearer to a real segment of the target activity than
-    of the observed one (the example marked xfail does not meet it; strict, so meeting it is noticed)."""
+    of the observed one."""
     comparison, _ = _transfer_example(h36m_root, observed, generated)
     assert comparison.distance < comparison.observed_distance, comparison
 

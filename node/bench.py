@@ -197,8 +197,9 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
                        "publish_p99_ms": float(np.percentile(total_ms, 99)),
                        "ticks_per_s": len(batches) / elapsed}
                 if way == "node":
-                    windows = [t.buffer.window_positions() for t in node.tracks.values() if t.buffer.ready]
-                    row["kernels"] = kernels_per_call(model_path, windows[:1], threads)
+                    if tracks == min(track_counts):  # the same graph at every count: counted once, printed once
+                        windows = [t.buffer.window_positions() for t in node.tracks.values() if t.buffer.ready]
+                        row["kernels"] = kernels_per_call(model_path, windows[:1], threads)
                     fresh = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
                     row["bytes_per_track"] = bytes_per_track(fresh, batches[:HISTORY + 10], tracks)
                     row["bound_ms"] = None if part is None else bound_ms(cost, part, tracks, rates)

@@ -31,6 +31,7 @@ from mcap.writer import Writer
 
 from skelcast.model.contract import FRAME_NS, SkeletonFrame
 from skelcast.model.data import DataFormatError, cmu_positions, h36m_positions
+from skelcast.model.real import read_real, real_frames, real_source
 from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS, CMU, H36M
 from skelcast.model.wire import WireError, decode_array, encode_array
 
@@ -305,11 +306,13 @@ def _text_frames(path):
 
 
 def load_frames(path):
-    """All frames of a replayable file (a recording, or a Human3.6M / CMU exp-map text file), sorted by capture
-    time."""
+    """All frames of a replayable file (a recording, a real depth-camera recording of a format model/real.py
+    reads, or a Human3.6M / CMU exp-map text file), sorted by capture time."""
     path = Path(path)
     if path.suffix == ".mcap":
         frames = list(read_recording(path))
+    elif real_source(path):
+        frames = real_frames(read_real(path))
     else:
         frames = _text_frames(path)
     return sorted(frames, key=lambda f: f.capture_time_ns)
@@ -323,6 +326,11 @@ def describe_recording(path):
         recording = load_recording(path)
         frames, metadata = recording.frames, recording.metadata
         truncated = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
+    elif real_source(path):
+        frames, truncated = load_frames(path), []
+        metadata = {f"track {k} ({t.source} {t.name}, subject {t.subject})":
+                    f"camera levelled by pitch {t.level_deg[0]:.1f} and roll {t.level_deg[1]:.1f} deg; "
+                    + "; ".join(t.notes) for k, t in enumerate(read_real(path))}
     else:
         frames, metadata, truncated = load_frames(path), {}, []
     if not frames:
@@ -337,7 +345,7 @@ def describe_recording(path):
         *(f"  {key}: {value}" for key, value in metadata.items()),
         (f"frames     {len(frames)} from {len({f.source for f in frames})} source(s), "
         f"tracks {sorted({f.track_id for f in frames})}"),
-        f"duration   {duration:.2f} s, mean rate {(len(frames) - 1) / duration:.2f} Hz" if duration > 0
+        f"duration   {duration:.2f} s, mean rate {(len(frames) / len({f.track_id for f in frames}) - 1) / duration:.2f} Hz per track" if duration > 0
         else "duration   0 s",
         (f"extent     x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m, z {lo[2]:.2f}..{hi[2]:.2f} m"
         f" (frame {frames[0].frame_id})"),

@@ -34,6 +34,19 @@ def data_root():
 
 
 @pytest.fixture(scope="session")
+def real_root():
+    """The real depth-camera recordings ($SKELCAST_DATA/real, else ../shared/data/real), skipped or failed as
+    `data_root` is."""
+    root = Path(os.environ.get("SKELCAST_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data") / "real"
+    if not (root / "README.md").is_file():
+        reason = f"real recordings not found at {root} (set SKELCAST_DATA)"
+        if os.environ.get("SKELCAST_REQUIRE_DATA") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    return root
+
+
+@pytest.fixture(scope="session")
 def h36m_root(data_root):
     return data_root / "h3.6m" / "dataset"
 

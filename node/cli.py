@@ -24,6 +24,7 @@ from skelcast.model.evaluate import (
     evaluate_model,
     report_tables,
 )
+from skelcast.model.evaluate_real import evaluate_real_model
 from skelcast.model.recording import RecordingError
 from skelcast.model.render import RenderError
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
@@ -107,6 +108,15 @@ def cmd_evaluate(args):
     --metric positions scores a positions model (the node's) by MPJPE, world and root-relative, with
     zero- and constant-velocity beside it; --cmu-root adds the cross-dataset check on CMU windows.
     """
+    if args.real:
+        if args.metric != "positions":
+            raise CommandError("--real scores positions models: pass --metric positions")
+        result, text = evaluate_real_model(args.model, args.real, args.split, args.source, args.threads)
+        print(text)
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+            print(f"wrote {args.json}")
+        return 0
     h36m_root = args.h36m_root or data_root(load_config(args.config), "h36m_root", "--h36m-root")
     result, text = evaluate_model(args.model, h36m_root,
                                   args.subject, args.metric, args.windows, args.noise_m, args.cmu_root, args.camera,
@@ -530,6 +540,12 @@ def build_parser():
     p.add_argument("--seen-frames", type=int, default=HISTORY,
                    help="positions: only the newest this many observed frames were seen, the rest NaN (a new track; "
                         "for models that take missing joints)")
+    p.add_argument("--real", type=Path, metavar="ROOT",
+                   help="positions: score on real depth-camera recordings under ROOT (../shared/data/real) instead, "
+                        "per folder and pooled, beside zero-velocity, constant velocity and a 5-frame mean")
+    p.add_argument("--split", default="test", choices=("train", "test", "all"),
+                   help="--real: which subjects (model/evaluate_real.py TEST_SUBJECTS; default test)")
+    p.add_argument("--source", action="append", help="--real: only this folder (repeatable)")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     data_options(p, threads=2)
 

@@ -1,0 +1,154 @@
+"""Positions forecasters scored on real depth-camera recordings (numpy only), window by window.
+
+Each track of `model.real` is put on the 25 Hz grid as the node sees it (`grid_segments`), cut into
+windows of 30 observed + 10 future ticks every `WINDOW_STRIDE` ticks, and every window whose 40 ticks
+saw every joint is scored: world MPJPE (mm) against the recorded (noisy) future, per folder and pooled
+over all windows, for the model beside zero-velocity, constant velocity and the mean of the last
+5 observed frames. The split is by subject (`TEST_SUBJECTS`): the test split is never trained on.
+"""
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from skelcast.model.baselines import constant_velocity
+from skelcast.model.contract import HISTORY, POSITIONS_HORIZON
+from skelcast.model.evaluate import FRAME_MS, POSITIONS_HORIZONS_MS
+from skelcast.model.real import grid_segments, load_real
+
+log = logging.getLogger(__name__)
+
+WINDOW_STRIDE = 5  # ticks between scored windows (200 ms): neighbours share most of their frames
+MEAN_FRAMES = 5
+REAL_PREDICTORS = ("model", "zero_velocity", "constant_velocity", "mean_5")
+SPLITS = ("train", "test", "all")
+
+# Subjects kept out of training, per folder. kinectron (one Kinect v2 clip) is test only: the one
+# sensor of its kind here, a check on a camera no model was trained on.
+TEST_SUBJECTS = {
+    "precog": {"precog-7", "precog-8"},
+    "msr_action3d": {"msr-9", "msr-10"},
+    "utkinect": {"utkinect-9", "utkinect-10"},
+    "sbu": {"sbu-7"},
+    "kinectc3d": {"kinectc3d-skeleton_3d_20h18m19"},
+    "kinectron": None,  # every subject
+}
+
+
+def in_split(track, split, partners=()):
+    """Whether a track belongs to `split`. A track recorded with a test subject (`partners`: the
+    subjects of the same file, e.g. SBU's two people) is test data too."""
+    if split == "all":
+        return True
+    test = TEST_SUBJECTS.get(track.source, set())
+    is_test = test is None or track.subject in test or any(p in test for p in partners)
+    return is_test == (split == "test")
+
+
+def split_tracks(tracks_by_source, split):
+    """{source: [track]} of the given split; SBU's two people of a take go to the same side."""
+    out = {}
+    for source, tracks in tracks_by_source.items():
+        by_file = {}
+        for t in tracks:
+            by_file.setdefault(t.name.split("#")[0], []).append(t)
+        out[source] = [t for group in by_file.values() for t in group
+                       if in_split(t, split, [g.subject for g in group])]
+    return out
+
+
+def track_windows(track, stride=WINDOW_STRIDE, length=HISTORY + POSITIONS_HORIZON):
+    """(n, 40, 17, 3) float32 windows of one track whose every tick saw every joint."""
+    windows = []
+    for run in grid_segments(track):
+        seen = np.isfinite(run).all(axis=(1, 2))
+        for start in range(0, len(run) - length + 1, stride):
+            if seen[start:start + length].all():
+                windows.append(run[start:start + length])
+    return np.stack(windows) if windows else np.empty((0, length, 17, 3), np.float32)
+
+
+def real_windows(root, split="test", sources=None, stride=WINDOW_STRIDE):
+    """{source: (n, 40, 17, 3) windows} of a real-recordings root, for one split."""
+    tracks = split_tracks(load_real(root, sources), split)
+    return {source: (np.concatenate([track_windows(t, stride) for t in ts]) if ts
+                     else np.empty((0, HISTORY + POSITIONS_HORIZON, 17, 3), np.float32))
+            for source, ts in tracks.items()}
+
+
+def baseline_forecasts(history, horizon=POSITIONS_HORIZON):
+    """{name: (n, horizon, 17, 3)} of the baselines that need no model."""
+    last = history[:, -1:]
+    return {"zero_velocity": np.repeat(last, horizon, axis=1),
+            "constant_velocity": constant_velocity(history, horizon),
+            "mean_5": np.repeat(history[:, -MEAN_FRAMES:].mean(axis=1, keepdims=True), horizon, axis=1)}
+
+
+def window_errors(forecasts, future):
+    """{name: (n, horizon) mm}: each window's mean per-joint world error at each future tick."""
+    return {name: 1000.0 * np.linalg.norm(f - future, axis=-1).mean(axis=-1) for name, f in forecasts.items()}
+
+
+def _at_horizons(errors):
+    """Mean over windows at POSITIONS_HORIZONS_MS, [mm per horizon]."""
+    return [float(errors[:, ms // FRAME_MS - 1].mean()) for ms in POSITIONS_HORIZONS_MS]
+
+
+def score_real(predict, windows_by_source, batch=256):
+    """{"sources": {source: {"windows", predictor: [mm per horizon]}}, "pooled": ...} of a predictor
+    (history (n, 30, 17, 3) -> (n, >= 10, 17, 3); None scores the baselines only)."""
+    per_source, pooled = {}, {}
+    for source, windows in windows_by_source.items():
+        if not len(windows):
+            per_source[source] = {"windows": 0}
+            continue
+        history, future = windows[:, :HISTORY], windows[:, HISTORY:]
+        forecasts = baseline_forecasts(history)
+        if predict is not None:
+            forecasts["model"] = np.concatenate([np.asarray(predict(history[i:i + batch]))[:, :POSITIONS_HORIZON]
+                                                 for i in range(0, len(history), batch)])
+        errors = window_errors(forecasts, future)
+        per_source[source] = {"windows": len(windows), **{n: _at_horizons(e) for n, e in errors.items()}}
+        for name, e in errors.items():
+            pooled.setdefault(name, []).append(e)
+    result = {"horizons_ms": list(POSITIONS_HORIZONS_MS), "units": "mm", "sources": per_source,
+              "pooled": {"windows": sum(s["windows"] for s in per_source.values()),
+                         **{n: _at_horizons(np.concatenate(e)) for n, e in pooled.items()}}}
+    return result
+
+
+def format_real_table(result):
+    """The result of `score_real` as text: one block per folder and the pooled one, each predictor a row,
+    with its ratio to zero-velocity at the last horizon."""
+    horizons = result["horizons_ms"]
+    lines = [f"{'':24s}" + "".join(f"{ms:>8d}" for ms in horizons) + "   / zero-vel. at 400 ms"]
+    for source, scores in [*result["sources"].items(), ("pooled", result["pooled"])]:
+        lines.append(f"{source} ({scores['windows']} windows)")
+        zero = scores.get("zero_velocity")
+        for name in REAL_PREDICTORS:
+            if name in scores:
+                ratio = f"{scores[name][-1] / zero[-1]:10.2f}" if zero and zero[-1] > 0 else ""
+                lines.append(f"  {name:22s}" + "".join(f"{v:8.1f}" for v in scores[name]) + ratio)
+    return "\n".join(lines)
+
+
+def evaluate_real_model(model, root, split="test", sources=None, threads=2):
+    """`skelcast evaluate --metric positions --real ROOT`: (result, text) of a positions model file or
+    checkpoint (None: the baselines only) on one split of the real recordings."""
+    from skelcast.model.evaluate import EvaluationError
+    from skelcast.model.predictors import load_predictor
+
+    if split not in SPLITS:
+        raise EvaluationError(f"--split must be one of {', '.join(SPLITS)}, got {split!r}")
+    if not Path(root).is_dir():
+        raise EvaluationError(f"no real recordings to evaluate: {root} is not a folder (../shared/data/real)")
+    windows = real_windows(root, split, sources)
+    if not sum(len(w) for w in windows.values()):
+        raise EvaluationError(f"no scorable window in the {split} split of {root}")
+    predict = load_predictor(model, threads, "positions") if model else None
+    result = score_real(predict, windows)
+    result.update(model=str(model) if model else None, root=str(root), split=split, stride_ticks=WINDOW_STRIDE)
+    text = (f"real recordings {root}, {split} split (world MPJPE, mm, against the recorded future; "
+            f"a window every {WINDOW_STRIDE} ticks)\n" + format_real_table(result))
+    return result, text

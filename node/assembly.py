@@ -85,6 +85,8 @@ def build_node(config, driver_kind=None, port=None):
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
                 recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],
                 radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"],
+                expert_learning_rate=n["expert_learning_rate"], expert_memory_s=n["expert_memory_s"],
+                state_path=n["state_path"],
                 plausibility=Plausibility(n["workspace_xy_m"], n["workspace_z_min_m"], n["workspace_z_max_m"],
                                           n["max_joint_speed_m_s"]))
     return node, publisher

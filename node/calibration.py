@@ -1,89 +1,144 @@
-"""Online calibration of the published error radius: adaptive conformal inference (Gibbs and Candes, 2021).
+"""Online calibration of the published error radius: adaptive conformal inference over a rolling window.
 
 The model gives each forecast a radius r[k, j] per step k and joint j: its per-window radius
 (model/window_radius.py), which grows with the window's speed, noise, unseen joints and short history,
 or, for a file without one, the 95th percentile of its validation error (`radius_m`), measured on
 subject 11's mocap (the per-window radius also through a simulated camera). A live sensor is neither
-(noise, a different body, a camera's misses, motion the model never saw), so the node checks its own forecasts as the truth arrives and
-rescales: the published radius is s_k r[k, j], one scale per step. When step k of a forecast can be
-scored (its time has come and the track's tick there has seen joints), err is the fraction of those
-joints whose error exceeds the radius that was published for them, and
+(noise, a different body, a camera's misses, motion the model never saw), so the node checks its own
+forecasts as the truth arrives and publishes s_k r[k, j], one scale per step, chosen as split conformal
+prediction would choose it from the node's recent forecasts (Gibbs and Candes, 2021, adaptive conformal
+inference):
 
-    log s_k += learning_rate * (err - (1 - target_coverage))
+- When step k of a forecast can be scored (its time has come and the track's tick there has seen
+  joints), each seen joint gives a normalised score, its error over the model's radius r[k, j]; the
+  last WINDOW scores of each step are kept.
+- s_k is the conformal quantile of those scores at level 1 - alpha_k: the ceil((n + 1)(1 - alpha_k))-th
+  smallest of the n kept (the largest when that rank is beyond n), so that a new score is below it with
+  probability at least 1 - alpha_k were they exchangeable.
+- They are not (people change, the scene changes), so alpha_k is adapted from what happened to the
+  published radius: err = the fraction of the scored joints outside the radius that was published,
+  and alpha_k += learning_rate * ((1 - target_coverage) - err). Gibbs and Candes show that the long-run
+  miss rate of this rule approaches 1 - target_coverage whatever the data do (alpha_k is kept in
+  [0, ALPHA_MAX]: at 0 the quantile is the window's largest score).
 
-so s_k grows while more than 5 % of joints fall outside, and shrinks while fewer do. Gibbs and Candes
-show that the long-run miss rate of such an update approaches the target whatever the data do,
-without any assumption about them. The scale is kept in [SCALE_MIN, SCALE_MAX]: the upper bound stops a
-broken stream (a swapped track id) from inflating every margin without end, the lower bound stops a
-stretch of easy motion from shrinking the model's validated radius to nothing just before a hard one.
-The truth the node scores against is what the sensor saw, so the radius covers the observed joints,
-sensor noise included.
-
-Why the default learning rate, 0.03: one track scores each step 25 times a second. While a radius is
-far too small nearly every joint misses and each update raises log s_k by up to 0.03 (0.0285), less as
-the misses thin out near the right scale: on a stream whose error is 3x the model's radius the scale is
-within 10 % of 3 after about 5 s of forecasts and the realised coverage within 93-97 % after about 10 s
-(tests/test_node.py; faster with more tracks). The way down is 20 times slower (-0.0015 per update while
-every joint is inside: a radius twice too large halves in about 18 s), which errs on the safe side, and
-once the scale fits it jitters by a few per cent. A larger rate adapts faster but jitters more.
+Before a step has MIN_SCORES scores its scale is START_SCALE: a node that knows nothing of its sensor
+starts wide, and narrows as soon as a few forecasts were scored (within a second of the first forecast
+for one track). The scale is kept in [SCALE_MIN, SCALE_MAX]: the upper bound stops a broken stream (a
+swapped track id) from inflating every margin without end, the lower bound stops a stretch of easy
+motion from shrinking the model's validated radius to nothing just before a hard one. The truth the node
+scores against is what the sensor saw, so the radius covers the observed joints, sensor noise included.
+`state()` and `load()` carry the window and alpha across a restart (`[node] state_path`).
 """
 
-from collections import deque
-from itertools import compress
+import math
 
 import numpy as np
 
 from skelcast.node.messages import RadiusCalibrationStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0
-COVERAGE_WINDOW = 1000  # scored joint-steps per step behind the reported coverage
+START_SCALE = 3.0  # before a step was scored: the real recordings needed 1.0-4.1 (docs/results.md)
+WINDOW = 1000  # scored joint-steps per step behind the quantile and the reported coverage
+MIN_SCORES = 2 * 17  # two forecasts' joints
+ALPHA_MAX = 0.5
 
 
 class RadiusCalibration:
-    """One scale per forecast step, adapted from scored forecasts; `scaled(radius)` is what to publish now."""
+    """One scale per forecast step from the recent scored forecasts; `scaled(radius)` is what to publish now."""
 
-    def __init__(self, horizon, target_coverage=0.95, learning_rate=0.03):
-        self.target_coverage, self.learning_rate = target_coverage, learning_rate
-        self.log_scale = np.zeros(horizon)
-        self.recent = [deque(maxlen=COVERAGE_WINDOW) for _ in range(horizon)]  # per step: joint covered or not
+    def __init__(self, horizon, target_coverage=0.95, learning_rate=0.03, window=WINDOW):
+        self.target_coverage, self.learning_rate, self.window = target_coverage, learning_rate, window
+        self.alpha = np.full(horizon, 1.0 - target_coverage)
+        self.scores = np.zeros((horizon, window))  # ring buffers of normalised scores, per step
+        self.inside = np.zeros((horizon, window), bool)  # ring buffers: was the joint inside its published radius
+        self.filled = np.zeros(horizon, np.int64)  # entries ever written to each ring
         self.scored = np.zeros(horizon, np.int64)  # joint-steps since the start, per step
         self.covered = np.zeros(horizon, np.int64)
+        self._scale = self._scales()
 
     @property
     def scale(self):
-        return np.exp(self.log_scale)
+        return self._scale
 
     def scaled(self, radius):
         """(..., H, 17) float32 metres: the model's radius of a forecast times the current scale of each step."""
-        return (radius * self.scale[:, None]).astype(np.float32)
+        return (radius * self._scale[:, None]).astype(np.float32)
 
-    def score(self, steps, predicted, radius, truth, seen):
-        """Score steps of published forecasts, in order: their poses `predicted` (n, 17, 3) and `radius` (n, 17) at
-        `steps` (n,) against the observed `truth` (n, 17, 3) at the `seen` joints (n, 17) bool, each entry updating
-        its step's scale in turn (so a tick's entries of all tracks are one call; an entry with no joint seen
-        scores nothing)."""
+    def _scales(self):
+        if not self.learning_rate:  # calibration off: the model's radius as it is
+            return np.ones(len(self.alpha))
+        scales = np.full(len(self.alpha), START_SCALE)
+        for k, alpha in enumerate(self.alpha):
+            n = min(self.filled[k], self.window)
+            if n < MIN_SCORES:
+                continue
+            rank = min(math.ceil((n + 1) * (1.0 - alpha)), n)  # 1-based
+            scales[k] = np.partition(self.scores[k, :n], rank - 1)[rank - 1]
+        return np.clip(scales, SCALE_MIN, SCALE_MAX)
+
+    def score(self, steps, predicted, radius, model_radius, truth, seen):
+        """Score steps of published forecasts, in order: their poses `predicted` (n, 17, 3), published `radius` and
+        the model's `model_radius` (n, 17) at `steps` (n,) against the observed `truth` (n, 17, 3) at the `seen`
+        joints (n, 17) bool, each entry updating its step's alpha in turn (so a tick's entries of all tracks are
+        one call; an entry with no joint seen scores nothing)."""
         scored = seen.any(axis=1)
         if not scored.all():
-            steps, predicted, radius, truth, seen = (a[scored] for a in (steps, predicted, radius, truth, seen))
+            steps, predicted, radius, model_radius, truth, seen = (
+                a[scored] for a in (steps, predicted, radius, model_radius, truth, seen))
         if not len(steps):
             return
-        inside = (np.linalg.norm(predicted - truth, axis=-1) <= radius) & seen  # (n, 17); unseen: not counted
+        error = np.linalg.norm(predicted - truth, axis=-1)
+        inside = (error <= radius) & seen  # (n, 17); unseen: not counted
         counts, hits = seen.sum(axis=1), inside.sum(axis=1)
-        miss_rate = 1.0 - hits / counts
-        low, high, target_miss = np.log(SCALE_MIN), np.log(SCALE_MAX), 1.0 - self.target_coverage
-        log_scale = self.log_scale.tolist()
-        for step, missed, row, joints in zip(steps.tolist(), miss_rate.tolist(), inside.tolist(), seen.tolist()):
-            log_scale[step] = min(max(log_scale[step] + self.learning_rate * (missed - target_miss), low), high)
-            self.recent[step].extend(compress(row, joints))  # the seen joints' hits
-        self.log_scale[:] = log_scale
+        target_miss = 1.0 - self.target_coverage
+        alpha = self.alpha.tolist()
+        for step, missed in zip(steps.tolist(), (1.0 - hits / counts).tolist()):
+            alpha[step] = min(max(alpha[step] + self.learning_rate * (target_miss - missed), 0.0), ALPHA_MAX)
+        self.alpha[:] = alpha
+        normalised = error / np.maximum(model_radius, 1e-6)
+        for step in np.unique(steps):
+            at = steps == step
+            self._append(step, normalised[at][seen[at]], inside[at][seen[at]])
         np.add.at(self.scored, steps, counts)
         np.add.at(self.covered, steps, hits)
+        self._scale = self._scales()
+
+    def _append(self, step, scores, inside):
+        scores, inside = scores[-self.window:], inside[-self.window:]
+        at = (self.filled[step] + np.arange(len(scores))) % self.window
+        self.scores[step, at], self.inside[step, at] = scores, inside
+        self.filled[step] += len(scores)
 
     def recent_coverage(self):
         """(H,) the fraction of recently scored joint-steps inside their radius, per step; NaN before any."""
-        return np.array([np.mean(r) if r else np.nan for r in self.recent])
+        n = np.minimum(self.filled, self.window)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.array([self.inside[k, :n[k]].sum() for k in range(len(n))]) / n
 
     def status(self):
         return RadiusCalibrationStatus(
-            target_coverage=float(self.target_coverage), scale=[float(s) for s in self.scale],
-            coverage=[float(c) for c in self.recent_coverage()], scored=[len(r) for r in self.recent])
+            target_coverage=float(self.target_coverage), scale=[float(s) for s in self._scale],
+            coverage=[float(c) for c in self.recent_coverage()],
+            scored=[int(n) for n in np.minimum(self.filled, self.window)])
+
+    def state(self):
+        """What a restarted node needs to start calibrated: alpha and each step's recent scores, oldest first."""
+        n = np.minimum(self.filled, self.window)
+        order = [(self.filled[k] - n[k] + np.arange(n[k])) % self.window for k in range(len(n))]
+        return {"alpha": self.alpha.tolist(), "scores": [self.scores[k, o].tolist() for k, o in enumerate(order)],
+                "inside": [self.inside[k, o].tolist() for k, o in enumerate(order)]}
+
+    def load(self, state):
+        """Restore `state()`; ValueError naming what does not fit this calibration's horizon."""
+        alpha, scores, inside = (np.asarray(state[key], dtype=object) for key in ("alpha", "scores", "inside"))
+        if len(alpha) != len(self.alpha) or len(scores) != len(self.alpha) or len(inside) != len(self.alpha):
+            raise ValueError(f"radius calibration state for {len(alpha)} steps, the model has {len(self.alpha)}")
+        self.alpha[:] = np.clip(np.asarray(state["alpha"], dtype=float), 0.0, ALPHA_MAX)
+        self.filled[:] = 0
+        for k in range(len(self.alpha)):
+            values = np.asarray(state["scores"][k], dtype=float)
+            flags = np.asarray(state["inside"][k], dtype=bool)
+            if values.shape != flags.shape or not np.isfinite(values).all() or (values < 0).any():
+                raise ValueError(f"radius calibration state: step {k}'s scores are not finite non-negative numbers")
+            self._append(k, values, flags)
+        self._scale = self._scales()

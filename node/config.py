@@ -47,6 +47,9 @@ SCHEMA = {
         "min_history": Key(int),
         "radius_target_coverage": Key(float),
         "radius_learning_rate": Key(float),
+        "expert_learning_rate": Key(float),
+        "expert_memory_s": Key(float),
+        "state_path": Key(Path, optional=True),
         "workspace_xy_m": Key(float),
         "workspace_z_min_m": Key(float),
         "workspace_z_max_m": Key(float),
@@ -101,6 +104,8 @@ RANGES = {
     ("node", "min_history"): (2, 30),  # two seen ticks give the model one velocity; 30 is the whole window
     ("node", "radius_target_coverage"): (0.5, 0.999),
     ("node", "radius_learning_rate"): (0.0, 0.5),  # 0: the model's radius unchanged
+    ("node", "expert_learning_rate"): (0.0, 1000.0),  # 0: the model's forecast unmixed
+    ("node", "expert_memory_s"): (1.0, 600.0),
     ("node", "workspace_xy_m"): (1.0, 1000.0),
     ("node", "workspace_z_min_m"): (-100.0, 100.0),
     ("node", "workspace_z_max_m"): (-100.0, 100.0),

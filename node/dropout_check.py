@@ -112,12 +112,13 @@ def drop_frames(frames, drop_prob, bursts, seed):
     return [frame for frame in frames if frame.capture_time_ns not in lost]
 
 
-def stepped_replay(forecaster, publisher, name, frames):
-    """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span, each frame arriving
-    ARRIVAL_DELAY_NS after the grid tick at or after its capture; yields (node, tick) after each step."""
+def stepped_replay(forecaster, publisher, name, frames, **settings):
+    """Step a fresh node (Node keyword `settings` beside the defaults) through `frames` (time order) on every
+    25 Hz tick of their span, each frame arriving ARRIVAL_DELAY_NS after the grid tick at or after its capture;
+    yields (node, tick) after each step."""
     clock = SteppedClock()
     node = Node(NoDriver(name), forecaster, publisher, SensorTransform.identity(), clock=clock,
-                status_every_s=STATUS_EVERY_S)
+                status_every_s=STATUS_EVERY_S, **settings)
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:
         arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))

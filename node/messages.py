@@ -126,6 +126,18 @@ class RadiusCalibrationStatus:
     scored: list  # [int] per step: the joint-steps behind `coverage` (at most COVERAGE_WINDOW)
 
 
+@dataclass(frozen=True)
+class ExpertsStatus:
+    """The published forecast's mixture (node/experts.py): per forecast step, each expert's weight and error."""
+
+    experts: list  # [str]: model, zero_velocity, constant_velocity
+    learning_rate: float  # [node] expert_learning_rate, 1/m; 0: the model's forecast is published unmixed
+    weights: list  # [[float] per expert] per step, each step's summing to 1
+    recent_error_m: list  # [[float] per expert] per step: mean per-joint error, averaged over the recent scoring
+    published_error_m: list  # [float] per step: the same for what was published
+    scored: list  # [int] per step: forecast steps scored since the start
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Status(_Message):
     kind: ClassVar[str] = "status"
@@ -141,3 +153,4 @@ class Status(_Message):
     errors: int
     rejected: dict  # reason (node/plausibility.py REASONS) -> count since the start
     radius_calibration: RadiusCalibrationStatus
+    experts: ExpertsStatus

@@ -32,7 +32,9 @@ no step left), and a lost track's go with it.
 """
 
 import gc
+import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -45,6 +47,7 @@ import numpy as np
 
 from skelcast.model.contract import FRAME_NS, JOINT_NAMES
 from skelcast.node.calibration import RadiusCalibration
+from skelcast.node.experts import ExpertMixture, baseline_forecasts
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.plausibility import Plausibility
 from skelcast.node.track_buffer import TrackBuffer
@@ -52,6 +55,8 @@ from skelcast.node.track_buffer import TrackBuffer
 log = logging.getLogger(__name__)
 
 QUEUE_FRAMES = 256
+STATE_FORMAT = "skelcast/sensor_state/1"
+STATE_EVERY_NS = 10_000_000_000  # how often the sensor state is saved while the node runs (and at stop)
 JOINTS_XYZ = (len(JOINT_NAMES), 3)
 
 
@@ -73,7 +78,9 @@ def collected_between_ticks():
 @dataclass
 class Track:
     buffer: TrackBuffer
-    published: deque  # the last H Persons published, to score as their steps' ticks arrive
+    # The last H forecasts published, to score as their steps' ticks arrive: (Person, the model's radius (H, 17)
+    # before the online scale, the experts' forecasts (E, H, 17, 3)).
+    published: deque
     state: str = "tracked"
     last_arrival_ns: int = 0  # host clock
     person: Person = None  # the last published entry, for coasting
@@ -83,7 +90,7 @@ class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
                  max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01,
                  max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
-                 plausibility=None):
+                 expert_learning_rate=20.0, expert_memory_s=20.0, plausibility=None, state_path=None):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.plausibility = plausibility or Plausibility()  # refuses impossible frames, joints and forecasts
@@ -91,6 +98,11 @@ class Node:
         self.max_age_ns = int(max_age_s * 1e9)
         self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
         self.calibration = RadiusCalibration(forecaster.horizon, radius_target_coverage, radius_learning_rate)
+        self.experts = ExpertMixture(forecaster.horizon, expert_learning_rate, expert_memory_s)
+        self.state_path = state_path  # what the node learned of its sensor, kept across restarts (None: not kept)
+        self._next_state_ns = None
+        if state_path is not None:
+            self.load_state()
         self.status_every_ns = int(status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
@@ -128,6 +140,11 @@ class Node:
             self._next_status_ns = now_ns + self.status_every_ns
             if not gc.isenabled():  # run(): collected here, just after a tick's work, not whenever allocations trip it
                 gc.collect()
+        if self.state_path is not None:
+            if self._next_state_ns is not None and now_ns >= self._next_state_ns:
+                self.save_state()
+            if self._next_state_ns is None or now_ns >= self._next_state_ns:
+                self._next_state_ns = now_ns + STATE_EVERY_NS
 
     def _ingest(self, frames, now_ns):
         """Buffer `frames`, yielding each buffered frame with the grid ticks it completed for its track, right after
@@ -204,15 +221,19 @@ class Node:
 
     def _forecast_tick(self, tick_ns, entries):
         """One model call for every track whose window ended at `tick_ns`, one message."""
-        outputs = self.forecaster.predict(np.stack([snapshot["history"] for _, snapshot in entries]))
+        histories = np.stack([snapshot["history"] for _, snapshot in entries])
+        outputs = self.forecaster.predict(histories)
+        experts = baseline_forecasts(histories, outputs["forecast"])
+        published = self.experts.combine(experts) if self.experts.learning_rate else outputs["forecast"]
         present = outputs.get("present", [None] * len(entries))
-        radii = self.calibration.scaled(self._model_radius([snapshot["seen_history"] for _, snapshot in entries]))
+        model_radii = self._model_radius([snapshot["seen_history"] for _, snapshot in entries])
+        radii = self.calibration.scaled(model_radii)
         possible = self.plausibility.possible_forecasts(
             [track.buffer.track_id for track, _ in entries], np.stack([snapshot["observed"] for _, snapshot in entries]),
-            outputs["forecast"], outputs.get("present"))
+            published, outputs.get("present"))
         people, forecast, due = [], [], []
-        for (track, snapshot), predicted, present_pose, radius, publish in zip(entries, outputs["forecast"], present,
-                                                                               radii, possible):
+        for k, ((track, snapshot), predicted, present_pose, radius, publish) in enumerate(
+                zip(entries, published, present, radii, possible)):
             if not publish:  # counted and logged; a planner never gets it, the track keeps its last forecast
                 continue
             track.person = Person(
@@ -220,10 +241,11 @@ class Node:
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
                 forecast=predicted, radius=radius, origin_ns=tick_ns, history_ticks=snapshot["history_ticks"],
                 present=present_pose)
+            entry = (track.person, model_radii[k], experts[:, k])
             # A later frame of this batch may already hold the truth of its first steps.
             for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
-                self._due(track, truth_tick, [track.person], due)
-            track.published.append(track.person)
+                self._due(track, truth_tick, [entry], due)
+            track.published.append(entry)
             people.append(track.person)
             forecast.append(snapshot)
         self._score(due)
@@ -241,20 +263,25 @@ class Node:
 
     @staticmethod
     def _due(track, tick_ns, forecasts, due):
-        """Append to `due` each step of `forecasts` (the track's) that falls on `tick_ns`, with what was seen there."""
+        """Append to `due` each step of `forecasts` (the track's (Person, experts) entries) that falls on
+        `tick_ns`, with what was seen there."""
         truth = track.buffer.seen_at(tick_ns)
         if truth is None:  # the track restarted since
             return
-        for person in forecasts:
+        for person, model_radius, experts in forecasts:
             step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k: origin + (k + 1) dt
             if 0 <= step < len(person.forecast):
-                due.append((step, person.forecast[step], person.radius[step], *truth))
+                due.append((step, person.forecast[step], person.radius[step], model_radius[step], experts[:, step],
+                            *truth))
 
     def _score(self, due):
-        """Score the `due` forecast steps against their truth: one calibration call for all tracks."""
+        """Score the `due` forecast steps against their truth: one call each to the radius calibration and the
+        expert mixture, for all tracks."""
         if due:
-            steps, predicted, radius, truth, seen = zip(*due)
-            self.calibration.score(np.array(steps), *map(np.stack, (predicted, radius, truth, seen)))
+            steps, predicted, radius, model_radius, experts, truth, seen = zip(*due)
+            steps, predicted, truth, seen = np.array(steps), np.stack(predicted), np.stack(truth), np.stack(seen)
+            self.calibration.score(steps, predicted, np.stack(radius), np.stack(model_radius), truth, seen)
+            self.experts.score(steps, np.stack(experts), predicted, truth, seen)
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()
@@ -292,6 +319,48 @@ class Node:
             self.counters["errors"] += 1
             self.recorder = None
 
+    def load_state(self):
+        """Start from the radius calibration and expert weights saved for this sensor at `state_path`, if any. A
+        file that does not fit (unreadable, another model, another horizon) is reported and the node starts fresh:
+        wide radii and the model trusted, which is safe."""
+        try:
+            state = json.loads(self.state_path.read_text())
+        except FileNotFoundError:
+            log.info("no saved sensor state at %s yet: starting uncalibrated", self.state_path)
+            return
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            log.warning("cannot read the sensor state %s (%s): starting uncalibrated", self.state_path, exc)
+            return
+        model = self.forecaster.describe()
+        try:
+            if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+                raise ValueError(f"not a {STATE_FORMAT} file")
+            if state.get("model_sha256") != model["sha256"]:
+                raise ValueError(f"saved for another model (sha256 {str(state.get('model_sha256'))[:12]}, this one "
+                                 f"{model['sha256'][:12]})")
+            self.calibration.load(state["radius_calibration"])
+            self.experts.load(state["experts"])
+        except (ValueError, KeyError, TypeError) as exc:
+            log.warning("the sensor state %s does not fit (%s): starting uncalibrated", self.state_path, exc)
+            self.calibration = RadiusCalibration(self.forecaster.horizon, self.calibration.target_coverage,
+                                                 self.calibration.learning_rate)
+            self.experts = ExpertMixture(self.forecaster.horizon, self.experts.learning_rate, self.experts.memory_s)
+            return
+        log.info("started from the sensor state saved at %s", self.state_path)
+
+    def save_state(self):
+        """Write the radius calibration and expert weights to `state_path` (atomically); a failure is logged and
+        counted, and the node goes on."""
+        state = {"format": STATE_FORMAT, "model_sha256": self.forecaster.describe()["sha256"],
+                 "radius_calibration": self.calibration.state(), "experts": self.experts.state()}
+        temporary = self.state_path.with_name(self.state_path.name + ".tmp")
+        try:
+            temporary.write_text(json.dumps(state))
+            os.replace(temporary, self.state_path)
+        except OSError as exc:
+            log.error("cannot save the sensor state to %s: %s", self.state_path, exc)
+            self.counters["errors"] += 1
+
     def meta(self):
         return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
 
@@ -306,7 +375,8 @@ class Node:
             input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
             latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
-            rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status())
+            rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status(),
+            experts=self.experts.status())
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
         return status
@@ -389,3 +459,5 @@ class Node:
         if self.recorder is not None:
             self._record(self.recorder.close)
             self.recorder = None
+        if self.state_path is not None:
+            self.save_state()

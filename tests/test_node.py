@@ -138,9 +138,10 @@ MS = 1_000_000  # the node's fake clock: every reading is 1 ms after the previou
 @pytest.fixture
 def stepped_node(fake_clock):
     """make(out, transform=identity, forecaster=None, **settings): a node with the shipped baseline model (or
-    `forecaster`), a fake clock at START and no driver thread, to drive with step()."""
+    `forecaster`), a fake clock at START and no driver thread, to drive with step(). It publishes the model's
+    forecast unmixed unless `expert_learning_rate` is given (the mixture has tests of its own)."""
     def make(out, transform=None, forecaster=None, **settings):
-        settings = {"max_age_s": 10.0} | settings
+        settings = {"max_age_s": 10.0, "expert_learning_rate": 0.0} | settings
         return Node(ListDriver([]), forecaster or PositionsForecaster(MODEL), out, transform or SensorTransform.identity(),
                     clock=fake_clock(START, MS), **settings)
     return make
@@ -376,7 +377,7 @@ def test_the_radius_scale_follows_the_true_error(stepped_node, factor):
     if factor > 1:  # too small a radius: it grows until 95 % of the joints are inside
         assert all(0.93 <= c <= 0.97 for c in calibration["coverage"]), calibration["coverage"]
         assert all(2.7 < s < 3.3 for s in calibration["scale"]), calibration["scale"]
-    else:  # far too large: it shrinks (20 times slower than it grows), no further than SCALE_MIN
+    else:  # far too large: it shrinks, no further than SCALE_MIN
         assert all(c == 1.0 for c in calibration["coverage"]), calibration["coverage"]
         assert all(SCALE_MIN <= s < 0.6 for s in calibration["scale"]), calibration["scale"]
     people = fresh_people(out)
@@ -642,12 +643,15 @@ def test_one_calibration_call_for_many_tracks_scores_as_one_call_per_entry_in_or
     seen = rng.random((n, 17)) < 0.8
     seen[5] = False  # nothing seen at that tick: scores nothing
     together, one_by_one = RadiusCalibration(10, learning_rate=0.3), RadiusCalibration(10, learning_rate=0.3)
-    together.score(steps, predicted, radius, truth, seen)
+    model_radius = radius / 2
+    together.score(steps, predicted, radius, model_radius, truth, seen)
     for i in range(n):
-        one_by_one.score(steps[i:i + 1], predicted[i:i + 1], radius[i:i + 1], truth[i:i + 1], seen[i:i + 1])
-    assert together.log_scale.max() == np.log(10.0)  # the clip was reached on the way: order matters there
-    np.testing.assert_array_equal(together.log_scale, one_by_one.log_scale)
+        one_by_one.score(steps[i:i + 1], predicted[i:i + 1], radius[i:i + 1], model_radius[i:i + 1], truth[i:i + 1],
+                         seen[i:i + 1])
+    assert together.alpha.min() == 0.0  # the clip was reached on the way: order matters there
+    np.testing.assert_array_equal(together.alpha, one_by_one.alpha)
     np.testing.assert_array_equal(together.scored, one_by_one.scored)
     np.testing.assert_array_equal(together.covered, one_by_one.covered)
-    assert [list(r) for r in together.recent] == [list(r) for r in one_by_one.recent]
+    np.testing.assert_array_equal(together.scale, one_by_one.scale)
+    assert together.state() == one_by_one.state()
     assert together.scored.sum() == seen.sum()

@@ -13,7 +13,16 @@ from skelcast.drivers.base import Driver, DriverHealth, SensorTransform
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.messages import STATUS_TRACK_STATES, Forecast, Latency, Meta, Person, RadiusCalibrationStatus, Status
+from skelcast.node.messages import (
+    STATUS_TRACK_STATES,
+    ExpertsStatus,
+    Forecast,
+    Latency,
+    Meta,
+    Person,
+    RadiusCalibrationStatus,
+    Status,
+)
 from skelcast.node.plausibility import REASONS
 from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
 from skelcast.node.runner import Node
@@ -175,6 +184,8 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
     assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
     assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
     assert doc["status"]["radius_calibration"].keys == ("target_coverage", "scale", "coverage", "scored")
+    assert doc["status"]["experts"].keys == ("experts", "learning_rate", "weights", "recent_error_m", "published_error_m",
+                                             "scored")
 
 
 def _is(value, type_name):
@@ -284,5 +295,6 @@ def test_the_message_classes_have_the_documented_fields_in_order():
     assert [f.name for f in dataclasses.fields(Latency)] == list(doc["status"]["latency_ms"].keys)
     calibration = doc["status"]["radius_calibration"]
     assert [f.name for f in dataclasses.fields(RadiusCalibrationStatus)] == list(calibration.keys)
+    assert [f.name for f in dataclasses.fields(ExpertsStatus)] == list(doc["status"]["experts"].keys)
     assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)
     assert list(doc["status"]["rejected"].keys) == list(REASONS)  # node/plausibility.py's reasons, in order

@@ -394,6 +394,20 @@ def check_ranges(*ranges):
             raise CommandError(f"{name} must be in [{low:g}, {high:g}], got {value}")
 
 
+def cmd_real_check(args):
+    """Replay the real depth-camera recordings through the node, one session per folder: per 10-s stretch, the
+    published forecast's error beside the model's and the baselines', and the radius coverage."""
+    from skelcast.node.real_check import run_real_check
+
+    config = load_config(args.config)
+    root = args.real or data_root(config, "real_root", "--real")
+    if not Path(root).is_dir():
+        raise CommandError(f"{root} is not a folder of real recordings (../shared/data/real); pass --real")
+    print(run_real_check(args.model or config["model"]["path"], root, args.split, args.source, args.threads,
+                         each_stretch=args.each_stretch))
+    return 0
+
+
 def cmd_dropout_check(args):
     """Replay a session of clips through the node as it is and with frames dropped (seeded: at random, plus
     bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
@@ -676,6 +690,17 @@ def build_parser():
                    help="feed each person as a stereo camera with this depth noise sees them (e.g. 0.02; "
                         "model/sensor.py): noise and missing joints")
     p.add_argument("--no-naive", action="store_true", help="only the node's way (skip the per-track naive way)")
+
+    p = add("real-check", cmd_real_check, "replay the real depth-camera recordings through the node: "
+                                           "published error beside the model's and zero-velocity's, radius coverage")
+    p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's [model] path)")
+    p.add_argument("--real", type=Path, help="the recordings (default: the config's [data] real_root)")
+    p.add_argument("--config", help="config giving [data] real_root and [model] path" + CONFIG_HELP)
+    p.add_argument("--split", default="test", choices=("train", "test", "all"),
+                   help="which subjects (model/evaluate_real.py TEST_SUBJECTS; default test)")
+    p.add_argument("--source", action="append", help="only this folder (repeatable)")
+    p.add_argument("--each-stretch", action="store_true", help="print every 10-s stretch")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
 
     p = add("dropout-check", cmd_dropout_check, "replay a clip with dropped frames: forecasts kept, radius coverage")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model")

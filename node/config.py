@@ -15,6 +15,7 @@ SCHEMA = {
     "data": {
         "h36m_root": Key(Path),
         "cmu_root": Key(Path),
+        "real_root": Key(Path),
     },
     "driver": {
         "kind": Key(str, ("replay", "serial", "depthai")),

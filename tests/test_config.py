@@ -11,7 +11,7 @@ from skelcast.node.config import ConfigError, Key, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "config.toml"
-DATA = '[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\n'
+DATA = '[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\nreal_root = "real"\n'
 
 
 @pytest.fixture
@@ -32,9 +32,10 @@ def data_only_schema(monkeypatch):
 
 def test_shipped_config_loads_with_absolute_resolved_paths():
     data = load_config(SHIPPED)["data"]
-    assert set(data) == {"h36m_root", "cmu_root"}
+    assert set(data) == {"h36m_root", "cmu_root", "real_root"}
     assert data["h36m_root"] == (REPO / "../shared/data/h3.6m/dataset").resolve()
     assert data["cmu_root"] == (REPO / "../shared/data/cmu/train").resolve()
+    assert data["real_root"] == (REPO / "../shared/data/real").resolve()
     assert all(isinstance(p, Path) and p.is_absolute() and ".." not in p.parts for p in data.values())
 
 
@@ -44,7 +45,8 @@ def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_p
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     expected = {"h36m_root": tmp_path.resolve().parent / "shared/data/h3.6m/dataset",
-                "cmu_root": tmp_path.resolve().parent / "shared/data/cmu/train"}
+                "cmu_root": tmp_path.resolve().parent / "shared/data/cmu/train",
+                "real_root": tmp_path.resolve().parent / "shared/data/real"}
     assert load_config(copy)["data"] == expected
     assert load_config("../config.toml")["data"] == expected
 
@@ -52,14 +54,15 @@ def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_p
 @pytest.mark.parametrize("text, fragment", [
     (DATA + "[model]\nsize = 3\n", "unknown section [model] (known: data)"),
     ("[data]\ncmu_root = 'cmu'\n[h36m]\nroot = 'x'\n", "unknown section [h36m]"),
-    (DATA + 'colour = "red"\n', "unknown key [data] colour (known: h36m_root, cmu_root)"),
+    (DATA + 'colour = "red"\n', "unknown key [data] colour (known: h36m_root, cmu_root, real_root)"),
     ("", "missing section [data]"),
     ("# only a comment\n", "missing section [data]"),
     ('[data]\nh36m_root = "h36m"\n', "missing key [data] cmu_root"),
     ("[data]\n", "missing key [data] h36m_root"),
-    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\n', "[data] cmu_root must be a path string, got int 3"),
-    ('[data]\nh36m_root = true\ncmu_root = "cmu"\n', "[data] h36m_root must be a path string, got bool"),
-    ('[data]\nh36m_root = ["a"]\ncmu_root = "cmu"\n', "[data] h36m_root must be a path string, got list"),
+    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\nreal_root = "r"\n', "[data] cmu_root must be a path string, got int 3"),
+    ('[data]\nh36m_root = true\ncmu_root = "cmu"\nreal_root = "r"\n', "[data] h36m_root must be a path string, got bool"),
+    ('[data]\nh36m_root = ["a"]\ncmu_root = "cmu"\nreal_root = "r"\n', "[data] h36m_root must be a path string, got list"),
+    ('[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\n', "missing key [data] real_root"),
     ('data = "shared/data"\n', "data must be a [section] table"),
     ("data = [1, 2]\n", "data must be a [section] table"),
     ("[data\nh36m_root = 'x'\n", "not valid TOML: Expected ']' at the end of a table declaration (at line 1"),

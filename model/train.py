@@ -32,6 +32,7 @@ from skelcast.model.checkpoint import ModelConfig, build_model, expmap_warm_star
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
+from skelcast.model.evaluate_real import real_windows, score_real
 from skelcast.model.expmap import BLEND_ROWS, change_activity, normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
@@ -110,7 +111,11 @@ STATS_STRIDE = 10  # frames between the windows the positions feature statistics
 
 
 POSITIONS_SCHEMA = {
-    "data": {name: key for name, key in TRAIN_SCHEMA["data"].items() if name != "future_chunk"},
+    "data": {**{name: key for name, key in TRAIN_SCHEMA["data"].items() if name != "future_chunk"},
+             # real depth-camera recordings (model/real.py) whose train split (model/evaluate_real.py
+             # TEST_SUBJECTS) replaces `real_share` of each batch, the recorded future as the target; "" = none
+             "real_root": Key(Path, optional=True, default=""),
+             "real_share": Key(float, default=0.0)},
     "model": {**{name: key for name, key in TRAIN_SCHEMA["model"].items()
                  if name not in ("architecture", "context", "scaling", "features", "labels")},
               "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
@@ -396,6 +401,7 @@ class PositionsTrainer(Trainer):
         if self.config["train"]["precision"] != "fp32":  # canonical frames are metres rotated by matmuls
             raise ConfigError("[train] precision: a positions model trains in fp32 only (bf16 is measured for "
                               f"the exp-map models), got {self.config['train']['precision']!r}")
+        self.real = real_training_windows(data["real_root"], data["real_share"])
         donor = self.config["train"]["init_from"]
         if donor:  # the donor's feature statistics come with its weights
             if not donor.is_file():
@@ -408,6 +414,9 @@ class PositionsTrainer(Trainer):
                                   augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]),
                                   augmentation["camera_prob"], augmentation["short_history_prob"],
                                   augmentation["min_history"], augmentation["clean_prob"])
+        if self.real is not None:
+            observed, clean = mix_real(observed, clean, self.real, data["real_share"], data["history"], self.rng,
+                                       augmentation["short_history_prob"], augmentation["min_history"])
         return positions_loss(self.forecaster, torch.from_numpy(observed.astype(np.float32)),
                               torch.from_numpy(clean.astype(np.float32)), data["history"], weights["mse_weight"],
                               weights["gram_weight"], weights["present_weight"])
@@ -428,8 +437,43 @@ class PositionsTrainer(Trainer):
             seen = evaluate_positions(predict, data["h36m_root"], data["validation_subject"], camera=camera)
             record["validation_camera_mpjpe_mm"] = seen["mean"]["world"]["model"]
             summary += " camera " + " ".join(f"{e:.0f}" for e in record["validation_camera_mpjpe_mm"])
+        if self.real is not None:  # the real recordings' test split, the recorded future as the truth
+            scored = score_real(predict, real_windows(data["real_root"], "test"))["pooled"]
+            record["validation_real_mpjpe_mm"] = scored["model"]
+            record["validation_real_zero_velocity_mm"] = scored["zero_velocity"]
+            summary += (f" real {scored['model'][-1]:.0f} (zero-velocity {scored['zero_velocity'][-1]:.0f}) "
+                        "at 400 ms")
         forecaster.train()
         return record, summary
+
+
+def real_training_windows(root, share):
+    """(n, 40, 17, 3) windows of the real recordings' train split, or None when the config uses none."""
+    if not share:
+        return None
+    if not 0.0 < share <= 1.0:
+        raise ConfigError(f"[data] real_share is a fraction of each batch in [0, 1], got {share}")
+    if not root or not Path(root).is_dir():
+        raise ConfigError(f"[data] real_root: {root} is not a folder of real recordings (real_share = {share})")
+    windows = np.concatenate(list(real_windows(root, "train", stride=1).values()))
+    log.info("real recordings: %d training windows from %s", len(windows), root)
+    return windows
+
+
+def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history):
+    """The batch with its first `share` windows replaced by real ones: the recording as observed, its
+    recorded future as the truth, and for the present pose the mean of the ticks before, at and after the
+    last observed one (the recording's noise averaged down, without the lag of a causal filter)."""
+    n = int(round(share * len(observed)))
+    picks = real[rng.integers(0, len(real), size=n)]
+    truth = picks.copy()
+    truth[:, history_len - 1] = picks[:, history_len - 2:history_len + 1].mean(axis=1)
+    seen = picks.copy()
+    for i in np.flatnonzero(rng.random(n) < short_history_prob):
+        seen[i, :history_len - rng.integers(min_history, history_len + 1)] = np.nan
+    observed, clean = observed.copy(), clean.copy()
+    observed[:n], clean[:n] = seen, truth
+    return observed, clean
 
 
 def check_augmentation(augment, history_len):

@@ -489,3 +489,25 @@ def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_fo
     history = load_h36m(next((h36m_root / "S11").glob("walking_1.txt*")))[None, 100:130]
     walking, sitting = (model(history, action=action_one_hot(a, 1)) for a in ("walking", "sitting"))
     assert np.abs(walking - sitting).max() > 0.01  # radians of some joint within the second
+
+
+def test_real_windows_replace_their_share_of_a_batch_with_the_recorded_future_as_truth():
+    from skelcast.model.train import mix_real
+    rng = np.random.default_rng(0)
+    observed, clean = np.zeros((10, 40, 17, 3)), np.zeros((10, 40, 17, 3))
+    real = rng.normal(size=(50, 40, 17, 3))
+    mixed_observed, mixed_clean = mix_real(observed, clean, real, 0.4, 30, rng, 0.0, 8)
+    assert not mixed_observed[4:].any() and not mixed_clean[4:].any()  # the mocap part untouched
+    np.testing.assert_array_equal(mixed_observed[:4, 30:], mixed_clean[:4, 30:])  # the recorded future
+    np.testing.assert_array_equal(mixed_observed[:4, :29], mixed_clean[:4, :29])
+    np.testing.assert_allclose(mixed_clean[:4, 29], mixed_observed[:4, 28:31].mean(axis=1))
+    assert not observed.any()  # the caller's batch is not written to
+
+
+def test_a_real_share_without_real_recordings_is_refused(tmp_path):
+    from skelcast.model.train import real_training_windows
+    assert real_training_windows("", 0.0) is None
+    with pytest.raises(ConfigError, match="real_root"):
+        real_training_windows(tmp_path / "absent", 0.5)
+    with pytest.raises(ConfigError, match="real_share"):
+        real_training_windows(tmp_path, 1.5)

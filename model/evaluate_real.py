@@ -118,6 +118,54 @@ def score_real(predict, windows_by_source, batch=256):
     return result
 
 
+STILL_WINDOWS = 256  # per folder: the still-pose check repeats one observed pose per window
+
+
+def pose_checks(model, windows_by_source, batch=256):
+    """{source: {...}} of an ONNX positions model (runtime.OnnxForecaster) on the windows' poses, mm:
+
+    - still: each window's last observed pose held for all 30 ticks (a person standing still, seen by a
+      noiseless sensor) should be forecast to stay; `still_moved` is the mean per-joint distance of the
+      400 ms forecast from that pose and `still_pelvis` the mean pelvis displacement (x forward, y left,
+      z up), which shows a drift in a fixed direction;
+    - present (files that estimate it): the mean per-joint distance to the next observation of the
+      model's present pose and of the raw last observation, and between the two."""
+    checks = {}
+    for source, windows in windows_by_source.items():
+        if not len(windows):
+            continue
+        picks = windows[np.linspace(0, len(windows) - 1, min(STILL_WINDOWS, len(windows))).astype(int)]
+        poses = picks[:, HISTORY - 1]
+        still = np.concatenate([model.run(np.repeat(poses[i:i + batch, None], HISTORY, axis=1))["forecast"]
+                                for i in range(0, len(poses), batch)])[:, POSITIONS_HORIZON - 1]
+        check = {"windows": len(picks),
+                 "still_moved": float(1000 * np.linalg.norm(still - poses, axis=-1).mean()),
+                 "still_pelvis": (1000 * (still[:, 0] - poses[:, 0]).mean(axis=0)).tolist()}
+        if "present" in model.outputs:
+            history, following = windows[:, :HISTORY], windows[:, HISTORY]
+            present = np.concatenate([model.run(history[i:i + batch])["present"]
+                                      for i in range(0, len(history), batch)])
+            distance = lambda a, b: float(1000 * np.linalg.norm(a - b, axis=-1).mean())  # noqa: E731
+            check.update(present_to_next=distance(present, following),
+                         last_to_next=distance(history[:, -1], following),
+                         present_to_last=distance(present, history[:, -1]))
+        checks[source] = check
+    return checks
+
+
+def format_pose_checks(checks):
+    lines = ["still pose held 30 ticks -> forecast at 400 ms: mean joint movement, mean pelvis movement "
+             "(x forward, y left, z up), mm; present pose -> next observation, beside the last observation's"]
+    for source, c in checks.items():
+        line = (f"  {source:14s} {c['windows']:4d} poses: moved {c['still_moved']:5.1f}, pelvis "
+                + " ".join(f"{v:+5.1f}" for v in c["still_pelvis"]))
+        if "present_to_next" in c:
+            line += (f"; present {c['present_to_next']:5.1f} vs last {c['last_to_next']:5.1f} "
+                     f"(present - last {c['present_to_last']:4.1f})")
+        lines.append(line)
+    return "\n".join(lines)
+
+
 def format_real_table(result):
     """The result of `score_real` as text: one block per folder and the pooled one, each predictor a row,
     with its ratio to zero-velocity at the last horizon."""
@@ -151,4 +199,7 @@ def evaluate_real_model(model, root, split="test", sources=None, threads=2):
     result.update(model=str(model) if model else None, root=str(root), split=split, stride_ticks=WINDOW_STRIDE)
     text = (f"real recordings {root}, {split} split (world MPJPE, mm, against the recorded future; "
             f"a window every {WINDOW_STRIDE} ticks)\n" + format_real_table(result))
+    if hasattr(predict, "run"):  # an ONNX file: the still-pose and present-pose checks
+        result["pose_checks"] = pose_checks(predict, windows)
+        text += "\n" + format_pose_checks(result["pose_checks"])
     return result, text

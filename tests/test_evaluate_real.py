@@ -11,6 +11,7 @@ import pytest
 from skelcast.model.evaluate_real import (
     TEST_SUBJECTS,
     baseline_forecasts,
+    pose_checks,
     real_windows,
     score_real,
     split_tracks,
@@ -85,3 +86,27 @@ def test_evaluate_real_refuses_a_missing_folder_and_another_metric(tmp_path):
     run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "evaluate", "--real", str(tmp_path)],
                          capture_output=True, text=True, cwd=REPO)
     assert run.returncode == 2 and "--metric positions" in run.stderr
+
+
+class DriftingModel:
+    """A stand-in ONNX file: forecasts the last pose moved by `drift` at every step, its present `lag` behind."""
+
+    outputs = ("forecast", "present")
+
+    def __init__(self, drift, lag):
+        self.drift, self.lag = np.asarray(drift, np.float32), lag
+
+    def run(self, history):
+        last = history[:, -1]
+        return {"forecast": np.repeat(last[:, None], 10, axis=1) + self.drift,
+                "present": last - self.lag * (history[:, -1] - history[:, -2])}
+
+
+def test_pose_checks_measure_a_drift_from_a_held_pose_and_a_present_behind_the_last_observation():
+    windows = track_windows(moving_track(speed=0.5, rate=25.0), stride=5)
+    checks = pose_checks(DriftingModel([0.03, 0.0, -0.04], lag=1.0), {"precog": windows})["precog"]
+    assert checks["still_moved"] == pytest.approx(50.0, abs=0.01)
+    np.testing.assert_allclose(checks["still_pelvis"], [30.0, 0.0, -40.0], atol=0.01)
+    assert checks["last_to_next"] == pytest.approx(20.0, abs=0.01)  # 0.5 m/s over one 40-ms tick
+    assert checks["present_to_next"] == pytest.approx(40.0, abs=0.01)
+    assert checks["present_to_last"] == pytest.approx(20.0, abs=0.01)

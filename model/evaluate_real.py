@@ -145,7 +145,7 @@ def pose_checks(model, windows_by_source, batch=256):
             history, following = windows[:, :HISTORY], windows[:, HISTORY]
             present = np.concatenate([model.run(history[i:i + batch])["present"]
                                       for i in range(0, len(history), batch)])
-            distance = lambda a, b: float(1000 * np.linalg.norm(a - b, axis=-1).mean())  # noqa: E731
+            distance = lambda a, b: float(1000 * np.linalg.norm(a - b, axis=-1).mean())
             check.update(present_to_next=distance(present, following),
                          last_to_next=distance(history[:, -1], following),
                          present_to_last=distance(present, history[:, -1]))
@@ -154,8 +154,8 @@ def pose_checks(model, windows_by_source, batch=256):
 
 
 def format_pose_checks(checks):
-    lines = ["still pose held 30 ticks -> forecast at 400 ms: mean joint movement, mean pelvis movement "
-             "(x forward, y left, z up), mm; present pose -> next observation, beside the last observation's"]
+    lines = [("still pose held 30 ticks -> forecast at 400 ms: mean joint movement, mean pelvis movement "
+              "(x forward, y left, z up), mm; present pose -> next observation, beside the last observation's")]
     for source, c in checks.items():
         line = (f"  {source:14s} {c['windows']:4d} poses: moved {c['still_moved']:5.1f}, pelvis "
                 + " ".join(f"{v:+5.1f}" for v in c["still_pelvis"]))

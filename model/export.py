@@ -115,17 +115,19 @@ def _add_metadata(path, metadata):
     onnx.save(model, str(path))
 
 
-def write_window_radius(path, h36m_root, cmu_root=None, threads=2):
+def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=None):
     """Fit per-window radii to a positions model file (model/radius.py fit_window_radius) and write them into
     its metadata, with what they were fitted on and their checks; returns the WindowRadiusFit."""
     forecaster = OnnxForecaster(path, threads=threads)
     contract = forecaster.contract()
-    fit = fit_window_radius(forecaster, contract.radius_m, contract.takes_missing, h36m_root, cmu_root)
+    fit = fit_window_radius(forecaster, contract.radius_m, contract.takes_missing, h36m_root, cmu_root, real_root)
+    real = (f" and {fit.real_fit_windows} windows of the real depth-camera recordings' train split "
+            "(model/evaluate_real.py), as recorded" if fit.real_fit_windows else "")
     _add_metadata(path, {
         "window_radius": fit.window_radius.to_json(),
         "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/window_radius.py) fitted on "
                                     f"{fit.fit_windows} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT} "
-                                    "subaction 1, clean and through the simulated camera (model/sensor.py)",
+                                    "subaction 1, clean and through the simulated camera (model/sensor.py)" + real,
         "window_radius_checks": json.dumps(fit.checks)})
     return fit
 

@@ -124,10 +124,13 @@ class WindowRadiusFit:
     model: str
     fit_windows: int
     checks: dict  # test set -> condition -> {"windows", "coverage", "coverage_table", "radius_mm", ...}
+    real_fit_windows: int = 0  # windows of the real recordings' train split in the fit
 
     def __str__(self):
         lines = [(f"model {self.model}: per-window radii fitted on {self.fit_windows} windows of subject "
-                  f"{H36M_VALIDATION_SUBJECT}, subaction 1 (every condition, errors against the clean truth)"),
+                  f"{H36M_VALIDATION_SUBJECT}, subaction 1 (every condition, errors against the clean truth)"
+                  + (f" and {self.real_fit_windows} of the real recordings' train split (against the recorded "
+                     "future)" if self.real_fit_windows else "")),
                  "weights per step (" + ", ".join(FEATURES) + "):"]
         lines += [f"  step {k + 1:2d}: " + " ".join(f"{w:+.3f}" for w in row)
                   for k, row in enumerate(self.window_radius.weight)]
@@ -140,29 +143,50 @@ class WindowRadiusFit:
         return "\n".join(lines)
 
 
-def fit_window_radius(predict, radius_table, takes_missing, h36m_root, cmu_root=None, seed=0):
+def fit_window_radius(predict, radius_table, takes_missing, h36m_root, cmu_root=None, real_root=None, seed=0):
     """Fit per-window radii for a positions forecaster (`predict`, with its contract's `radius_table` and
-    `takes_missing`) and check them: a WindowRadiusFit."""
+    `takes_missing`) and check them: a WindowRadiusFit. With `real_root` (model/real.py) the train split of
+    the real recordings joins the fit, as recorded and scored against its recorded future, and the test
+    split is checked."""
+    from skelcast.model.evaluate_real import real_windows
+
     rng = np.random.default_rng(seed)
     fit_windows = subaction_windows(h36m_root, 1, len(radius_table))
     histories, _ = sensor_histories(fit_windows, takes_missing, rng)
-    window_radius = WindowRadius.fit(histories, forecast_errors(predict, histories, fit_windows), RADIUS_PERCENTILE)
+    errors = forecast_errors(predict, histories, fit_windows)
+    real_fit = 0
+    if real_root is not None:
+        recorded = np.concatenate(list(real_windows(real_root, "train").values()))[:, :HISTORY + len(radius_table)]
+        real_fit = len(recorded)
+        histories = np.concatenate([histories, recorded[:, :HISTORY]])
+        errors = np.concatenate([errors, forecast_errors(predict, recorded[:, :HISTORY], recorded)])
+    window_radius = WindowRadius.fit(histories, errors, RADIUS_PERCENTILE)
     test_sets = {f"S{H36M_VALIDATION_SUBJECT} subaction 2": subaction_windows(h36m_root, 2, len(radius_table))}
     if cmu_root is not None:
         test_sets["CMU train"] = cmu_windows(cmu_root, len(radius_table))
     checks = {}
     for test_set, windows in test_sets.items():
         histories, condition = sensor_histories(windows, takes_missing, rng)
-        errors, radius = forecast_errors(predict, histories, windows), window_radius(histories)
+        groups = {name: condition == index for index, name in enumerate(CONDITIONS) if (condition == index).any()}
         still = window_features(windows[:, :HISTORY])[:, 0, FEATURES.index("body_speed")] < np.log(
             STILL_SPEED + SPEED_FLOOR)
-        groups = {name: condition == index for index, name in enumerate(CONDITIONS) if (condition == index).any()}
         groups["clean, standing still"] = (condition == 0) & still
-        checks[test_set] = {name: {
-            "windows": int(chosen.sum()),
-            "coverage": float((errors[chosen] <= radius[chosen]).mean()),
-            "coverage_table": float((errors[chosen] <= radius_table).mean()),
-            "coverage_per_step": (errors[chosen] <= radius[chosen]).mean(axis=(0, 2)).round(4).tolist(),
-            "radius_mm": float(1000 * radius[chosen].mean()),
-            "radius_table_mm": float(1000 * np.mean(radius_table))} for name, chosen in groups.items() if chosen.any()}
-    return WindowRadiusFit(window_radius, getattr(predict, "path", "model"), len(fit_windows), checks)
+        checks[test_set] = _coverage_checks(predict, histories, windows, window_radius, radius_table, groups)
+    if real_root is not None:
+        windows = np.concatenate(list(real_windows(real_root, "test").values()))[:, :HISTORY + len(radius_table)]
+        checks["real recordings, test split"] = _coverage_checks(
+            predict, windows[:, :HISTORY], windows, window_radius, radius_table, {"as recorded": slice(None)})
+    return WindowRadiusFit(window_radius, getattr(predict, "path", "model"), len(fit_windows), checks, real_fit)
+
+
+def _coverage_checks(predict, histories, windows, window_radius, radius_table, groups):
+    """{group: {"windows", "coverage", ...}} of the radii on windows whose observed part is `histories`."""
+    errors, radius = forecast_errors(predict, histories, windows), window_radius(histories)
+    return {name: {
+        "windows": len(errors[chosen]),
+        "coverage": float((errors[chosen] <= radius[chosen]).mean()),
+        "coverage_table": float((errors[chosen] <= radius_table).mean()),
+        "coverage_per_step": (errors[chosen] <= radius[chosen]).mean(axis=(0, 2)).round(4).tolist(),
+        "radius_mm": float(1000 * radius[chosen].mean()),
+        "radius_table_mm": float(1000 * np.mean(radius_table))} for name, chosen in groups.items()
+        if len(errors[chosen])}

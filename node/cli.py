@@ -210,15 +210,15 @@ def cmd_lean(args):
 def cmd_fit_radius(args):
     """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
 
-    Fitted on subject 11's subaction-1 files, clean and through the simulated camera; checked on its
-    subaction-2 files and, with --cmu-root, on CMU windows: coverage and mean radius, beside the file's
-    one table for every window.
+    Fitted on subject 11's subaction-1 files, clean and through the simulated camera (and with --real on the
+    real recordings' train split); checked on its subaction-2 files, with --cmu-root on CMU windows and with
+    --real on the real test split: coverage and mean radius, beside the file's one table for every window.
     """
     from skelcast.model.export import write_window_radius  # onnx: only for this command
 
     config = load_config(args.config)
     fit = write_window_radius(args.model, args.h36m_root or config["data"]["h36m_root"], args.cmu_root,
-                              args.threads)
+                              args.threads, args.real)
     print(fit)
     if args.json:
         Path(args.json).write_text(json.dumps(fit.checks, indent=2) + "\n")
@@ -586,6 +586,8 @@ def build_parser():
     p = add("fit-radius", cmd_fit_radius, "fit per-window error radii into a positions model file")
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (rewritten in place)")
     p.add_argument("--cmu-root", type=Path, help="also check the radii on CMU windows from this folder")
+    p.add_argument("--real", type=Path, metavar="ROOT", help="also fit on the train split of the real depth-camera "
+                   "recordings under ROOT (../shared/data/real) and check on its test split")
     p.add_argument("--json", type=Path, help="also write the checks as JSON here")
     data_options(p, threads=2)
 

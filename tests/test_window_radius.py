@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from skelcast.model.contract import Contract, ModelFileError
+from skelcast.model.runtime import OnnxForecaster
 from skelcast.model.window_radius import FEATURES, SPEED_FLOOR, WindowRadius, window_features
 from skelcast.node.forecaster import PositionsForecaster
 
@@ -115,3 +116,18 @@ def test_nan_median_is_numpys_bit_for_bit(share_unseen):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy warns of all-NaN slices
             np.testing.assert_array_equal(nan_median(values, axis), np.nanmedian(values, axis=axis))
+
+
+def test_fit_radius_with_real_recordings_fits_on_their_train_split_and_covers_their_test_split(
+        tmp_path, h36m_root, real_root, capsys):
+    from skelcast.node.cli import main
+
+    model = tmp_path / "cv.onnx"
+    model.write_bytes((Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx")
+                      .read_bytes())
+    assert main(["fit-radius", "--model", str(model), "--h36m-root", str(h36m_root), "--real", str(real_root),
+                 "--threads", "1", "--json", str(tmp_path / "checks.json")]) == 0
+    assert "of the real recordings' train split" in capsys.readouterr().out
+    real = json.loads((tmp_path / "checks.json").read_text())["real recordings, test split"]["as recorded"]
+    assert real["windows"] > 1000 and 0.85 < real["coverage"] < 1.0
+    assert "real depth-camera recordings' train split" in OnnxForecaster(model).metadata["window_radius_definition"]

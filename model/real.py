@@ -393,7 +393,7 @@ def real_frames(tracks):
     frames = []
     for track_id, track in enumerate(tracks):
         seen = np.isfinite(track.positions).all(axis=-1).astype(np.float32)
-        frames += [SkeletonFrame(int(round(t * 1e9)), pose, confidence, track_id, f"{track.source}:{track.name}")
+        frames += [SkeletonFrame(round(t * 1e9), pose, confidence, track_id, f"{track.source}:{track.name}")
                    for t, pose, confidence in zip(track.times_s, track.positions, seen)]
     return sorted(frames, key=lambda f: f.capture_time_ns)
 

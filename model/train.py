@@ -464,7 +464,7 @@ def mix_real(observed, clean, real, share, history_len, rng, short_history_prob,
     """The batch with its first `share` windows replaced by real ones: the recording as observed, its
     recorded future as the truth, and for the present pose the mean of the ticks before, at and after the
     last observed one (the recording's noise averaged down, without the lag of a causal filter)."""
-    n = int(round(share * len(observed)))
+    n = round(share * len(observed))
     picks = real[rng.integers(0, len(real), size=n)]
     truth = picks.copy()
     truth[:, history_len - 1] = picks[:, history_len - 2:history_len + 1].mean(axis=1)

@@ -76,9 +76,9 @@ class SensorReplay:
 
     def lines(self, each_stretch=False):
         counted = self.counted
-        out = [f"{self.source}: {self.recordings} recordings, {self.seconds:.0f} s, {len(counted)} stretches counted "
+        out = [(f"{self.source}: {self.recordings} recordings, {self.seconds:.0f} s, {len(counted)} stretches counted "
                f"({len(self.stretches) - len(counted)} with fewer than {MIN_STRETCH_STEPS} scored steps left out); "
-               f"radius coverage in the first {WARMUP_S:g} s {100 * self.warmup_coverage:.1f} %"]
+               f"radius coverage in the first {WARMUP_S:g} s {100 * self.warmup_coverage:.1f} %")]
         if counted:
             ratios, coverage = [s.ratio for s in counted], [s.coverage for s in counted]
             total = sum(s.scored for s in counted)
@@ -144,10 +144,10 @@ class RealCheck:
     each_stretch: bool = False
 
     def __str__(self):
-        lines = [f"model {self.model}, real recordings {self.root} ({self.split} split), one node per folder; "
+        lines = [(f"model {self.model}, real recordings {self.root} ({self.split} split), one node per folder; "
                  f"per {STRETCH_S:g}-s stretch after the first {WARMUP_S:g} s: mean per-joint error of the "
                  "published forecast and of each expert (mm, all 10 steps), published / min(model, zero-velocity), "
-                 "radius coverage"]
+                 "radius coverage")]
         for sensor in self.sensors:
             lines += sensor.lines(self.each_stretch)
         counted = [s for sensor in self.sensors for s in sensor.counted]

@@ -1,5 +1,6 @@
 """Scoring on real recordings (model/evaluate_real.py): the windows, the baselines, the split, the command."""
 
+import itertools
 import json
 import subprocess
 import sys
@@ -76,15 +77,15 @@ def test_evaluate_real_on_the_shared_recordings(real_root, tmp_path):
     np.testing.assert_allclose(result["pooled"]["model"], result["pooled"]["constant_velocity"], rtol=1e-4)
     assert result["sources"]["utkinect"]["windows"] == 0  # its frames are 133 ms apart: no 40 seen ticks
     zero = result["pooled"]["zero_velocity"]
-    assert all(a < b for a, b in zip(zero, zero[1:]))
+    assert all(a < b for a, b in itertools.pairwise(zero))
 
 
 def test_evaluate_real_refuses_a_missing_folder_and_another_metric(tmp_path):
     run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "evaluate", "--metric", "positions", "--real",
-                          str(tmp_path / "nowhere")], capture_output=True, text=True, cwd=REPO)
+                          str(tmp_path / "nowhere")], capture_output=True, text=True, cwd=REPO, check=False)
     assert run.returncode == 2 and "is not a folder" in run.stderr and "Traceback" not in run.stderr
     run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "evaluate", "--real", str(tmp_path)],
-                         capture_output=True, text=True, cwd=REPO)
+                         capture_output=True, text=True, cwd=REPO, check=False)
     assert run.returncode == 2 and "--metric positions" in run.stderr
 
 

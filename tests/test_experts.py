@@ -216,7 +216,7 @@ def test_a_node_whose_model_invents_motion_publishes_what_holding_the_pose_would
     observed = node.tracks[1].buffer.window_positions()[-1]
     assert np.abs(last.forecast[-1] - observed).max() < 0.05  # the model alone would be 0.2 m off at step 10
     errors = np.array(node.status(node.clock()).experts.recent_error_m)  # (steps, experts)
-    assert errors[-1, EXPERTS.index("model")] > 0.15 > 0.02 > errors[-1, EXPERTS.index("zero_velocity")]
+    assert errors[-1, EXPERTS.index("model")] > 0.15 and errors[-1, EXPERTS.index("zero_velocity")] < 0.02
     unmixed = run_node(still_person(25 * 10), expert_learning_rate=0.0)
     np.testing.assert_allclose(unmixed.tracks[1].published[-1][0].forecast[-1, 0, 0] - unmixed.tracks[1].buffer
                                .window_positions()[-1][0, 0], 0.2, atol=1e-5)

@@ -1,6 +1,7 @@
 """Real depth-camera recordings (model/real.py): each format read from small files the tests write, bad files
 refused by name, the world frame, the 25 Hz grid, and the checks on ../shared/data/real that docs/data.md states."""
 
+import itertools
 import json
 
 import numpy as np
@@ -239,7 +240,7 @@ def test_real_frames_are_what_the_replay_driver_plays(tmp_path):
     write_sbu(path, (frames_of(OPENNI_15, 5), frames_of(OPENNI_15, 5, step=-0.01)))
     frames = load_frames(path)
     assert len(frames) == 10 and {f.track_id for f in frames} == {0, 1}
-    assert all(a.capture_time_ns <= b.capture_time_ns for a, b in zip(frames, frames[1:]))
+    assert all(a.capture_time_ns <= b.capture_time_ns for a, b in itertools.pairwise(frames))
     assert frames[-1].capture_time_ns == round(4 / 15 * 1e9)
     again = real_frames(read_real(path))
     assert [(f.track_id, f.capture_time_ns) for f in frames] == [(f.track_id, f.capture_time_ns) for f in again]

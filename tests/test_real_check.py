@@ -33,5 +33,5 @@ def test_the_command_prints_each_folder_and_the_summary(real_root):
     assert re.search(r"^kinectron: 1 recordings, 10 s, 0 stretches counted", run.stdout, re.MULTILINE)
     assert re.search(r"^all 3 stretches: worst ratio \d\.\d{3}", run.stdout, re.MULTILINE)
     missing = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "real-check", "--real", "/nowhere"],
-                             capture_output=True, text=True, cwd=REPO)
+                             capture_output=True, text=True, cwd=REPO, check=False)
     assert missing.returncode == 2 and "not a folder of real recordings" in missing.stderr

@@ -311,7 +311,7 @@ def positions_loss(model, observed, clean, history_len, mse_weight, gram_weight,
 
 
 def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
-            min_history=HISTORY, clean_prob=0.0):
+            min_history=HISTORY, clean_prob=0.0, still_prob=0.0):
     """Training windows (N, T, 17, 3) as a live driver would deliver them: (observed, clean), numpy in and out.
 
     Body size: each window scaled about its last observed pelvis by a factor in `scale_range`.
@@ -327,9 +327,13 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camer
     history were seen, the earlier ones NaN.
     As recorded: with `clean_prob` per window none of the above but the body size, so a model that
     smooths noisy input also sees what clean mocap looks like (every other window carries some noise).
+    A person standing still: with `still_prob` per window its last observed pose held for all T frames,
+    so a model learns that no motion in means none out, whatever the skeleton (a motion learned per pose
+    invents movement for a pose unlike the training subjects'), then augmented as any other window.
     The clean windows are the scaled ones: the truth for the future and for the present pose.
     """
     n = len(windows)
+    windows = hold_still(windows, history_len, rng.random(n) < still_prob)
     centre = windows[:, history_len - 1:history_len, PELVIS:PELVIS + 1]
     scale = rng.uniform(*scale_range, size=(n, 1, 1, 1)).astype(windows.dtype)
     clean = centre + scale * (windows - centre)
@@ -356,6 +360,11 @@ def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camer
 
 
 CAMERA_GROUP = 8  # windows seen by one random camera
+
+
+def hold_still(windows, history_len, still):
+    """Windows (N, T, 17, 3) with those where `still` (N,) bool replaced by their last observed pose held."""
+    return np.where(still[:, None, None, None], windows[:, history_len - 1:history_len], windows)
 
 
 def random_camera(rng):

@@ -35,7 +35,7 @@ from skelcast.model.evaluate import evaluate, evaluate_positions
 from skelcast.model.evaluate_real import real_windows, score_real
 from skelcast.model.expmap import BLEND_ROWS, change_activity, normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
-from skelcast.model.positions import augment, canonical_windows, feature_stats, positions_loss
+from skelcast.model.positions import augment, canonical_windows, feature_stats, hold_still, positions_loss
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.sensor import Camera
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml, with_defaults
@@ -131,6 +131,7 @@ POSITIONS_SCHEMA = {
         "short_history_prob": Key(float),
         "min_history": Key(int),
         "clean_prob": Key(float),
+        "still_prob": Key(float, default=0.0),  # a window's last pose held throughout (positions.augment)
     },
     "train": TRAIN_SCHEMA["train"],
 }
@@ -413,10 +414,11 @@ class PositionsTrainer(Trainer):
         observed, clean = augment(windows, data["history"], self.rng, augmentation["noise_m"],
                                   augmentation["missing_prob"], (augmentation["scale_min"], augmentation["scale_max"]),
                                   augmentation["camera_prob"], augmentation["short_history_prob"],
-                                  augmentation["min_history"], augmentation["clean_prob"])
+                                  augmentation["min_history"], augmentation["clean_prob"], augmentation["still_prob"])
         if self.real is not None:
             observed, clean = mix_real(observed, clean, self.real, data["real_share"], data["history"], self.rng,
-                                       augmentation["short_history_prob"], augmentation["min_history"])
+                                       augmentation["short_history_prob"], augmentation["min_history"],
+                                       augmentation["still_prob"])
         return positions_loss(self.forecaster, torch.from_numpy(observed.astype(np.float32)),
                               torch.from_numpy(clean.astype(np.float32)), data["history"], weights["mse_weight"],
                               weights["gram_weight"], weights["present_weight"])
@@ -460,12 +462,14 @@ def real_training_windows(root, share):
     return windows
 
 
-def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history):
+def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history, still_prob=0.0):
     """The batch with its first `share` windows replaced by real ones: the recording as observed, its
     recorded future as the truth, and for the present pose the mean of the ticks before, at and after the
-    last observed one (the recording's noise averaged down, without the lag of a causal filter)."""
+    last observed one (the recording's noise averaged down, without the lag of a causal filter). With
+    `still_prob` a window is a real pose held throughout instead, itself the truth (positions.hold_still)."""
     n = round(share * len(observed))
-    picks = real[rng.integers(0, len(real), size=n)]
+    still = rng.random(n) < still_prob
+    picks = hold_still(real[rng.integers(0, len(real), size=n)], history_len, still)
     truth = picks.copy()
     truth[:, history_len - 1] = picks[:, history_len - 2:history_len + 1].mean(axis=1)
     seen = picks.copy()
@@ -478,7 +482,7 @@ def mix_real(observed, clean, real, share, history_len, rng, short_history_prob,
 
 def check_augmentation(augment, history_len):
     """ConfigError naming the [augment] key of a positions config whose value cannot be used."""
-    for key in ("missing_prob", "camera_prob", "short_history_prob", "clean_prob"):
+    for key in ("missing_prob", "camera_prob", "short_history_prob", "clean_prob", "still_prob"):
         if not 0.0 <= augment[key] <= 1.0:
             raise ConfigError(f"[augment] {key} is a probability in [0, 1], got {augment[key]}")
     if not 2 <= augment["min_history"] <= history_len:

@@ -511,3 +511,23 @@ def test_a_real_share_without_real_recordings_is_refused(tmp_path):
         real_training_windows(tmp_path / "absent", 0.5)
     with pytest.raises(ConfigError, match="real_share"):
         real_training_windows(tmp_path, 1.5)
+
+
+def test_still_windows_hold_their_last_observed_pose_throughout():
+    from skelcast.model.positions import augment
+    from skelcast.model.train import mix_real
+    rng = np.random.default_rng(0)
+    windows = rng.normal(size=(200, 40, 17, 3))
+    observed, clean = augment(windows, 30, rng, 0.0, 0.0, (1.0, 1.0), still_prob=0.5)
+    still = np.all(np.isclose(clean, clean[:, 29:30]), axis=(1, 2, 3))
+    assert 70 < still.sum() < 130  # about half, and the rest keep their motion
+    np.testing.assert_allclose(clean[still], np.broadcast_to(windows[still, 29:30], clean[still].shape))
+    np.testing.assert_array_equal(observed, clean)  # no noise asked for: the input is the truth
+    real = rng.normal(size=(50, 40, 17, 3))
+    mixed_observed, mixed_clean = mix_real(np.zeros((100, 40, 17, 3)), np.zeros((100, 40, 17, 3)), real, 1.0, 30,
+                                           rng, 0.0, 8, still_prob=0.5)
+    held = np.all(mixed_observed == mixed_observed[:, 29:30], axis=(1, 2, 3))
+    assert 30 < held.sum() < 70
+    np.testing.assert_allclose(mixed_clean[held], mixed_observed[held])  # a held pose is its own truth
+    moving = ~held
+    np.testing.assert_allclose(mixed_clean[moving, 29], mixed_observed[moving, 28:31].mean(axis=1))

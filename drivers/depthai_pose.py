@@ -1,24 +1,30 @@
-"""DepthAI (OAK camera) pose driver: YOLOv8-pose keypoints lifted to 3D by stereo depth (depthai 3.x).
+"""DepthAI (OAK camera) pose driver: YOLOv8-pose keypoints lifted to 3D by stereo depth (depthai >= 3.4).
 
 Device side (`build_pipeline`): the colour camera feeds a `SpatialDetectionNetwork` running a YOLOv8-pose
 NN archive (depthai's own DetectionParser decodes the boxes and 17 COCO keypoints) with `StereoDepth` as
-its depth source; its SpatialLocationCalculator looks up the depth around every keypoint and fills
+its depth source; the network aligns each depth frame to the frame it ran on, and its
+SpatialLocationCalculator looks up the depth around every keypoint and fills
 `SpatialKeypoint.spatialCoordinates`: millimetres in the camera's optical frame, x right, y down,
 z forward (tests/test_depthai_pose.py checks this against the pinhole formula through depthai's
-host-side calculator; depthai 2.x reported y up).
+host-side calculator; depthai 2.x reported y up). The colour camera, the stereo pair and the network run
+at one rate, so depth comes at the network's pace and is paired with the frame the keypoints come from.
 
 Host side (no device needed, tested with real depthai objects): `people_from_detections` turns a
 `SpatialImgDetections` message into canonical 17-joint skeletons in metres, `NearestTracker` keeps track
 ids across frames, `capture_time_ns` maps the message's host-synced timestamp to epoch ns, and
-`optical_to_level` is the default sensor-to-world transform for a camera at a height and pitch.
+`optical_to_level` is the default sensor-to-world transform for a camera at a height, pitch and roll.
 
 Failures are states, never hangs: no device -> "reconnecting" with backoff until one appears; a device
-lost mid-run -> "reconnecting", then the pipeline is rebuilt; a model that cannot be had (zoo download
-offline, archive missing) -> DepthAIError naming the model and the offline fix.
+lost mid-run (an error, a closed queue, or silence) -> "reconnecting", then the pipeline is rebuilt; both
+logged at WARNING, at once, then every WARN_EVERY_S while they last. What retrying cannot fix fails at once
+with a DepthAIError naming the setting: depthai older than 3.4, a model that cannot be had (zoo download
+offline, archive missing), an archive for another platform than the device's, a device without a colour
+camera or stereo pair.
 """
 
 import datetime
 import logging
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,13 +47,18 @@ POLL_S = 0.1  # how long one queue read waits, so stop() and a lost device are n
 NO_MESSAGE_TIMEOUT_S = 5.0  # a running pipeline silent this long is treated as a lost device
 MATCH_DISTANCE_M = 0.5  # a person moves well under this between frames at >= 10 Hz
 FORGET_TRACK_S = 1.0  # the node's default lost_after_s: an id unseen this long is not reused
+WARN_EVERY_S = 30.0  # a device that stays missing or lost is warned about again this often (health says it always)
+MIN_DEPTHAI = (3, 4)  # the first with SpatialDetectionNetwork.spatialLocationCalculator and spatial keypoints
+# [driver] depthai_usb_speed (node/config.py lists the same names): the fastest link the device may use.
+USB_SPEEDS = {"high": dai.UsbSpeed.HIGH, "super": dai.UsbSpeed.SUPER, "super-plus": dai.UsbSpeed.SUPER_PLUS}
 
 # Optical (x right, y down, z forward) -> REP-103 body of a level camera (x forward, y left, z up).
 _OPTICAL_TO_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 class DepthAIError(DriverError):
-    """The NN model cannot be had (the zoo offline, a missing or unreadable archive)."""
+    """What retrying cannot fix: depthai too old, a model that cannot be had (the zoo offline, a missing,
+    unreadable or other-platform archive), a device that cannot run the pipeline."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +67,7 @@ class DepthAISettings:
 
     model: str | Path = DEFAULT_MODEL  # a Luxonis zoo slug (str), or a local NN archive (Path) for offline use
     device_id: str = ""  # "" = the first device found
-    fps: float = 25.0
+    fps: float = 10.0  # the colour camera, the stereo pair and the network alike
     stereo_resolution: tuple = (640, 400)  # width, height of the depth map
     depth_min_m: float = 0.3
     depth_max_m: float = 6.0
@@ -65,6 +76,9 @@ class DepthAISettings:
     keypoint_radius_px: int = 5  # half-size of the depth window around each keypoint
     camera_height_m: float = 1.2  # above the floor
     camera_pitch_deg: float = 0.0  # positive = looking down
+    camera_roll_deg: float = 0.0  # about the viewing axis, positive = rolled to its right (left side up)
+    ir_projector: float = 0.0  # IR dot projector intensity, 0 (off) to 1; devices without one ignore it
+    usb_speed: str = "super"  # a USB_SPEEDS name; depthai's own default
 
     @classmethod
     def from_config(cls, driver):
@@ -80,23 +94,38 @@ class DepthAISettings:
                    depth_min_m=driver["depthai_depth_min_m"], depth_max_m=driver["depthai_depth_max_m"],
                    detection_confidence=driver["depthai_detection_confidence"],
                    keypoint_confidence=driver["depthai_keypoint_confidence"],
+                   keypoint_radius_px=driver["depthai_keypoint_radius_px"],
                    camera_height_m=driver["depthai_camera_height_m"],
-                   camera_pitch_deg=driver["depthai_camera_pitch_deg"])
+                   camera_pitch_deg=driver["depthai_camera_pitch_deg"],
+                   camera_roll_deg=driver["depthai_camera_roll_deg"],
+                   ir_projector=driver["depthai_ir_projector"], usb_speed=driver["depthai_usb_speed"])
 
     def camera_transform(self):
         """The optical frame -> the level frame on the floor under the camera (optical_to_level)."""
-        return optical_to_level(self.camera_height_m, self.camera_pitch_deg)
+        return optical_to_level(self.camera_height_m, self.camera_pitch_deg, self.camera_roll_deg)
 
 
-def optical_to_level(height_m, pitch_deg):
-    """Sensor transform of a camera `height_m` above the floor, pitched down by `pitch_deg`.
+def optical_to_level(height_m, pitch_deg, roll_deg=0.0):
+    """Sensor transform of a camera `height_m` above the floor, pitched down by `pitch_deg` and rolled by
+    `roll_deg` about its viewing axis.
 
-    The world frame is the floor under the camera, x along the camera's heading, z up (REP-103).
+    The world frame is the floor under the camera, x along the camera's heading, z up (REP-103). The angles
+    are those of sensor_rpy_deg (extrinsic x-y-z, here with no yaw): roll about the camera's forward axis,
+    then pitch about the level y axis, so a roll turns the image about the optical axis whatever the pitch.
+    A positive pitch turns x toward -z (the camera looks down), a positive roll turns y toward z (the
+    camera's left side goes up).
     """
-    theta = np.radians(pitch_deg)
-    # A positive rotation about y turns x toward -z: the camera looks down.
-    pitch = np.array([[np.cos(theta), 0.0, np.sin(theta)], [0.0, 1.0, 0.0], [-np.sin(theta), 0.0, np.cos(theta)]])
-    return SensorTransform(pitch @ _OPTICAL_TO_BODY, np.array([0.0, 0.0, height_m]))
+    optical_to_body = SensorTransform(_OPTICAL_TO_BODY, np.zeros(3))
+    return optical_to_body.then(SensorTransform.from_config([roll_deg, pitch_deg, 0.0], [0.0, 0.0, height_m]))
+
+
+def require_depthai(version):
+    """DepthAIError unless `version` (depthai.__version__) is MIN_DEPTHAI or later."""
+    found = tuple(int(number) for number in re.findall(r"\d+", version)[:2])
+    if found < MIN_DEPTHAI:
+        needed = ".".join(map(str, MIN_DEPTHAI))
+        raise DepthAIError(f"the depthai driver needs depthai >= {needed} (keypoint depth in its "
+                           f"SpatialDetectionNetwork), found {version}: pip install 'depthai>={needed},<4'")
 
 
 def people_from_detections(detections, keypoint_confidence):
@@ -187,12 +216,35 @@ def resolve_model(model, platform="RVC2"):
     return dai.NNArchive(str(cached))
 
 
+def check_device(device, settings, archive):
+    """DepthAIError naming the setting when `device` can never run the pipeline with `archive`: retrying
+    would only fail the same way inside depthai's build, for ever."""
+    where = f"OAK device {device.getDeviceId()} ({device.getDeviceName()})"
+    if dai.CameraBoardSocket.CAM_A not in device.getConnectedCameras():
+        raise DepthAIError(f"[driver] depthai_device_id: {where} has no colour camera on CAM_A; set "
+                           "depthai_device_id to an OAK-D family camera (`skelcast devices`)")
+    if not device.getAvailableStereoPairs():
+        raise DepthAIError(f"[driver] depthai_device_id: {where} has no calibrated stereo pair; set "
+                           "depthai_device_id to an OAK-D family camera (`skelcast devices`)")
+    platform, supported = device.getPlatform(), archive.getSupportedPlatforms()
+    if platform not in supported:
+        key = "depthai_archive" if isinstance(settings.model, Path) else "depthai_model"
+        raise DepthAIError(f"[driver] {key}: {settings.model} is for {', '.join(p.name for p in supported)}, "
+                           f"{where} is {platform.name}: use an archive built for {platform.name}")
+
+
 def build_pipeline(pipeline, settings, archive):
-    """Camera + stereo depth + SpatialDetectionNetwork on `pipeline`; returns the detections queue."""
-    camera = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
+    """Camera + stereo depth + SpatialDetectionNetwork on `pipeline`; returns the detections queue.
+
+    The colour sensor, the stereo pair (its cameras run at the rate their outputs are requested at) and the
+    network all run at settings.fps: stereo at a faster rate would hand the calculator depth from another
+    moment than the frame the keypoints come from.
+    """
+    camera = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A, sensorFps=settings.fps)
     stereo = pipeline.create(dai.node.StereoDepth).build(
         autoCreateCameras=True, size=tuple(settings.stereo_resolution), fps=settings.fps)
-    stereo.setDepthAlign(dai.CameraBoardSocket.CAM_A)  # depth pixels under the colour keypoints
+    # No StereoDepth.setDepthAlign: build() aligns the depth to the network's passthrough frame itself
+    # (depthai-core SpatialDetectionNetwork::alignDepth); aligning it to CAM_A first would align it twice.
     network = pipeline.create(dai.node.SpatialDetectionNetwork).build(camera, stereo, archive, fps=settings.fps)
     network.setConfidenceThreshold(settings.detection_confidence)
     network.input.setBlocking(False)
@@ -220,8 +272,12 @@ class DepthAIPoseDriver(Driver):
         self.tracker = NearestTracker()
 
     def _wait(self, problem):
-        """Report `problem` as "reconnecting" and back off before the next try."""
+        """Report `problem` as "reconnecting", log it (at once, then every WARN_EVERY_S while problems last)
+        and back off before the next try."""
         self._health.connected, self._health.state, self._health.last_error = False, "reconnecting", problem
+        if self._warned_at is None or time.monotonic() - self._warned_at >= WARN_EVERY_S:
+            log.warning("depthai: %s; retrying in %.1f s", problem, self._delay)
+            self._warned_at = time.monotonic()
         self._pause(self._delay)
         self._delay = min(2 * self._delay, self.reconnect_s[1])
 
@@ -231,8 +287,23 @@ class DepthAIPoseDriver(Driver):
         found = [d for d in dai.Device.getAllAvailableDevices() if not wanted or wanted in (d.getDeviceId(), d.name)]
         return found[0] if found else None
 
+    def _set_ir_projector(self, device):
+        intensity = self.settings.ir_projector
+        if intensity > 0 and not (device.getIrDrivers() and device.setIrLaserDotProjectorIntensity(intensity)):
+            log.warning("depthai: OAK device %s has no IR dot projector (an OAK-D Pro has one); "
+                        "[driver] depthai_ir_projector %.2f ignored", device.getDeviceId(), intensity)
+
     def frames(self):
-        archive, self._delay = None, self.reconnect_s[0]
+        try:
+            require_depthai(dai.__version__)
+            yield from self._connected_frames()
+        except DepthAIError:
+            self._health.connected, self._health.state = False, "failed"
+            raise
+        self._health.connected, self._health.state = False, "stopped"
+
+    def _connected_frames(self):
+        archive, self._delay, self._warned_at = None, self.reconnect_s[0], None
         while not self._stopping:
             info = self._find_device()
             if info is None:
@@ -240,23 +311,29 @@ class DepthAIPoseDriver(Driver):
                            else "no OAK device found")
                 continue
             try:
-                with dai.Pipeline(dai.Device(info)) as pipeline:
+                with dai.Device(info, USB_SPEEDS[self.settings.usb_speed]) as device:
+                    # The driver alone reconnects: it rebuilds the whole pipeline, reports "reconnecting" and
+                    # stops when asked. depthai's own reconnect would reopen the device while the driver's
+                    # silence watchdog closes it, two owners racing for one device.
+                    device.setMaxReconnectionAttempts(0)
                     if archive is None:
-                        archive = resolve_model(self.settings.model, pipeline.getDefaultDevice().getPlatformAsString())
-                    queue = build_pipeline(pipeline, self.settings, archive)
-                    pipeline.start()
-                    self._health.connected, self._health.state = True, "running"
-                    yield from self._read(pipeline, queue)
-                    if not self._stopping:
-                        raise RuntimeError("the pipeline stopped")
-            except DepthAIError:
-                self._health.connected, self._health.state = False, "failed"
+                        archive = resolve_model(self.settings.model, device.getPlatformAsString())
+                    check_device(device, self.settings, archive)
+                    self._set_ir_projector(device)
+                    with dai.Pipeline(device) as pipeline:
+                        queue = build_pipeline(pipeline, self.settings, archive)
+                        pipeline.start()
+                        self._health.connected, self._health.state, self._warned_at = True, "running", None
+                        yield from self._read(pipeline, queue)
+                        if not self._stopping:
+                            raise RuntimeError("the pipeline stopped")
+            except DepthAIError:  # a RuntimeError too, but one that retrying cannot fix
                 raise
-            except RuntimeError as exc:  # busy, unplugged or crashed: try again when it is back
+            # Busy, unplugged or crashed: try again when it is back. A device lost mid-run closes the queues,
+            # and a closed queue raises QueueException, which is no RuntimeError.
+            except (RuntimeError, dai.MessageQueue.QueueException) as exc:
                 self._health.errors += 1
-                log.warning("depthai: OAK device %s: %s; reconnecting", info.getDeviceId(), exc)
                 self._wait(f"OAK device {info.getDeviceId()}: {exc}")
-        self._health.connected, self._health.state = False, "stopped"
 
     def _read(self, pipeline, queue):
         last_message = time.monotonic()

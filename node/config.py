@@ -28,14 +28,18 @@ SCHEMA = {
         "depthai_model": Key(str),
         "depthai_archive": Key(Path, optional=True),
         "depthai_device_id": Key(str),
+        "depthai_usb_speed": Key(str, ("high", "super", "super-plus")),  # drivers/depthai_pose.py USB_SPEEDS
         "depthai_fps": Key(float),
         "depthai_stereo_resolution": Key(list, item=int, length=2),
+        "depthai_ir_projector": Key(float),
         "depthai_depth_min_m": Key(float),
         "depthai_depth_max_m": Key(float),
         "depthai_detection_confidence": Key(float),
         "depthai_keypoint_confidence": Key(float),
+        "depthai_keypoint_radius_px": Key(int),
         "depthai_camera_height_m": Key(float),
         "depthai_camera_pitch_deg": Key(float),
+        "depthai_camera_roll_deg": Key(float),
         "sensor_rpy_deg": Key(list, item=float, length=3),
         "sensor_xyz_m": Key(list, item=float, length=3),
     },
@@ -89,12 +93,15 @@ RANGES = {
     ("driver", "serial_joint_map"): (0, 63),  # a wire frame has at most 64 joints (docs/protocol.md)
     ("driver", "depthai_fps"): (1.0, 120.0),
     ("driver", "depthai_stereo_resolution"): (64, 4096),  # pixels
+    ("driver", "depthai_ir_projector"): (0.0, 1.0),  # depthai's intensity: 0 off, 1 full
     ("driver", "depthai_depth_min_m"): (0.0, 50.0),
     ("driver", "depthai_depth_max_m"): (0.0, 50.0),
     ("driver", "depthai_detection_confidence"): (0.0, 1.0),
     ("driver", "depthai_keypoint_confidence"): (0.0, 1.0),
+    ("driver", "depthai_keypoint_radius_px"): (1, 50),  # depth-frame pixels around the keypoint
     ("driver", "depthai_camera_height_m"): (0.0, 10.0),  # above the floor
     ("driver", "depthai_camera_pitch_deg"): (-90.0, 90.0),
+    ("driver", "depthai_camera_roll_deg"): (-180.0, 180.0),
     ("driver", "sensor_rpy_deg"): (-360.0, 360.0),
     ("driver", "sensor_xyz_m"): (-1000.0, 1000.0),
     ("node", "coast_after_s"): (0.04, 10.0),  # at least one 25 Hz period: a track coasts between two frames

@@ -1,22 +1,27 @@
 """The DepthAI pose driver (drivers/depthai_pose.py) with real depthai objects, no OAK device needed.
 
 The host-only pipeline runs depthai's own SpatialLocationCalculator (the one the device's
-SpatialDetectionNetwork uses for keypoint depth) on a synthetic depth frame.
+SpatialDetectionNetwork uses for keypoint depth) on a synthetic depth frame. The device side runs on fakes
+of dai.Device and dai.Pipeline (FakeOak) that fail the way depthai does.
 """
 
 import datetime
+import re
 import sys
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import depthai as dai
 import numpy as np
 import pytest
 
+from skelcast.drivers import depthai_pose
 from skelcast.drivers.base import DriverError, SensorTransform
 from skelcast.drivers.depthai_pose import (
     COCO_KEYPOINTS,
     OPTICAL_FRAME,
+    USB_SPEEDS,
     DepthAIError,
     DepthAIPoseDriver,
     DepthAISettings,
@@ -25,12 +30,13 @@ from skelcast.drivers.depthai_pose import (
     configure_keypoint_depth,
     optical_to_level,
     people_from_detections,
+    require_depthai,
     resolve_model,
 )
 from skelcast.model.skeleton import CANONICAL_JOINTS
 from skelcast.node.assembly import build_driver
 from skelcast.node.cli import main
-from skelcast.node.config import load_config
+from skelcast.node.config import SCHEMA, ConfigError, load_config
 
 J = CANONICAL_JOINTS.index
 COCO_LEFT_HIP, COCO_RIGHT_HIP, COCO_NOSE, COCO_LEFT_EAR, COCO_RIGHT_EAR, COCO_LEFT_EYE, COCO_RIGHT_EYE = (
@@ -156,6 +162,26 @@ def test_pitched_camera_looks_down_and_placement_composes():
     point = np.array([0.3, -0.2, 2.5])
     np.testing.assert_allclose(camera.then(placement).apply(point), placement.apply(camera.apply(point)),
                                atol=1e-6)
+
+
+def test_camera_rolled_90_degrees_to_its_right_turns_the_image_about_the_viewing_axis():
+    camera = optical_to_level(height_m=1.2, pitch_deg=0.0, roll_deg=90.0)
+    ahead, right, below = camera.apply(np.array([[0.0, 0.0, 3.0], [0.5, 0.0, 3.0], [0.0, 0.4, 3.0]]))
+    np.testing.assert_allclose(ahead, [3.0, 0.0, 1.2], atol=1e-6)  # the viewing axis does not move
+    np.testing.assert_allclose(right, [3.0, 0.0, 0.7], atol=1e-6)  # image right now points down
+    np.testing.assert_allclose(below, [3.0, 0.4, 1.2], atol=1e-6)  # image down now points left (+y)
+    assert np.linalg.det(camera.rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(optical_to_level(1.2, 0.0, -90.0).apply(np.array([0.5, 0.0, 3.0])), [3.0, 0.0, 1.7],
+                               atol=1e-6)  # rolled to its left, image right points up
+
+
+def test_roll_turns_about_the_pitched_viewing_axis_not_the_level_x_axis():
+    s, c = np.sin(np.radians(30.0)), np.cos(np.radians(30.0))
+    camera = optical_to_level(height_m=2.0, pitch_deg=30.0, roll_deg=90.0)
+    np.testing.assert_allclose(camera.apply(np.array([0.0, 0.0, 2.0])), [2 * c, 0.0, 2.0 - 2 * s], atol=1e-6)
+    # image right (0.5 m) points down in the camera's own frame, which then pitches down with it
+    np.testing.assert_allclose(camera.apply(np.array([0.5, 0.0, 2.0])),
+                               [2 * c - 0.5 * s, 0.0, 2.0 - 2 * s - 0.5 * c], atol=1e-6)
 
 
 # --- the host-only pipeline: depthai's own keypoint depth on a synthetic depth frame --------------------
@@ -291,6 +317,39 @@ def test_config_builds_the_driver_and_its_camera_transform(shipped_config):
     np.testing.assert_allclose(transform.apply(point), expected.apply(point), atol=1e-6)
 
 
+def test_the_new_depthai_keys_reach_the_settings_and_the_transform(shipped_config):
+    config = load_config(shipped_config({
+        "driver.kind": "depthai", "driver.depthai_camera_roll_deg": 90.0, "driver.depthai_ir_projector": 0.4,
+        "driver.depthai_usb_speed": "high", "driver.depthai_keypoint_radius_px": 8}))
+    driver, transform = build_driver(config)
+    assert driver.settings == DepthAISettings(camera_roll_deg=90.0, ir_projector=0.4, usb_speed="high",
+                                              keypoint_radius_px=8)
+    point = np.array([0.5, 0.0, 3.0])
+    np.testing.assert_allclose(transform.apply(point), optical_to_level(1.2, 0.0, 90.0).apply(point), atol=1e-6)
+
+
+def test_the_usb_speed_names_of_the_config_are_the_drivers():
+    assert set(SCHEMA["driver"]["depthai_usb_speed"].choices) == set(USB_SPEEDS)
+
+
+@pytest.mark.parametrize("edits, add, message", [
+    ({"driver.depthai_camera_roll_deg": 200.0}, None, "[driver] depthai_camera_roll_deg must be -180.0 to 180.0, got 200.0"),
+    ({"driver.depthai_ir_projector": 1.5}, None, "[driver] depthai_ir_projector must be 0.0 to 1.0, got 1.5"),
+    ({"driver.depthai_ir_projector": True}, None, "[driver] depthai_ir_projector must be float, got bool True"),
+    ({"driver.depthai_usb_speed": "usb3"}, None,
+     "[driver] depthai_usb_speed must be one of ['high', 'super', 'super-plus'], got 'usb3'"),
+    ({"driver.depthai_keypoint_radius_px": 0}, None, "[driver] depthai_keypoint_radius_px must be 1 to 50, got 0"),
+    ({"driver.depthai_keypoint_radius_px": 2.5}, None,
+     "[driver] depthai_keypoint_radius_px must be int, got float 2.5"),
+    (None, {"driver.depthai_camera_yaw_deg": 0.0}, "unknown key [driver] depthai_camera_yaw_deg"),
+])
+def test_bad_new_depthai_keys_are_refused_naming_the_key(shipped_config, edits, add, message):
+    path = shipped_config(edits, add)
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value).startswith(f"{path}: {message}")
+
+
 @pytest.mark.parametrize("changes, message", [
     ({"driver.depthai_archive": "missing.tar.xz"}, r"^\[driver\] depthai_archive: NN archive .* does not exist$"),
     ({"driver.depthai_depth_min_m": 3.0, "driver.depthai_depth_max_m": 1.0},
@@ -362,3 +421,247 @@ def test_a_device_that_cannot_be_opened_is_counted_and_retried(monkeypatch):
     assert health.errors >= 2 and health.state == "reconnecting" and not health.connected
     assert health.last_error.startswith("OAK device 14442C10D13EABCE00:")
     assert not reader.is_alive() and driver.health().state == "stopped"
+
+
+# --- the device side on fakes of dai.Device and dai.Pipeline ------------------------------------------
+
+FAKE_ID = "18443010C1E4F1BB00"
+
+
+class FakeArchive:
+    def __init__(self, platforms):
+        self.platforms = list(platforms)
+
+    def getSupportedPlatforms(self):
+        return self.platforms
+
+
+class FakeQueue:
+    """A detections queue that plays `script` (messages, or exceptions to raise), then calls `when_done`."""
+
+    def __init__(self, script, when_done):
+        self.script, self.when_done = list(script), when_done
+
+    def get(self, timeout):
+        if not self.script:
+            self.when_done()
+            return None
+        item = self.script.pop(0)
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+
+class FakeNode:
+    """A node of any kind the driver creates: it records its build() and fails it as depthai would."""
+
+    def __init__(self, pipeline, kind):
+        self.pipeline, self.kind, self.built, self.confidence = pipeline, kind, None, None
+        self.input = SimpleNamespace(setBlocking=lambda blocking: None)
+        self.spatialLocationCalculator = SimpleNamespace(initialConfig=dai.SpatialLocationCalculatorConfig())
+        self.out = SimpleNamespace(createOutputQueue=lambda maxSize, blocking: pipeline.queue)
+
+    def build(self, *args, **kwargs):
+        self.built = (args, kwargs)
+        oak = self.pipeline.device.oak
+        if self.kind == "Camera" and args[0] not in oak.cameras:
+            raise RuntimeError("Camera socket not found on the connected device")
+        if self.kind == "StereoDepth" and not oak.stereo_pairs:
+            raise RuntimeError("Device OAK-1 (OAK-1) does not have stereo pair available")
+        if self.kind == "SpatialDetectionNetwork" and oak.platform not in args[2].getSupportedPlatforms():
+            raise RuntimeError("the NN archive has no model for this platform")
+        return self
+
+    def setConfidenceThreshold(self, confidence):
+        self.confidence = confidence
+
+
+class FakePipeline:
+    def __init__(self, device):
+        self.device, self.nodes, self.started = device, {}, False
+        oak = device.oak
+        self.queue = FakeQueue(oak.connections.pop(0) if oak.connections else [], oak.driver.stop)
+        oak.pipelines.append(self)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def create(self, kind):
+        self.nodes[kind.__name__] = FakeNode(self, kind.__name__)
+        return self.nodes[kind.__name__]
+
+    def start(self):
+        self.started = True
+
+    def isRunning(self):
+        return True
+
+
+class FakeDevice:
+    def __init__(self, oak, info, usb_speed):
+        self.oak, self.info = oak, info
+        self.opened = {"usb_speed": usb_speed, "reconnection_attempts": None, "ir_projector": None}
+        oak.opened.append(self.opened)
+        if len(oak.opened) > oak.max_opens:  # retried for ever: stop, so that the test ends and fails
+            oak.driver.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def setMaxReconnectionAttempts(self, attempts):
+        self.opened["reconnection_attempts"] = attempts
+
+    def getDeviceId(self):
+        return self.info.getDeviceId()
+
+    def getDeviceName(self):
+        return "OAK-D"
+
+    def getPlatform(self):
+        return self.oak.platform
+
+    def getPlatformAsString(self):
+        return self.oak.platform.name
+
+    def getConnectedCameras(self):
+        return self.oak.cameras
+
+    def getAvailableStereoPairs(self):
+        return self.oak.stereo_pairs
+
+    def getIrDrivers(self):
+        return self.oak.ir_drivers
+
+    def setIrLaserDotProjectorIntensity(self, intensity):
+        self.opened["ir_projector"] = intensity
+        return True
+
+
+class FakeOak:
+    """One attached OAK device behind fakes of dai.Device and dai.Pipeline. Each connection's detections
+    queue plays the next script of `connections`; when it runs out the driver is stopped. `opened` records
+    each open (the USB speed asked for, depthai's reconnection attempts, the IR projector intensity set).
+    The model resolves to an archive for `archive_platforms`; None leaves resolve_model as it is."""
+
+    def __init__(self, monkeypatch, connections=(), archive_platforms=(dai.Platform.RVC2,), stereo=True,
+                 colour=True, ir_projector=False, max_opens=4):
+        self.connections, self.platform, self.max_opens = [list(c) for c in connections], dai.Platform.RVC2, max_opens
+        self.stereo_pairs = [dai.StereoPair()] if stereo else []
+        self.cameras = [dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C]
+        if colour:
+            self.cameras.insert(0, dai.CameraBoardSocket.CAM_A)
+        self.ir_drivers = [("LM3644", 2, 0x63)] if ir_projector else []
+        self.opened, self.pipelines, self.driver = [], [], None
+        oak = self
+
+        class Device(FakeDevice):
+            def __init__(self, info, usb_speed):
+                super().__init__(oak, info, usb_speed)
+
+            @staticmethod
+            def getAllAvailableDevices():
+                return [dai.DeviceInfo(FAKE_ID)]
+
+        monkeypatch.setattr(dai, "Device", Device)
+        monkeypatch.setattr(dai, "Pipeline", FakePipeline)
+        if archive_platforms is not None:
+            archive = FakeArchive(archive_platforms)
+            monkeypatch.setattr(depthai_pose, "resolve_model", lambda model, platform: archive)
+
+    def run(self, settings=None):
+        self.driver = DepthAIPoseDriver(settings or DepthAISettings(), reconnect_s=(0.001, 0.002))
+        return list(self.driver.frames())
+
+
+@pytest.mark.parametrize("version, ok", [
+    ("3.0.0", False), ("3.3.9", False), ("2.30.0.0", False), ("3.4.0", True), ("3.12.0", True), ("3.10.1rc2", True)])
+def test_depthai_version_floor(version, ok):
+    if ok:
+        require_depthai(version)
+    else:
+        with pytest.raises(DepthAIError, match=rf"needs depthai >= 3\.4 .*found {re.escape(version)}: pip install"):
+            require_depthai(version)
+
+
+def test_depthai_older_than_3_4_fails_at_open_naming_both_versions(monkeypatch):
+    oak = FakeOak(monkeypatch, connections=[[spatial_detections([coco_person(0)])]])
+    monkeypatch.setattr(dai, "__version__", "3.0.0")
+    with pytest.raises(DepthAIError, match=r"^the depthai driver needs depthai >= 3\.4 .*, found 3\.0\.0: "):
+        oak.run()
+    assert oak.opened == [] and oak.driver.health().state == "failed"
+
+
+def test_a_device_lost_mid_run_is_reconnected_not_fatal(monkeypatch, caplog):
+    """depthai raises MessageQueue.QueueException, which is no RuntimeError, from a queue closed under it."""
+    oak = FakeOak(monkeypatch, connections=[
+        [spatial_detections([coco_person(0)]), dai.MessageQueue.QueueException("queue closed")],
+        [spatial_detections([coco_person(1)])]])
+    frames = oak.run()
+    health = oak.driver.health()
+    assert len(frames) == 2 and len(oak.opened) == 2 and all(p.started for p in oak.pipelines)
+    assert health.errors == 1 and health.state == "stopped" and health.frames == 2
+    assert f"OAK device {FAKE_ID}: queue closed; retrying" in caplog.text
+
+
+def test_the_driver_alone_reconnects(monkeypatch):
+    oak = FakeOak(monkeypatch, connections=[[dai.MessageQueue.QueueException("queue closed")], []])
+    oak.run()
+    assert [o["reconnection_attempts"] for o in oak.opened] == [0, 0]  # depthai's own reconnect is off
+
+
+@pytest.mark.parametrize("oak_kind, settings, message", [
+    ({"stereo": False}, DepthAISettings(),
+     rf"^\[driver\] depthai_device_id: OAK device {FAKE_ID} \(OAK-D\) has no calibrated stereo pair"),
+    ({"colour": False}, DepthAISettings(),
+     rf"^\[driver\] depthai_device_id: OAK device {FAKE_ID} \(OAK-D\) has no colour camera on CAM_A"),
+    ({"archive_platforms": (dai.Platform.RVC4,)}, DepthAISettings(model=Path("pose-rvc4.tar.xz")),
+     rf"^\[driver\] depthai_archive: pose-rvc4.tar.xz is for RVC4, OAK device {FAKE_ID} \(OAK-D\) is RVC2"),
+])
+def test_settings_that_can_never_work_fail_at_once_naming_the_setting(monkeypatch, oak_kind, settings, message):
+    oak = FakeOak(monkeypatch, connections=[[spatial_detections([coco_person(0)])]] * 10, **oak_kind)
+    with pytest.raises(DepthAIError, match=message):
+        oak.run(settings)
+    assert len(oak.opened) == 1 and oak.driver.health().state == "failed"  # no retry
+
+
+def test_a_zoo_model_that_cannot_be_resolved_fails_without_retry(monkeypatch, tmp_path):
+    monkeypatch.setenv("DEPTHAI_ZOO_INTERNET_CHECK", "0")  # never download in a test
+    monkeypatch.setenv("DEPTHAI_ZOO_CACHE_PATH", str(tmp_path))
+    oak = FakeOak(monkeypatch, connections=[[]] * 10, archive_platforms=None)
+    with pytest.raises(DepthAIError, match=r"^\[driver\] depthai_model: cannot get 'luxonis/no-such-model' for RVC2"):
+        oak.run(DepthAISettings(model="luxonis/no-such-model"))
+    assert len(oak.opened) == 1 and oak.driver.health().state == "failed"
+
+
+def test_fps_defaults_to_10_and_stereo_runs_at_the_network_rate(monkeypatch, shipped_config):
+    assert DepthAISettings().fps == 10.0 and load_config(shipped_config())["driver"]["depthai_fps"] == 10.0
+    for settings in (DepthAISettings(), DepthAISettings(fps=12.0, keypoint_radius_px=7)):
+        oak = FakeOak(monkeypatch, connections=[[]])
+        oak.run(settings)
+        [pipeline] = oak.pipelines
+        camera, stereo, network = (pipeline.nodes[k] for k in ("Camera", "StereoDepth", "SpatialDetectionNetwork"))
+        assert camera.built[1]["sensorFps"] == settings.fps  # the colour sensor
+        assert stereo.built[1] == {"autoCreateCameras": True, "size": (640, 400), "fps": settings.fps}  # the mono pair
+        assert network.built[1]["fps"] == settings.fps and network.confidence == settings.detection_confidence
+        # the network pairs depth with its own frames: it is given the stereo node, not a depth stream
+        assert network.built[0][:2] == (camera, stereo)
+        assert network.spatialLocationCalculator.initialConfig.getKeypointRadius() == settings.keypoint_radius_px
+
+
+def test_usb_speed_and_ir_projector_reach_the_device(monkeypatch, caplog):
+    oak = FakeOak(monkeypatch, connections=[[]], ir_projector=True)
+    oak.run(DepthAISettings(usb_speed="high", ir_projector=0.6))
+    assert oak.opened[0]["usb_speed"] == dai.UsbSpeed.HIGH and oak.opened[0]["ir_projector"] == 0.6
+    oak = FakeOak(monkeypatch, connections=[[]])  # no IR projector on this one: left off, with a warning
+    oak.run(DepthAISettings(ir_projector=0.6))
+    assert oak.opened[0]["usb_speed"] == dai.UsbSpeed.SUPER and oak.opened[0]["ir_projector"] is None
+    assert f"OAK device {FAKE_ID} has no IR dot projector" in caplog.text
+    oak = FakeOak(monkeypatch, connections=[[]], ir_projector=True)
+    oak.run(DepthAISettings())
+    assert oak.opened[0]["ir_projector"] is None  # 0: the projector stays as depthai starts it, off

@@ -160,7 +160,7 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     ("threads = 1", "threads = 1\nthread = 2", "unknown key [model] thread (known: path, threads)"),
     ('path = "package:model/weights/mhu_xyz_adaptive_narrow.onnx"', 'path = ""', "[model] path must not be empty"),
     ('kind = "replay"', 'kind = "oak"', "[driver] kind must be one of ['replay', 'serial', 'depthai']"),
-    ("depthai_fps = 25.0", 'depthai_fps = "25"', "[driver] depthai_fps must be float"),
+    ("depthai_fps = 10.0", 'depthai_fps = "25"', "[driver] depthai_fps must be float"),
     ("min_history = 8", "min_history = 8.5", "[node] min_history must be int, got float 8.5"),
     ("min_history = 8", "min_history = 1", "[node] min_history must be 2 to 30, got 1"),
     ("max_gap_s = 0.4", "max_gap_s = 2", "[node] max_gap_s must be 0.1 to 1.2, got 2.0"),

@@ -83,6 +83,9 @@ SCHEMA = {
         "sensing_uncertainty_m": Key(float),
         "robot_uncertainty_m": Key(float),
     },
+    "ros2": {
+        "frame_id": Key(str),
+    },
 }
 
 

@@ -24,6 +24,8 @@ class DriverHealth:
     frames: int = 0  # frames yielded
     errors: int = 0  # bad input dropped (corrupt messages, lost device, ...)
     lost: int = 0  # frames the source numbered that never arrived (a serial bridge's sequence gaps)
+    clock_resets: int = 0  # device clock re-synchronisations: restarts and jumps (drivers/device_clock.py)
+    clock_outliers: int = 0  # device stamps too far from the clock's estimate, their messages dropped
     state: str = "stopped"  # a word: stopped, running, reconnecting, finished, failed
     last_error: str = ""
 

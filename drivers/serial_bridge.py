@@ -2,8 +2,9 @@
 
 Each frame on the wire is COBS(payload || crc16) || 0x00, CRC-16/CCITT-FALSE (binascii.crc_hqx with
 0xFFFF) over the payload, little-endian. This file holds the codec, the sender of `skelcast serial-send`
-(`send_recording`), the receiver that turns a byte stream into checked messages, the device-to-host clock
-mapping and the driver with reconnection; it is the one module that imports pyserial. COBS is written
+(`send_recording`), the receiver that turns a byte stream into checked messages, and the driver with
+reconnection, which follows the bridge's sequence numbers and maps its clock to the host's
+(drivers/device_clock.py); it is the one module that imports pyserial. COBS is written
 here: the PyPI `cobs` package ships no wheel for this Python.
 """
 
@@ -20,6 +21,7 @@ import serial
 from serial.tools.list_ports import comports
 
 from skelcast.drivers.base import Driver, DriverError
+from skelcast.drivers.device_clock import DeviceClock
 from skelcast.model.contract import FPS, SkeletonFrame
 from skelcast.model.skeleton import CANONICAL_JOINTS
 
@@ -216,35 +218,10 @@ class Receiver:
         return message
 
 
-class DeviceClock:
-    """Device time (u32 us, wrapping) -> host capture time (epoch ns).
-
-    offset = running minimum of (host arrival - serialisation time - device time): the frame that
-    waited least in buffers bounds the offset from above, so the minimum is the best estimate; the
-    serialisation time (bytes x 10 bits at `baud`) is subtracted so arrival means the frame's first byte.
-    """
-
-    def __init__(self, baud):
-        self.baud = baud
-        self._last_us, self._wraps, self.offset_ns = None, 0, None
-
-    def unwrap(self, device_us):
-        if self._last_us is not None and device_us < self._last_us - (1 << 31):
-            self._wraps += 1
-        self._last_us = device_us
-        return device_us + (self._wraps << 32)
-
-    def capture_ns(self, device_us, arrival_ns, wire_bytes):
-        device_ns = self.unwrap(device_us) * 1000
-        sent_ns = arrival_ns - wire_bytes * BITS_PER_BYTE * 1_000_000_000 // self.baud
-        candidate = sent_ns - device_ns
-        self.offset_ns = candidate if self.offset_ns is None else min(self.offset_ns, candidate)
-        return device_ns + self.offset_ns
-
-
-def sequence_gap(previous, sequence):
-    """Messages lost between two u16 sequence numbers (0 when consecutive)."""
-    return 0 if previous is None else (sequence - previous - 1) & 0xFFFF
+def sequence_step(previous, sequence):
+    """Steps from one u16 sequence number to the next, across the wrap: 1 when consecutive, more after lost
+    messages, 0 or less when the numbering went back (the bridge restarted)."""
+    return ((sequence - previous + 0x8000) & 0xFFFF) - 0x8000
 
 
 def check_joint_map(joint_map):
@@ -278,6 +255,10 @@ class SerialBridgeDriver(Driver):
     wait for ever); one that exists but cannot be opened, or that goes away later (unplugged), is
     retried with backoff, reported as `reconnecting` with the OS error, and logged at WARNING on the
     first failure and every `warn_every_s` after.
+
+    A bridge that restarts (a hello, a sequence that goes back, or one that jumps while the device time
+    goes back) resets the device clock, which re-synchronises on the next stamp; the clock itself catches
+    jumps and wild stamps.
     """
 
     name = "serial"
@@ -290,6 +271,8 @@ class SerialBridgeDriver(Driver):
         check_joint_map(self.joint_map)
         self.reconnect_s, self.warn_every_s = reconnect_s, warn_every_s
         self.receiver = Receiver()
+        self.clock = DeviceClock(f"serial:{port}")
+        self._sequence = None  # the newest message's
 
     def _check_port_exists(self):
         if not os.path.exists(self.port):
@@ -322,7 +305,6 @@ class SerialBridgeDriver(Driver):
 
     def frames(self):
         self._check_port_exists()
-        clock, previous = DeviceClock(self.baud), None
         while not self._stopping:
             port = self._open()
             if port is None:
@@ -331,17 +313,7 @@ class SerialBridgeDriver(Driver):
             try:
                 while not self._stopping:
                     data = port.read(port.in_waiting or 1)
-                    arrival = time.time_ns()
-                    for message in self.receiver.feed(data):
-                        # A hello starts the numbering afresh (a restarted bridge counts from 0 again).
-                        if message.kind != HELLO:
-                            self._health.lost += sequence_gap(previous, message.sequence)
-                        previous = message.sequence
-                        frame = self._frame(message, clock, arrival)
-                        if frame is not None:
-                            self._health.frames += 1
-                            yield frame
-                    self._health.errors = sum(v for k, v in self.receiver.counts.items() if k != "messages")
+                    yield from self.receive(data, time.time_ns())
             except (serial.SerialException, OSError) as exc:  # unplugged: report, then reconnect
                 self._health.connected, self._health.state = False, "reconnecting"
                 self._health.last_error = f"{self.port}: {exc}"
@@ -350,14 +322,45 @@ class SerialBridgeDriver(Driver):
                 port.close()
         self._health.connected, self._health.state = False, "stopped"
 
-    def _frame(self, message, clock, arrival_ns):
-        if message.positions is None:  # heartbeat or hello: keeps the clock honest
-            clock.capture_ns(message.device_time_us, arrival_ns, message.wire_bytes)
+    def receive(self, data, arrival_ns):
+        """The frames completed by `data`, bytes read from the port at host time `arrival_ns` (epoch ns); the
+        health counts the rest. frames() calls it with each read."""
+        frames = []
+        for message in self.receiver.feed(data):
+            # Arrival is of the frame's last byte; it was sent when its first byte was.
+            sent_ns = arrival_ns - message.wire_bytes * BITS_PER_BYTE * 1_000_000_000 // self.baud
+            self._follow_sequence(message, sent_ns)
+            for released, capture_ns in self.clock.stamp(message, message.device_time_us, sent_ns):
+                frame = self._frame(released, capture_ns)
+                if frame is not None:
+                    frames.append(frame)
+        self._health.errors = sum(v for k, v in self.receiver.counts.items() if k != "messages")
+        self._health.frames += len(frames)
+        self._health.clock_resets, self._health.clock_outliers = self.clock.resets, self.clock.outliers
+        return frames
+
+    def _follow_sequence(self, message, sent_ns):
+        """Count the messages lost before this one, or reset the clock when the bridge restarted: it says so
+        with a hello, or its numbering went back, or jumped while its time went back."""
+        previous, self._sequence = self._sequence, message.sequence
+        if message.kind == HELLO:
+            self.clock.reset("a hello: the bridge restarted")
+        elif previous is not None:
+            step = sequence_step(previous, message.sequence)
+            if step <= 0:
+                self.clock.reset(f"sequence went from {previous} back to {message.sequence}: the bridge restarted")
+            elif step > 1 and self.clock.behind(message.device_time_us, sent_ns):
+                self.clock.reset(f"sequence jumped from {previous} to {message.sequence} and device time went back: "
+                                 "the bridge restarted")
+            else:
+                self._health.lost += step - 1
+
+    def _frame(self, message, capture_ns):
+        if message.positions is None:  # a heartbeat or a hello: only for the clock
             return None
         if max(self.joint_map) >= len(message.positions):
             self._health.errors += 1
             self._health.last_error = f"frame of {len(message.positions)} joints, joint_map needs more"
             return None
-        capture = clock.capture_ns(message.device_time_us, arrival_ns, message.wire_bytes)
-        return SkeletonFrame(capture, message.positions[self.joint_map], message.confidence[self.joint_map],
+        return SkeletonFrame(capture_ns, message.positions[self.joint_map], message.confidence[self.joint_map],
                              self.track_id, f"serial:{self.port}")

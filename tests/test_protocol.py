@@ -180,7 +180,8 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
                                                                                           "lost")
     assert doc["meta"]["edges"].type == "[[int, int]]" and doc["meta"]["units"].choices == ("m",)
     assert doc["status"]["latency_ms"].keys == ("p50", "p95", "p99", "max") and doc["status"]["tracks"].keys is None
-    assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "lost", "state", "last_error")
+    assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "lost", "clock_resets", "clock_outliers",
+                                            "state", "last_error")
     assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
     assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
     assert doc["status"]["radius_calibration"].keys == ("target_coverage", "scale", "coverage", "scored")

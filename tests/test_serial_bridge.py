@@ -21,7 +21,6 @@ from skelcast.drivers.serial_bridge import (
     MAX_FRAME_BYTES,
     SKELETON_F32,
     SKELETON_I16,
-    DeviceClock,
     Receiver,
     SerialBridgeDriver,
     SerialSettings,
@@ -34,7 +33,7 @@ from skelcast.drivers.serial_bridge import (
     joint_names_hash,
     open_port,
     send_recording,
-    sequence_gap,
+    sequence_step,
 )
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.recording import write_recording
@@ -106,26 +105,28 @@ def test_garbage_truncation_and_runaway_input_are_dropped_and_counted():
     assert len(receiver._buffer) <= MAX_FRAME_BYTES
 
 
-def test_sequence_gaps_wrap():
-    assert sequence_gap(None, 5) == 0 and sequence_gap(4, 5) == 0 and sequence_gap(4, 7) == 2
-    assert sequence_gap(65535, 0) == 0 and sequence_gap(65534, 1) == 2
+def test_sequence_steps_wrap_and_go_back():
+    assert sequence_step(4, 5) == 1 and sequence_step(4, 7) == 3
+    assert sequence_step(65535, 0) == 1 and sequence_step(65534, 1) == 3
+    assert sequence_step(250, 0) == -250 and sequence_step(7, 7) == 0 and sequence_step(0, 65535) == -1
 
 
-def test_device_clock_unwraps_and_keeps_the_least_delay():
-    clock = DeviceClock(baud=1_000_000)
+def test_the_driver_maps_device_time_across_its_wrap_with_the_least_delay():
+    driver = SerialBridgeDriver("/dev/null-not-opened", baud=1_000_000)
     host0 = 1_700_000_000_000_000_000
     near_wrap = (1 << 32) - 20_000  # us
-    # Frames every 10 ms across the u32 wrap, arriving 2 ms (first) then 0.5 ms after they were sent.
+    # Frames every 10 ms across the u32 wrap, arriving 2 ms (the first), then 0.5, 3, 0.5 and 0.6 ms after they
+    # were sent (arrival is of the last byte: + the frame's time on the wire).
     stamps = []
-    for k, delay_ms in enumerate([2.0, 0.5, 3.0, 0.5]):
-        device = (near_wrap + 10_000 * k) & 0xFFFFFFFF
-        arrival = host0 + k * 10_000_000 + int(delay_ms * 1e6) + 100 * BITS_PER_BYTE * 1000  # + 100 bytes on the wire
-        stamps.append(clock.capture_ns(device, arrival, 100))
-    # The first stamp used the offset known then (2 ms late); from the 0.5 ms frame on, the stamps are
-    # steady across the wrap (between frames 1 and 2).
-    assert stamps[1] - stamps[0] == 8_500_000 and np.all(np.diff(stamps[1:]) == 10_000_000)
-    # After the 0.5 ms frame the offset holds the least delay: stamps are 0.5 ms after the true send time.
-    assert stamps[3] - (host0 + 3 * 10_000_000) == 500_000
+    for k, delay_ms in enumerate([2.0, 0.5, 3.0, 0.5, 0.6]):
+        frame = encode_skeleton(k, (near_wrap + 10_000 * k) & 0xFFFFFFFF, pose(k))
+        wire_ns = len(frame) * BITS_PER_BYTE * 1000
+        (received,) = driver.receive(frame, host0 + k * 10_000_000 + int(delay_ms * 1e6) + wire_ns)
+        stamps.append(received.capture_time_ns - host0)
+    # The offset is never the lowest of two or more stamps: the 2 ms delay holds until a second 0.5 ms frame
+    # confirms the first (frame 3); from there each stamp is 0.5 ms after its true send time, across the wrap.
+    assert stamps == [2_000_000, 12_000_000, 22_000_000, 30_500_000, 40_500_000]
+    assert driver.health().clock_resets == driver.health().clock_outliers == 0
 
 
 # --- real pseudo-terminals --------------------------------------------------------------------------------
@@ -175,9 +176,13 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
     first = Pty(link)
     driver = SerialBridgeDriver(str(link), baud=baud, reconnect_s=(0.05, 0.2))
     rng = np.random.default_rng(0)
-    intact, chunks = [], []
-    for k in range(40):
-        sequence, device_us = (65520 + k) & 0xFFFF, ((1 << 32) - 200_000 + 10_000 * k) & 0xFFFFFFFF
+    intact, sent_ns = [], []
+
+    def chunk(k):
+        """Frame k as the bridge sends it now: its clock counts real microseconds and wraps 50 ms after frame 0."""
+        sequence = (65520 + k) & 0xFFFF
+        sent_ns.append(time.monotonic_ns())
+        device_us = ((1 << 32) - 50_000 + (sent_ns[-1] - sent_ns[0]) // 1000) & 0xFFFFFFFF
         frame = encode_skeleton(sequence, device_us, pose(k), np.full(17, 0.5))
         kind = k % 5
         if kind == 1:  # a bit flip inside the frame: rejected
@@ -189,14 +194,15 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
         else:
             intact.append(k)
         noise = rng.integers(1, 256, size=rng.integers(0, 40)).astype(np.uint8).tobytes() + b"\x00"
-        chunks.append(noise + frame if kind == 4 else frame)  # noise bursts before some intact frames
-    first_half, second_half = b"".join(chunks[:20]), b"".join(chunks[20:])
-    expected = len(intact)
+        return noise + frame if kind == 4 else frame  # noise bursts before some intact frames
+
+    expected = len([k for k in range(40) if k % 5 not in (1, 3)])
     frames, done, thread = collect(driver, expected)
     try:
         time.sleep(0.3)  # the driver opens the port
         first.write_paced(b"\x55\xaa startup garbage\x00", baud)  # a sender starts with a delimiter
-        first.write_paced(first_half, baud)
+        for k in range(20):
+            first.write_paced(chunk(k), baud)
         time.sleep(0.3)
         first.close()  # unplugged
         os.remove(link)
@@ -209,7 +215,8 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
         while not driver.health().connected and time.monotonic() < deadline:
             time.sleep(0.02)
         assert driver.health().connected
-        second.write_paced(second_half, baud)
+        for k in range(20, 40):
+            second.write_paced(chunk(k), baud)
         assert done.wait(10), f"got {len(frames)} of {expected} frames"
         second.close()
     finally:
@@ -220,6 +227,8 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
         np.testing.assert_array_equal(frame.positions, pose(k))
     stamps = np.array([f.capture_time_ns for f in frames])
     assert np.all(np.diff(stamps) > 0)  # across the u32 device-time wrap
+    assert (sent_ns[19] - sent_ns[0]) / 1e9 > 0.05  # which the first half crossed
+    assert driver.health().clock_resets == driver.health().clock_outliers == 0
     counts = driver.receiver.counts
     assert counts["crc_errors"] + counts["malformed"] >= 8 + 8  # every flipped and truncated frame
     assert driver.health().errors >= 16
@@ -228,8 +237,7 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
 def test_a_joint_map_reorders_a_bridge_layout():
     reverse = list(range(16, -1, -1))
     driver = SerialBridgeDriver("/dev/null-not-opened", joint_map=reverse)
-    (message,) = Receiver().feed(encode_skeleton(0, 0, pose(3)))
-    frame = driver._frame(message, DeviceClock(460800), time.time_ns())
+    (frame,) = driver.receive(encode_skeleton(0, 0, pose(3)), time.time_ns())
     np.testing.assert_array_equal(frame.positions, pose(3)[reverse])
     with pytest.raises(ValueError, match="joint_map needs 17"):
         SerialBridgeDriver("/dev/x", joint_map=[0, 1])
@@ -354,22 +362,22 @@ def test_lost_frames_reach_the_status_message(tmp_path):
 
     bridge = Pty()
     driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
-    sequences = [*range(10), *range(25, 35)]  # 10..24 never arrive
+    sequences = [*range(10), *range(25, 35)]  # 10..24 never arrive (sent in a burst: their stamps 1 ms apart)
     frames, done, thread = collect(driver, len(sequences) + 5)
     try:
         time.sleep(0.3)  # the driver opens the port
         for sequence in sequences:
-            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+            os.write(bridge.master, encode_skeleton(sequence, 1000 * sequence, pose(sequence)))
         # The bridge restarts: a hello, then numbers from 0 again; no gap.
         os.write(bridge.master, encode_hello(0, 0, 17, joint_names_hash(), 1, 25))
         for sequence in range(1, 6):
-            os.write(bridge.master, encode_skeleton(sequence, 40_000 * sequence, pose(sequence)))
+            os.write(bridge.master, encode_skeleton(sequence, 1000 * sequence, pose(sequence)))
         assert done.wait(10), f"got {len(frames)} frames"
     finally:
         driver.stop()
         thread.join(timeout=3)
         bridge.close()
-    assert driver.health().lost == 15 and driver.health().errors == 0
+    assert driver.health().lost == 15 and driver.health().errors == 0 and driver.health().clock_resets == 1
     model = Path(__file__).resolve().parents[1] / "model" / "weights" / "constant_velocity_xyz.onnx"
     node = Node(driver, PositionsForecaster(model), None, SensorTransform.identity())
     kind, body = decode(node.status(time.time_ns()).encode())

@@ -181,6 +181,12 @@ class Receiver:
     def __init__(self):
         self._buffer = bytearray()
         self.counts = {"messages": 0, "crc_errors": 0, "malformed": 0, "overflow": 0}
+        self.last_error = ""  # why the newest rejected frame was
+
+    @property
+    def rejected(self):
+        """Frames (and runaway buffers) dropped so far, whatever the reason."""
+        return self.counts["crc_errors"] + self.counts["malformed"] + self.counts["overflow"]
 
     def feed(self, data):
         """Messages completed by `data`, in order."""
@@ -191,6 +197,7 @@ class Receiver:
             if end < 0:
                 if len(self._buffer) > MAX_FRAME_BYTES:  # runaway input: no delimiter for too long
                     self.counts["overflow"] += 1
+                    self.last_error = f"no frame delimiter in {len(self._buffer)} bytes"
                     self._buffer.clear()
                 return messages
             frame = bytes(self._buffer[:end])
@@ -203,16 +210,19 @@ class Receiver:
     def _check(self, frame):
         try:
             decoded = cobs_decode(frame)
-        except ValueError:
+        except ValueError as exc:
             self.counts["malformed"] += 1
+            self.last_error = str(exc)
             return None
         if len(decoded) < 3 or crc16(decoded[:-2]) != struct.unpack("<H", decoded[-2:])[0]:
             self.counts["crc_errors"] += 1
+            self.last_error = f"a {len(frame) + 1}-byte frame failed its CRC"
             return None
         try:
             message = parse_payload(decoded[:-2], len(frame) + 1)
-        except ValueError:
+        except ValueError as exc:
             self.counts["malformed"] += 1
+            self.last_error = str(exc)
             return None
         self.counts["messages"] += 1
         return message
@@ -258,7 +268,8 @@ class SerialBridgeDriver(Driver):
 
     A bridge that restarts (a hello, a sequence that goes back, or one that jumps while the device time
     goes back) resets the device clock, which re-synchronises on the next stamp; the clock itself catches
-    jumps and wild stamps.
+    jumps and wild stamps. Every message dropped is counted once: `errors` (corrupt, malformed, or too few
+    joints for the map), `clock_outliers` (a wild stamp), `lost` (never arrived).
     """
 
     name = "serial"
@@ -325,8 +336,13 @@ class SerialBridgeDriver(Driver):
     def receive(self, data, arrival_ns):
         """The frames completed by `data`, bytes read from the port at host time `arrival_ns` (epoch ns); the
         health counts the rest. frames() calls it with each read."""
+        rejected = self.receiver.rejected
+        messages = self.receiver.feed(data)
+        if self.receiver.rejected > rejected:
+            self._health.errors += self.receiver.rejected - rejected
+            self._health.last_error = self.receiver.last_error
         frames = []
-        for message in self.receiver.feed(data):
+        for message in messages:
             # Arrival is of the frame's last byte; it was sent when its first byte was.
             sent_ns = arrival_ns - message.wire_bytes * BITS_PER_BYTE * 1_000_000_000 // self.baud
             self._follow_sequence(message, sent_ns)
@@ -334,7 +350,6 @@ class SerialBridgeDriver(Driver):
                 frame = self._frame(released, capture_ns)
                 if frame is not None:
                     frames.append(frame)
-        self._health.errors = sum(v for k, v in self.receiver.counts.items() if k != "messages")
         self._health.frames += len(frames)
         self._health.clock_resets, self._health.clock_outliers = self.clock.resets, self.clock.outliers
         return frames
@@ -360,7 +375,8 @@ class SerialBridgeDriver(Driver):
             return None
         if max(self.joint_map) >= len(message.positions):
             self._health.errors += 1
-            self._health.last_error = f"frame of {len(message.positions)} joints, joint_map needs more"
+            self._health.last_error = (f"frame of {len(message.positions)} joints, joint_map needs "
+                                       f"{max(self.joint_map) + 1}")
             return None
         return SkeletonFrame(capture_ns, message.positions[self.joint_map], message.confidence[self.joint_map],
                              self.track_id, f"serial:{self.port}")

@@ -129,6 +129,18 @@ def test_the_driver_maps_device_time_across_its_wrap_with_the_least_delay():
     assert driver.health().clock_resets == driver.health().clock_outliers == 0
 
 
+def test_frames_with_too_few_joints_are_each_counted_and_stay_counted():
+    """The receiver's own tally once overwrote the driver's: 10-joint frames were dropped with errors 0."""
+    driver, now = SerialBridgeDriver("/dev/null-not-opened"), time.time_ns()
+    assert driver.receive(b"".join(encode_skeleton(k, 40_000 * k, pose(k, joints=10)) for k in range(5)), now) == []
+    assert driver.receive(encode_skeleton(5, 200_000, pose(5)) + b"\x01\x02\x00", now + 40_000_000)  # + a corrupt one
+    health = driver.health()
+    assert (health.errors, health.frames, health.lost) == (6, 1, 0)
+    assert health.last_error == "malformed COBS block"
+    driver.receive(encode_skeleton(6, 240_000, pose(6, joints=10)), now + 80_000_000)
+    assert driver.health().errors == 7 and driver.health().last_error == "frame of 10 joints, joint_map needs 17"
+
+
 # --- real pseudo-terminals --------------------------------------------------------------------------------
 
 class Pty:

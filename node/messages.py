@@ -149,6 +149,7 @@ class Status(_Message):
     driver: object  # the driver's DriverHealth (drivers/base.py)
     frames_in: int
     dropped_stale: int
+    dropped_out_of_order: int  # frames whose capture time was not after their track's newest
     published: int
     errors: int
     rejected: dict  # reason (node/plausibility.py REASONS) -> count since the start

@@ -24,6 +24,8 @@ Impossible input never reaches a track and an impossible forecast is never publi
 non-finite joints, frames outside the workspace, joints faster than a person, non-finite or runaway forecasts;
 counted in status `rejected`).
 
+Every frame dropped is counted once, by why (stale, out of order, outside the workspace, bad).
+
 Each forecast's radius is the model's for that window (model/window_radius.py: wider for a fast, noisy,
 holed or short history), and every published forecast is scored when its steps' truth arrives, the
 radius rescaled online to cover `radius_target_coverage` of the joints at each step
@@ -111,7 +113,7 @@ class Node:
         self.queue = queue.Queue(maxsize=QUEUE_FRAMES)
         self.stop_event = threading.Event()
         self.seq = 0
-        self.counters = {"frames_in": 0, "dropped_stale": 0, "published": 0, "errors": 0}
+        self.counters = {"frames_in": 0, "dropped_stale": 0, "dropped_out_of_order": 0, "published": 0, "errors": 0}
         self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
@@ -177,13 +179,21 @@ class Node:
                 track = self.tracks[frame.track_id] = Track(self._new_buffer(frame.track_id),
                                                             deque(maxlen=self.forecaster.horizon))
             frame.positions = self.plausibility.without_jumps(frame, track.buffer)
-            track.last_arrival_ns, track.state = now_ns, "tracked"
+            buffer = track.buffer
+            late, bad = buffer.rejected_out_of_order, buffer.rejected_nonfinite
             try:
-                ticks = track.buffer.add(frame)
+                ticks = buffer.add(frame)
             except ValueError as exc:
                 log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
                 self.counters["errors"] += 1
                 continue
+            if buffer.rejected_out_of_order > late:  # its capture time is not after the track's newest
+                self.counters["dropped_out_of_order"] += 1
+                continue
+            if buffer.rejected_nonfinite > bad:  # a capture time that is no int, or a non-finite confidence
+                self.counters["errors"] += 1
+                continue
+            track.last_arrival_ns, track.state = now_ns, "tracked"
             if ticks:
                 yield frame, ticks
 
@@ -397,9 +407,10 @@ class Node:
         driver = status.driver
         scale = status.radius_calibration.scale
         rejected = {reason: count for reason, count in status.rejected.items() if count}
-        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, stale %d, "
-                 "errors %d, %sdriver %s%s", status.input_hz, status.output_hz, status.latency_ms.p50,
-                 status.latency_ms.p99, status.tracks, min(scale), max(scale), status.dropped_stale, status.errors,
+        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, "
+                 "stale %d, out of order %d, errors %d, %sdriver %s%s", status.input_hz,
+                 status.output_hz, status.latency_ms.p50, status.latency_ms.p99, status.tracks, min(scale), max(scale),
+                 status.dropped_stale, status.dropped_out_of_order, status.errors,
                  f"rejected {rejected}, " if rejected else "", driver.state,
                  f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 

@@ -200,6 +200,33 @@ def test_stale_frames_are_dropped_and_counted(stepped_node):
     assert out.kind("status")[-1]["dropped_stale"] == 40
 
 
+def test_frames_the_track_buffer_refuses_are_counted_by_why_and_keep_no_track_alive(stepped_node):
+    """A frame older than its track's newest, and one with a non-finite confidence for a seen joint, were once
+    dropped without a count."""
+    frames = walking_frames(1, 40, START)
+    older = dataclasses.replace(frames[5], capture_time_ns=frames[19].capture_time_ns - 20 * MS)
+    bad = dataclasses.replace(frames[6], capture_time_ns=frames[19].capture_time_ns + 10 * MS,
+                              confidence=np.full(17, np.nan, np.float32))
+    out = Collect()
+    node = stepped_node(out)
+    counters = drive(node, [*frames[:20], older, bad, *frames[20:]])
+    assert (counters["dropped_out_of_order"], counters["errors"], counters["frames_in"]) == (1, 1, 42)
+    assert out.kind("status")[-1]["dropped_out_of_order"] == 1
+    # Frames that all go nowhere let their track coast and be lost, as silence would (1 s); the next starts a new
+    # track (the sensor's clock went back).
+    out = Collect()
+    node = stepped_node(out, lost_after_s=1.0)
+    for frame in frames[:35]:
+        node.clock.now = frame.capture_time_ns
+        node.step([frame], node.clock())
+    for k in range(60):  # 2.4 s of frames stamped before the track's newest
+        node.clock.now += 40 * MS
+        node.step([dataclasses.replace(frames[0], capture_time_ns=START + k * MS)], node.clock())
+    assert 24 <= node.counters["dropped_out_of_order"] <= 26
+    assert [p["state"] for f in out.kind("forecast") for p in f["people"]][-1] == "lost"
+    assert node.tracks[1].buffer.frames == 60 - node.counters["dropped_out_of_order"]
+
+
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0])
 def test_jittery_30_and_60_hz_input_with_drops_holes_and_nan_joints(stepped_node, rate_hz):
     """Forecasts come on the 25 Hz grid from any input rate; NaN joints are imputed and flagged; a

@@ -32,10 +32,17 @@ def echo(endpoint, kind="forecast", count=0, timeout_s=5.0, every=False, write=p
 
 
 def describe_message(kind, body):
-    """A decoded message as text: a forecast's people one line each, other kinds as JSON."""
+    """A decoded message as text: a forecast's people one line each, other kinds as JSON, a status after a line
+    of what a person watching it looks for first."""
+    text = json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")}, default=str)
+    if kind == "status":
+        feed, driver = body["input"], body["driver"]
+        return (f"status: input {feed['state']}" + (f" ({feed['reason']})" if feed["reason"] else "")
+                + f", driver {driver['state']}"
+                + (f" ({driver['last_error']})" if driver["state"] != "running" and driver["last_error"] else "")
+                + f", in {body['input_hz']:.1f} Hz, out {body['output_hz']:.1f} Hz, tracks {body['tracks']}\n  {text}")
     if kind != "forecast":
-        return f"{kind}: " + json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")},
-                                        default=str)
+        return f"{kind}: {text}"
     lines = [(f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(body['people'])} people, "
              f"horizon {body['horizon']} x {body['dt_s'] * 1000:.0f} ms, model {body['model']['name']}")]
     for person in body["people"]:

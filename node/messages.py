@@ -23,6 +23,8 @@ TRACK_STATES = ("tracked", "coasting", "lost")  # a person's, in a forecast mess
 # A live track's, in status: "warming" (a model that takes missing joints) while fewer than HISTORY of its
 # window's ticks were seen.
 STATUS_TRACK_STATES = ("warming", "tracked", "coasting")
+# Status `input`: a frame used within the last second; everything that arrived for a second dropped; neither.
+INPUT_STATES = ("flowing", "starved", "idle")
 OPTIONAL = {"optional": True}  # field metadata: left out of the message while None
 
 
@@ -138,6 +140,14 @@ class ExpertsStatus:
     scored: list  # [int] per step: forecast steps scored since the start
 
 
+@dataclass(frozen=True)
+class InputStatus:
+    """Whether the node uses what arrives (node/input_health.py)."""
+
+    state: str  # one of INPUT_STATES
+    reason: str  # while starved, what dropped the input, by status counter; "" otherwise
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Status(_Message):
     kind: ClassVar[str] = "status"
@@ -147,6 +157,7 @@ class Status(_Message):
     latency_ms: Latency
     tracks: dict  # state (STATUS_TRACK_STATES) -> count
     driver: object  # the driver's DriverHealth (drivers/base.py)
+    input: InputStatus
     frames_in: int
     dropped_stale: int
     dropped_out_of_order: int  # frames whose capture time was not after their track's newest

@@ -24,7 +24,8 @@ Impossible input never reaches a track and an impossible forecast is never publi
 non-finite joints, frames outside the workspace, joints faster than a person, non-finite or runaway forecasts;
 counted in status `rejected`).
 
-Every frame dropped is counted once, by why (stale, out of order, outside the workspace, bad).
+Every frame dropped is counted once, by why (stale, out of order, outside the workspace, bad, or dropped in the
+driver), and status `input` says when for a second everything that arrived was dropped (node/input_health.py).
 
 Each forecast's radius is the model's for that window (model/window_radius.py: wider for a fast, noisy,
 holed or short history), and every published forecast is scored when its steps' truth arrives, the
@@ -50,6 +51,7 @@ import numpy as np
 from skelcast.model.contract import FRAME_NS, JOINT_NAMES
 from skelcast.node.calibration import RadiusCalibration
 from skelcast.node.experts import ExpertMixture, baseline_forecasts
+from skelcast.node.input_health import InputHealth
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.plausibility import Plausibility
 from skelcast.node.track_buffer import TrackBuffer
@@ -114,6 +116,8 @@ class Node:
         self.stop_event = threading.Event()
         self.seq = 0
         self.counters = {"frames_in": 0, "dropped_stale": 0, "dropped_out_of_order": 0, "published": 0, "errors": 0}
+        self.input_health = InputHealth()
+        self._driver_drops = (0, 0)  # the driver's errors and clock outliers at the last step
         self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
@@ -131,6 +135,8 @@ class Node:
         first step on. Never waits.
         """
         self.process(frames, now_ns)
+        self._watch_driver(now_ns)
+        self.input_health.check(now_ns)
         if self._next_period_ns is None:
             self._next_period_ns = self._next_status_ns = now_ns
         period_elapsed = now_ns >= self._next_period_ns
@@ -160,19 +166,21 @@ class Node:
             else:
                 log.warning("dropped a frame of track %s: positions must be %s, got %s", frame.track_id, JOINTS_XYZ,
                             np.shape(frame.positions))
-                self.counters["errors"] += 1
+                self._drop("errors", now_ns, f"positions {np.shape(frame.positions)}")
         if not shaped:
             return
         ids = [frame.track_id for frame in shaped]
         world = self.transform.apply(self.plausibility.finite_joints([frame.positions for frame in shaped], ids))
         outside = self.plausibility.outside_workspace(world, ids)
+        if outside.any():  # counted in status rejected by plausibility
+            self.input_health.dropped("rejected.workspace_frames", now_ns, int(outside.sum()))
         for frame, positions, dropped in zip(shaped, world, outside):
             frame.positions, frame.frame_id = positions, "world"
-            if dropped:  # counted; not recorded either, or no replay could read it
+            if dropped:  # not recorded either, or no replay could read it
                 continue
             self._record(lambda frame=frame: self.recorder.write(frame, publish_time_ns=now_ns))
             if now_ns - frame.capture_time_ns > self.max_age_ns:
-                self.counters["dropped_stale"] += 1
+                self._drop("dropped_stale", now_ns, f"the newest {(now_ns - frame.capture_time_ns) / 1e9:.3g} s old")
                 continue
             track = self.tracks.get(frame.track_id)
             if track is None:
@@ -185,17 +193,35 @@ class Node:
                 ticks = buffer.add(frame)
             except ValueError as exc:
                 log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
-                self.counters["errors"] += 1
+                self._drop("errors", now_ns, str(exc))
                 continue
             if buffer.rejected_out_of_order > late:  # its capture time is not after the track's newest
-                self.counters["dropped_out_of_order"] += 1
+                behind_s = (buffer.last_frame_ns - frame.capture_time_ns) / 1e9
+                self._drop("dropped_out_of_order", now_ns, f"the newest {behind_s:.3g} s before its track's newest")
                 continue
-            if buffer.rejected_nonfinite > bad:  # a capture time that is no int, or a non-finite confidence
-                self.counters["errors"] += 1
+            if buffer.rejected_nonfinite > bad:
+                self._drop("errors", now_ns, "a capture time that is no int, or a non-finite confidence")
                 continue
             track.last_arrival_ns, track.state = now_ns, "tracked"
+            self.input_health.used(now_ns)
             if ticks:
                 yield frame, ticks
+
+    def _drop(self, counter, now_ns, detail):
+        """One frame dropped: counted in `counter`, and told to the input health."""
+        self.counters[counter] += 1
+        self.input_health.dropped(counter, now_ns, detail=detail)
+
+    def _watch_driver(self, now_ns):
+        """Tell the input health what the driver dropped since the last step (while connected: a driver counts
+        its failures to connect as errors too, and those are no input)."""
+        health = self.driver.health()
+        errors, outliers = self._driver_drops
+        self._driver_drops = (health.errors, health.clock_outliers)
+        if health.connected and health.errors > errors:
+            self.input_health.dropped("driver.errors", now_ns, health.errors - errors, health.last_error)
+        if health.clock_outliers > outliers:
+            self.input_health.dropped("driver.clock_outliers", now_ns, health.clock_outliers - outliers)
 
     def _new_buffer(self, track_id):
         if self.forecaster.takes_missing:
@@ -386,7 +412,7 @@ class Node:
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
             latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
             rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status(),
-            experts=self.experts.status())
+            experts=self.experts.status(), input=self.input_health.status(now_ns))
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = now_ns
         return status
@@ -407,8 +433,8 @@ class Node:
         driver = status.driver
         scale = status.radius_calibration.scale
         rejected = {reason: count for reason, count in status.rejected.items() if count}
-        log.info("in %.1f Hz, out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, "
-                 "stale %d, out of order %d, errors %d, %sdriver %s%s", status.input_hz,
+        log.info("in %.1f Hz (%s), out %.1f Hz, latency p50 %.2f / p99 %.2f ms, tracks %s, radius x%.2f..%.2f, "
+                 "stale %d, out of order %d, errors %d, %sdriver %s%s", status.input_hz, status.input.state,
                  status.output_hz, status.latency_ms.p50, status.latency_ms.p99, status.tracks, min(scale), max(scale),
                  status.dropped_stale, status.dropped_out_of_order, status.errors,
                  f"rejected {rejected}, " if rejected else "", driver.state,

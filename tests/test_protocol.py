@@ -14,9 +14,11 @@ from skelcast.model.contract import SkeletonFrame
 from skelcast.model.wire import WireError
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.messages import (
+    INPUT_STATES,
     STATUS_TRACK_STATES,
     ExpertsStatus,
     Forecast,
+    InputStatus,
     Latency,
     Meta,
     Person,
@@ -182,6 +184,7 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
     assert doc["status"]["latency_ms"].keys == ("p50", "p95", "p99", "max") and doc["status"]["tracks"].keys is None
     assert doc["status"]["driver"].keys == ("connected", "frames", "errors", "lost", "clock_resets", "clock_outliers",
                                             "state", "last_error")
+    assert doc["status"]["input"].keys == ("state", "reason")
     assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
     assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
     assert doc["status"]["radius_calibration"].keys == ("target_coverage", "scale", "coverage", "scored")
@@ -298,4 +301,7 @@ def test_the_message_classes_have_the_documented_fields_in_order():
     assert [f.name for f in dataclasses.fields(RadiusCalibrationStatus)] == list(calibration.keys)
     assert [f.name for f in dataclasses.fields(ExpertsStatus)] == list(doc["status"]["experts"].keys)
     assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)
+    assert [f.name for f in dataclasses.fields(InputStatus)] == list(doc["status"]["input"].keys)
+    states = re.search(r"`input` \(map .*?: `state` is (.*?); `reason`", " ".join(DOC.read_text().split()))[1]
+    assert re.findall(r"`(\w+)`", states) == list(INPUT_STATES)
     assert list(doc["status"]["rejected"].keys) == list(REASONS)  # node/plausibility.py's reasons, in order

@@ -1,0 +1,257 @@
+"""Fault injection (issue 31): what real hardware does to the node, and that it recovers and says what happened.
+
+A scripted serial bridge streams the demo clip at 25 Hz in the wire format, byte for byte, into the serial
+driver (`SerialBridgeDriver.receive`, the bytes the port read and the host time they arrived) and the node
+with the shipped model, stepped on a fake host clock; one test runs the real thing over a pseudo-terminal.
+Each fault asserts that forecasts resume within 1 s of the first good frame after it and that status names it.
+"""
+
+import json
+import logging
+import os
+import re
+import threading
+import time
+
+import numpy as np
+import pytest
+from test_serial_bridge import Pty
+
+from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.serial_bridge import SerialBridgeDriver, encode_hello, encode_skeleton, joint_names_hash
+from skelcast.model.contract import FRAME_NS
+from skelcast.model.demo_clip import DEMO_CLIP
+from skelcast.node.clients import describe_message
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.protocol import decode
+from skelcast.node.runner import Node
+
+SHIPPED_MODEL = DEMO_CLIP.parents[1] / "weights" / "mhu_xyz_adaptive_narrow.onnx"  # config.toml's
+HOST0 = 1_700_000_000_000_000_000  # epoch ns, on the 25 Hz grid
+ARRIVAL_NS = 3_000_000  # a frame arrives this long after the bridge captured it
+FAULT = 60  # the tick of the first frame a fault touches (2.4 s in: forecasts are flowing)
+TICKS = 150
+
+
+@pytest.fixture(scope="module")
+def forecaster():
+    return PositionsForecaster(SHIPPED_MODEL)
+
+
+class Bridge:
+    """A serial bridge sending the demo clip's poses at 25 Hz; its clock counts microseconds from `device_us`
+    and its messages from `sequence` (both wrap as on the wire)."""
+
+    def __init__(self, poses, device_us=5_000_000, sequence=0):
+        self.poses, self.device_us, self.sequence = poses, device_us, sequence
+
+    def send(self, k, joints=17, device_shift_us=0):
+        """Frame k's bytes (the pose of tick k), stamped `device_shift_us` off the bridge's clock."""
+        frame = encode_skeleton(self.sequence, self.device_us + device_shift_us, self.poses[k][:joints])
+        self.sequence, self.device_us = (self.sequence + 1) & 0xFFFF, self.device_us + FRAME_NS // 1000
+        return frame
+
+    def restart(self, hello=True):
+        """The bridge reboots (within a frame period): a hello unless not, then numbers and time from 0."""
+        self.sequence, self.device_us = 0, 0
+        if not hello:
+            return b""
+        self.sequence += 1
+        return b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, 25)
+
+
+class Published:
+    def __init__(self):
+        self.messages = []
+
+    def send(self, message):
+        self.messages.append(decode(message))
+
+    def kind(self, kind):
+        return [body for k, body in self.messages if k == kind]
+
+
+def arrival(k):
+    return HOST0 + k * FRAME_NS + ARRIVAL_NS
+
+
+def stream(forecaster, fake_clock, demo_frames, send, ticks=TICKS, bridge=None, **settings):
+    """Tick by tick, the bytes `send(bridge, k)` arrive at the driver and what it makes of them at a node with
+    `settings`. Returns what the node published."""
+    bridge = bridge or Bridge([frame.positions for frame in demo_frames])
+    driver = SerialBridgeDriver("/dev/ttyFAULTS")
+    driver._health.connected, driver._health.state = True, "running"  # as frames() leaves it with its port open
+    out, clock = Published(), fake_clock(HOST0)
+    node = Node(driver, forecaster, out, SensorTransform.identity(), clock=clock, **settings)
+    for k in range(ticks):
+        clock.now = arrival(k)
+        node.step(driver.receive(send(bridge, k), clock.now), clock.now)
+    node.send_status(clock.now)
+    return out
+
+
+def fresh_forecast_times(out):
+    """publish_ns of each forecast with a person forecast afresh (not coasting or lost)."""
+    return np.array([f["publish_ns"] for f in out.kind("forecast") if any(p["state"] == "tracked" for p in f["people"])])
+
+
+def assert_forecasts_resume(out, first_good_tick, ticks=TICKS, within_s=1.0):
+    """Forecasts flowed before the fault, came again within `within_s` of the first good frame after it (its
+    arrival) and kept coming to the end."""
+    times = fresh_forecast_times(out)
+    assert (times < arrival(FAULT)).sum() >= 10, "no forecasts before the fault"
+    after = times[times >= arrival(first_good_tick)]
+    assert len(after), "no forecast after the fault"
+    assert (after[0] - arrival(first_good_tick)) / 1e9 <= within_s, f"resumed {(after[0] - arrival(first_good_tick)) / 1e9} s after"
+    assert arrival(ticks - 1) - after[-1] <= 2 * FRAME_NS and np.all(np.diff(after) <= 3 * FRAME_NS)
+
+
+def last_status(out):
+    return out.kind("status")[-1]
+
+
+def restart_with_hello(bridge, k):
+    return (bridge.restart() if k == FAULT else b"") + bridge.send(k)
+
+
+def restart_without_hello(bridge, k):
+    return (bridge.restart(hello=False) if k == FAULT else b"") + bridge.send(k)
+
+
+@pytest.mark.parametrize("restart, up_from", [(restart_with_hello, 0), (restart_without_hello, 0),
+                                              (restart_without_hello, 40_000)])
+def test_a_bridge_that_restarts_is_followed_at_once(forecaster, fake_clock, demo_frames, restart, up_from, caplog):
+    """Sequence and device time from 0 again; `up_from`: the sequence number it had reached (40,000: a jump
+    ahead on the wire, which only the device time going back tells from lost frames)."""
+    bridge = Bridge([frame.positions for frame in demo_frames], sequence=up_from)
+    with caplog.at_level(logging.WARNING):
+        out = stream(forecaster, fake_clock, demo_frames, restart, bridge=bridge)
+    assert_forecasts_resume(out, FAULT)
+    status = last_status(out)
+    assert status["driver"]["clock_resets"] == 1 and status["driver"]["clock_outliers"] == 0
+    assert status["driver"]["lost"] == 0 and status["dropped_stale"] == 0 and status["input"]["state"] == "flowing"
+    assert status["driver"]["frames"] == TICKS  # not one lost
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and warnings[0].startswith("serial:/dev/ttyFAULTS: clock re-synchronised (")
+    # Up 5 s + 2.4 s, then from 0 (+ the hello's shorter time on the wire, for the hello).
+    assert re.search(r"the bridge restarted\): offset moved \+7\.40\d s$", warnings[0]), warnings[0]
+
+
+@pytest.mark.parametrize("shift_s", [100.0, -100.0])
+def test_one_frame_stamped_far_off_is_dropped_counted_and_changes_nothing(forecaster, fake_clock, demo_frames, shift_s,
+                                                                           caplog):
+    def glitch(bridge, k):
+        return bridge.send(k, device_shift_us=int(shift_s * 1e6) if k == FAULT else 0)
+
+    with caplog.at_level(logging.WARNING):
+        out = stream(forecaster, fake_clock, demo_frames, glitch)
+    assert caplog.messages == [(f"serial:/dev/ttyFAULTS: dropped 1 wild stamp(s), device time {shift_s:+.3f} s off "
+                                "the clock's estimate (1 so far)")]
+    assert_forecasts_resume(out, FAULT + 1)
+    driver = last_status(out)["driver"]
+    assert (driver["clock_outliers"], driver["clock_resets"], driver["frames"]) == (1, 0, TICKS - 1)
+    assert last_status(out)["dropped_stale"] == 0
+
+
+@pytest.mark.parametrize("jump_s", [100.0, -100.0])
+def test_a_clock_that_jumps_is_followed_within_three_frames_and_none_is_lost(forecaster, fake_clock, demo_frames,
+                                                                              jump_s, caplog):
+    def jump(bridge, k):
+        return bridge.send(k, device_shift_us=int(jump_s * 1e6) if k >= FAULT else 0)
+
+    with caplog.at_level(logging.WARNING):
+        out = stream(forecaster, fake_clock, demo_frames, jump)
+    assert_forecasts_resume(out, FAULT)
+    driver = last_status(out)["driver"]
+    assert (driver["clock_resets"], driver["clock_outliers"], driver["frames"]) == (1, 0, TICKS)
+    assert any(f"its time jumped {jump_s:+.3f} s against the host's, 3 stamps in a row" in m for m in caplog.messages)
+
+
+def test_sequence_and_device_time_wrap_without_a_fault(forecaster, fake_clock, demo_frames):
+    """The sequence wraps at FAULT (65535 -> 0) and the u32 microseconds 10 frames later."""
+    bridge = Bridge([frame.positions for frame in demo_frames], device_us=(1 << 32) - (FAULT + 10) * 40_000,
+                    sequence=(1 << 16) - FAULT)
+    out = stream(forecaster, fake_clock, demo_frames, lambda bridge, k: bridge.send(k), bridge=bridge)
+    assert_forecasts_resume(out, FAULT)
+    status = last_status(out)
+    assert (status["driver"]["clock_resets"], status["driver"]["clock_outliers"], status["driver"]["lost"]) == (0, 0, 0)
+    assert status["driver"]["frames"] == TICKS and status["dropped_stale"] == 0
+
+
+@pytest.mark.parametrize("bad_frames", [3, 50])
+def test_frames_of_the_wrong_joint_count_are_counted_and_starve_the_input_loudly(forecaster, fake_clock, demo_frames,
+                                                                                 bad_frames, caplog):
+    """10 joints where the joint map needs 17 (valid CRC): each counted in driver.errors; 50 of them (2 s) starve
+    the input, which status says, with why, and the log warns of at most once a second."""
+    def wrong(bridge, k):
+        return bridge.send(k, joints=10 if FAULT <= k < FAULT + bad_frames else 17)
+
+    with caplog.at_level(logging.WARNING):
+        out = stream(forecaster, fake_clock, demo_frames, wrong)
+    assert_forecasts_resume(out, FAULT + bad_frames)
+    status = last_status(out)
+    assert status["driver"]["errors"] == bad_frames and status["driver"]["frames"] == TICKS - bad_frames
+    assert status["driver"]["last_error"] == "frame of 10 joints, joint_map needs 17"
+    assert status["input"] == {"state": "flowing", "reason": ""}
+    inputs = [s["input"] | {"body": s} for s in out.kind("status")]
+    starving = [r.getMessage() for r in caplog.records if r.getMessage().startswith("input starved: ")]
+    if bad_frames == 3:
+        assert all(i["state"] == "flowing" for i in inputs) and not starving
+        return
+    starved = [i for i in inputs if i["state"] == "starved"]
+    assert len(starved) == 1 and starved[0]["reason"].endswith(
+        " driver.errors (frame of 10 joints, joint_map needs 17)")
+    # Starved from 1 s after the first bad frame to the first good one: warned at once, then each second.
+    assert 1 <= len(starving) <= 2 and "input no longer starved: flowing" in caplog.messages
+    # What `skelcast echo --kind status` prints.
+    head, body = describe_message("status", starved[0]["body"]).split("\n")
+    assert head.startswith(f"status: input starved ({starved[0]['reason']}), driver running, in 0.0 Hz, out ")
+    assert json.loads(body)["input"]["state"] == "starved"
+
+
+def test_frames_that_all_arrive_stale_starve_the_input_and_status_says_so(forecaster, fake_clock, demo_frames):
+    """The issue's silent outage: every frame dropped as too old while status said `driver running` and nothing
+    else. Here the link gets 0.3 s slower, which the clock takes for delay (it is within its tolerance), at a node
+    that takes frames at most 0.2 s old."""
+    def slower(bridge, k):
+        return bridge.send(k, device_shift_us=-300_000 if k >= FAULT else 0)
+
+    out = stream(forecaster, fake_clock, demo_frames, slower, ticks=140, max_age_s=0.2)
+    assert not (fresh_forecast_times(out) > arrival(FAULT)).any()
+    status = last_status(out)
+    assert status["input"]["state"] == "starved" and status["dropped_stale"] == 140 - FAULT
+    assert status["input"]["reason"] == (f"nothing used for 3.2 s, all dropped: {140 - FAULT} dropped_stale (the newest "
+                                         "0.305 s old)")  # 0.3 s, + the 4.7 ms the frame takes on the wire
+    assert status["driver"]["state"] == "running" and status["driver"]["errors"] == 0
+
+
+def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_second(forecaster, demo_frames):
+    """The issue's first finding, in real time through the threaded node: a bridge's reset (a hello, then its
+    numbers and clock from 0) once stopped every forecast until the node restarted."""
+    bridge = Pty()
+    driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
+    out = Published()
+    node = Node(driver, forecaster, out, SensorTransform.identity(), status_every_s=0.5)
+    runner = threading.Thread(target=node.run, daemon=True)
+    try:
+        runner.start()
+        time.sleep(0.3)  # the driver opens the port
+        start = time.monotonic_ns()
+        boot, sequence = start - 5_000_000_000, 0  # the bridge has been up 5 s
+        for k in range(100):
+            now = time.monotonic_ns()
+            if k == 50:  # it restarts: a hello, then its numbers and clock from 0
+                boot, restarted_ns = now, time.time_ns()
+                os.write(bridge.master, b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, 25))
+                sequence = 1
+            os.write(bridge.master, encode_skeleton(sequence, (now - boot) // 1000, demo_frames[k].positions))
+            sequence += 1
+            time.sleep(max(0.0, (start + (k + 1) * FRAME_NS - time.monotonic_ns()) / 1e9))
+    finally:
+        node.stop()
+        runner.join(timeout=5)
+        bridge.close()
+    times = fresh_forecast_times(out)
+    after = times[times >= restarted_ns]
+    assert len(after) >= 25 and (after[0] - restarted_ns) / 1e9 <= 1.0
+    assert driver.health().clock_resets == 1 and out.kind("status")[-1]["input"]["state"] == "flowing"

@@ -403,8 +403,11 @@ def cmd_real_check(args):
     root = args.real or data_root(config, "real_root", "--real")
     if not Path(root).is_dir():
         raise CommandError(f"{root} is not a folder of real recordings (../shared/data/real); pass --real")
+    node = config["node"]  # the config's forecasting, mixture and radius settings, as `skelcast run` has them
+    settings = {key: node[key] for key in ("max_gap_s", "min_history", "radius_target_coverage",
+                                           "radius_learning_rate", "expert_learning_rate", "expert_memory_s")}
     print(run_real_check(args.model or config["model"]["path"], root, args.split, args.source, args.threads,
-                         each_stretch=args.each_stretch))
+                         settings, each_stretch=args.each_stretch))
     return 0
 
 
@@ -697,7 +700,8 @@ def build_parser():
                                            "published error beside the model's and zero-velocity's, radius coverage")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's [model] path)")
     p.add_argument("--real", type=Path, help="the recordings (default: the config's [data] real_root)")
-    p.add_argument("--config", help="config giving [data] real_root and [model] path" + CONFIG_HELP)
+    p.add_argument("--config", help="config giving [data] real_root, [model] path and the [node] mixture and radius "
+                                    "settings" + CONFIG_HELP)
     p.add_argument("--split", default="test", choices=("train", "test", "all"),
                    help="which subjects (model/evaluate_real.py TEST_SUBJECTS; default test)")
     p.add_argument("--source", action="append", help="only this folder (repeatable)")

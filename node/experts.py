@@ -67,7 +67,9 @@ class ExpertMixture:
 
     @property
     def weights(self):
-        """(E, H): each expert's weight at each step, summing to 1 per step."""
+        """(E, H): each expert's weight at each step, summing to 1 per step; the model's alone unmixed."""
+        if not self.learning_rate:
+            return np.eye(len(EXPERTS), 1).repeat(self.horizon, axis=1)
         logits = -self.learning_rate * (self.loss - self.loss.min(axis=0))
         w = np.exp(logits)
         return w / w.sum(axis=0)

@@ -35,3 +35,13 @@ def test_the_command_prints_each_folder_and_the_summary(real_root):
     missing = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "real-check", "--real", "/nowhere"],
                              capture_output=True, text=True, cwd=REPO, check=False)
     assert missing.returncode == 2 and "not a folder of real recordings" in missing.stderr
+
+
+def test_the_command_replays_with_the_configs_mixture(real_root, tmp_path):
+    unmixed = tmp_path / "config.toml"
+    text = (REPO / "config.toml").read_text()
+    unmixed.write_text(re.sub(r"(?m)^expert_learning_rate = .*$", "expert_learning_rate = 0.0", text))
+    run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "real-check", "--real", str(real_root),
+                          "--source", "kinectron", "--model", str(MODEL), "--config", str(unmixed)],
+                         capture_output=True, text=True, cwd=REPO, check=True)
+    assert "weights at the end, step 1 / 10: model 1.00 / 1.00," in run.stdout  # the model's forecast, unmixed

@@ -381,9 +381,12 @@ def random_camera(rng):
 # A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
 # canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
 # bones) and of every CMU window by under 0.9 mm, the 120 -> 25 Hz resampling's doing. A stereo camera's
-# keypoints give 9 mm and more even without depth noise (model/sensor.py at 0 %; 23 mm at 2 %). Between
-# the two bounds the forecasts are blended.
-RIGID_BONES_M, CAMERA_BONES_M = 0.002, 0.006
+# keypoints give 9 mm and more even without depth noise (model/sensor.py at 0 %; 23 mm at 2 %). Real
+# Kinect trackers smooth their joints over time and keep bones steadier: the median window of each
+# folder of ../shared/data/real changes them by 1.9-13 mm, but a quarter of SBU's windows by under 1 mm
+# (docs/data.md). Between the two bounds the forecasts are blended, so only a skeleton as rigid as
+# fitted mocap's goes to the mocap part alone.
+RIGID_BONES_M, CAMERA_BONES_M = 0.001, 0.002
 
 
 def bone_length_jitter(history):

@@ -353,7 +353,7 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
     holed, noisy, between = clean.clone(), clean.clone(), clean.clone()
     holed[1, -3:, 13] = float("nan")  # a wrist unseen for 3 frames
     noisy[2] += 0.02 * torch.randn(noisy[2].shape, generator=torch.Generator().manual_seed(0))
-    between[3] += 0.0025 * torch.randn(between[3].shape, generator=torch.Generator().manual_seed(1))
+    between[3] += 0.001 * torch.randn(between[3].shape, generator=torch.Generator().manual_seed(1))
     windows = torch.stack([clean[0], holed[1], noisy[2], between[3]])
     jitter = bone_length_jitter(torch.nan_to_num(windows))
     assert jitter[0] < RIGID_BONES_M and jitter[2] > CAMERA_BONES_M and RIGID_BONES_M < jitter[3] < CAMERA_BONES_M

@@ -31,6 +31,7 @@ from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.model.transfer import TransferError
 from skelcast.node.assembly import DRIVERS, build_driver, build_node, record_frames, recording_path
 from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
+from skelcast.node.signals import PROCESS_SIGNALS
 
 log = logging.getLogger("skelcast")
 
@@ -306,16 +307,27 @@ def cmd_record(args):
     config = load_config(args.config)
     driver, transform = build_driver(config, args.driver, args.port)
     path = recording_path(str(args.out), time.time_ns())
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: driver.stop())
-    if args.seconds:  # a timer, not a check per frame: a source that sends nothing must stop too
-        threading.Timer(args.seconds, driver.stop).start()
-    with RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}, remove_if_empty=True) as writer:
-        count = record_frames(driver, transform, writer)
+    # A timer, not a check per frame: a source that sends nothing must stop too. Cancelled when the recording
+    # stops sooner, or the interpreter would wait for it before exiting.
+    timer = threading.Timer(args.seconds, driver.stop) if args.seconds else None
+    log.info("recording the frames of driver %s to %s", driver.name, path)
+    try:
+        with (RecordingWriter(path, {"origin": f"skelcast record, driver {driver.name}"}, remove_if_empty=True)
+              as writer, PROCESS_SIGNALS.calling(driver.stop)):
+            if timer:
+                timer.start()
+            count = record_frames(driver, transform, writer)
+    finally:
+        if timer:
+            timer.cancel()
     if count == 0:  # the writer removed the empty file
         health = driver.health()
-        log.error("no frames recorded, so no %s: driver %s %s%s", path, driver.name, health.state,
-                  f" ({health.last_error})" if health.last_error else "")
+        driver_state = f"driver {driver.name} {health.state}" + (f" ({health.last_error})" if health.last_error else "")
+        if PROCESS_SIGNALS.received:  # asked to stop: nothing failed
+            log.info("%s before the first frame: nothing recorded, so no %s (%s)", PROCESS_SIGNALS.received, path,
+                     driver_state)
+            return 0
+        log.error("no frames recorded, so no %s: %s", path, driver_state)
         return 2
     print(f"wrote {path}: {count} frames from {driver.name}")
     return 0
@@ -328,9 +340,8 @@ def cmd_serial_send(args):
 
     driver = ReplayDriver(args.recording, rate=1.0, loop=False)
     link = open_port(args.port, args.baud)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: driver.stop())
-    sent = send_recording(driver, link, millimetres=args.millimetres)
+    with PROCESS_SIGNALS.calling(driver.stop):
+        sent = send_recording(driver, link, millimetres=args.millimetres)
     print(f"sent {sent} frames of {args.recording} to {args.port}")
     return 0
 
@@ -345,11 +356,10 @@ def cmd_run(args):
         return 0
     logging.getLogger().setLevel(args.log_level or config["logging"]["level"])
     node, publisher = build_node(config, args.driver, args.port)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: node.stop_event.set())
     log.info("publishing on %s, model %s, driver %s", publisher.endpoint, node.forecaster.name, node.driver.name)
     try:
-        counters = node.run()
+        with PROCESS_SIGNALS.calling(node.stop_event.set):
+            counters = node.run()
     finally:
         publisher.close()
     log.info("stopped: %s", counters)
@@ -732,9 +742,19 @@ def build_parser():
     return parser
 
 
+# The commands that run until stopped: a SIGINT or SIGTERM at any moment stops them cleanly, status 0
+# (node/signals.py). Every other command gets Python's own handling back: Ctrl-C interrupts it.
+STOPPED_BY_SIGNALS = {cmd_run, cmd_record, cmd_serial_send}
+
+
 def main(argv=None):
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level or "INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.func not in STOPPED_BY_SIGNALS:
+        PROCESS_SIGNALS.restore()
+    if PROCESS_SIGNALS.received:  # while the command line was imported (node/__main__.py holds signals till now)
+        log.info("%s before %s started: not started", PROCESS_SIGNALS.received, args.command)
+        return 0
     try:
         return args.func(args)
     except (CommandError, ConfigError, DataFormatError, DriverError, RecordingError, ModelFileError, ClipError,

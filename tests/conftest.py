@@ -196,7 +196,7 @@ class Processes:
         self.folder, self._running = folder, []
 
     def command(self, *args):
-        return [sys.executable, "-m", "skelcast.node.cli", *map(str, args)]
+        return [sys.executable, "-m", "skelcast.node", *map(str, args)]
 
     def run(self, *args, cwd=None, timeout=120, check=False):
         """Run one command to its end: the CompletedProcess, output captured as text."""

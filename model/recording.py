@@ -12,6 +12,11 @@ and the reader checks both. It reads the file front to back, without the summary
 cut short (no footer) yields every complete chunk, with a warning naming the file. And each frame is
 checked for sense (coordinates within MAX_COORDINATE_M, confidence in [0, 1], capture time = log time),
 so even a file written without CRCs is refused when its data is garbage.
+
+What only the data-section CRC covers (the metadata record, which MCAP keeps outside chunks; channels and
+messages another writer put there) goes unchecked when a file has none: one cut short before it, or written
+without it. The reader says which of what it used is so (`Recording.unverified`, a warning, `skelcast info`),
+as it does of chunks written without a CRC.
 """
 
 import gzip
@@ -25,8 +30,8 @@ import msgpack
 import numpy as np
 import zstandard
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, DataEnd, Message, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer
 
 from skelcast.model.contract import FRAME_NS, SkeletonFrame
@@ -213,9 +218,16 @@ class Recording:
     forecasts: list  # (publish_time_ns, msgpack payload bytes) of the forecasts a node recorded, in time order
     metadata: dict  # the `skelcast.recording` metadata map ({} if none)
     truncated: bool  # cut short (its writer was killed): what is here is every complete chunk, the rest is lost
+    unverified: dict  # what was used with no CRC to check it: {"metadata" / "channels" / "messages": count}
 
     def truncation_note(self):
         return f"{len(self.frames) + len(self.forecasts)} messages read, the rest lost"
+
+    def unverified_note(self):
+        what = ", ".join("the metadata" if kind == "metadata" else f"{count} {kind if count > 1 else kind[:-1]}"
+                         for kind, count in self.unverified.items())
+        why = "the file was cut short before its data-section CRC" if self.truncated else "the file has no data-section CRC"
+        return f"no CRC checked {what} ({why}): it may be corrupt"
 
 
 def load_recording(path):
@@ -223,22 +235,46 @@ def load_recording(path):
     gives what its complete chunks hold, with a warning; with none, it is an error."""
     path = Path(path)
     channels, frames, forecasts, metadata, truncated = {}, [], [], {}, False
+    unverified = {}  # what was used with no CRC over it yet: kind -> count
+
+    def use(record, checked):
+        nonlocal metadata
+        if isinstance(record, Channel):
+            channels[record.id], kind = record, "channels"
+        elif isinstance(record, Metadata) and record.name == "skelcast.recording":
+            metadata, kind = dict(record.metadata), "metadata"
+        elif isinstance(record, Message):
+            channel, kind = channels[record.channel_id], "messages"
+            if channel.topic == TOPIC:
+                frames.append(_frame(path, channel, record, len(frames)))
+            elif channel.topic == FORECAST_TOPIC:
+                forecasts.append((record.log_time, record.data))
+            else:
+                return
+        else:
+            return
+        if not checked:
+            unverified[kind] = unverified.get(kind, 0) + 1
+
     with _open(path) as stream:
         if stream.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{path}: not a readable MCAP recording (it does not start with the MCAP magic)")
         stream.seek(0)
         try:
-            for record in StreamReader(stream, validate_crcs=True).records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata) and record.name == "skelcast.recording":
-                    metadata = dict(record.metadata)
-                elif isinstance(record, Message):
-                    channel = channels[record.channel_id]
-                    if channel.topic == TOPIC:
-                        frames.append(_frame(path, channel, record, len(frames)))
-                    elif channel.topic == FORECAST_TOPIC:
-                        forecasts.append((record.log_time, record.data))
+            # Chunks broken up here, not by the reader, to know which carry a CRC (breakup_chunk checks it).
+            in_summary = False  # after DataEnd: what the data section had, again; read on only to find the end
+            for record in StreamReader(stream, validate_crcs=True, emit_chunks=True).records:
+                if in_summary:
+                    continue
+                if isinstance(record, Chunk):
+                    for inner in breakup_chunk(record, validate_crc=True):
+                        use(inner, checked=record.uncompressed_crc != 0)
+                elif isinstance(record, DataEnd):
+                    in_summary = True
+                    if record.data_section_crc != 0:
+                        unverified.clear()  # the reader checked the CRC of everything before it
+                else:
+                    use(record, checked=False)
         except RecordingError:
             raise
         except (EndOfFile, struct.error) as exc:  # a read ran short: the file's end, or a corrupt length
@@ -251,13 +287,17 @@ def load_recording(path):
     if channels and TOPIC not in topics:
         raise RecordingError(f"{path}: no {TOPIC} channel (found {topics})")
     recording = Recording(path, sorted(frames, key=lambda f: f.capture_time_ns),
-                          sorted(forecasts, key=lambda f: f[0]), metadata, truncated)
+                          sorted(forecasts, key=lambda f: f[0]), metadata, truncated, unverified)
+    if truncated and not frames and not forecasts:
+        raise RecordingError(f"{path}: not a readable MCAP recording (truncated before its first complete "
+                             "chunk: nothing to recover)")
+    notes = []
     if truncated:
-        if not frames and not forecasts:
-            raise RecordingError(f"{path}: not a readable MCAP recording (truncated before its first complete "
-                                 "chunk: nothing to recover)")
-        log.warning("%s: truncated: %s (its writer stopped without finishing the file)", path,
-                    recording.truncation_note())
+        notes.append(f"truncated: {recording.truncation_note()} (its writer stopped without finishing the file)")
+    if unverified:
+        notes.append(recording.unverified_note())
+    if notes:
+        log.warning("%s: %s", path, "; ".join(notes))
     return recording
 
 
@@ -320,21 +360,23 @@ def load_frames(path):
 
 def describe_recording(path):
     """A few lines summing up a replayable file (a recording, or a Human3.6M / CMU text file, as load_frames
-    reads it): metadata, frames, tracks, duration and rate, extent, body size, and whether it was cut short."""
+    reads it): metadata, frames, tracks, duration and rate, extent, body size, whether it was cut short, and what
+    of it no CRC checked."""
     path = Path(path)
     if path.suffix == ".mcap":
         recording = load_recording(path)
         frames, metadata = recording.frames, recording.metadata
-        truncated = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
+        notes = [f"truncated  yes: {recording.truncation_note()}"] if recording.truncated else []
+        notes += [f"unverified {recording.unverified_note()}"] if recording.unverified else []
     elif real_source(path):
-        frames, truncated = load_frames(path), []
+        frames, notes = load_frames(path), []
         metadata = {f"track {k} ({t.source} {t.name}, subject {t.subject})":
                     f"camera levelled by pitch {t.level_deg[0]:.1f} and roll {t.level_deg[1]:.1f} deg; "
                     + "; ".join(t.notes) for k, t in enumerate(read_real(path))}
     else:
-        frames, metadata, truncated = load_frames(path), {}, []
+        frames, metadata, notes = load_frames(path), {}, []
     if not frames:
-        return "\n".join([f"{path}: no frames", *truncated])
+        return "\n".join([f"{path}: no frames", *notes])
     stamps = np.array([f.capture_time_ns for f in frames], dtype=np.int64)
     positions = np.stack([f.positions for f in frames])
     duration = (stamps[-1] - stamps[0]) / 1e9
@@ -351,5 +393,5 @@ def describe_recording(path):
         f" (frame {frames[0].frame_id})"),
         (f"body       lowest-to-highest joint {np.nanmin(heights):.2f}..{np.nanmax(heights):.2f} m, "
         f"missing joints {int(np.isnan(positions).any(axis=2).sum())}"),
-        *truncated,
+        *notes,
     ])

@@ -19,6 +19,7 @@ from skelcast.model.recording import (
     RecordingError,
     RecordingWriter,
     decode_frame,
+    describe_recording,
     encode_frame,
     load_recording,
     read_forecasts,
@@ -283,6 +284,46 @@ def test_a_killed_writer_loses_only_its_open_chunk(tmp_path, frames_per_second, 
     assert "truncated: " in caplog.text and str(left) in caplog.text
     writer.close()
     assert not load_recording(path).truncated
+
+
+def flipped(data, text):
+    """`data` with one bit of the first byte of `text` flipped: a change no length field notices."""
+    at = data.index(text)
+    return data[:at] + bytes([data[at] ^ 0x01]) + data[at + 1:]
+
+
+def test_metadata_no_crc_checked_is_reported_as_unverified_never_silently_trusted(tmp_path, caplog):
+    """MCAP keeps metadata outside chunks, under the data-section CRC alone: a file cut short has none."""
+    path = tmp_path / "killed.mcap"
+    writer = RecordingWriter(path, {"origin": "skelcast run, driver serial"})
+    for k in range(100):
+        writer.write(make_frame(STAMP + k * 40_000_000, seed=k))
+    left = tmp_path / "left.mcap"
+    left.write_bytes(flipped(path.read_bytes(), b"serial"))  # what a SIGKILL leaves, one bit flipped
+    recording = load_recording(left)
+    assert recording.truncated and recording.metadata == {"origin": "skelcast run, driver rerial"}
+    assert recording.unverified == {"metadata": 1}  # its frames are in chunks with CRCs
+    note = ("no CRC checked the metadata (the file was cut short before its data-section CRC): it may be corrupt")
+    assert recording.unverified_note() == note
+    [warning] = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert warning.startswith(f"{left}: truncated: ") and warning.endswith(f"; {note}")
+    assert f"\nunverified {note}" in describe_recording(left)
+    writer.close()
+    assert load_recording(path).unverified == {}  # finished: the data-section CRC checks it
+    path.write_bytes(flipped(path.read_bytes(), b"serial"))
+    with pytest.raises(RecordingError, match="crc validation failed in DataEnd"):
+        load_recording(path)
+
+
+def test_what_a_writer_without_crcs_wrote_is_reported_as_unverified(tmp_path, caplog):
+    path = tmp_path / "no-crc.mcap"
+    write_without_crcs(path, [make_frame(STAMP + k * 40_000_000, seed=k) for k in range(30)])
+    recording = load_recording(path)
+    assert not recording.truncated and len(recording.frames) == 30
+    assert recording.unverified == {"channels": 1, "messages": 30}
+    assert recording.unverified_note() == ("no CRC checked 1 channel, 30 messages (the file has no data-section "
+                                           "CRC): it may be corrupt")
+    assert caplog.messages == [f"{path}: {recording.unverified_note()}"]
 
 
 def test_only_an_empty_recording_is_removed_when_asked(tmp_path):

@@ -30,7 +30,7 @@ from skelcast.model.render import RenderError
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.model.transfer import TransferError
 from skelcast.node.assembly import DRIVERS, build_driver, build_node, record_frames, recording_path
-from skelcast.node.config import LOG_LEVELS, ConfigError, load_config
+from skelcast.node.config import LOG_LEVELS, ConfigError, default_config_path, load_config
 from skelcast.node.signals import PROCESS_SIGNALS
 
 log = logging.getLogger("skelcast")
@@ -501,6 +501,43 @@ def cmd_view(args):
     return 0
 
 
+def cmd_ros2(args):
+    """Bridge a running node to ROS 2: a node named `skelcast` publishing each forecast as a PointCloud2 on
+    /skelcast/forecast, RViz markers on /skelcast/markers and the node's health on /diagnostics, in the config's
+    [ros2] frame_id (README "ROS 2"; docs/protocol.md "ROS 2 topics"). It waits for the node, and for it again
+    when it restarts. ROS's own arguments (remapping, namespace) go after --ros-args."""
+    try:
+        from skelcast.node.ros2_bridge import check_frame_id, run_bridge
+    except ImportError as exc:
+        raise CommandError(f"skelcast ros2 needs the ros2 extra ({exc}): pip install 'skelcast[ros2]'") from None
+
+    config = load_config(args.config)
+    try:
+        check_frame_id(config["ros2"]["frame_id"])
+    except ValueError as exc:
+        raise ConfigError(f"{args.config or default_config_path()}: [ros2] {exc}") from None
+    endpoint = args.endpoint or config["publish"]["endpoint"]
+    stop = threading.Event()
+    with PROCESS_SIGNALS.calling(stop.set):
+        published, malformed = run_bridge(endpoint, config["ros2"]["frame_id"], config["node"]["status_every_s"],
+                                          args.ros_args, stop)
+    print(f"published {published} forecasts on ROS 2; {malformed} malformed messages not published")
+    return 0
+
+
+def cmd_ros2_bench(args):
+    """Measure the bridge's latency, ZeroMQ message to ROS message (a benchmark, prints figures): synthetic
+    forecasts of the demo clip's poses at 25 Hz into a `skelcast ros2` process, received by a ROS 2 subscriber
+    here, on an isolated ROS_DOMAIN_ID with localhost-only discovery (fake people never reach a robot's graph)."""
+    try:
+        from skelcast.node.ros2_bench import run_ros2_bench
+    except ImportError as exc:
+        raise CommandError(f"skelcast ros2-bench needs the ros2 extra ({exc}): pip install 'skelcast[ros2]'") from None
+
+    print(run_ros2_bench(args.messages, args.people, args.config))
+    return 0
+
+
 def robot_options(p):
     """--robot, --link and --config of a separation command."""
     p.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
@@ -695,6 +732,18 @@ def build_parser():
     p.add_argument("--mcap", type=Path, help="also write what is shown to this new MCAP file")
     p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
 
+    p = add("ros2", cmd_ros2, "publish a running node's forecasts, markers and health on ROS 2 (ros2 extra)")
+    p.add_argument("--endpoint", help="the node's ZeroMQ endpoint (default: the config's [publish] endpoint)")
+    p.add_argument("--config", help="config giving [ros2] frame_id and [publish] endpoint" + CONFIG_HELP)
+    p.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], metavar="ARG",
+                   help="the rest of the line is ROS's own arguments, e.g. --ros-args -r __ns:=/cell1")
+
+    p = add("ros2-bench", cmd_ros2_bench, "the ROS 2 bridge's latency, ZeroMQ message to ROS message (prints "
+                                          "figures)")
+    p.add_argument("--messages", type=int, default=1000, help="forecasts to send, 25 a second (default 1000)")
+    p.add_argument("--people", type=int, default=1, help="people in each forecast (default 1)")
+    p.add_argument("--config", help="config the bridge runs with" + CONFIG_HELP)
+
     p = add("bench", cmd_bench, "node latency and tick rate on this machine (a benchmark, prints figures)")
     p.add_argument("--model", type=Path, help="ONNX positions model (default: the config's)")
     p.add_argument("--config", help="config file" + CONFIG_HELP)
@@ -744,7 +793,7 @@ def build_parser():
 
 # The commands that run until stopped: a SIGINT or SIGTERM at any moment stops them cleanly, status 0
 # (node/signals.py). Every other command gets Python's own handling back: Ctrl-C interrupts it.
-STOPPED_BY_SIGNALS = {cmd_run, cmd_record, cmd_serial_send}
+STOPPED_BY_SIGNALS = {cmd_run, cmd_record, cmd_serial_send, cmd_ros2}
 
 
 def main(argv=None):

@@ -14,6 +14,11 @@ Host side (no device needed, tested with real depthai objects): `people_from_det
 ids across frames, `capture_time_ns` maps the message's host-synced timestamp to epoch ns, and
 `optical_to_level` is the default sensor-to-world transform for a camera at a height, pitch and roll.
 
+Capture times go through a DeviceClock (drivers/device_clock.py) of the device's own timestamps against those
+host-synced ones: depthai's sync sets the offset, and the clock keeps one wild stamp from moving it and follows
+a jump (depthai re-syncing, the host clock stepping), each counted in health (`clock_outliers`,
+`clock_resets`). A reconnected device has booted again: its clock is reset.
+
 Failures are states, never hangs: no device -> "reconnecting" with backoff until one appears; a device
 lost mid-run (an error, a closed queue, or silence) -> "reconnecting", then the pipeline is rebuilt; both
 logged at WARNING, at once, then every WARN_EVERY_S while they last. What retrying cannot fix fails at once
@@ -34,6 +39,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from skelcast.drivers.base import Driver, DriverError, SensorTransform
+from skelcast.drivers.device_clock import DeviceClock
 from skelcast.model.contract import SkeletonFrame
 from skelcast.model.skeleton import to_canonical
 
@@ -270,6 +276,7 @@ class DepthAIPoseDriver(Driver):
         super().__init__()
         self.settings, self.reconnect_s = settings, reconnect_s
         self.tracker = NearestTracker()
+        self.clock = DeviceClock(f"depthai:{settings.device_id}" if settings.device_id else "depthai", wrap_bits=None)
 
     def _wait(self, problem):
         """Report `problem` as "reconnecting", log it (at once, then every WARN_EVERY_S while problems last)
@@ -323,6 +330,7 @@ class DepthAIPoseDriver(Driver):
                     with dai.Pipeline(device) as pipeline:
                         queue = build_pipeline(pipeline, self.settings, archive)
                         pipeline.start()
+                        self.clock.reset(f"OAK device {info.getDeviceId()} reconnected: its clock began again")
                         self._health.connected, self._health.state, self._warned_at = True, "running", None
                         yield from self._read(pipeline, queue)
                         if not self._stopping:
@@ -347,12 +355,20 @@ class DepthAIPoseDriver(Driver):
             yield from self.convert(message, dai.Clock.now(), time.time_ns())
 
     def convert(self, message, clock_now, epoch_now_ns):
-        """SkeletonFrames of one SpatialImgDetections message (the host side of the driver)."""
+        """SkeletonFrames of one SpatialImgDetections message (the host side of the driver), and of any the device
+        clock held before it; none while it holds this one (a stamp far from its estimate)."""
+        synced = capture_time_ns(message.getTimestamp(), clock_now, epoch_now_ns)
+        device_us = message.getTimestampDevice() // datetime.timedelta(microseconds=1)
+        released = self.clock.stamp(message, device_us, synced)
+        self._health.clock_resets, self._health.clock_outliers = self.clock.resets, self.clock.outliers
+        for held, capture in released:
+            yield from self._frames_of(held, capture)
+
+    def _frames_of(self, message, capture):
         people, malformed = people_from_detections(message, self.settings.keypoint_confidence)
         if malformed:
             self._health.errors += malformed
             self._health.last_error = f"{malformed} detection(s) without {COCO_KEYPOINTS} keypoints: not a pose model?"
-        capture = capture_time_ns(message.getTimestamp(), clock_now, epoch_now_ns)
         for (positions, confidence), track_id in zip(people, self.tracker.assign([p for p, _ in people], capture)):
             self._health.frames += 1
             yield SkeletonFrame(capture, positions, confidence, track_id, "depthai", OPTICAL_FRAME)

@@ -52,7 +52,9 @@ def coco_person(seed, depth_mm=2500.0):
     return xyz, np.full(COCO_KEYPOINTS, 0.9)
 
 
-def spatial_detections(people, timestamp=datetime.timedelta(seconds=10)):
+def spatial_detections(people, timestamp=datetime.timedelta(seconds=10), device_timestamp=None):
+    """A SpatialImgDetections message of `people`, stamped `timestamp` (host-synced) and `device_timestamp` (the
+    device's own clock; default the same)."""
     message = dai.SpatialImgDetections()
     detections = []
     for xyz, confidence in people:
@@ -62,6 +64,7 @@ def spatial_detections(people, timestamp=datetime.timedelta(seconds=10)):
         detections.append(detection)
     message.detections = detections
     message.setTimestamp(timestamp)
+    message.setTimestampDevice(timestamp if device_timestamp is None else device_timestamp)
     return message
 
 
@@ -437,16 +440,18 @@ class FakeArchive:
 
 
 class FakeQueue:
-    """A detections queue that plays `script` (messages, or exceptions to raise), then calls `when_done`."""
+    """A detections queue that plays `script` (messages, or exceptions to raise), then calls `when_done`;
+    `before_each(item)` is called before each item is handed over."""
 
-    def __init__(self, script, when_done):
-        self.script, self.when_done = list(script), when_done
+    def __init__(self, script, when_done, before_each):
+        self.script, self.when_done, self.before_each = list(script), when_done, before_each
 
     def get(self, timeout):
         if not self.script:
             self.when_done()
             return None
         item = self.script.pop(0)
+        self.before_each(item)
         if isinstance(item, BaseException):
             raise item
         return item
@@ -480,7 +485,7 @@ class FakePipeline:
     def __init__(self, device):
         self.device, self.nodes, self.started = device, {}, False
         oak = device.oak
-        self.queue = FakeQueue(oak.connections.pop(0) if oak.connections else [], oak.driver.stop)
+        self.queue = FakeQueue(oak.connections.pop(0) if oak.connections else [], oak.driver.stop, oak.before_each)
         oak.pipelines.append(self)
 
     def __enter__(self):
@@ -547,11 +552,13 @@ class FakeOak:
     """One attached OAK device behind fakes of dai.Device and dai.Pipeline. Each connection's detections
     queue plays the next script of `connections`; when it runs out the driver is stopped. `opened` records
     each open (the USB speed asked for, depthai's reconnection attempts, the IR projector intensity set).
-    The model resolves to an archive for `archive_platforms`; None leaves resolve_model as it is."""
+    The model resolves to an archive for `archive_platforms`; None leaves resolve_model as it is. `before_each` is
+    called with each item of a script before the queue hands it over."""
 
     def __init__(self, monkeypatch, connections=(), archive_platforms=(dai.Platform.RVC2,), stereo=True,
-                 colour=True, ir_projector=False, max_opens=4):
+                 colour=True, ir_projector=False, max_opens=4, before_each=lambda item: None):
         self.connections, self.platform, self.max_opens = [list(c) for c in connections], dai.Platform.RVC2, max_opens
+        self.before_each = before_each
         self.stereo_pairs = [dai.StereoPair()] if stereo else []
         self.cameras = [dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C]
         if colour:
@@ -607,6 +614,40 @@ def test_a_device_lost_mid_run_is_reconnected_not_fatal(monkeypatch, caplog):
     assert len(frames) == 2 and len(oak.opened) == 2 and all(p.started for p in oak.pipelines)
     assert health.errors == 1 and health.state == "stopped" and health.frames == 2
     assert f"OAK device {FAKE_ID}: queue closed; retrying" in caplog.text
+
+
+def test_device_stamps_go_through_the_device_clock_wild_ones_dropped_and_jumps_followed(caplog):
+    """Capture times are depthai's host-synced ones, through a DeviceClock of the device's own stamps: one stamp
+    100 s off is dropped and counted, three in a row 5 s off are a jump, followed without losing them."""
+    driver, person, epoch = DepthAIPoseDriver(), coco_person(0), 1_700_000_000_000_000_000
+
+    def convert(k, device_shift_s=0.0):
+        synced = datetime.timedelta(seconds=1000, milliseconds=100 * k)  # on dai.Clock
+        device = synced - datetime.timedelta(seconds=900 - device_shift_s)  # up since 900 s on dai.Clock
+        now = synced + datetime.timedelta(milliseconds=30)
+        frames = list(driver.convert(spatial_detections([person], synced, device), now,
+                                     epoch + now // datetime.timedelta(microseconds=1) * 1000))
+        return [(f.capture_time_ns - epoch) // 1_000_000 for f in frames]  # ms on dai.Clock
+
+    assert [convert(k) for k in range(10)] == [[1_000_000 + 100 * k] for k in range(10)]
+    assert convert(10, device_shift_s=100.0) == [] and convert(11) == [1_001_100]
+    health = driver.health()
+    assert (health.clock_outliers, health.clock_resets, health.frames) == (1, 0, 11)
+    assert [convert(k, device_shift_s=5.0) for k in (12, 13, 14)] == [[], [], [1_001_200, 1_001_300, 1_001_400]]
+    health = driver.health()
+    assert (health.clock_outliers, health.clock_resets, health.frames) == (1, 1, 14)
+    assert any("depthai: clock re-synchronised (its time jumped" in m for m in caplog.messages)
+
+
+def test_a_reconnected_device_resets_the_clock(monkeypatch):
+    """Its clock began again with its boot: the next stamp sets the offset, no stamp is held or dropped."""
+    before, after = datetime.timedelta(seconds=1000), datetime.timedelta(seconds=1)  # device time
+    oak = FakeOak(monkeypatch, connections=[
+        [spatial_detections([coco_person(0)], device_timestamp=before), dai.MessageQueue.QueueException("closed")],
+        [spatial_detections([coco_person(1)], device_timestamp=after)]])
+    assert len(oak.run()) == 2
+    health = oak.driver.health()
+    assert (health.clock_resets, health.clock_outliers, health.errors) == (1, 0, 1)
 
 
 def test_the_driver_alone_reconnects(monkeypatch):

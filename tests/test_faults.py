@@ -3,21 +3,29 @@
 A scripted serial bridge streams the demo clip at 25 Hz in the wire format, byte for byte, into the serial
 driver (`SerialBridgeDriver.receive`, the bytes the port read and the host time they arrived) and the node
 with the shipped model, stepped on a fake host clock; one test runs the real thing over a pseudo-terminal.
-Each fault asserts that forecasts resume within 1 s of the first good frame after it and that status names it.
+An OAK camera behind fakes of depthai's device and pipeline (tests/test_depthai_pose.py) streams the clip at
+10 Hz into the DepthAI driver the same way. Each fault asserts that forecasts resume within 1 s of the first good
+frame after it and that status names it.
 """
 
+import datetime
 import json
 import logging
 import os
 import re
 import threading
 import time
+from types import SimpleNamespace
 
+import depthai as dai
 import numpy as np
 import pytest
+from test_depthai_pose import FAKE_ID, FakeOak, spatial_detections
 from test_serial_bridge import Pty
 
+from skelcast.drivers import depthai_pose
 from skelcast.drivers.base import SensorTransform
+from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings
 from skelcast.drivers.serial_bridge import SerialBridgeDriver, encode_hello, encode_skeleton, joint_names_hash
 from skelcast.model.contract import FRAME_NS
 from skelcast.model.demo_clip import DEMO_CLIP
@@ -255,3 +263,67 @@ def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_sec
     after = times[times >= restarted_ns]
     assert len(after) >= 25 and (after[0] - restarted_ns) / 1e9 <= 1.0
     assert driver.health().clock_resets == 1 and out.kind("status")[-1]["input"]["state"] == "flowing"
+
+
+# The canonical joint at each COCO keypoint (nose, eyes, ears, shoulders, elbows, wrists, hips, knees, ankles; left
+# before right): what the DepthAI driver makes of them gives the canonical joints back (model/skeleton.py).
+CANONICAL_OF_COCO = [9, 10, 10, 10, 10, 11, 14, 12, 15, 13, 16, 4, 1, 5, 2, 6, 3]
+STEADY0 = datetime.timedelta(seconds=1000)  # dai.Clock (the host's steady clock) at HOST0
+
+
+def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_within_a_second(
+        forecaster, fake_clock, demo_frames, monkeypatch, caplog):
+    """The real-cameras issue's lost device: the detections queue closes under the driver (depthai's
+    QueueException) 3 s in; the driver waits 0.5 s, opens the device again (booted anew: its clock from 0) and
+    the node, stepped every 40 ms all along, forecasts again."""
+    settings = DepthAISettings()
+    camera = settings.camera_transform()
+    clock = fake_clock(HOST0)
+
+    def message(k, booted_s):
+        """The k-th detections (10 Hz) of the clip's person, from a device booted at `booted_s` on dai.Clock."""
+        world = demo_frames[round(k * 2.5)].positions
+        optical_mm = (world - camera.translation) @ camera.rotation * 1000.0
+        synced = STEADY0 + datetime.timedelta(milliseconds=100 * k)
+        person = (optical_mm[CANONICAL_OF_COCO], np.full(17, 0.9))
+        return spatial_detections([person], synced, synced - datetime.timedelta(seconds=booted_s))
+
+    def arrival_ns(detections):  # 30 ms after the capture
+        return HOST0 + (detections.getTimestamp() - STEADY0) // datetime.timedelta(microseconds=1) * 1000 + 30_000_000
+
+    out, last_step = Published(), [HOST0]
+
+    def advance(to_ns):
+        """The node steps every 40 ms, frames or none, as Node.run does, up to host time `to_ns`."""
+        while last_step[0] + FRAME_NS < to_ns:
+            last_step[0] = clock.now = last_step[0] + FRAME_NS
+            node.step([], clock.now)
+        clock.now = last_step[0] = to_ns
+
+    first, second = [message(k, 900.0) for k in range(30)], [message(k, 1003.4) for k in range(36, 80)]
+    oak = FakeOak(monkeypatch, connections=[first + [dai.MessageQueue.QueueException("queue closed")], second],
+                  before_each=lambda item: advance(arrival_ns(item)) if isinstance(item, dai.SpatialImgDetections)
+                  else None)
+    monkeypatch.setattr(dai.Clock, "now", staticmethod(
+        lambda: STEADY0 + datetime.timedelta(microseconds=(clock.now - HOST0) // 1000)))
+    monkeypatch.setattr(depthai_pose, "time", SimpleNamespace(monotonic=lambda: clock.now / 1e9,
+                                                              time_ns=lambda: clock.now))
+    driver = oak.driver = DepthAIPoseDriver(settings, reconnect_s=(0.5, 0.5))
+    driver._pause = lambda seconds: advance(clock.now + int(seconds * 1e9))
+    node = Node(driver, forecaster, out, camera, clock=clock, status_every_s=0.25)
+    with caplog.at_level(logging.WARNING):
+        for frame in driver.frames():
+            node.step([frame], clock.now)
+
+    times, first_good = fresh_forecast_times(out), arrival_ns(second[0])
+    assert (times < arrival_ns(first[-1])).sum() >= 10, "no forecasts before the fault"
+    after = times[times >= first_good]
+    assert len(after) and (after[0] - first_good) / 1e9 <= 1.0, (after[:1] - first_good) / 1e9
+    assert arrival_ns(second[-1]) - after[-1] <= FRAME_NS and np.all(np.diff(after) <= 3 * FRAME_NS)
+    outage = [s["driver"] for s in out.kind("status") if s["driver"]["state"] == "reconnecting"]
+    assert outage and outage[0]["last_error"] == f"OAK device {FAKE_ID}: queue closed"
+    final = [s for s in out.kind("status") if s["driver"]["state"] == "running"][-1]
+    assert (final["driver"]["clock_resets"], final["driver"]["clock_outliers"], final["driver"]["errors"]) == (1, 0, 1)
+    assert final["input"]["state"] == "flowing" and final["dropped_stale"] == 0
+    assert (f"depthai: clock re-synchronised (OAK device {FAKE_ID} reconnected: its clock began again): offset moved "
+            "+103.400 s") in caplog.messages

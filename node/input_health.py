@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 
 class InputHealth:
-    """Fed the node's host times of frames used and of input dropped; says flowing, starved or idle."""
+    """Fed the node's timer times (monotonic) of frames used and of input dropped; says flowing, starved or idle."""
 
     def __init__(self, starved_after_s=1.0, warn_every_s=1.0):
         self.starved_after_ns, self.warn_every_ns = int(starved_after_s * 1e9), int(warn_every_s * 1e9)
@@ -29,7 +29,7 @@ class InputHealth:
         self._warned_ns = None  # the last starving warning, while starved
 
     def used(self, now_ns):
-        """A frame went into a track at host time `now_ns`."""
+        """A frame went into a track at `now_ns`."""
         self._last_used_ns = now_ns
         self._dropped.clear()
         self._details.clear()

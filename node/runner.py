@@ -1,15 +1,18 @@
 """The streaming node: driver frames -> per-track 25 Hz buffers -> one batched forecast per tick -> messages.
 
-The node's logic is one method, `Node.step(frames, now_ns)`: it moves frames to the world frame, feeds the
-track buffers and, for every grid tick that completed a window, runs the model once for all tracks at
-that tick; then it moves silent tracks along their lifecycle and sends meta and status when they are
+The node's logic is one method, `Node.step(frames, now_ns, timer_ns)`: it moves frames to the world frame,
+feeds the track buffers and, for every grid tick that completed a window, runs the model once for all tracks
+at that tick; then it moves silent tracks along their lifecycle and sends meta and status when they are
 due. It never waits and reads no clock but for the stamps it publishes, so a test drives it with a fake
-clock, frame by frame. `Node.run` is the pump around it: a reader thread pulls frames from the driver
+clock, frame by frame. Its two times: `now_ns` is host epoch time, that of capture stamps (how old a frame
+is) and of what it stamps; `timer_ns`, on a monotonic clock in `run`, times everything it does when due (status,
+the grid period, coasting and loss, state saving, the input's health), so a host clock stepped back (NTP, a
+clock set by hand) silences none of it. `Node.run` is the pump around it: a reader thread pulls frames from the driver
 into a bounded queue (memory stays bounded; a full queue holds the driver back, and frames that waited
 too long are dropped as stale and counted), and the main thread hands what it finds there to `step`,
 waiting at most `queue_wait_s` for a frame when there is none.
 
-Track lifecycle, on the host clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
+Track lifecycle, on the timer clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
 without one (its last forecast is re-published on each grid period, flagged); `lost` after
 `lost_after_s` (published once, then forgotten). With a model that takes missing joints, status calls a
 tracked track `warming` while fewer than HISTORY of its window's ticks were seen: not forecast yet, or
@@ -86,13 +89,14 @@ class Track:
     # before the online scale, the experts' forecasts (E, H, 17, 3)).
     published: deque
     state: str = "tracked"
-    last_arrival_ns: int = 0  # host clock
+    last_arrival_ns: int = 0  # timer clock
     person: Person = None  # the last published entry, for coasting
 
 
 class Node:
     def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, recorder=None, queue_wait_s=0.01,
+                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, timer_clock=time.monotonic_ns,
+                 recorder=None, queue_wait_s=0.01,
                  max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
                  expert_learning_rate=20.0, expert_memory_s=20.0, plausibility=None, state_path=None):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
@@ -109,6 +113,7 @@ class Node:
             self.load_state()
         self.status_every_ns = int(status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
+        self.timer_clock = timer_clock  # run(): the monotonic clock (ns) its timers run on
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
         self.session = uuid.uuid4().hex[:12]
         self.tracks = {}
@@ -126,38 +131,41 @@ class Node:
         self.driver_error = None  # why the driver stopped, when it failed
 
     # --- the node's logic: one step at a time -------------------------------------------------------
-    def step(self, frames, now_ns):
-        """Everything the node does at host time `now_ns`, given the frames that arrived since the last step.
+    def step(self, frames, now_ns, timer_ns=None):
+        """Everything the node does at host time `now_ns` (epoch) and timer time `timer_ns` (monotonic; default
+        `now_ns`, for a fake clock that is both), given the frames that arrived since the last step.
 
         Buffers `frames` and forecasts every tick they completed; tracks silent for `coast_after_s` are
         coasting (their last forecast re-published once per grid period), for `lost_after_s` lost
         (published once more, then forgotten); meta and status go out every `status_every_s`, from the
         first step on. Never waits.
         """
-        self.process(frames, now_ns)
-        self._watch_driver(now_ns)
-        self.input_health.check(now_ns)
+        timer_ns = now_ns if timer_ns is None else timer_ns
+        self.process(frames, now_ns, timer_ns)
+        self._watch_driver(timer_ns)
+        self.input_health.check(timer_ns)
         if self._next_period_ns is None:
-            self._next_period_ns = self._next_status_ns = now_ns
-        period_elapsed = now_ns >= self._next_period_ns
+            self._next_period_ns = self._next_status_ns = timer_ns
+        period_elapsed = timer_ns >= self._next_period_ns
         if period_elapsed:
-            self._next_period_ns = now_ns + FRAME_NS
-        self._update_lifecycle(now_ns, period_elapsed)
-        if now_ns >= self._next_status_ns:
-            self.send_status(now_ns)
-            self._next_status_ns = now_ns + self.status_every_ns
+            self._next_period_ns = timer_ns + FRAME_NS
+        self._update_lifecycle(timer_ns, period_elapsed)
+        if timer_ns >= self._next_status_ns:
+            self.send_status(timer_ns)
+            self._next_status_ns = timer_ns + self.status_every_ns
             if not gc.isenabled():  # run(): collected here, just after a tick's work, not whenever allocations trip it
                 gc.collect()
         if self.state_path is not None:
-            if self._next_state_ns is not None and now_ns >= self._next_state_ns:
+            if self._next_state_ns is not None and timer_ns >= self._next_state_ns:
                 self.save_state()
-            if self._next_state_ns is None or now_ns >= self._next_state_ns:
-                self._next_state_ns = now_ns + STATE_EVERY_NS
+            if self._next_state_ns is None or timer_ns >= self._next_state_ns:
+                self._next_state_ns = timer_ns + STATE_EVERY_NS
 
-    def _ingest(self, frames, now_ns):
+    def _ingest(self, frames, now_ns, timer_ns):
         """Buffer `frames`, yielding each buffered frame with the grid ticks it completed for its track, right after
         it was added (so the buffer holds it and no later frame). The checks that need no track run on all frames
-        at once: one frame at a time they were most of the node's own time with many people."""
+        at once: one frame at a time they were most of the node's own time with many people. (The times as
+        step()'s.)"""
         self.counters["frames_in"] += len(frames)
         shaped = []
         for frame in frames:
@@ -166,21 +174,21 @@ class Node:
             else:
                 log.warning("dropped a frame of track %s: positions must be %s, got %s", frame.track_id, JOINTS_XYZ,
                             np.shape(frame.positions))
-                self._drop("errors", now_ns, f"positions {np.shape(frame.positions)}")
+                self._drop("errors", timer_ns, f"positions {np.shape(frame.positions)}")
         if not shaped:
             return
         ids = [frame.track_id for frame in shaped]
         world = self.transform.apply(self.plausibility.finite_joints([frame.positions for frame in shaped], ids))
         outside = self.plausibility.outside_workspace(world, ids)
         if outside.any():  # counted in status rejected by plausibility
-            self.input_health.dropped("rejected.workspace_frames", now_ns, int(outside.sum()))
+            self.input_health.dropped("rejected.workspace_frames", timer_ns, int(outside.sum()))
         for frame, positions, dropped in zip(shaped, world, outside):
             frame.positions, frame.frame_id = positions, "world"
             if dropped:  # not recorded either, or no replay could read it
                 continue
             self._record(lambda frame=frame: self.recorder.write(frame, publish_time_ns=now_ns))
             if now_ns - frame.capture_time_ns > self.max_age_ns:
-                self._drop("dropped_stale", now_ns, f"the newest {(now_ns - frame.capture_time_ns) / 1e9:.3g} s old")
+                self._drop("dropped_stale", timer_ns, f"the newest {(now_ns - frame.capture_time_ns) / 1e9:.3g} s old")
                 continue
             track = self.tracks.get(frame.track_id)
             if track is None:
@@ -193,46 +201,46 @@ class Node:
                 ticks = buffer.add(frame)
             except ValueError as exc:
                 log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
-                self._drop("errors", now_ns, str(exc))
+                self._drop("errors", timer_ns, str(exc))
                 continue
             if buffer.rejected_out_of_order > late:  # its capture time is not after the track's newest
                 behind_s = (buffer.last_frame_ns - frame.capture_time_ns) / 1e9
-                self._drop("dropped_out_of_order", now_ns, f"the newest {behind_s:.3g} s before its track's newest")
+                self._drop("dropped_out_of_order", timer_ns, f"the newest {behind_s:.3g} s before its track's newest")
                 continue
             if buffer.rejected_nonfinite > bad:
-                self._drop("errors", now_ns, "a capture time that is no int, or a non-finite confidence")
+                self._drop("errors", timer_ns, "a capture time that is no int, or a non-finite confidence")
                 continue
-            track.last_arrival_ns, track.state = now_ns, "tracked"
-            self.input_health.used(now_ns)
+            track.last_arrival_ns, track.state = timer_ns, "tracked"
+            self.input_health.used(timer_ns)
             if ticks:
                 yield frame, ticks
 
-    def _drop(self, counter, now_ns, detail):
+    def _drop(self, counter, timer_ns, detail):
         """One frame dropped: counted in `counter`, and told to the input health."""
         self.counters[counter] += 1
-        self.input_health.dropped(counter, now_ns, detail=detail)
+        self.input_health.dropped(counter, timer_ns, detail=detail)
 
-    def _watch_driver(self, now_ns):
+    def _watch_driver(self, timer_ns):
         """Tell the input health what the driver dropped since the last step (while connected: a driver counts
         its failures to connect as errors too, and those are no input)."""
         health = self.driver.health()
         errors, outliers = self._driver_drops
         self._driver_drops = (health.errors, health.clock_outliers)
         if health.connected and health.errors > errors:
-            self.input_health.dropped("driver.errors", now_ns, health.errors - errors, health.last_error)
+            self.input_health.dropped("driver.errors", timer_ns, health.errors - errors, health.last_error)
         if health.clock_outliers > outliers:
-            self.input_health.dropped("driver.clock_outliers", now_ns, health.clock_outliers - outliers)
+            self.input_health.dropped("driver.clock_outliers", timer_ns, health.clock_outliers - outliers)
 
     def _new_buffer(self, track_id):
         if self.forecaster.takes_missing:
             return TrackBuffer(track_id, impute=False, max_gap_ns=self.max_gap_ns, min_history=self.min_history)
         return TrackBuffer(track_id)
 
-    def process(self, frames, now_ns):
+    def process(self, frames, now_ns, timer_ns=None):
         """Buffer `frames`, scoring the forecasts each completed tick is the truth for, and forecast every tick
-        they completed: one model call and one message per tick."""
+        they completed: one model call and one message per tick. (The times as step()'s.)"""
         pending, due = {}, []  # tick -> [(track, window snapshot)]; forecast steps to score, in arrival order
-        for frame, ticks in self._ingest(frames, now_ns):
+        for frame, ticks in self._ingest(frames, now_ns, now_ns if timer_ns is None else timer_ns):
             track = self.tracks[frame.track_id]
             for tick in ticks:
                 self._due(track, tick, track.published, due)
@@ -329,10 +337,10 @@ class Node:
         self.seq += 1
         self.counters["published"] += 1
 
-    def _update_lifecycle(self, now_ns, period_elapsed):
+    def _update_lifecycle(self, timer_ns, period_elapsed):
         coasting, lost = [], []
         for track_id, track in list(self.tracks.items()):
-            silent = now_ns - track.last_arrival_ns
+            silent = timer_ns - track.last_arrival_ns
             if silent > self.lost_after_ns:
                 lost.append(track.person.with_state("lost") if track.person else None)
                 del self.tracks[track_id]
@@ -400,8 +408,8 @@ class Node:
     def meta(self):
         return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
 
-    def status(self, now_ns):
-        seconds = max((now_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
+    def status(self, timer_ns):
+        seconds = max((timer_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
         frames, published = self._window_counts
         states = {}
         for track in self.tracks.values():
@@ -412,9 +420,9 @@ class Node:
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
             latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
             rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status(),
-            experts=self.experts.status(), input=self.input_health.status(now_ns))
+            experts=self.experts.status(), input=self.input_health.status(timer_ns))
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
-        self._last_status_ns = now_ns
+        self._last_status_ns = timer_ns
         return status
 
     @staticmethod
@@ -425,9 +433,10 @@ class Node:
             return "warming"
         return track.state
 
-    def send_status(self, now_ns):
-        """Publish meta and status now (step() does when they are due; run() once more at the end)."""
-        status = self.status(now_ns)
+    def send_status(self, timer_ns):
+        """Publish meta and status now, at timer time `timer_ns` (step() does when they are due; run() once more at
+        the end)."""
+        status = self.status(timer_ns)
         self.publisher.send(self.meta().encode())
         self.publisher.send(status.encode())
         driver = status.driver
@@ -481,11 +490,11 @@ class Node:
             while not self.stop_event.is_set():
                 frames = self._drain()
                 finished = finished or any(f is None for f in frames)
-                self.step([f for f in frames if f is not None], self.clock())
+                self.step([f for f in frames if f is not None], self.clock(), self.timer_clock())
                 if finished and not self.tracks and self.queue.empty():
                     break
         self.stop()
-        self.send_status(self.clock())
+        self.send_status(self.timer_clock())
         return dict(self.counters)
 
     def stop(self):

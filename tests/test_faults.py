@@ -8,6 +8,7 @@ An OAK camera behind fakes of depthai's device and pipeline (tests/test_depthai_
 frame after it and that status names it.
 """
 
+import dataclasses
 import datetime
 import json
 import logging
@@ -231,6 +232,28 @@ def test_frames_that_all_arrive_stale_starve_the_input_and_status_says_so(foreca
     assert status["input"]["reason"] == (f"nothing used for 3.2 s, all dropped: {140 - FAULT} dropped_stale (the newest "
                                          "0.305 s old)")  # 0.3 s, + the 4.7 ms the frame takes on the wire
     assert status["driver"]["state"] == "running" and status["driver"]["errors"] == 0
+
+
+def test_a_host_clock_stepped_back_an_hour_silences_no_timer(forecaster, fake_clock, demo_frames, caplog):
+    """NTP steps the host clock back an hour at FAULT, and the driver's clock follows (its stamps an hour earlier):
+    status, coasting and loss run on a monotonic clock, so status still comes every second and counts what was
+    dropped, and the track, whose frames now come before its newest, is lost and started again."""
+    out, clock, monotonic0 = Published(), fake_clock(HOST0), 5_000_000_000
+    node = Node(SerialBridgeDriver("/dev/ttyFAULTS"), forecaster, out, SensorTransform.identity(), clock=clock)
+    back_ns = [3600 * 10**9 if k >= FAULT else 0 for k in range(TICKS)]
+    for k, frame in enumerate(demo_frames[:TICKS]):
+        clock.now = arrival(k) - back_ns[k]
+        stamped = dataclasses.replace(frame, capture_time_ns=HOST0 + k * FRAME_NS - back_ns[k],
+                                      positions=frame.positions.copy())
+        node.step([stamped], clock.now, monotonic0 + k * FRAME_NS + ARRIVAL_NS)
+    statuses = out.kind("status")
+    assert len(statuses) == TICKS // 25  # one a second, from the first step
+    assert statuses[-1]["dropped_out_of_order"] == 26 and statuses[-1]["input"]["state"] == "flowing"
+    assert ("input starved: nothing used for 1.0 s, all dropped: 26 dropped_out_of_order (the newest 3.6e+03 s before "
+            "its track's newest)") in caplog.messages  # the second until the track was lost
+    times = np.array([f["publish_ns"] for f in out.kind("forecast") if any(p["state"] == "tracked" for p in f["people"])])
+    after = times[times < arrival(0)]  # stamped on the stepped clock
+    assert len(after) and (after[0] - (arrival(FAULT) - back_ns[FAULT])) / 1e9 <= 1.5
 
 
 def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_second(forecaster, demo_frames):

@@ -45,7 +45,7 @@ import queue
 import threading
 import time
 import uuid
-from collections import deque
+from collections import Counter, deque
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -65,6 +65,7 @@ QUEUE_FRAMES = 256
 STATE_FORMAT = "skelcast/sensor_state/1"
 STATE_EVERY_NS = 10_000_000_000  # how often the sensor state is saved while the node runs (and at stop)
 JOINTS_XYZ = (len(JOINT_NAMES), 3)
+WARN_EVERY_NS = 1_000_000_000  # a kind of bad frame is logged at most this often (status counts every one)
 
 
 @contextmanager
@@ -122,6 +123,7 @@ class Node:
         self.seq = 0
         self.counters = {"frames_in": 0, "dropped_stale": 0, "dropped_out_of_order": 0, "published": 0, "errors": 0}
         self.input_health = InputHealth()
+        self._bad_frames, self._warned_ns = Counter(), {}  # per kind of bad frame: how many, when last logged
         self._driver_drops = (0, 0)  # the driver's errors and clock outliers at the last step
         self.latencies_ms = deque(maxlen=1000)  # the status percentiles' window
         self._window_counts = (0, 0)  # frames_in, published at the last status
@@ -172,8 +174,8 @@ class Node:
             if np.shape(frame.positions) == JOINTS_XYZ:
                 shaped.append(frame)
             else:
-                log.warning("dropped a frame of track %s: positions must be %s, got %s", frame.track_id, JOINTS_XYZ,
-                            np.shape(frame.positions))
+                self._warn("shape", timer_ns, "dropped a frame of track %s: positions must be %s, got %s",
+                           frame.track_id, JOINTS_XYZ, np.shape(frame.positions))
                 self._drop("errors", timer_ns, f"positions {np.shape(frame.positions)}")
         if not shaped:
             return
@@ -200,7 +202,7 @@ class Node:
             try:
                 ticks = buffer.add(frame)
             except ValueError as exc:
-                log.warning("dropped a frame of track %s: %s", frame.track_id, exc)
+                self._warn("buffer", timer_ns, "dropped a frame of track %s: %s", frame.track_id, exc)
                 self._drop("errors", timer_ns, str(exc))
                 continue
             if buffer.rejected_out_of_order > late:  # its capture time is not after the track's newest
@@ -214,6 +216,15 @@ class Node:
             self.input_health.used(timer_ns)
             if ticks:
                 yield frame, ticks
+
+    def _warn(self, kind, timer_ns, message, *args):
+        """Log one bad frame of `kind` at WARNING, at most once per WARN_EVERY_NS for each kind, with how many of it
+        came so far: a driver that sends them at 25 Hz must not flood the log."""
+        self._bad_frames[kind] += 1
+        last = self._warned_ns.get(kind)
+        if last is None or timer_ns - last >= WARN_EVERY_NS:
+            self._warned_ns[kind] = timer_ns
+            log.warning(message + " (%d such frames so far)", *args, self._bad_frames[kind])
 
     def _drop(self, counter, timer_ns, detail):
         """One frame dropped: counted in `counter`, and told to the input health."""

@@ -6,6 +6,7 @@ run the real threaded pump around it (Node.run).
 
 import dataclasses
 import json
+import logging
 import re
 import threading
 import time
@@ -539,6 +540,19 @@ def test_a_frame_of_the_wrong_shape_is_dropped_and_counted_and_the_others_of_its
     assert "dropped a frame of track 1: positions must be (17, 3), got (16, 3)" in caplog.text
     per_track = [sum(p["track_id"] == track for p in tracked_people(out)) for track in (1, 2)]
     assert per_track == [10, 11]  # track 1's next frame completes both ticks and is forecast from the newest
+
+
+def test_frames_of_the_wrong_shape_are_logged_at_most_once_a_second(stepped_node, caplog):
+    """A driver that sends every frame short of a joint: each counted, but the log warns once a second."""
+    frames = walking_frames(1, 100, START)  # 4 s
+    for frame in frames:
+        frame.positions = frame.positions[:16]
+    counters = drive(stepped_node(Collect()), frames)
+    assert counters["errors"] == 100
+    warnings = [r.getMessage() for r in caplog.records if r.name == "skelcast.node.runner"]
+    assert [w.split(" (")[-1] for w in warnings] == ["1 such frames so far)", "26 such frames so far)",
+                                                     "51 such frames so far)", "76 such frames so far)"]
+    assert warnings[0] == "dropped a frame of track 1: positions must be (17, 3), got (16, 3) (1 such frames so far)"
 
 
 def test_an_inf_coordinate_is_one_missing_joint_not_a_lost_frame(stepped_node, caplog):

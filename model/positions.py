@@ -380,13 +380,48 @@ def random_camera(rng):
 
 # A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
 # canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
-# bones) and of every CMU window by under 0.9 mm, the 120 -> 25 Hz resampling's doing. A stereo camera's
-# keypoints give 9 mm and more even without depth noise (model/sensor.py at 0 %; 23 mm at 2 %). Real
-# Kinect trackers smooth their joints over time and keep bones steadier: the median window of each
-# folder of ../shared/data/real changes them by 1.9-13 mm, but a quarter of SBU's windows by under 1 mm
-# (docs/data.md). Between the two bounds the forecasts are blended, so only a skeleton as rigid as
-# fitted mocap's goes to the mocap part alone.
-RIGID_BONES_M, CAMERA_BONES_M = 0.001, 0.002
+# bones), and of 95 % of the CMU windows by under 0.3 mm (a few reach 0.9 mm, the 120 -> 25 Hz
+# resampling's doing). A stereo camera's keypoints give 9 mm and more even without depth noise
+# (model/sensor.py at 0 %; 23 mm at 2 %). Real Kinect trackers smooth their joints over time and keep
+# bones steadier than that: the median window of each folder of ../shared/data/real changes them by
+# 1.9-13 mm, but 5 % of SBU's by under 0.4 mm; on those the camera part, trained on real recordings too,
+# forecasts better than the mocap part (docs/results.md, "Real depth cameras"). Between the two bounds the
+# forecasts are blended.
+RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
+
+
+# The camera part's present pose is a denoised estimate, learned on the simulated camera, which reads the
+# noise partly from bones changing length. Real Kinect trackers smooth their joints over time yet let bones
+# change length, and there that estimate is farther from the next observation than the raw last one
+# (docs/results.md, "Real depth cameras"). What tells the two apart is how rough the joint paths are: the
+# mean third difference over FIT_FRAMES is under 48 mm in 95 % of the real windows, over 63 mm in 95 % of
+# subject 11's windows through the simulated camera even without depth noise. Below SMOOTH_PATHS_M the
+# camera part's forecast starts from the last observation, above NOISY_PATHS_M from its present, blended
+# in between.
+SMOOTH_PATHS_M, NOISY_PATHS_M = 0.05, 0.06
+
+
+def path_roughness(history):
+    """(N,) metres: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the mean norm
+    of each joint's third difference (zero for a path of constant acceleration)."""
+    recent = history[:, -FIT_FRAMES:]
+    third = recent[:, 3:] - 3 * recent[:, 2:-1] + 3 * recent[:, 1:-2] - recent[:, :-3]
+    return torch.linalg.vector_norm(third, dim=-1).mean(dim=(1, 2))
+
+
+# A held pose (a person or a mocap skeleton standing perfectly still, or a driver repeating its last frame)
+# carries no motion to forecast, yet both parts move a held real pose by 30-80 mm in 400 ms, pulling an
+# unfamiliar posture towards the training subjects' (training on held poses, [augment] still_prob, only
+# took the camera part from 57 to 48 mm). So a window whose joints move under STILL_JOINTS_M a frame is
+# forecast to stay, one over MOVING_JOINTS_M as the parts forecast it, blended in between. Under 0.6 % of
+# subject 11's windows and none of ../shared/data/real's move under 0.5 mm a frame.
+STILL_JOINTS_M, MOVING_JOINTS_M = 0.00025, 0.0005
+
+
+def joint_motion(history):
+    """(N,) metres per frame: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the
+    mean distance a joint moves from one frame to the next."""
+    return torch.linalg.vector_norm(torch.diff(history[:, -FIT_FRAMES:], dim=1), dim=-1).mean(dim=(1, 2))
 
 
 def bone_length_jitter(history):
@@ -401,7 +436,9 @@ class MocapOrCameraModel(nn.Module):
     `mocap` (trained on clean mocap, complete windows) forecasts a window whose joints were all seen and
     whose bones keep their length (`bone_length_jitter` under RIGID_BONES_M); `camera` (masked and
     denoising, trained on camera-like input) one with a joint or frame unseen or bones changing by over
-    CAMERA_BONES_M; in between the two forecasts are blended linearly. Each sensor so gets the model
+    CAMERA_BONES_M; in between the two forecasts are blended linearly. The camera part's forecast is moved
+    to start from the last observation where the joint paths are smooth (`path_roughness`), and a window
+    whose joints do not move is forecast to stay (`joint_motion`). Each sensor so gets the model
     trained for it: a fine-tuned camera model is less accurate on clean mocap than the mocap model, and
     the mocap model can neither take missing joints nor denoise. The present of the mocap branch is the
     last observation.
@@ -424,7 +461,10 @@ class MocapOrCameraModel(nn.Module):
         share = self.camera_share(filled, seen)
 
         def camera(history, filled):
-            return self.camera(history, steps, filled)
+            forecast, present = self.camera(history, steps, filled)
+            smooth = ((NOISY_PATHS_M - path_roughness(filled)) / (NOISY_PATHS_M - SMOOTH_PATHS_M)).clamp(0, 1)
+            shift = smooth.reshape(-1, 1, 1) * (filled[:, -1] - present)  # from the present to the observation
+            return forecast + shift[:, None], present + shift
 
         def mocap(history, filled):
             forecast = self.mocap(filled, steps, filled)  # a masked mocap part: fill_missing may not run in a branch
@@ -438,5 +478,9 @@ class MocapOrCameraModel(nn.Module):
         camera_forecast, camera_present = torch.cond((share > 0).any(), camera, unused, (history, filled))
         mocap_forecast, mocap_present = torch.cond((share < 1).any(), mocap, unused, (history, filled))
         share = share.reshape(-1, 1, 1)
-        return (share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast,
-                share * camera_present + (1 - share) * mocap_present)
+        forecast = share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast
+        present = share * camera_present + (1 - share) * mocap_present
+        still = ((MOVING_JOINTS_M - joint_motion(filled)) / (MOVING_JOINTS_M - STILL_JOINTS_M)).clamp(0, 1)
+        still = still.reshape(-1, 1, 1)
+        return (still[:, None] * filled[:, -1:] + (1 - still[:, None]) * forecast,
+                still * filled[:, -1] + (1 - still) * present)

@@ -344,7 +344,15 @@ def tiny_model(seed, **config):
 
 
 def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_rest_with_camera(h36m_root):
-    from skelcast.model.positions import CAMERA_BONES_M, RIGID_BONES_M, MocapOrCameraModel, bone_length_jitter
+    from skelcast.model.positions import (
+        CAMERA_BONES_M,
+        NOISY_PATHS_M,
+        RIGID_BONES_M,
+        SMOOTH_PATHS_M,
+        MocapOrCameraModel,
+        bone_length_jitter,
+        path_roughness,
+    )
 
     mocap, camera = tiny_model(0), tiny_model(1, masked=True, denoise=True)
     combined = MocapOrCameraModel(mocap, camera)
@@ -353,7 +361,7 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
     holed, noisy, between = clean.clone(), clean.clone(), clean.clone()
     holed[1, -3:, 13] = float("nan")  # a wrist unseen for 3 frames
     noisy[2] += 0.02 * torch.randn(noisy[2].shape, generator=torch.Generator().manual_seed(0))
-    between[3] += 0.001 * torch.randn(between[3].shape, generator=torch.Generator().manual_seed(1))
+    between[3] += 0.0003 * torch.randn(between[3].shape, generator=torch.Generator().manual_seed(1))
     windows = torch.stack([clean[0], holed[1], noisy[2], between[3]])
     jitter = bone_length_jitter(torch.nan_to_num(windows))
     assert jitter[0] < RIGID_BONES_M and jitter[2] > CAMERA_BONES_M and RIGID_BONES_M < jitter[3] < CAMERA_BONES_M
@@ -364,11 +372,15 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
         mocap_forecast = mocap(filled)
     torch.testing.assert_close(forecast[0], mocap_forecast[0])  # mocap: rigid bones, every joint seen
     torch.testing.assert_close(present[0], windows[0, -1])
-    for n in (1, 2):  # a joint unseen, or bones that change length: the camera model
-        torch.testing.assert_close(forecast[n], camera_forecast[n])
-        torch.testing.assert_close(present[n], camera_present[n])
+    # a joint unseen, or bones that change length: the camera model, from the observation where the paths are
+    # smooth (the next test), else from its present
+    assert path_roughness(filled[[1, 3]]).max() < SMOOTH_PATHS_M < NOISY_PATHS_M < path_roughness(filled[[2]])
+    from_observation = camera_forecast + (filled[:, -1] - camera_present)[:, None]
+    torch.testing.assert_close(forecast[1], from_observation[1])
+    torch.testing.assert_close(forecast[2], camera_forecast[2])
+    torch.testing.assert_close(present[2], camera_present[2])
     share = (jitter[3] - RIGID_BONES_M) / (CAMERA_BONES_M - RIGID_BONES_M)
-    torch.testing.assert_close(forecast[3], share * camera_forecast[3] + (1 - share) * mocap_forecast[3])
+    torch.testing.assert_close(forecast[3], share * from_observation[3] + (1 - share) * mocap_forecast[3])
 
 
 def test_a_present_correction_starts_as_the_filter_alone():
@@ -405,3 +417,41 @@ def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(came
         expected = camera(torch.from_numpy(windows[1:]))[0].numpy()
     np.testing.assert_allclose(combined(windows)[1:], expected, atol=1e-4)
     assert main(["export", "--out", str(out)]) == 2  # neither a checkpoint nor two files to combine
+
+
+def test_the_combined_model_starts_the_camera_forecast_from_the_observation_where_paths_are_smooth(h36m_root):
+    from skelcast.model.positions import NOISY_PATHS_M, SMOOTH_PATHS_M, MocapOrCameraModel, path_roughness
+
+    mocap, camera = tiny_model(0), tiny_model(1, masked=True, denoise=True)
+    combined = MocapOrCameraModel(mocap, camera)
+    sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
+    windows = torch.from_numpy(np.stack([sequence[i:i + 30] for i in (0, 200)]).astype(np.float32))
+    windows[1] += 0.02 * torch.randn(windows[1].shape, generator=torch.Generator().manual_seed(0))
+    windows[:, -3:, 13] = float("nan")  # a wrist unseen: the camera part for both
+    filled = fill_missing(windows, observed_joints(windows))
+    roughness = path_roughness(filled)
+    assert roughness[0] < SMOOTH_PATHS_M < NOISY_PATHS_M < roughness[1]  # smooth mocap; stereo-like noise
+    with torch.no_grad():
+        forecast, present = combined(windows)
+        camera_forecast, camera_present = camera(windows)
+    torch.testing.assert_close(present[0], filled[0, -1])
+    torch.testing.assert_close(forecast[0], camera_forecast[0] + (filled[0, -1] - camera_present[0]))
+    torch.testing.assert_close(forecast[1], camera_forecast[1])
+    torch.testing.assert_close(present[1], camera_present[1])
+
+
+def test_the_combined_model_forecasts_a_held_pose_to_stay(h36m_root):
+    from skelcast.model.positions import MOVING_JOINTS_M, MocapOrCameraModel, joint_motion
+
+    combined = MocapOrCameraModel(tiny_model(0), tiny_model(1, masked=True, denoise=True))
+    walk = torch.from_numpy(h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")[:60].astype(np.float32))
+    sequence = walk[:30]
+    windows = torch.stack([sequence[-1:].expand(30, 17, 3), sequence, walk[30:]])  # a held pose, two walks
+    assert (joint_motion(windows[1:]) > MOVING_JOINTS_M).all()
+    with torch.no_grad():
+        forecast, present = combined(windows)
+        moving = MocapOrCameraModel(combined.mocap, combined.camera)(windows[1:])[0]
+    torch.testing.assert_close(forecast[0], sequence[-1:].expand(10, 17, 3))
+    torch.testing.assert_close(present[0], sequence[-1])
+    torch.testing.assert_close(forecast[1:], moving)
+    assert (forecast[1] - sequence[-1]).abs().max() > 0.01  # a walk is forecast to move

@@ -27,7 +27,7 @@ def assert_demo_summary(out, frame_count):
     # The installed package may hold its own copy of the clip: match the file, not the folder.
     assert re.search(rf"^recording  \S*/{DEMO_CLIP.name}$", out, re.MULTILINE)
     assert re.search(rf"^frames     {frame_count} from 1 source\(s\), tracks \[0\]$", out, re.MULTILINE)
-    assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz$", out, re.MULTILINE)
+    assert re.search(r"^duration   \d+\.\d\d s, mean rate 25\.00 Hz per track$", out, re.MULTILINE)
     assert "  licence: CMU mocap" in out
 
 
@@ -49,7 +49,7 @@ def test_info_summarises_a_mocap_text_file_as_run_and_render_read_it(tmp_path, c
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"recording  {path}\nframes     25 from 1 source(s), tracks [0]\n")
-    assert "duration   0.96 s, mean rate 25.00 Hz" in out and "missing joints 0" in out
+    assert "duration   0.96 s, mean rate 25.00 Hz per track" in out and "missing joints 0" in out
 
 
 @pytest.mark.parametrize("content", [None, b"not an mcap file at all, just text\n" * 10],
@@ -73,7 +73,7 @@ def test_config_prints_the_resolved_values(capsys):
 
 
 @pytest.mark.parametrize("text, fragment", [
-    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\n', "[data] cmu_root must be a path string"),
+    ('[data]\nh36m_root = "h36m"\ncmu_root = 3\nreal_root = "real"\n', "[data] cmu_root must be a path string"),
     ('[data]\nh36m_root = "h36m"\n', "missing key [data] cmu_root"),
     ('[data]\nh36m_root = "h36m"\ncmu_root = "cmu"\nspeed = 1\n', "unknown key [data] speed"),
 ])

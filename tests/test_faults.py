@@ -21,6 +21,7 @@ from types import SimpleNamespace
 import depthai as dai
 import numpy as np
 import pytest
+import zmq
 from test_depthai_pose import FAKE_ID, FakeOak, spatial_detections
 from test_serial_bridge import Pty
 
@@ -32,8 +33,9 @@ from skelcast.model.contract import FRAME_NS
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.node.clients import describe_message
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.protocol import decode
+from skelcast.node.protocol import decode, topic_prefix
 from skelcast.node.runner import Node
+from skelcast.node.transport import Publisher, Subscriber
 
 SHIPPED_MODEL = DEMO_CLIP.parents[1] / "weights" / "mhu_xyz_adaptive_narrow.onnx"  # config.toml's
 HOST0 = 1_700_000_000_000_000_000  # epoch ns, on the 25 Hz grid
@@ -350,3 +352,57 @@ def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_withi
     assert final["input"]["state"] == "flowing" and final["dropped_stale"] == 0
     assert (f"depthai: clock re-synchronised (OAK device {FAKE_ID} reconnected: its clock began again): offset moved "
             "+103.400 s") in caplog.messages
+
+
+def test_subscribers_that_never_read_hold_nothing_up(forecaster, fake_clock, demo_frames):
+    """50 subscribers that never read: 45 planners (CONFLATE: their socket takes everything, keeping the newest)
+    and 5 sockets of every message whose buffers are full (the node's queue to them fills and drops): the node's
+    sends never wait or fail, and a planner reading beside them gets every forecast, in order. What they cost in
+    time is a benchmark's question (python -m skelcast.node.publish_bench), not this test's."""
+    publisher = Publisher("tcp://127.0.0.1:*")
+    idle = [Subscriber(publisher.endpoint, "forecast") for _ in range(45)]
+    full = [zmq.Context.instance().socket(zmq.SUB) for _ in range(5)]
+    for socket in full:
+        socket.setsockopt(zmq.RCVHWM, 1)
+        socket.setsockopt(zmq.RCVBUF, 4096)
+        socket.setsockopt(zmq.SUBSCRIBE, b"")
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.connect(publisher.endpoint)
+    planner = Subscriber(publisher.endpoint, "forecast", conflate=False)
+    seqs, done = [], threading.Event()
+
+    def read():
+        while not done.is_set() or planner._socket.poll(0):
+            message = planner.receive(timeout_s=0.05)
+            if message is not None:
+                seqs.append(message[1]["seq"])
+
+    reader = threading.Thread(target=read)
+    try:
+        time.sleep(0.5)  # every subscription reaches the publisher (a PUB socket drops what no subscriber wants)
+        for _ in range(300):  # what fills the full ones' buffers: 20 MB of another topic than the planners', paced
+            publisher.send(topic_prefix("meta") + bytes(65536))  # so that the node's queue to them keeps draining
+            time.sleep(0.001)
+        reader.start()
+        clock = fake_clock(HOST0)
+        node = Node(SerialBridgeDriver("/dev/ttyFAULTS"), forecaster, publisher, SensorTransform.identity(),
+                    clock=clock)
+        for k, frame in enumerate(demo_frames[:250]):
+            clock.now = arrival(k)
+            node.step([dataclasses.replace(frame, capture_time_ns=HOST0 + k * FRAME_NS,
+                                           positions=frame.positions.copy())], clock.now)
+        time.sleep(0.5)  # what is on its way arrives
+        held = []  # the forecasts each full socket got
+        for socket in full:
+            held.append(0)
+            while socket.poll(50):
+                held[-1] += socket.recv().startswith(topic_prefix("forecast"))
+    finally:
+        done.set()
+        reader.join(timeout=5)
+        for socket in [planner, *idle, *full]:
+            socket.close()
+        publisher.close()
+    assert node.counters["published"] >= 200 and node.counters["errors"] == 0
+    assert seqs == list(range(node.seq)), (len(seqs), node.seq)
+    assert max(held) < node.seq, held  # dropped for them, not waited for

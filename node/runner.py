@@ -99,7 +99,7 @@ class Node:
                  max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, timer_clock=time.monotonic_ns,
                  recorder=None, queue_wait_s=0.01,
                  max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
-                 expert_learning_rate=20.0, expert_memory_s=20.0, plausibility=None, state_path=None):
+                 expert_learning_rate=2.0, expert_memory_s=2.0, plausibility=None, state_path=None):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.plausibility = plausibility or Plausibility()  # refuses impossible frames, joints and forecasts

@@ -158,7 +158,7 @@ def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     ("loop = true", "loop = 1", "[driver] loop must be bool, got int 1"),
     ('level = "INFO"', 'level = "LOUD"', "[logging] level must be one of"),
     ("threads = 1", "threads = 1\nthread = 2", "unknown key [model] thread (known: path, threads)"),
-    ('path = "package:model/weights/mhu_xyz_adaptive_narrow.onnx"', 'path = ""', "[model] path must not be empty"),
+    ('path = "package:model/weights/mhu_xyz_adaptive_real_lean.onnx"', 'path = ""', "[model] path must not be empty"),
     ('kind = "replay"', 'kind = "oak"', "[driver] kind must be one of ['replay', 'serial', 'depthai']"),
     ("depthai_fps = 10.0", 'depthai_fps = "25"', "[driver] depthai_fps must be float"),
     ("min_history = 8", "min_history = 8.5", "[node] min_history must be int, got float 8.5"),

@@ -92,7 +92,7 @@ def test_the_camera_option_replays_what_a_camera_feeds_and_the_default_model_kee
     truth, observed = np.stack([f.positions for f in frames]), np.stack([f.positions for f in seen])
     assert [(f.capture_time_ns, f.track_id) for f in seen] == [(f.capture_time_ns, f.track_id) for f in frames]
     assert np.isnan(observed).any() and 0.005 < np.nanmean(np.abs(observed - truth)) < 0.2
-    default = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz_adaptive_narrow.onnx"
+    default = Path(__file__).resolve().parents[1] / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
     check = run_dropout_check(default, [short_clip], camera_noise=0.02)
     assert "through a camera with 0.02 depth noise" in str(check).splitlines()[0]
     plain, dropped = check.replays

@@ -111,3 +111,16 @@ def test_pose_checks_measure_a_drift_from_a_held_pose_and_a_present_behind_the_l
     assert checks["last_to_next"] == pytest.approx(20.0, abs=0.01)  # 0.5 m/s over one 40-ms tick
     assert checks["present_to_next"] == pytest.approx(40.0, abs=0.01)
     assert checks["present_to_last"] == pytest.approx(20.0, abs=0.01)
+
+
+def test_the_default_model_beats_holding_the_pose_on_the_real_test_split(real_root):
+    from skelcast.model.evaluate_real import evaluate_real_model
+
+    default = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"  # config.toml's
+    result, _ = evaluate_real_model(default, real_root)
+    pooled = result["pooled"]
+    assert all(m < z for m, z in zip(pooled["model"], pooled["zero_velocity"], strict=True))
+    assert pooled["model"][-1] < 0.9 * pooled["zero_velocity"][-1]  # docs/results.md: 0.88
+    for source, checks in result["pose_checks"].items():
+        assert checks["still_moved"] < 0.5, source  # a held pose stays
+        assert checks["present_to_next"] < checks["last_to_next"] + 1.0, source

@@ -42,7 +42,7 @@ print(node.forecaster.name, node.driver.name, "torch" in sys.modules)
 def test_the_node_builds_and_evaluation_imports_without_torch_onnx_matplotlib_depthai_or_foxglove(tmp_path):
     result = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS], cwd=tmp_path, capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.split() == ["mhu_xyz_adaptive_narrow", "replay", "False"]
+    assert result.stdout.split() == ["mhu_xyz_adaptive_real_lean", "replay", "False"]
 
 
 def test_no_top_level_model_node_or_drivers_package_is_installed(tmp_path):

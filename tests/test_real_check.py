@@ -11,7 +11,7 @@ import pytest
 from skelcast.node.real_check import run_real_check
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "model" / "weights" / "mhu_xyz_adaptive_narrow.onnx"
+MODEL = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
 
 
 def test_the_published_forecast_is_no_worse_than_the_better_expert_on_a_real_sensor(real_root):

@@ -380,11 +380,11 @@ def random_camera(rng):
 
 # A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
 # canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
-# bones), and of 95 % of the CMU windows by under 0.3 mm (a few reach 0.9 mm, the 120 -> 25 Hz
-# resampling's doing). A stereo camera's keypoints give 9 mm and more even without depth noise
-# (model/sensor.py at 0 %; 23 mm at 2 %). Real Kinect trackers smooth their joints over time and keep
-# bones steadier than that: the median window of each folder of ../shared/data/real changes them by
-# 1.9-13 mm, but 5 % of SBU's by under 0.4 mm; on those the camera part, trained on real recordings too,
+# bones), and of every CMU window by under 0.9 mm (the 120 -> 25 Hz resampling's doing; those over
+# RIGID_BONES_M blend towards the camera part). A stereo camera's keypoints give 9 mm and more even
+# without depth noise (model/sensor.py at 0 %; 23 mm at 2 %). Real Kinect trackers smooth their joints over time and keep
+# bones steadier than that, yet over 95 % of the windows of ../shared/data/real change them by more than
+# CAMERA_BONES_M (tests/test_positions.py); on the rest the camera part, trained on real recordings too,
 # forecasts better than the mocap part (docs/results.md, "Real depth cameras"). Between the two bounds the
 # forecasts are blended.
 RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
@@ -394,10 +394,10 @@ RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
 # noise partly from bones changing length. Real Kinect trackers smooth their joints over time yet let bones
 # change length, and there that estimate is farther from the next observation than the raw last one
 # (docs/results.md, "Real depth cameras"). What tells the two apart is how rough the joint paths are: the
-# mean third difference over FIT_FRAMES is under 48 mm in 95 % of the real windows, over 63 mm in 95 % of
-# subject 11's windows through the simulated camera even without depth noise. Below SMOOTH_PATHS_M the
-# camera part's forecast starts from the last observation, above NOISY_PATHS_M from its present, blended
-# in between.
+# mean third difference over FIT_FRAMES is under NOISY_PATHS_M in over 95 % of the real windows and over
+# it in over 95 % of subject 11's windows through the simulated camera even without depth noise
+# (tests/test_positions.py). Below SMOOTH_PATHS_M the camera part's forecast starts from the last
+# observation, above NOISY_PATHS_M from its present, blended in between.
 SMOOTH_PATHS_M, NOISY_PATHS_M = 0.05, 0.06
 
 
@@ -410,11 +410,11 @@ def path_roughness(history):
 
 
 # A held pose (a person or a mocap skeleton standing perfectly still, or a driver repeating its last frame)
-# carries no motion to forecast, yet both parts move a held real pose by 30-80 mm in 400 ms, pulling an
-# unfamiliar posture towards the training subjects' (training on held poses, [augment] still_prob, only
-# took the camera part from 57 to 48 mm). So a window whose joints move under STILL_JOINTS_M a frame is
-# forecast to stay, one over MOVING_JOINTS_M as the parts forecast it, blended in between. Under 0.6 % of
-# subject 11's windows and none of ../shared/data/real's move under 0.5 mm a frame.
+# carries no motion to forecast, yet the parts move a held real pose by 34-83 mm in 400 ms, pulling an
+# unfamiliar posture towards the training subjects' (training on held poses, [augment] still_prob, left
+# the camera part moving them 34-58 mm). So a window whose joints move under STILL_JOINTS_M a frame is
+# forecast to stay, one over MOVING_JOINTS_M as the parts forecast it, blended in between. Under 1 % of
+# subject 11's windows and of ../shared/data/real's move under MOVING_JOINTS_M (tests/test_positions.py).
 STILL_JOINTS_M, MOVING_JOINTS_M = 0.00025, 0.0005
 
 

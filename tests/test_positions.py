@@ -455,3 +455,30 @@ def test_the_combined_model_forecasts_a_held_pose_to_stay(h36m_root):
     torch.testing.assert_close(present[0], sequence[-1])
     torch.testing.assert_close(forecast[1:], moving)
     assert (forecast[1] - sequence[-1]).abs().max() > 0.01  # a walk is forecast to move
+
+
+def test_the_routing_bounds_separate_what_docs_results_says_they_do(h36m_root, real_root):
+    """The shares that model/positions.py's routing constants rest on (docs/results.md, "Real depth cameras")."""
+    from skelcast.model.evaluate_real import real_windows
+    from skelcast.model.positions import (
+        CAMERA_BONES_M,
+        MOVING_JOINTS_M,
+        NOISY_PATHS_M,
+        STILL_JOINTS_M,
+        bone_length_jitter,
+        joint_motion,
+        path_roughness,
+    )
+    from skelcast.model.sensor import Camera, observe
+
+    s11 = np.concatenate([np.stack([s[i:i + 30] for i in range(0, len(s) - 30, 10)]) for s in (
+        h36m_positions(f) for f in sorted((h36m_root / "S11").glob("*_1.txt.gz")))]).astype(np.float32)
+    camera = observe(s11, np.random.default_rng(0), Camera.for_evaluation(0.0))
+    real = np.concatenate([w[:, :30] for w in real_windows(real_root, "all").values() if len(w)])
+    measure = lambda f, windows: f(torch.from_numpy(np.nan_to_num(windows)).float()).numpy()
+    assert (measure(path_roughness, camera) > NOISY_PATHS_M).mean() > 0.95  # the simulated camera: noisy paths
+    assert (measure(path_roughness, real) < NOISY_PATHS_M).mean() > 0.95  # real trackers: smooth ones
+    assert (measure(joint_motion, s11) < MOVING_JOINTS_M).mean() < 0.01  # a held pose is rare in mocap...
+    assert (measure(joint_motion, real) < MOVING_JOINTS_M).mean() < 0.01  # ...and on a real tracker
+    assert (measure(joint_motion, real) < STILL_JOINTS_M).sum() == 0
+    assert (measure(bone_length_jitter, real) > CAMERA_BONES_M).mean() > 0.95  # real windows: the camera part

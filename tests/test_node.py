@@ -549,7 +549,7 @@ def test_frames_of_the_wrong_shape_are_logged_at_most_once_a_second(stepped_node
         frame.positions = frame.positions[:16]
     counters = drive(stepped_node(Collect()), frames)
     assert counters["errors"] == 100
-    warnings = [r.getMessage() for r in caplog.records if r.name == "skelcast.node.runner"]
+    warnings = [r.getMessage() for r in caplog.records if r.name == "skelcast.node.runner" and r.levelno == logging.WARNING]
     assert [w.split(" (")[-1] for w in warnings] == ["1 such frames so far)", "26 such frames so far)",
                                                      "51 such frames so far)", "76 such frames so far)"]
     assert warnings[0] == "dropped a frame of track 1: positions must be (17, 3), got (16, 3) (1 such frames so far)"

@@ -37,7 +37,7 @@ from skelcast.node.protocol import decode, topic_prefix
 from skelcast.node.runner import Node
 from skelcast.node.transport import Publisher, Subscriber
 
-SHIPPED_MODEL = DEMO_CLIP.parents[1] / "weights" / "mhu_xyz_adaptive_narrow.onnx"  # config.toml's
+SHIPPED_MODEL = DEMO_CLIP.parents[1] / "weights" / "mhu_xyz_adaptive_real_lean.onnx"  # config.toml's
 HOST0 = 1_700_000_000_000_000_000  # epoch ns, on the 25 Hz grid
 ARRIVAL_NS = 3_000_000  # a frame arrives this long after the bridge captured it
 FAULT = 60  # the tick of the first frame a fault touches (2.4 s in: forecasts are flowing)

@@ -17,9 +17,10 @@ from skelcast.node.transport import Subscriber
 
 @pytest.fixture
 def node(tmp_path, shipped_config, free_endpoint, skelcast):
-    """`skelcast run` of the shipped config on a free port, its replay not looping, recording its session."""
+    """`skelcast run` of the shipped config on a free port, its replay not looping, recording its session, and
+    publishing the model's forecast unmixed (the mixture with the baselines is tests/test_experts.py's)."""
     config = shipped_config({"publish.endpoint": free_endpoint, "driver.loop": False,
-                             "record.path": f"{tmp_path}/session-{{start}}.mcap"})
+                             "record.path": f"{tmp_path}/session-{{start}}.mcap", "node.expert_learning_rate": 0.0})
     return free_endpoint, skelcast.start("run", "--config", config), tmp_path, skelcast
 
 

@@ -138,7 +138,7 @@ def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
     rng = np.random.default_rng(7)
     fixed = np.stack([s[i:i + 40] for s in trainer.sequences[:8] for i in rng.integers(0, len(s) - 40, 8)])
     augmentation = {"noise_m": 0.0, "missing_prob": 0.0, "scale_min": 1.0, "scale_max": 1.0, "camera_prob": 0.0,
-                    "short_history_prob": 0.0, "min_history": 30, "clean_prob": 0.0}
+                    "short_history_prob": 0.0, "min_history": 30, "clean_prob": 0.0, "still_prob": 0.0}
 
     def fixed_loss():
         saved = trainer.config["augment"]

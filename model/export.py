@@ -38,6 +38,7 @@ from skelcast.model.radius import (
 )
 from skelcast.model.recording import load_frames
 from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.safety import fit_safety_scores, safety_metadata
 
 
 class _FixedHorizon(torch.nn.Module):
@@ -130,6 +131,17 @@ def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=Non
                                     "subaction 1, clean and through the simulated camera (model/sensor.py)" + real,
         "window_radius_checks": json.dumps(fit.checks)})
     return fit
+
+
+def write_safety_scores(path, h36m_root, threads=2):
+    """Measure a positions model file's whole-body calibration scores (model/safety.py fit_safety_scores) and write
+    them into its metadata; returns the sorted scores."""
+    forecaster = OnnxForecaster(path, threads=threads)
+    contract = forecaster.contract()
+    scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
+                               h36m_root)
+    _add_metadata(path, safety_metadata(scores))
+    return scores
 
 
 def export_positions_onnx(checkpoint, out, radius, radius_count, validation, calibration):

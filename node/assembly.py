@@ -86,7 +86,7 @@ def build_node(config, driver_kind=None, port=None):
                 recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],
                 radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"],
                 expert_learning_rate=n["expert_learning_rate"], expert_memory_s=n["expert_memory_s"],
-                state_path=n["state_path"],
+                state_path=n["state_path"], miss_rate=config["safety"]["miss_rate"],
                 plausibility=Plausibility(n["workspace_xy_m"], n["workspace_z_min_m"], n["workspace_z_max_m"],
                                           n["max_joint_speed_m_s"]))
     return node, publisher

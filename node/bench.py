@@ -158,6 +158,7 @@ class _TimedForecaster:
         self._forecaster, self.calls = forecaster, []
         self.horizon, self.radius, self.describe = forecaster.horizon, forecaster.radius, forecaster.describe
         self.takes_missing, self.window_radius = forecaster.takes_missing, forecaster.window_radius
+        self.safety_scores = forecaster.safety_scores
         self.cost = forecaster.cost
 
     def __call__(self, history):

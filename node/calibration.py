@@ -28,12 +28,17 @@ swapped track id) from inflating every margin without end, the lower bound stops
 motion from shrinking the model's validated radius to nothing just before a hard one. The truth the node
 scores against is what the sensor saw, so the radius covers the observed joints, sensor noise included.
 `state()` and `load()` carry the window and alpha across a restart (`[node] state_path`).
+
+BodyCalibration is the whole-body set's one scale: a rolling conformal quantile of forecasts' largest normalised
+errors, for a planner that needs the whole person inside with a small stated miss rate.
 """
 
 import math
+from collections import deque
 
 import numpy as np
 
+from skelcast.model.safety import conformal_quantile
 from skelcast.node.messages import RadiusCalibrationStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0
@@ -142,3 +147,53 @@ class RadiusCalibration:
                 raise ValueError(f"radius calibration state: step {k}'s scores are not finite non-negative numbers")
             self._append(k, values, flags)
         self._scale = self._scales()
+
+
+BODY_WINDOW = 20_000  # forecasts behind the whole-body quantile: 13 minutes of one person, 20 misses at 1e-3
+# While too few scores give a finite quantile: wide (the shipped model's calibration scores need 13.4 at a miss rate
+# of 0.001, `skelcast fit-safety`), and with no guarantee.
+UNCALIBRATED_BODY_SCALE = 20.0
+
+
+class BodyCalibration:
+    """The whole-body set's scale from a rolling conformal quantile of forecasts' body scores (model/safety.py).
+
+    A published forecast's body score is its largest normalised error over the joints seen at its scored
+    steps (error over the model's per-window radius r, before the per-step scale); it is added when the
+    forecast's last step is scored. The scale q is the split conformal quantile at level 1 - miss_rate of the
+    last `window` body scores, starting from the model file's calibration scores (`skelcast fit-safety`,
+    subject 11) which the node's own push out as they come. The published `safety_radius` is q r.
+
+    What it guarantees: if the window's scores and the next forecast's are exchangeable, the next forecast
+    has a joint at a step outside its safety radius with probability at most miss_rate. A rolling quantile
+    rather than an adaptive step (RadiusCalibration): at miss rate 1e-3 a per-forecast correction of the level
+    learns from one miss in a thousand forecasts, far slower than the window follows a new sensor. Overlapping
+    forecasts of one track are not independent and a scene can drift faster than the window, so the guarantee
+    is approximate on live data; the window is long so that its quantile rests on about
+    window x miss_rate misses. Forecasts whose last step is never scored (a track lost or restarted) add
+    nothing. While fewer than model/safety.py min_scores(miss_rate) scores are held the scale is
+    UNCALIBRATED_BODY_SCALE, with no guarantee.
+    """
+
+    def __init__(self, miss_rate, prior_scores=(), window=BODY_WINDOW):
+        self.miss_rate = miss_rate
+        self.scores = deque(np.asarray(prior_scores, dtype=np.float64)[-window:].tolist(), maxlen=window)
+        self._scale = self._quantile()
+
+    @property
+    def scale(self):
+        return self._scale
+
+    def scaled(self, radius):
+        """(..., H, 17) float32 metres: the model's radius of a forecast times the whole-body scale."""
+        return (np.asarray(radius) * self._scale).astype(np.float32)
+
+    def _quantile(self):
+        quantile = conformal_quantile(self.scores, self.miss_rate)
+        return UNCALIBRATED_BODY_SCALE if math.isinf(quantile) else quantile
+
+    def add(self, scores):
+        """Add finished forecasts' body scores, oldest first."""
+        if len(scores):
+            self.scores.extend(float(s) for s in scores)
+            self._scale = self._quantile()

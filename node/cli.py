@@ -208,6 +208,26 @@ def cmd_lean(args):
     return 0
 
 
+def cmd_fit_safety(args):
+    """Measure a positions model file's whole-body calibration scores and write them into its metadata (needs
+    onnx; run after fit-radius, whose per-window radius the scores are normalised by).
+
+    The scores are of Human3.6M subject 11's subaction-2 windows (held out of training and of the per-window
+    radius fit), as mocap and through the simulated camera; printed: how many, and the whole-body scale the node
+    starts from at each miss rate (model/safety.py).
+    """
+    from skelcast.model.export import write_safety_scores  # onnx: only for this command
+    from skelcast.model.safety import REPORTED_MISS_RATES, conformal_quantile
+
+    config = load_config(args.config)
+    scores = write_safety_scores(args.model, args.h36m_root or config["data"]["h36m_root"], args.threads)
+    print(f"{len(scores)} body scores (largest normalised error of a forecast) of subject 11, subaction 2")
+    for miss_rate in REPORTED_MISS_RATES:
+        print(f"  miss rate {miss_rate:g}: whole-body scale {conformal_quantile(scores, miss_rate):.3f} x the radius")
+    print(f"wrote the calibration scores into {args.model}")
+    return 0
+
+
 def cmd_fit_radius(args):
     """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
 
@@ -639,6 +659,10 @@ def build_parser():
     p.add_argument("--real", type=Path, metavar="ROOT", help="also fit on the train split of the real depth-camera "
                    "recordings under ROOT (../shared/data/real) and check on its test split")
     p.add_argument("--json", type=Path, help="also write the checks as JSON here")
+    data_options(p, threads=2)
+
+    p = add("fit-safety", cmd_fit_safety, "measure whole-body calibration scores into a positions model file")
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model (rewritten in place)")
     data_options(p, threads=2)
 
     p = add("report", cmd_report, "markdown tables of evaluate --json results")

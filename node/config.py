@@ -86,6 +86,9 @@ SCHEMA = {
     "ros2": {
         "frame_id": Key(str),
     },
+    "safety": {
+        "miss_rate": Key(float),
+    },
 }
 
 
@@ -130,6 +133,8 @@ RANGES = {
     ("separation", "intrusion_distance_m"): (0.0, 2.0),
     ("separation", "sensing_uncertainty_m"): (0.0, 1.0),
     ("separation", "robot_uncertainty_m"): (0.0, 1.0),
+    # 0 has no finite set; below 1e-4 the node's window (node/calibration.py BODY_WINDOW) holds under two misses.
+    ("safety", "miss_rate"): (0.0001, 0.5),
 }
 
 # (smaller, larger): each pair of (section, key) whose first value must be below the second.

@@ -7,7 +7,8 @@ makes one forecast when it loads a file, of a person standing still, so outputs 
 metadata says, or NaN, are found then, not at the first person. A model
 that takes missing joints (`takes_missing`) accepts NaN in `history`; one that estimates the present pose
 also has the output `present` [N, 17, 3]. A file with `window_radius` metadata gives each window its own
-radius (model/window_radius.py); without it every window gets `radius_m`.
+radius (model/window_radius.py); without it every window gets `radius_m`. A file with `safety_scores` metadata
+(`skelcast fit-safety`, model/safety.py) carries the body scores the node's whole-body set starts from.
 """
 
 import hashlib
@@ -17,6 +18,7 @@ import numpy as np
 
 from skelcast.model.contract import HISTORY, ModelFileError, input_shape
 from skelcast.model.runtime import OnnxForecaster
+from skelcast.model.safety import read_safety_scores
 from skelcast.model.skeleton import expmap_positions
 
 # The Human3.6M rest pose with its feet on the floor (z = 0): the person of the forecast made at load.
@@ -34,6 +36,10 @@ class PositionsForecaster:
         self.horizon, self.radius = contract.horizon, contract.radius_m
         self.window_radius = contract.window_radius  # (N, 30, 17, 3) seen joints -> (N, H, 17) radii, or None
         self.takes_missing = contract.takes_missing  # NaN in `history` for unseen joints and ticks
+        try:
+            self.safety_scores = read_safety_scores(self.model.metadata)  # (n,) calibration body scores, or empty
+        except ValueError as exc:
+            raise ModelFileError(f"{where}: {exc}") from None
         self.estimates_present = "present" in self.model.outputs
         # {part: {"flops_per_window", "weight_bytes"}} of a lean file (skelcast lean), for the bench; or None
         self.cost = json.loads(self.model.metadata["cost"]) if "cost" in self.model.metadata else None

@@ -8,6 +8,10 @@ decoded by node/transport.py's Subscriber (arrays as numpy) or straight from msg
   a capsule per bone (the 16 parent-child edges of the canonical skeleton, `BONES`) whose radius is the
   larger of its two joints' published radii plus the bone's body thickness (`BONE_THICKNESS_M`), and a
   sphere per joint of radius its published radius plus the joint's thickness (`JOINT_THICKNESS_M`).
+  `forecast_volume(person, "safety_radius")` builds the same shapes from the whole-body set (docs/protocol.md
+  "The whole-body set"): a bone's true segment lies within the larger of its joints' radii of the forecast
+  segment whenever both true joints lie in their spheres (each point of a segment is the same mix of its ends),
+  so the capsules hold the whole body whenever the joints' spheres hold the joints.
   `body_volume(person)` is the same shapes around the observed pose with no radius: the body now.
 - `Robot`: the robot's geometry as points and capsule links (a point is a link of length and radius 0).
 - `distance(volume, robot)`: per step, the least distance from the robot to the volume, and the step
@@ -164,9 +168,14 @@ def shapes(positions, radius):
     return Volume(bones, joints)
 
 
-def forecast_volume(person):
-    """The Volume a person map's forecast may occupy: H steps, inflated by its published radius."""
-    return shapes(person_array(person, "forecast"), person_array(person, "radius"))
+RADIUS_KEYS = ("radius", "safety_radius")  # a person's per-joint radius and its whole-body set
+
+
+def forecast_volume(person, radius_key="radius"):
+    """The Volume a person map's forecast may occupy: H steps, inflated by its `radius_key` (one of RADIUS_KEYS)."""
+    if radius_key not in RADIUS_KEYS:
+        raise ValueError(f"radius_key must be one of {RADIUS_KEYS}, got {radius_key!r}")
+    return shapes(person_array(person, "forecast"), person_array(person, radius_key))
 
 
 def body_volume(person):

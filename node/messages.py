@@ -66,6 +66,8 @@ class Person:
     origin_ns: int  # the grid tick this forecast starts from (older than the message's while coasting)
     history_ticks: int = HISTORY  # of the window's ticks, those seen (fewer: a warm start or a hole)
     present: np.ndarray = field(default=None, metadata=OPTIONAL)  # <f4 (17, 3): the model's denoised present pose
+    # <f4 (H, 17) metres: the whole-body set, the model's radius x the node's whole-body scale (node/calibration.py)
+    safety_radius: np.ndarray = field(default=None, metadata=OPTIONAL)
 
     def with_state(self, state):
         return replace(self, state=state)
@@ -101,6 +103,7 @@ class Meta(_Message):
     horizon: int
     dt_s: float = DT_S
     model: dict
+    miss_rate: float  # [safety] miss_rate: what each forecast's safety_radius is made for
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,9 @@ driver), and status `input` says when for a second everything that arrived was d
 Each forecast's radius is the model's for that window (model/window_radius.py: wider for a fast, noisy,
 holed or short history), and every published forecast is scored when its steps' truth arrives, the
 radius rescaled online to cover `radius_target_coverage` of the joints at each step
-(node/calibration.py); each track keeps its last H forecasts for that (H the horizon: an older one has
+(node/calibration.py). Each forecast also gets a whole-body set, `safety_radius`: the model's radius times one
+scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised errors (node/calibration.py
+BodyCalibration), so that the whole person over the whole horizon lies inside it but for that miss rate. Each track keeps its last H forecasts for that (H the horizon: an older one has
 no step left), and a lost track's go with it.
 """
 
@@ -52,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skelcast.model.contract import FRAME_NS, JOINT_NAMES
-from skelcast.node.calibration import RadiusCalibration
+from skelcast.node.calibration import BodyCalibration, RadiusCalibration
 from skelcast.node.experts import ExpertMixture, baseline_forecasts
 from skelcast.node.input_health import InputHealth
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
@@ -84,10 +86,17 @@ def collected_between_ticks():
 
 
 @dataclass
+class BodyScore:
+    """One published forecast's largest normalised error over its steps scored so far."""
+
+    value: float = 0.0
+
+
+@dataclass
 class Track:
     buffer: TrackBuffer
     # The last H forecasts published, to score as their steps' ticks arrive: (Person, the model's radius (H, 17)
-    # before the online scale, the experts' forecasts (E, H, 17, 3)).
+    # before the online scale, the experts' forecasts (E, H, 17, 3), its BodyScore).
     published: deque
     state: str = "tracked"
     last_arrival_ns: int = 0  # timer clock
@@ -99,7 +108,7 @@ class Node:
                  max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, timer_clock=time.monotonic_ns,
                  recorder=None, queue_wait_s=0.01,
                  max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
-                 expert_learning_rate=2.0, expert_memory_s=2.0, plausibility=None, state_path=None):
+                 expert_learning_rate=2.0, expert_memory_s=2.0, plausibility=None, state_path=None, miss_rate=0.001):
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
         self.plausibility = plausibility or Plausibility()  # refuses impossible frames, joints and forecasts
@@ -108,6 +117,7 @@ class Node:
         self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
         self.calibration = RadiusCalibration(forecaster.horizon, radius_target_coverage, radius_learning_rate)
         self.experts = ExpertMixture(forecaster.horizon, expert_learning_rate, expert_memory_s)
+        self.body = BodyCalibration(miss_rate, forecaster.safety_scores)
         self.state_path = state_path  # what the node learned of its sensor, kept across restarts (None: not kept)
         self._next_state_ns = None
         if state_path is not None:
@@ -295,8 +305,8 @@ class Node:
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
                 forecast=predicted, radius=radius, origin_ns=tick_ns, history_ticks=snapshot["history_ticks"],
-                present=present_pose)
-            entry = (track.person, model_radii[k], experts[:, k])
+                present=present_pose, safety_radius=self.body.scaled(model_radii[k]))
+            entry = (track.person, model_radii[k], experts[:, k], BodyScore())
             # A later frame of this batch may already hold the truth of its first steps.
             for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
                 self._due(track, truth_tick, [entry], due)
@@ -323,20 +333,34 @@ class Node:
         truth = track.buffer.seen_at(tick_ns)
         if truth is None:  # the track restarted since
             return
-        for person, model_radius, experts in forecasts:
+        for person, model_radius, experts, body_score in forecasts:
             step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k: origin + (k + 1) dt
             if 0 <= step < len(person.forecast):
                 due.append((step, person.forecast[step], person.radius[step], model_radius[step], experts[:, step],
-                            *truth))
+                            body_score, *truth))
 
     def _score(self, due):
-        """Score the `due` forecast steps against their truth: one call each to the radius calibration and the
-        expert mixture, for all tracks."""
+        """Score the `due` forecast steps against their truth: one call each to the radius calibration, the
+        expert mixture and the whole-body calibration, for all tracks."""
         if due:
-            steps, predicted, radius, model_radius, experts, truth, seen = zip(*due)
+            steps, predicted, radius, model_radius, experts, body_scores, truth, seen = zip(*due)
             steps, predicted, truth, seen = np.array(steps), np.stack(predicted), np.stack(truth), np.stack(seen)
-            self.calibration.score(steps, predicted, np.stack(radius), np.stack(model_radius), truth, seen)
+            model_radius = np.stack(model_radius)
+            self.calibration.score(steps, predicted, np.stack(radius), model_radius, truth, seen)
             self.experts.score(steps, np.stack(experts), predicted, truth, seen)
+            self._score_bodies(steps, predicted, model_radius, truth, seen, body_scores)
+
+    def _score_bodies(self, steps, predicted, model_radius, truth, seen, body_scores):
+        """Raise each scored forecast's BodyScore to its largest normalised error at the seen joints of this step;
+        a forecast whose last step this is hands its score to the whole-body calibration."""
+        normalised = np.linalg.norm(predicted - truth, axis=-1) / np.maximum(model_radius, 1e-6)
+        worst = np.where(seen & np.isfinite(normalised), normalised, 0.0).max(axis=1)
+        finished = []
+        for step, value, body_score in zip(steps.tolist(), worst.tolist(), body_scores):
+            body_score.value = max(body_score.value, value)
+            if step == self.forecaster.horizon - 1:
+                finished.append(body_score.value)
+        self.body.add(finished)
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()
@@ -417,7 +441,7 @@ class Node:
             self.counters["errors"] += 1
 
     def meta(self):
-        return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe())
+        return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe(), miss_rate=self.body.miss_rate)
 
     def status(self, timer_ns):
         seconds = max((timer_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None

@@ -181,7 +181,7 @@ def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
                                          "node.radius_target_coverage": 0.9, "node.radius_learning_rate": 0.05,
                                          "node.workspace_xy_m": 20.0, "node.workspace_z_min_m": -1.0,
                                          "node.workspace_z_max_m": 3.0, "node.max_joint_speed_m_s": 30.0,
-                                         "publish.endpoint": free_endpoint}))
+                                         "safety.miss_rate": 0.01, "publish.endpoint": free_endpoint}))
     node, publisher = build_node(config)
     try:
         assert (node.max_gap_ns, node.min_history) == (300_000_000, 5)
@@ -189,6 +189,7 @@ def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
         assert (plausibility.workspace_xy_m, plausibility.workspace_z_m, plausibility.max_joint_speed_m_s) == (
             20.0, (-1.0, 3.0), 30.0)
         assert (node.calibration.target_coverage, node.calibration.learning_rate) == (0.9, 0.05)
+        assert node.body.miss_rate == 0.01 and node.meta().miss_rate == 0.01
     finally:
         publisher.close()
 
@@ -234,6 +235,10 @@ def test_the_shipped_config_fixture_edits_what_is_there_and_fails_on_what_is_not
     ({"model.threads": -2}, "[model] threads must be 1 to 256, got -2"),
     ({"node.workspace_z_max_m": -4.0}, "[node] workspace_z_max_m (-4.0) must be above [node] workspace_z_min_m (-3.0)"),
     ({"node.max_joint_speed_m_s": 1.0}, "[node] max_joint_speed_m_s must be 10.0 to 1000.0, got 1.0"),
+    ({"safety.miss_rate": 0.0}, "[safety] miss_rate must be 0.0001 to 0.5, got 0.0"),
+    ({"safety.miss_rate": 0.9}, "[safety] miss_rate must be 0.0001 to 0.5, got 0.9"),
+    ({"safety.miss_rate": float("nan")}, "[safety] miss_rate must be a finite number, got nan"),
+    ({"safety.miss_rate": "0.001"}, "[safety] miss_rate must be float"),
 ])
 def test_impossible_values_are_refused_naming_the_key_the_value_and_what_is_allowed(shipped_config, edits, message):
     path = shipped_config(edits)

@@ -150,6 +150,7 @@ class DriftingModel:
     """A model that invents motion: a still person forecast drifting 0.5 m/s along x, radius 0.05 m."""
 
     horizon, takes_missing, window_radius = 10, False, None
+    safety_scores = np.zeros(0)  # no calibration scores: the node starts its whole-body set uncalibrated
     radius = np.full((10, 17), 0.05, np.float32)
 
     def describe(self):

@@ -17,6 +17,7 @@ from skelcast.node.geometry import (
     capsule_distance,
     distance,
     forecast_volume,
+    segment_closest,
     segment_distance,
     valid_until_ns,
 )
@@ -183,3 +184,38 @@ def test_valid_until_is_the_origin_plus_the_horizon():
     person = forecast_person(origin_ns=5 * FRAME_NS)
     assert valid_until_ns(person) == 15 * FRAME_NS
     assert valid_until_ns(raw_person(person)) == 15 * FRAME_NS
+
+
+def test_the_volume_is_built_from_the_whole_body_set_when_asked_and_refuses_other_keys():
+    person = forecast_person() | {"safety_radius": np.full((10, 17), 0.5, np.float32)}
+    volume = forecast_volume(raw_person(person), "safety_radius")
+    thickness = np.array([JOINT_THICKNESS_M[name] for name in CANONICAL_JOINTS])
+    np.testing.assert_allclose(volume.joints.radius, 0.5 + np.broadcast_to(thickness, (10, 17)), rtol=1e-6)
+    bone_thickness = [BONE_THICKNESS_M[CANONICAL_JOINTS[p], CANONICAL_JOINTS[c]] for p, c in BONES]
+    np.testing.assert_allclose(volume.bones.radius, 0.5 + np.broadcast_to(bone_thickness, (10, 16)), rtol=1e-6)
+    with pytest.raises(ValueError, match="radius_key must be one of"):
+        forecast_volume(person, "confidence")
+
+
+def test_a_bone_lies_in_its_capsule_whenever_its_two_joints_lie_in_their_spheres():
+    """The capsule-holds-spheres property: true joints anywhere inside their (random, unequal) spheres put every
+    point of the true bone within the capsule's radius, less its thickness, of the forecast bone."""
+    rng = np.random.default_rng(7)
+    person = forecast_person(seed=3)
+    radius = rng.uniform(0.01, 0.6, (10, 17))
+    volume = forecast_volume(person | {"safety_radius": radius.astype(np.float32)}, "safety_radius")
+    direction = rng.normal(size=(500, 10, 17, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    # On the sphere's surface (the worst case) or inside it.
+    depth = np.where(rng.random((500, 10, 17, 1)) < 0.5, 1.0, rng.random((500, 10, 17, 1)))
+    truth = person["forecast"] + direction * depth * radius.astype(np.float32)[..., None]
+    mix = rng.random((500, 10, 16, 1))
+    points = (1 - mix) * truth[:, :, BONES[:, 0]] + mix * truth[:, :, BONES[:, 1]]  # (500, 10, 16, 3) on true bones
+    s, _ = segment_closest(volume.bones.start, volume.bones.end, points, points)
+    nearest = volume.bones.start + s[..., None] * (volume.bones.end - volume.bones.start)
+    reach = volume.bones.radius - np.array([BONE_THICKNESS_M[CANONICAL_JOINTS[p], CANONICAL_JOINTS[c]]
+                                            for p, c in BONES])
+    assert (np.linalg.norm(points - nearest, axis=-1) <= reach + 1e-6).all()
+    # With the smaller of the two radii some true bone would stick out: the larger one is what makes it hold.
+    smaller = np.minimum(radius[:, BONES[:, 0]], radius[:, BONES[:, 1]])
+    assert (np.linalg.norm(points - nearest, axis=-1) > smaller + 1e-6).any()

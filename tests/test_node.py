@@ -7,6 +7,7 @@ run the real threaded pump around it (Node.run).
 import dataclasses
 import json
 import logging
+import math
 import re
 import threading
 import time
@@ -23,7 +24,8 @@ from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.baselines import constant_velocity
 from skelcast.model.contract import ModelFileError, SkeletonFrame
 from skelcast.model.recording import RecordingWriter, read_forecasts, read_recording
-from skelcast.node.calibration import SCALE_MIN
+from skelcast.model.safety import conformal_quantile
+from skelcast.node.calibration import SCALE_MIN, UNCALIBRATED_BODY_SCALE
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
@@ -317,6 +319,7 @@ class KeepsInputs:
         self.forecaster, self.histories = forecaster, []
         self.horizon, self.radius, self.takes_missing = forecaster.horizon, forecaster.radius, forecaster.takes_missing
         self.window_radius, self.describe = forecaster.window_radius, forecaster.describe
+        self.safety_scores = forecaster.safety_scores
 
     def predict(self, history):
         self.histories.append(history.copy())
@@ -374,6 +377,7 @@ class NoisyStill:
     has its 95th percentile at `factor` times the model's radius of 0.1 m."""
 
     horizon, takes_missing, window_radius = 10, False, None
+    safety_scores = np.zeros(0)  # no calibration scores: the node starts its whole-body set uncalibrated
     radius = np.full((10, 17), 0.1, np.float32)
     CHI3_95 = 2.7955  # the 95th percentile of the length of a standard normal 3-vector
 
@@ -442,6 +446,27 @@ def test_a_forecast_is_scored_once_per_step_when_its_truth_arrives(stepped_node)
     node.step(frames[40:45], node.clock())  # five frames in one step: scored after their forecasts
     assert node.calibration.scored.tolist() == [17 * (15 - k) for k in range(10)]
     assert len(node.tracks[1].published) == 10  # bounded: the last horizon's worth
+
+
+def test_the_whole_body_set_is_the_conformal_quantile_of_the_finished_forecasts_body_scores(stepped_node):
+    """Each published safety_radius is the model's radius x the conformal quantile of the body scores of the
+    forecasts whose last step was scored before it (each score recomputed here from what was published)."""
+    out, miss_rate = Collect(), 0.01
+    node = stepped_node(out, forecaster=NoisyStill(1.0), miss_rate=miss_rate)
+    frames = still_frames(25 * 12)
+    drive(node, frames)
+    truth = frames[0].positions
+    fresh = [p for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
+    last_scored = frames[-1].capture_time_ns - 10 * 40_000_000  # later forecasts never had their last step
+    expected = [float((np.linalg.norm(p["forecast"] - truth, axis=-1) / 0.1).max())
+                for p in fresh if p["origin_ns"] <= last_scored]
+    np.testing.assert_allclose(list(node.body.scores), expected, rtol=1e-5)
+    for k, person in enumerate(fresh):  # forecast k was published after the scores of forecasts 0..k-10
+        quantile = conformal_quantile(expected[:max(k - 9, 0)], miss_rate)
+        scale = UNCALIBRATED_BODY_SCALE if math.isinf(quantile) else quantile
+        np.testing.assert_allclose(person["safety_radius"], np.full((10, 17), 0.1 * scale), rtol=1e-4)
+    assert out.kind("meta")[-1]["miss_rate"] == miss_rate
+    assert fresh[-1]["safety_radius"].min() < UNCALIBRATED_BODY_SCALE * 0.1  # calibrated by then
 
 
 def test_a_lost_tracks_pending_forecasts_are_dropped(stepped_node):
@@ -608,6 +633,7 @@ class Broken:
         self.forecaster, self.how = PositionsForecaster(MODEL), how
         self.horizon, self.radius, self.takes_missing = 10, self.forecaster.radius, False
         self.window_radius, self.describe = None, self.forecaster.describe
+        self.safety_scores = self.forecaster.safety_scores
 
     def predict(self, history):
         forecast = self.forecaster.predict(history)["forecast"]

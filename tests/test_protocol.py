@@ -187,6 +187,8 @@ def test_the_doc_reader_reads_the_forecast_stream_section():
     assert doc["status"]["input"].keys == ("state", "reason")
     assert doc["person"]["history_ticks"].type == "int" and not doc["person"]["history_ticks"].optional
     assert doc["person"]["present"] == Field("present", "array", "<f4", (17, 3), optional=True)
+    assert doc["person"]["safety_radius"] == Field("safety_radius", "array", "<f4", ("H", 17), optional=True)
+    assert doc["meta"]["miss_rate"].type == "float" and not doc["meta"]["miss_rate"].optional
     assert doc["status"]["radius_calibration"].keys == ("target_coverage", "scale", "coverage", "scored")
     assert doc["status"]["experts"].keys == ("experts", "learning_rate", "weights", "recent_error_m", "published_error_m",
                                              "scored")
@@ -282,6 +284,7 @@ def assert_stream_as_documented(messages):
 def test_what_the_node_sends_is_what_docs_protocol_md_says():
     person_fields, status_states = assert_stream_as_documented(node_messages())
     assert "present" not in person_fields  # the baseline model does not estimate it
+    assert "safety_radius" in person_fields  # optional for readers of older nodes; this node always sends it
     assert status_states == {"tracked", "coasting"}
     tracks = re.search(r"`tracks` \(map state -> count; (.*?)\), `driver`", " ".join(DOC.read_text().split()))[1]
     assert re.findall(r"`(\w+)`", tracks) == list(STATUS_TRACK_STATES)

@@ -35,7 +35,7 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from skelcast.model.recording import RecordingWriter
-from skelcast.node.messages import Forecast, Person
+from skelcast.node.messages import Forecast, Person, wire_map
 from skelcast.node.protocol import encode
 from skelcast.node.transport import Publisher, Subscriber
 
@@ -66,7 +66,8 @@ def cloud_array(line):
 
 def expected_points(body):
     """What docs/protocol.md says a forecast's cloud holds, worked out here: per tracked or coasting person, the
-    steps of its forecast still ahead of the message's origin, numbered from it, 17 joints each."""
+    steps of its forecast still ahead of the message's origin, numbered from it, 17 joints each, with its whole-body
+    set (the node publishes one for every person)."""
     rows = []
     for person in body["people"]:
         if person["state"] == "lost":
@@ -75,7 +76,7 @@ def expected_points(body):
         for step in range(lag, body["horizon"]):
             for joint in range(17):
                 rows.append((*person["forecast"][step, joint], person["radius"][step, joint], person["track_id"],
-                             step - lag, joint))
+                             step - lag, joint, person["safety_radius"][step, joint]))
     return rows
 
 
@@ -255,14 +256,13 @@ def test_each_cloud_is_its_zeromq_forecast_bit_for_bit_stamped_with_its_origin(b
     # a cloud for every forecast of the first node (the bridge reads the newest: a loaded machine may skip one)
     first_origins = {b["origin_ns"] for b in bridged.first}
     assert len(first_origins & {c["stamp_ns"] for c in clouds}) >= 0.9 * len(first_origins)
-    layout = np.dtype({"names": [f[0] for f in documented_fields()[:-1]],
-                       "formats": [NUMPY[f[2]] for f in documented_fields()[:-1]],
-                       "offsets": [f[1] for f in documented_fields()[:-1]], "itemsize": 24})
+    layout = np.dtype({"names": [f[0] for f in documented_fields()], "formats": [NUMPY[f[2]] for f in documented_fields()],
+                       "offsets": [f[1] for f in documented_fields()], "itemsize": 28})
     for cloud in clouds:
         # a stamp comes more than once: a coasting person's re-sends (the same points), its lost message (none)
         expected = {np.array(expected_points(body), layout).tobytes() for body in by_origin[cloud["stamp_ns"]]}
         assert cloud["data"] in expected, cloud["stamp_ns"]
-        assert cloud["frame_id"] == FRAME_ID and cloud["width"] == len(cloud["data"]) // 24
+        assert cloud["frame_id"] == FRAME_ID and cloud["width"] == len(cloud["data"]) // 28
     assert sum(c["width"] > 0 for c in clouds) >= 40
     lost = next(b for b in bridged.first if b["people"][0]["state"] == "lost")
     assert [c["width"] for c in clouds if c["stamp_ns"] == lost["origin_ns"]][-1] == 0  # gone: an empty cloud
@@ -297,8 +297,10 @@ def test_the_clouds_fields_are_the_documented_table(bridged):
     fields = documented_fields()
     assert [f[0] for f in fields] == ["x", "y", "z", "radius", "track_id", "step", "joint", "safety_radius"]
     for cloud in bridged.reader.topic("forecast"):
-        assert cloud["fields"] == fields[:-1]  # no whole-body set from this node
-        assert (cloud["height"], cloud["point_step"], cloud["row_step"]) == (1, 24, 24 * cloud["width"])
+        # The node gives every person a whole-body set; an empty cloud (a lost person only) has nobody to carry one.
+        assert cloud["fields"] == (fields if cloud["width"] else fields[:-1])
+        point_step = 28 if cloud["width"] else 24
+        assert (cloud["height"], cloud["point_step"], cloud["row_step"]) == (1, point_step, point_step * cloud["width"])
         assert cloud["is_bigendian"] is False and cloud["is_dense"] is True
 
 
@@ -375,9 +377,9 @@ def test_the_bridge_outlives_the_nodes_restart(bridged):
 def person_map(demo_frames, origin_ns, **extra):
     """A person of a forecast message, its poses from the demo clip (forecast: the next 10 frames)."""
     poses = np.stack([f.positions for f in demo_frames[:11]])
-    return vars(Person(track_id=3, state="tracked", last_seen_ns=origin_ns, observed=poses[0],
-                       confidence=np.ones(17, np.float32), imputed=np.zeros(17, bool), forecast=poses[1:],
-                       radius=np.full((10, 17), 0.1, np.float32), origin_ns=origin_ns)) | extra
+    return wire_map(Person(track_id=3, state="tracked", last_seen_ns=origin_ns, observed=poses[0],
+                           confidence=np.ones(17, np.float32), imputed=np.zeros(17, bool), forecast=poses[1:],
+                           radius=np.full((10, 17), 0.1, np.float32), origin_ns=origin_ns)) | extra
 
 
 def forecast_message(people, origin_ns):

@@ -188,7 +188,7 @@ def publishing():
         seq = 0
         while not stop.wait(0.01):
             publisher.send(a_forecast(seq))
-            publisher.send(Meta(horizon=10, model={"name": "m", "sha256": "0"}).encode())
+            publisher.send(Meta(horizon=10, model={"name": "m", "sha256": "0"}, miss_rate=0.001).encode())
             seq += 1
 
     thread = threading.Thread(target=send)

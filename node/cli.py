@@ -490,6 +490,20 @@ def cmd_separation_check(args):
     return 0
 
 
+def cmd_safety_check(args):
+    """Replay clips through the node, once per miss rate, and print what a planner gets from the whole-body set: the
+    share of forecasts whose whole recorded future lay inside it, per-joint coverage (of `safety_radius` and of
+    `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's (node/safety_check.py)."""
+    from skelcast.node.forecaster import PositionsForecaster
+    from skelcast.node.safety_check import run_safety_check
+
+    if not all(0 < m < 1 for m in args.miss_rates):
+        raise CommandError(f"--miss-rates {args.miss_rates}: each is above 0 and below 1")
+    forecaster = PositionsForecaster(args.model, threads=args.threads)
+    print(run_safety_check(forecaster, args.clips, args.miss_rates, args.settle_s, args.volume_every))
+    return 0
+
+
 def cmd_view(args):
     """A live 3D view in Foxglove: a Foxglove WebSocket server showing, in the world frame, each person's observed
     skeleton, forecast (fading with the step) and forecast volume, the robot with its distances (--robot, --link;
@@ -742,6 +756,14 @@ def build_parser():
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
     p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")
+
+    p = add("safety-check", cmd_safety_check, "replay clips: coverage and volume of the whole-body set")
+    p.add_argument("--model", type=Path, required=True, help="ONNX positions model")
+    p.add_argument("--clips", nargs="+", required=True, help="recordings (.mcap) or Human3.6M / CMU text files")
+    p.add_argument("--miss-rates", nargs="+", type=float, default=[0.1, 0.01, 0.001], help="one replay each")
+    p.add_argument("--settle-s", type=float, default=30.0, help="score forecasts from this far into each clip")
+    p.add_argument("--volume-every", type=int, default=50, help="measure the volumes of every Nth scored forecast")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
 
     p = add("view", cmd_view, "a live 3D view in Foxglove (WebSocket server, optionally an MCAP file)")
     robot_options(p)

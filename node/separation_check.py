@@ -49,10 +49,11 @@ class _MadeForecasts:
             self.people += [(body["dt_s"], p) for p in body["people"] if p["state"] == "tracked"]
 
 
-def replay_forecasts(forecaster, frames):
-    """Step a fresh node through `frames` (time order) on every 25 Hz tick of their span: [(dt_s, person map)]."""
+def replay_forecasts(forecaster, frames, **settings):
+    """Step a fresh node (Node keyword `settings`) through `frames` (time order) on every 25 Hz tick of their span:
+    [(dt_s, person map)]."""
     published = _MadeForecasts()
-    for _ in stepped_replay(forecaster, published, "separation-check", frames):
+    for _ in stepped_replay(forecaster, published, "separation-check", frames, **settings):
         pass
     return published.people
 

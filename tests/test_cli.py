@@ -15,7 +15,7 @@ from skelcast.node.cli import main
 REPO = Path(__file__).resolve().parents[1]
 SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "quantize", "lean", "fit-radius",
                "fit-safety", "report", "record", "devices", "render", "transfer", "serial-send", "run", "echo", "hz",
-               "separation", "separation-check", "view", "ros2", "ros2-bench", "bench", "real-check", "dropout-check",
+               "separation", "separation-check", "safety-check", "view", "ros2", "ros2-bench", "bench", "real-check", "dropout-check",
                "baseline", "config"]
 
 

@@ -34,7 +34,6 @@ errors, for a planner that needs the whole person inside with a small stated mis
 """
 
 import math
-from collections import deque
 
 import numpy as np
 
@@ -176,9 +175,17 @@ class BodyCalibration:
     """
 
     def __init__(self, miss_rate, prior_scores=(), window=BODY_WINDOW):
-        self.miss_rate = miss_rate
-        self.scores = deque(np.asarray(prior_scores, dtype=np.float64)[-window:].tolist(), maxlen=window)
+        self.miss_rate, self.window = miss_rate, window
+        self._ring = np.zeros(window)  # a ring buffer: a quantile of a numpy array costs a fifth of a deque's
+        self._filled = 0  # entries ever written
+        self._write(np.asarray(prior_scores, dtype=np.float64))
         self._scale = self._quantile()
+
+    @property
+    def scores(self):
+        """(n,) the body scores held, oldest first."""
+        n = min(self._filled, self.window)
+        return self._ring[(self._filled - n + np.arange(n)) % self.window]
 
     @property
     def scale(self):
@@ -189,11 +196,16 @@ class BodyCalibration:
         return (np.asarray(radius) * self._scale).astype(np.float32)
 
     def _quantile(self):
-        quantile = conformal_quantile(self.scores, self.miss_rate)
+        quantile = conformal_quantile(self._ring[:min(self._filled, self.window)], self.miss_rate)  # order is moot
         return UNCALIBRATED_BODY_SCALE if math.isinf(quantile) else quantile
+
+    def _write(self, scores):
+        scores = scores[-self.window:]
+        self._ring[(self._filled + np.arange(len(scores))) % self.window] = scores
+        self._filled += len(scores)
 
     def add(self, scores):
         """Add finished forecasts' body scores, oldest first."""
         if len(scores):
-            self.scores.extend(float(s) for s in scores)
+            self._write(np.asarray(scores, dtype=np.float64))
             self._scale = self._quantile()

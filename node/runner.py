@@ -35,8 +35,9 @@ holed or short history), and every published forecast is scored when its steps' 
 radius rescaled online to cover `radius_target_coverage` of the joints at each step
 (node/calibration.py). Each forecast also gets a whole-body set, `safety_radius`: the model's radius times one
 scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised errors (node/calibration.py
-BodyCalibration), so that the whole person over the whole horizon lies inside it but for that miss rate. Each track keeps its last H forecasts for that (H the horizon: an older one has
-no step left), and a lost track's go with it.
+BodyCalibration), so that the whole person over the whole horizon lies inside it but for that miss rate. Each
+track keeps its last H forecasts for the scoring (H the horizon: an older one has no step left), and a lost
+track's go with it.
 """
 
 import gc

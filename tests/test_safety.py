@@ -102,3 +102,11 @@ def test_the_shipped_default_model_carries_enough_calibration_scores_for_the_def
     forecaster = PositionsForecaster(config["model"]["path"])
     assert len(forecaster.safety_scores) >= min_scores(config["safety"]["miss_rate"])
     assert math.isfinite(conformal_quantile(forecaster.safety_scores, config["safety"]["miss_rate"]))
+
+
+def test_the_body_calibration_keeps_the_newest_window_of_scores_oldest_first():
+    body = BodyCalibration(0.1, [1.0, 2.0, 3.0], window=4)
+    body.add([4.0, 5.0])
+    np.testing.assert_array_equal(body.scores, [2.0, 3.0, 4.0, 5.0])
+    body.add(np.arange(10.0, 16.0))  # more than the window at once: its newest
+    np.testing.assert_array_equal(body.scores, [12.0, 13.0, 14.0, 15.0])

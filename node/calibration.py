@@ -209,3 +209,15 @@ class BodyCalibration:
         if len(scores):
             self._write(np.asarray(scores, dtype=np.float64))
             self._scale = self._quantile()
+
+    def state(self):
+        """The scores held, oldest first, rounded up to 1e-4 (a restored quantile is never below this one)."""
+        return (np.ceil(self.scores * 1e4) / 1e4).tolist()
+
+    def load(self, scores):
+        """Add `state()` scores of a node that ran before, on top of the file's; ValueError when they are not finite
+        non-negative numbers."""
+        scores = np.asarray(scores, dtype=np.float64)
+        if scores.ndim != 1 or not np.isfinite(scores).all() or (scores < 0).any():
+            raise ValueError("body calibration state: the scores are not finite non-negative numbers")
+        self.add(scores)

@@ -400,7 +400,7 @@ class Node:
             self.recorder = None
 
     def load_state(self):
-        """Start from the radius calibration and expert weights saved for this sensor at `state_path`, if any. A
+        """Start from the radius calibration, expert weights and body scores saved for this sensor at `state_path`. A
         file that does not fit (unreadable, another model, another horizon) is reported and the node starts fresh:
         wide radii and the model trusted, which is safe."""
         try:
@@ -420,19 +420,22 @@ class Node:
                                  f"{model['sha256'][:12]})")
             self.calibration.load(state["radius_calibration"])
             self.experts.load(state["experts"])
+            self.body.load(state.get("body_scores", []))  # a state saved before the whole-body set has none
         except (ValueError, KeyError, TypeError) as exc:
             log.warning("the sensor state %s does not fit (%s): starting uncalibrated", self.state_path, exc)
             self.calibration = RadiusCalibration(self.forecaster.horizon, self.calibration.target_coverage,
                                                  self.calibration.learning_rate)
             self.experts = ExpertMixture(self.forecaster.horizon, self.experts.learning_rate, self.experts.memory_s)
+            self.body = BodyCalibration(self.body.miss_rate, self.forecaster.safety_scores)
             return
         log.info("started from the sensor state saved at %s", self.state_path)
 
     def save_state(self):
-        """Write the radius calibration and expert weights to `state_path` (atomically); a failure is logged and
-        counted, and the node goes on."""
+        """Write the radius calibration, expert weights and body scores to `state_path` (atomically); a failure is
+        logged and counted, and the node goes on."""
         state = {"format": STATE_FORMAT, "model_sha256": self.forecaster.describe()["sha256"],
-                 "radius_calibration": self.calibration.state(), "experts": self.experts.state()}
+                 "radius_calibration": self.calibration.state(), "experts": self.experts.state(),
+                 "body_scores": self.body.state()}
         temporary = self.state_path.with_name(self.state_path.name + ".tmp")
         try:
             temporary.write_text(json.dumps(state))

@@ -247,6 +247,9 @@ def test_a_restarted_node_starts_from_the_saved_sensor_state(tmp_path, caplog):
     second = Node(NoFrames(), DriftingModel(), Out(), SensorTransform.identity(), clock=Clock(START), state_path=path)
     np.testing.assert_allclose(second.calibration.scale, first.calibration.scale)
     np.testing.assert_allclose(second.experts.weights, first.experts.weights)
+    assert len(saved["body_scores"]) == len(first.body.scores) > 0
+    np.testing.assert_allclose(second.body.scores, first.body.scores, atol=1e-4)
+    assert second.body.scale >= first.body.scale
     path.write_text("{not json")
     with caplog.at_level(logging.WARNING):
         fresh = Node(NoFrames(), DriftingModel(), Out(), SensorTransform.identity(), state_path=path)

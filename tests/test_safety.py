@@ -110,3 +110,13 @@ def test_the_body_calibration_keeps_the_newest_window_of_scores_oldest_first():
     np.testing.assert_array_equal(body.scores, [2.0, 3.0, 4.0, 5.0])
     body.add(np.arange(10.0, 16.0))  # more than the window at once: its newest
     np.testing.assert_array_equal(body.scores, [12.0, 13.0, 14.0, 15.0])
+
+
+def test_a_saved_body_state_restores_on_top_of_the_file_s_scores_and_a_bad_one_is_refused():
+    first = BodyCalibration(0.1, [1.0, 2.0], window=5)
+    first.add([3.12341, 4.0])
+    restored = BodyCalibration(0.1, [9.0, 9.0], window=5)
+    restored.load(first.state())
+    np.testing.assert_array_equal(restored.scores, [9.0, 1.0, 2.0, 3.1235, 4.0])  # rounded up
+    with pytest.raises(ValueError, match="finite non-negative"):
+        restored.load([1.0, float("nan")])

@@ -413,8 +413,11 @@ def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(came
     np.testing.assert_allclose(combined(windows), PositionsForecaster(camera_model)(windows), atol=1e-4)
     windows[1, -2:, 13] = np.nan
     camera = model_from_onnx(camera_model)
+    holed = torch.from_numpy(windows[1:])
     with torch.no_grad():
-        expected = camera(torch.from_numpy(windows[1:]))[0].numpy()
+        forecast, present = camera(holed)
+    filled = fill_missing(holed, observed_joints(holed))
+    expected = (forecast + (filled[:, -1] - present)[:, None]).numpy()  # a smooth walk: from the observation
     np.testing.assert_allclose(combined(windows)[1:], expected, atol=1e-4)
     assert main(["export", "--out", str(out)]) == 2  # neither a checkpoint nor two files to combine
 

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import zmq
 from test_depthai_pose import FAKE_ID, FakeOak, spatial_detections
+from test_node import Collect
 from test_serial_bridge import Pty
 
 from skelcast.drivers import depthai_pose
@@ -33,7 +34,7 @@ from skelcast.model.contract import FRAME_NS
 from skelcast.model.demo_clip import DEMO_CLIP
 from skelcast.node.clients import describe_message
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.protocol import decode, topic_prefix
+from skelcast.node.protocol import topic_prefix
 from skelcast.node.runner import Node
 from skelcast.node.transport import Publisher, Subscriber
 
@@ -71,17 +72,6 @@ class Bridge:
         return b"\x00" + encode_hello(0, 0, 17, joint_names_hash(), 1, 25)
 
 
-class Published:
-    def __init__(self):
-        self.messages = []
-
-    def send(self, message):
-        self.messages.append(decode(message))
-
-    def kind(self, kind):
-        return [body for k, body in self.messages if k == kind]
-
-
 def arrival(k):
     return HOST0 + k * FRAME_NS + ARRIVAL_NS
 
@@ -92,7 +82,7 @@ def stream(forecaster, fake_clock, demo_frames, send, ticks=TICKS, bridge=None, 
     bridge = bridge or Bridge([frame.positions for frame in demo_frames])
     driver = SerialBridgeDriver("/dev/ttyFAULTS")
     driver._health.connected, driver._health.state = True, "running"  # as frames() leaves it with its port open
-    out, clock = Published(), fake_clock(HOST0)
+    out, clock = Collect(), fake_clock(HOST0)
     node = Node(driver, forecaster, out, SensorTransform.identity(), clock=clock, **settings)
     for k in range(ticks):
         clock.now = arrival(k)
@@ -240,7 +230,7 @@ def test_a_host_clock_stepped_back_an_hour_silences_no_timer(forecaster, fake_cl
     """NTP steps the host clock back an hour at FAULT, and the driver's clock follows (its stamps an hour earlier):
     status, coasting and loss run on a monotonic clock, so status still comes every second and counts what was
     dropped, and the track, whose frames now come before its newest, is lost and started again."""
-    out, clock, monotonic0 = Published(), fake_clock(HOST0), 5_000_000_000
+    out, clock, monotonic0 = Collect(), fake_clock(HOST0), 5_000_000_000
     node = Node(SerialBridgeDriver("/dev/ttyFAULTS"), forecaster, out, SensorTransform.identity(), clock=clock)
     back_ns = [3600 * 10**9 if k >= FAULT else 0 for k in range(TICKS)]
     for k, frame in enumerate(demo_frames[:TICKS]):
@@ -263,7 +253,7 @@ def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_sec
     numbers and clock from 0) once stopped every forecast until the node restarted."""
     bridge = Pty()
     driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
-    out = Published()
+    out = Collect()
     node = Node(driver, forecaster, out, SensorTransform.identity(), status_every_s=0.5)
     runner = threading.Thread(target=node.run, daemon=True)
     try:
@@ -316,7 +306,7 @@ def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_withi
     def arrival_ns(detections):  # 30 ms after the capture
         return HOST0 + (detections.getTimestamp() - STEADY0) // datetime.timedelta(microseconds=1) * 1000 + 30_000_000
 
-    out, last_step = Published(), [HOST0]
+    out, last_step = Collect(), [HOST0]
 
     def advance(to_ns):
         """The node steps every 40 ms, frames or none, as Node.run does, up to host time `to_ns`."""

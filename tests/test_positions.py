@@ -321,6 +321,7 @@ def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_f
 @pytest.mark.parametrize("section, key, value, message", [
     ("augment", "camera_prob", 1.5, "[augment] camera_prob is a probability in [0, 1], got 1.5"),
     ("augment", "clean_prob", -0.1, "[augment] clean_prob is a probability in [0, 1], got -0.1"),
+    ("augment", "still_prob", 2.0, "[augment] still_prob is a probability in [0, 1], got 2.0"),
     ("augment", "min_history", 1, "[augment] min_history must be in [2, 30] frames, got 1"),
     ("train", "init_from", Path("/nonexistent/model.onnx"), "[train] init_from: model file /nonexistent/model.onnx"),
     ("train", "precision", "bf16", "[train] precision: a positions model trains in fp32 only"),

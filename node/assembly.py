@@ -55,6 +55,15 @@ def recording_path(template, start_ns):
     return path
 
 
+def forecast_settings(config):
+    """The Node keywords of a config that shape what it publishes (windows, radius, mixture, whole-body set), which
+    a replay check needs as `skelcast run` has them."""
+    n = config["node"]
+    return {key: n[key] for key in ("max_gap_s", "min_history", "radius_target_coverage", "radius_learning_rate",
+                                    "expert_learning_rate", "expert_memory_s")} | {
+        "miss_rate": config["safety"]["miss_rate"]}
+
+
 def build_node(config, driver_kind=None, port=None):
     """(node, its publisher, bound) of a config: driver, model, publisher, transform, recorder."""
     from skelcast.model.recording import RecordingWriter
@@ -83,10 +92,7 @@ def build_node(config, driver_kind=None, port=None):
         log.info("recording input frames and forecasts to %s", path)
     node = Node(driver, forecaster, publisher, transform, coast_after_s=n["coast_after_s"],
                 lost_after_s=n["lost_after_s"], max_age_s=n["max_age_s"], status_every_s=n["status_every_s"],
-                recorder=recorder, max_gap_s=n["max_gap_s"], min_history=n["min_history"],
-                radius_target_coverage=n["radius_target_coverage"], radius_learning_rate=n["radius_learning_rate"],
-                expert_learning_rate=n["expert_learning_rate"], expert_memory_s=n["expert_memory_s"],
-                state_path=n["state_path"], miss_rate=config["safety"]["miss_rate"],
+                recorder=recorder, state_path=n["state_path"], **forecast_settings(config),
                 plausibility=Plausibility(n["workspace_xy_m"], n["workspace_z_min_m"], n["workspace_z_max_m"],
                                           n["max_joint_speed_m_s"]))
     return node, publisher

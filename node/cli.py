@@ -29,7 +29,14 @@ from skelcast.model.recording import RecordingError
 from skelcast.model.render import RenderError
 from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.model.transfer import TransferError
-from skelcast.node.assembly import DRIVERS, build_driver, build_node, record_frames, recording_path
+from skelcast.node.assembly import (
+    DRIVERS,
+    build_driver,
+    build_node,
+    forecast_settings,
+    record_frames,
+    recording_path,
+)
 from skelcast.node.config import LOG_LEVELS, ConfigError, default_config_path, load_config
 from skelcast.node.signals import PROCESS_SIGNALS
 
@@ -433,11 +440,8 @@ def cmd_real_check(args):
     root = args.real or data_root(config, "real_root", "--real")
     if not Path(root).is_dir():
         raise CommandError(f"{root} is not a folder of real recordings (../shared/data/real); pass --real")
-    node = config["node"]  # the config's forecasting, mixture and radius settings, as `skelcast run` has them
-    settings = {key: node[key] for key in ("max_gap_s", "min_history", "radius_target_coverage",
-                                           "radius_learning_rate", "expert_learning_rate", "expert_memory_s")}
     print(run_real_check(args.model or config["model"]["path"], root, args.split, args.source, args.threads,
-                         settings, each_stretch=args.each_stretch))
+                         forecast_settings(config), each_stretch=args.each_stretch))
     return 0
 
 

@@ -69,12 +69,30 @@ def track_windows(track, stride=WINDOW_STRIDE, length=HISTORY + POSITIONS_HORIZO
     return np.stack(windows) if windows else np.empty((0, length, 17, 3), np.float32)
 
 
-def real_windows(root, split="test", sources=None, stride=WINDOW_STRIDE):
-    """{source: (n, 40, 17, 3) windows} of a real-recordings root, for one split."""
-    tracks = split_tracks(load_real(root, sources), split)
+def split_by_subjects(tracks_by_source, subjects):
+    """({source: [track]} of the other subjects, {source: [track]} of `subjects`): a take with one of
+    `subjects` in it goes to the second side whole, as in `split_tracks`."""
+    others, chosen = {}, {}
+    for source, tracks in tracks_by_source.items():
+        by_file = {}
+        for t in tracks:
+            by_file.setdefault(t.name.split("#")[0], []).append(t)
+        for group in by_file.values():
+            side = chosen if any(t.subject in subjects for t in group) else others
+            side.setdefault(source, []).extend(group)
+    return others, chosen
+
+
+def windows_of(tracks_by_source, stride=WINDOW_STRIDE):
+    """{source: (n, 40, 17, 3) windows} of {source: [track]}."""
     return {source: (np.concatenate([track_windows(t, stride) for t in ts]) if ts
                      else np.empty((0, HISTORY + POSITIONS_HORIZON, 17, 3), np.float32))
-            for source, ts in tracks.items()}
+            for source, ts in tracks_by_source.items()}
+
+
+def real_windows(root, split="test", sources=None, stride=WINDOW_STRIDE):
+    """{source: (n, 40, 17, 3) windows} of a real-recordings root, for one split."""
+    return windows_of(split_tracks(load_real(root, sources), split), stride)
 
 
 def baseline_forecasts(history, horizon=POSITIONS_HORIZON):

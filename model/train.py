@@ -32,10 +32,11 @@ from skelcast.model.checkpoint import ModelConfig, build_model, expmap_warm_star
 from skelcast.model.contract import POSITIONS_HORIZON
 from skelcast.model.data import H36M_ACTIONS, h36m_positions, load_h36m_subjects, sample_windows, sliding_windows
 from skelcast.model.evaluate import evaluate, evaluate_positions
-from skelcast.model.evaluate_real import real_windows, score_real
+from skelcast.model.evaluate_real import score_real, split_by_subjects, split_tracks, windows_of
 from skelcast.model.expmap import BLEND_ROWS, change_activity, normalisation_stats, training_loss
 from skelcast.model.mhu import FEATURES
 from skelcast.model.positions import augment, canonical_windows, feature_stats, hold_still, positions_loss
+from skelcast.model.real import load_real
 from skelcast.model.rnn_baselines import BASELINES
 from skelcast.model.sensor import Camera
 from skelcast.model.tomlconfig import ConfigError, Key, load_toml, with_defaults
@@ -115,7 +116,10 @@ POSITIONS_SCHEMA = {
              # real depth-camera recordings (model/real.py) whose train split (model/evaluate_real.py
              # TEST_SUBJECTS) replaces `real_share` of each batch, the recorded future as the target; "" = none
              "real_root": Key(Path, optional=True, default=""),
-             "real_share": Key(float, default=0.0)},
+             "real_share": Key(float, default=0.0),
+             # train-split subjects (e.g. "precog-6") kept out of the real training windows and scored at each
+             # validation instead; the test split is never scored during training
+             "real_validation_subjects": Key(list, item=str, default=[])},
     "model": {**{name: key for name, key in TRAIN_SCHEMA["model"].items()
                  if name not in ("architecture", "context", "scaling", "features", "labels")},
               "masked": Key(bool),  # NaN joints and frames in history, filled and flagged in the graph
@@ -402,7 +406,8 @@ class PositionsTrainer(Trainer):
         if self.config["train"]["precision"] != "fp32":  # canonical frames are metres rotated by matmuls
             raise ConfigError("[train] precision: a positions model trains in fp32 only (bf16 is measured for "
                               f"the exp-map models), got {self.config['train']['precision']!r}")
-        self.real = real_training_windows(data["real_root"], data["real_share"])
+        self.real, self.real_validation = real_training_windows(data["real_root"], data["real_share"],
+                                                                data["real_validation_subjects"])
         donor = self.config["train"]["init_from"]
         if donor:  # the donor's feature statistics come with its weights
             if not donor.is_file():
@@ -439,8 +444,8 @@ class PositionsTrainer(Trainer):
             seen = evaluate_positions(predict, data["h36m_root"], data["validation_subject"], camera=camera)
             record["validation_camera_mpjpe_mm"] = seen["mean"]["world"]["model"]
             summary += " camera " + " ".join(f"{e:.0f}" for e in record["validation_camera_mpjpe_mm"])
-        if self.real is not None:  # the real recordings' test split, the recorded future as the truth
-            scored = score_real(predict, real_windows(data["real_root"], "test"))["pooled"]
+        if self.real_validation:  # real subjects kept out of training, the recorded future as the truth
+            scored = score_real(predict, self.real_validation)["pooled"]
             record["validation_real_mpjpe_mm"] = scored["model"]
             record["validation_real_zero_velocity_mm"] = scored["zero_velocity"]
             summary += (f" real {scored['model'][-1]:.0f} (zero-velocity {scored['zero_velocity'][-1]:.0f}) "
@@ -449,17 +454,27 @@ class PositionsTrainer(Trainer):
         return record, summary
 
 
-def real_training_windows(root, share):
-    """(n, 40, 17, 3) windows of the real recordings' train split, or None when the config uses none."""
+def real_training_windows(root, share, validation_subjects=()):
+    """((n, 40, 17, 3) windows of the real recordings' train split less `validation_subjects`,
+    {source: windows} of those subjects), or (None, {}) when the config uses none."""
     if not share:
-        return None
+        return None, {}
     if not 0.0 < share <= 1.0:
         raise ConfigError(f"[data] real_share is a fraction of each batch in [0, 1], got {share}")
     if not root or not Path(root).is_dir():
         raise ConfigError(f"[data] real_root: {root} is not a folder of real recordings (real_share = {share})")
-    windows = np.concatenate(list(real_windows(root, "train", stride=1).values()))
-    log.info("real recordings: %d training windows from %s", len(windows), root)
-    return windows
+    tracks = split_tracks(load_real(root), "train")
+    known = {t.subject for ts in tracks.values() for t in ts}
+    unknown = sorted(set(validation_subjects) - known)
+    if unknown:
+        raise ConfigError(f"[data] real_validation_subjects: {', '.join(unknown)} not among the train split's "
+                          f"subjects of {root}")
+    training, validation = split_by_subjects(tracks, set(validation_subjects))
+    windows = np.concatenate(list(windows_of(training, stride=1).values()))
+    validation = {source: w for source, w in windows_of(validation).items() if len(w)}
+    log.info("real recordings: %d training windows from %s, %d validation windows of %s", len(windows), root,
+             sum(len(w) for w in validation.values()), ", ".join(validation_subjects) or "no subject")
+    return windows, validation
 
 
 def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history, still_prob=0.0):

@@ -506,11 +506,26 @@ def test_real_windows_replace_their_share_of_a_batch_with_the_recorded_future_as
 
 def test_a_real_share_without_real_recordings_is_refused(tmp_path):
     from skelcast.model.train import real_training_windows
-    assert real_training_windows("", 0.0) is None
+    assert real_training_windows("", 0.0) == (None, {})
     with pytest.raises(ConfigError, match="real_root"):
         real_training_windows(tmp_path / "absent", 0.5)
     with pytest.raises(ConfigError, match="real_share"):
         real_training_windows(tmp_path, 1.5)
+
+
+def test_real_validation_subjects_leave_the_training_windows_and_the_test_split_stays_out(real_root):
+    from skelcast.model.evaluate_real import real_windows
+    from skelcast.model.train import real_training_windows
+    everything, none = real_training_windows(real_root, 0.5)
+    training, validation = real_training_windows(real_root, 0.5, ["precog-6", "sbu-6"])
+    assert none == {} and set(validation) == {"precog", "sbu"}
+    held = sum(len(w) for w in validation.values())
+    assert 0 < len(training) < len(everything) and held > 0
+    test = np.concatenate([w for w in real_windows(real_root, "test").values() if len(w)])
+    seen = {w.tobytes() for w in np.concatenate([training, *validation.values()])[:, 0]}
+    assert not any(w.tobytes() in seen for w in test[:, 0])
+    with pytest.raises(ConfigError, match="precog-7"):  # a test subject is no validation subject
+        real_training_windows(real_root, 0.5, ["precog-7"])
 
 
 def test_still_windows_hold_their_last_observed_pose_throughout():

@@ -1,6 +1,6 @@
 """The one small interface every skeleton source implements, and the sensor-to-world transform.
 
-A driver yields `SkeletonFrame`s (model/contract.py): capture time in epoch ns (when the sensor saw
+A driver yields `SkeletonFrame`s (model/runtime/contract.py): capture time in epoch ns (when the sensor saw
 the pose, not when it arrived), canonical 17 joints float32 (17, 3) in metres in the driver's own frame
 (NaN = missing joint), per-joint confidence, a track id and the source name. The node moves positions
 into its world frame with the configured `SensorTransform` and asks `health()` for its status line.

@@ -5,7 +5,7 @@ NN archive (depthai's own DetectionParser decodes the boxes and 17 COCO keypoint
 its depth source; the network aligns each depth frame to the frame it ran on, and its
 SpatialLocationCalculator looks up the depth around every keypoint and fills
 `SpatialKeypoint.spatialCoordinates`: millimetres in the camera's optical frame, x right, y down,
-z forward (tests/test_depthai_pose.py checks this against the pinhole formula through depthai's
+z forward (tests/drivers/test_depthai_pose.py checks this against the pinhole formula through depthai's
 host-side calculator; depthai 2.x reported y up). The colour camera, the stereo pair and the network run
 at one rate, so depth comes at the network's pace and is paired with the frame the keypoints come from.
 
@@ -40,8 +40,8 @@ from scipy.optimize import linear_sum_assignment
 
 from skelcast.drivers.base import Driver, DriverError, SensorTransform
 from skelcast.drivers.device_clock import DeviceClock
-from skelcast.model.contract import SkeletonFrame
-from skelcast.model.skeleton import to_canonical
+from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.model.runtime.skeleton import to_canonical
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ def people_from_detections(detections, keypoint_confidence):
 
     A keypoint with no depth (z <= 0: outside the depth thresholds or no stereo match), or below
     `keypoint_confidence`, is missing (NaN, confidence 0). A canonical joint averages its COCO keypoints
-    (model/skeleton.py), its confidence the mean of theirs. Detections without 17 keypoints (a
+    (model/runtime/skeleton.py), its confidence the mean of theirs. Detections without 17 keypoints (a
     non-pose model) are skipped; their count is returned second.
     """
     people, malformed = [], 0

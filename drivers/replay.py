@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from skelcast.drivers.base import Driver
-from skelcast.model.contract import FRAME_NS
-from skelcast.model.recording import load_frames
+from skelcast.model.data.recording import load_frames
+from skelcast.model.runtime.rate import FRAME_NS
 
 LOOP_GAP_NS = 200_000_000
 

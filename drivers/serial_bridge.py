@@ -22,8 +22,9 @@ from serial.tools.list_ports import comports
 
 from skelcast.drivers.base import Driver, DriverError
 from skelcast.drivers.device_clock import DeviceClock
-from skelcast.model.contract import FPS, SkeletonFrame
-from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.model.runtime.rate import FPS
+from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
 
 VERSION = 1
 SKELETON_F32, SKELETON_I16, HEARTBEAT, HELLO = 1, 2, 3, 4

@@ -66,7 +66,7 @@ def forecast_settings(config):
 
 def build_node(config, driver_kind=None, port=None):
     """(node, its publisher, bound) of a config: driver, model, publisher, transform, recorder."""
-    from skelcast.model.recording import RecordingWriter
+    from skelcast.model.data.recording import RecordingWriter
     from skelcast.node.forecaster import PositionsForecaster
     from skelcast.node.plausibility import Plausibility
     from skelcast.node.runner import Node

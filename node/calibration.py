@@ -1,7 +1,7 @@
 """Online calibration of the published error radius: adaptive conformal inference over a rolling window.
 
 The model gives each forecast a radius r[k, j] per step k and joint j: its per-window radius
-(model/window_radius.py), which grows with the window's speed, noise, unseen joints and short history,
+(model/runtime/window_radius.py), which grows with the window's speed, noise, unseen joints and short history,
 or, for a file without one, the 95th percentile of its validation error (`radius_m`), measured on
 subject 11's mocap (the per-window radius also through a simulated camera). A live sensor is neither
 (noise, a different body, a camera's misses, motion the model never saw), so the node checks its own
@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from skelcast.model.safety import conformal_quantile
+from skelcast.model.runtime.conformal import conformal_quantile
 from skelcast.node.messages import RadiusCalibrationStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0
@@ -155,7 +155,7 @@ UNCALIBRATED_BODY_SCALE = 20.0
 
 
 class BodyCalibration:
-    """The whole-body set's scale from a rolling conformal quantile of forecasts' body scores (model/safety.py).
+    """The whole-body set's scale from a rolling conformal quantile of forecasts' body scores (model/evaluation/safety.py).
 
     A published forecast's body score is its largest normalised error over the joints seen at its scored
     steps (error over the model's per-window radius r, before the per-step scale); it is added when the
@@ -170,7 +170,7 @@ class BodyCalibration:
     forecasts of one track are not independent and a scene can drift faster than the window, so the guarantee
     is approximate on live data; the window is long so that its quantile rests on about
     window x miss_rate misses. Forecasts whose last step is never scored (a track lost or restarted) add
-    nothing. While fewer than model/safety.py min_scores(miss_rate) scores are held the scale is
+    nothing. While fewer than model/evaluation/safety.py min_scores(miss_rate) scores are held the scale is
     UNCALIBRATED_BODY_SCALE, with no guarantee.
     """
 

@@ -10,25 +10,26 @@ import time
 from pathlib import Path
 
 from skelcast.drivers.base import DriverError
-from skelcast.model.clips import ClipError
-from skelcast.model.contract import FPS, HISTORY, ModelFileError
-from skelcast.model.data import (
+from skelcast.model.data.demo_clip import DEMO_CLIP, build_demo_clip
+from skelcast.model.data.mocap import (
     H36M_ACTIONS,
     DataFormatError,
     describe_datasets,
 )
-from skelcast.model.demo_clip import DEMO_CLIP, build_demo_clip
-from skelcast.model.evaluate import (
+from skelcast.model.data.recording import RecordingError
+from skelcast.model.evaluation.clips import ClipError
+from skelcast.model.evaluation.evaluate import (
     METRICS,
     EvaluationError,
     evaluate_model,
     report_tables,
 )
-from skelcast.model.evaluate_real import evaluate_real_model
-from skelcast.model.recording import RecordingError
-from skelcast.model.render import RenderError
-from skelcast.model.tomlconfig import PACKAGE_ROOT, parse_override
-from skelcast.model.transfer import TransferError
+from skelcast.model.evaluation.evaluate_real import evaluate_real_model
+from skelcast.model.evaluation.render import RenderError
+from skelcast.model.evaluation.transfer import TransferError
+from skelcast.model.runtime.contract import HISTORY, ModelFileError
+from skelcast.model.runtime.rate import FPS
+from skelcast.model.runtime.tomlconfig import PACKAGE_ROOT, parse_override
 from skelcast.node.assembly import (
     DRIVERS,
     build_driver,
@@ -52,7 +53,7 @@ class CommandError(Exception):
 
 def cmd_info(args):
     """Summarise a recording or a Human3.6M / CMU text file (default: the shipped demo clip)."""
-    from skelcast.model.recording import describe_recording
+    from skelcast.model.data.recording import describe_recording
 
     print(describe_recording(args.recording))
     return 0
@@ -101,7 +102,7 @@ def cmd_config(args):
 
 def cmd_train(args):
     """Train a model from a training config (needs the train extras: torch)."""
-    from skelcast.model.train import open_run  # torch: only for this command
+    from skelcast.model.training.train import open_run  # torch: only for this command
 
     trainer = open_run(args.config, [parse_override(text) for text in args.set], args.run_dir, args.resume,
                        args.threads)
@@ -143,7 +144,7 @@ def cmd_export(args):
     per-window radii. --combine MOCAP CAMERA writes one graph of two positions model files instead: the
     mocap model for windows with rigid bones and every joint seen, the camera model for the others.
     """
-    from skelcast.model.export import export_checkpoint, export_mocap_or_camera  # torch and onnx
+    from skelcast.model.training.export import export_checkpoint, export_mocap_or_camera  # torch and onnx
 
     config = load_config(args.config)
     roots = (args.h36m_root or data_root(config, "h36m_root", "--h36m-root"), data_root(config, "cmu_root", "--config"),
@@ -163,8 +164,8 @@ def cmd_quantize(args):
 
     A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
     """
-    from skelcast.model.export import batch_dependence, lower_precision  # onnx: only for this command
-    from skelcast.model.runtime import OnnxForecaster
+    from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
+    from skelcast.model.training.export import batch_dependence, lower_precision  # onnx: only for this command
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: quantize writes a new file")
@@ -178,13 +179,13 @@ def cmd_quantize(args):
 
 
 def cmd_lean(args):
-    """Write the lean twin of a positions model (model/lean.py): the same forecasts to 0.1 mm, checked, in
+    """Write the lean twin of a positions model (model/training/lean.py): the same forecasts to 0.1 mm, checked, in
     fewer operations; its metadata kept, with what a forecast costs (needs the train extras: torch, onnx).
 
     With --attention-width and --context-width, also narrowed to the attention dimensions and MHU context units
     that count most: an approximation, so its figures and radii are measured again on the data.
     """
-    from skelcast.model.export import write_lean  # torch and onnx: only for this command
+    from skelcast.model.training.export import write_lean  # torch and onnx: only for this command
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: lean writes a new file")
@@ -204,7 +205,7 @@ def cmd_lean(args):
         raise CommandError(str(exc)) from None
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): forecasts within {difference:.1e} m of {args.model}")
     if widths:
-        from skelcast.model.runtime import OnnxForecaster
+        from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 
         metadata = OnnxForecaster(out).metadata
         world = json.loads(metadata["validation"])["world"]["model"]
@@ -221,10 +222,11 @@ def cmd_fit_safety(args):
 
     The scores are of Human3.6M subject 11's subaction-2 windows (held out of training and of the per-window
     radius fit), as mocap and through the simulated camera; printed: how many, and the whole-body scale the node
-    starts from at each miss rate (model/safety.py).
+    starts from at each miss rate (model/evaluation/safety.py).
     """
-    from skelcast.model.export import write_safety_scores  # onnx: only for this command
-    from skelcast.model.safety import REPORTED_MISS_RATES, conformal_quantile
+    from skelcast.model.evaluation.safety import REPORTED_MISS_RATES
+    from skelcast.model.runtime.conformal import conformal_quantile
+    from skelcast.model.training.export import write_safety_scores  # onnx: only for this command
 
     config = load_config(args.config)
     scores = write_safety_scores(args.model, args.h36m_root or config["data"]["h36m_root"], args.threads)
@@ -242,7 +244,7 @@ def cmd_fit_radius(args):
     real recordings' train split); checked on its subaction-2 files, with --cmu-root on CMU windows and with
     --real on the real test split: coverage and mean radius, beside the file's one table for every window.
     """
-    from skelcast.model.export import write_window_radius  # onnx: only for this command
+    from skelcast.model.training.export import write_window_radius  # onnx: only for this command
 
     config = load_config(args.config)
     fit = write_window_radius(args.model, args.h36m_root or config["data"]["h36m_root"], args.cmu_root,
@@ -264,7 +266,7 @@ def cmd_report(args):
 
 def cmd_baseline(args):
     """Build the constant-velocity positions model (ONNX) with its subject-11 error radii."""
-    from skelcast.model.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
+    from skelcast.model.evaluation.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
 
     h36m_root = args.h36m_root or data_root(load_config(args.config), "h36m_root", "--h36m-root")
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -292,8 +294,13 @@ TRANSFER_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_transfer.onnx"
 
 def cmd_transfer(args):
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
-    from skelcast.model.render import Motion, render
-    from skelcast.model.transfer import clip_activity, compare_with_activities, mean_joint_speed, transfer_clip
+    from skelcast.model.evaluation.render import Motion, render
+    from skelcast.model.evaluation.transfer import (
+        clip_activity,
+        compare_with_activities,
+        mean_joint_speed,
+        transfer_clip,
+    )
 
     result = transfer_clip(args.model, args.clip, args.start, args.seconds, args.to, args.against)
     count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), args.out,
@@ -312,11 +319,11 @@ def cmd_transfer(args):
 
 def cmd_render(args):
     """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
-    from skelcast.model.clips import clip_motion
-    from skelcast.model.render import render
+    from skelcast.model.evaluation.clips import clip_motion
+    from skelcast.model.evaluation.render import render
 
     if len(args.model or []) > 1:
-        from skelcast.model.render import render_comparison
+        from skelcast.model.evaluation.render import render_comparison
 
         motions = {Path(m).stem: clip_motion(args.clip, m, args.start, args.track)[0] for m in args.model}
         title = f"{Path(args.clip).name} from {args.start:.2f} s"
@@ -329,7 +336,7 @@ def cmd_render(args):
 
 def cmd_record(args):
     """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
-    from skelcast.model.recording import RecordingWriter
+    from skelcast.model.data.recording import RecordingWriter
 
     config = load_config(args.config)
     driver, transform = build_driver(config, args.driver, args.port)
@@ -395,7 +402,7 @@ def cmd_run(args):
 
 def cmd_echo(args):
     """Print the node's messages readably (newest forecast first; --all for every message)."""
-    from skelcast.node.clients import echo
+    from skelcast.node.client.clients import echo
 
     echo(args.endpoint, args.kind, count=args.count, timeout_s=args.timeout, every=args.all)
     return 0
@@ -403,7 +410,7 @@ def cmd_echo(args):
 
 def cmd_hz(args):
     """Measure the forecast rate and capture-to-receive latency, like `ros2 topic hz`."""
-    from skelcast.node.clients import measure_rate
+    from skelcast.node.client.clients import measure_rate
 
     print(measure_rate(args.endpoint, seconds=args.seconds, timeout_s=args.timeout))
     return 0
@@ -411,7 +418,7 @@ def cmd_hz(args):
 
 def cmd_bench(args):
     """Forecast and arrival-to-publish latency for 1, 4 and 16 tracks, the node's way and the naive way."""
-    from skelcast.node.bench import format_rows, run_bench
+    from skelcast.node.checks.bench import format_rows, run_bench
 
     check_ranges(("--camera", args.camera, 0.0, CAMERA_NOISE_MAX))
     model = args.model or load_config(args.config)["model"]["path"]
@@ -434,7 +441,7 @@ def check_ranges(*ranges):
 def cmd_real_check(args):
     """Replay the real depth-camera recordings through the node, one session per folder: per 10-s stretch, the
     published forecast's error beside the model's and the baselines', and the radius coverage."""
-    from skelcast.node.real_check import run_real_check
+    from skelcast.node.checks.real import run_real_check
 
     config = load_config(args.config)
     root = args.real or data_root(config, "real_root", "--real")
@@ -448,7 +455,7 @@ def cmd_real_check(args):
 def cmd_dropout_check(args):
     """Replay a session of clips through the node as it is and with frames dropped (seeded: at random, plus
     bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
-    from skelcast.node.dropout_check import run_dropout_check
+    from skelcast.node.checks.dropout import run_dropout_check
 
     check_ranges(("--drop-prob", args.drop_prob, 0.0, 1.0), ("--min-seconds", args.min_seconds, 0.0, 3600.0),
                  ("--camera", args.camera, 0.0, CAMERA_NOISE_MAX))
@@ -461,7 +468,7 @@ def cmd_dropout_check(args):
 
 def robot_stop_and_geometry(args):
     """(RobotStop from the config's [separation], Robot, its description) of a separation command's arguments."""
-    from skelcast.node.separation import RobotStop, robot_geometry
+    from skelcast.node.client.separation import RobotStop, robot_geometry
 
     try:
         robot, text = robot_geometry(args.robot, args.link)
@@ -474,7 +481,7 @@ def cmd_separation(args):
     """Speed and separation monitoring (ISO/TS 15066): for every forecast, each person's least distance from the
     robot over the horizon and the protective separation distance, with the human's travel from the forecast and
     at the ISO 13855 speed (1.6 m/s); robot figures from the config's [separation]."""
-    from skelcast.node.separation import watch
+    from skelcast.node.client.separation import watch
 
     robot_stop, robot, _ = robot_stop_and_geometry(args)
     watch(args.endpoint, robot, robot_stop, args.json, count=args.count, timeout_s=args.timeout)
@@ -484,7 +491,7 @@ def cmd_separation(args):
 def cmd_separation_check(args):
     """Replay clips through the node against a robot: the two protective distances of every forecast, and how
     often the person's recorded approach exceeded what each allowed for; --picture draws one forecast."""
-    from skelcast.node.separation_check import render_clip_moment, run_separation_check
+    from skelcast.node.checks.separation import render_clip_moment, run_separation_check
 
     robot_stop, robot, text = robot_stop_and_geometry(args)
     print(run_separation_check(args.model, args.clips, robot, text, robot_stop, args.threads))
@@ -497,9 +504,9 @@ def cmd_separation_check(args):
 def cmd_safety_check(args):
     """Replay clips through the node, once per miss rate, and print what a planner gets from the whole-body set: the
     share of forecasts whose whole recorded future lay inside it, per-joint coverage (of `safety_radius` and of
-    `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's (node/safety_check.py)."""
+    `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's (node/checks/safety.py)."""
+    from skelcast.node.checks.safety import run_safety_check
     from skelcast.node.forecaster import PositionsForecaster
-    from skelcast.node.safety_check import run_safety_check
 
     if not all(0 < m < 1 for m in args.miss_rates):
         raise CommandError(f"--miss-rates {args.miss_rates}: each is above 0 and below 1")
@@ -514,7 +521,7 @@ def cmd_view(args):
     figures from the config's [separation]) and the node's status; from a running node, or a session recording's
     forecasts (--recording). --mcap also writes what it shows to an MCAP file Foxglove opens."""
     try:
-        from skelcast.node.view import View, node_messages, paced, recorded_forecasts, run_view
+        from skelcast.node.client.view import View, node_messages, paced, recorded_forecasts, run_view
     except ImportError as exc:
         raise CommandError(f"skelcast view needs the view extra ({exc}): pip install 'skelcast[view]'") from None
 
@@ -545,7 +552,7 @@ def cmd_ros2(args):
     [ros2] frame_id (README "ROS 2"; docs/protocol.md "ROS 2 topics"). It waits for the node, and for it again
     when it restarts. ROS's own arguments (remapping, namespace) go after --ros-args."""
     try:
-        from skelcast.node.ros2_bridge import check_frame_id, run_bridge
+        from skelcast.node.client.ros2_bridge import check_frame_id, run_bridge
     except ImportError as exc:
         raise CommandError(f"skelcast ros2 needs the ros2 extra ({exc}): pip install 'skelcast[ros2]'") from None
 
@@ -568,7 +575,7 @@ def cmd_ros2_bench(args):
     forecasts of the demo clip's poses at 25 Hz into a `skelcast ros2` process, received by a ROS 2 subscriber
     here, on an isolated ROS_DOMAIN_ID with localhost-only discovery (fake people never reach a robot's graph)."""
     try:
-        from skelcast.node.ros2_bench import run_ros2_bench
+        from skelcast.node.checks.ros2_bench import run_ros2_bench
     except ImportError as exc:
         raise CommandError(f"skelcast ros2-bench needs the ros2 extra ({exc}): pip install 'skelcast[ros2]'") from None
 
@@ -638,7 +645,7 @@ def build_parser():
                    help="positions: Gaussian noise (metres) added to the observed frames of every predictor")
     p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
                    help="positions: the observed frames of every predictor as a stereo camera 3 m away sees them, "
-                        "with this depth noise (a fraction of the distance, e.g. 0.02; model/sensor.py)")
+                        "with this depth noise (a fraction of the distance, e.g. 0.02; model/data/sensor.py)")
     p.add_argument("--seen-frames", type=int, default=HISTORY,
                    help="positions: only the newest this many observed frames were seen, the rest NaN (a new track; "
                         "for models that take missing joints)")
@@ -646,7 +653,7 @@ def build_parser():
                    help="positions: score on real depth-camera recordings under ROOT (../shared/data/real) instead, "
                         "per folder and pooled, beside zero-velocity, constant velocity and a 5-frame mean")
     p.add_argument("--split", default="test", choices=("train", "test", "all"),
-                   help="--real: which subjects (model/evaluate_real.py TEST_SUBJECTS; default test)")
+                   help="--real: which subjects (model/data/real_splits.py TEST_SUBJECTS; default test)")
     p.add_argument("--source", action="append", help="--real: only this folder (repeatable)")
     p.add_argument("--json", type=Path, help="also write the result as JSON here")
     data_options(p, threads=2)
@@ -667,7 +674,7 @@ def build_parser():
     p.add_argument("--model", type=Path, required=True, help="ONNX positions model (a combined one needs its parts "
                                                              "beside it)")
     p.add_argument("--out", type=Path, required=True, help="the new file")
-    p.add_argument("--attention-width", type=int, help="narrow: keep this many attention dimensions (model/lean.py)")
+    p.add_argument("--attention-width", type=int, help="narrow: keep this many attention dimensions (model/training/lean.py)")
     p.add_argument("--context-width", type=int, help="narrow: keep this many MHU context units")
     data_options(p, threads=1)  # narrowing measures the new file's figures on the data
 
@@ -802,7 +809,7 @@ def build_parser():
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (1 = one core)")
     p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
                    help="feed each person as a stereo camera with this depth noise sees them (e.g. 0.02; "
-                        "model/sensor.py): noise and missing joints")
+                        "model/data/sensor.py): noise and missing joints")
     p.add_argument("--no-naive", action="store_true", help="only the node's way (skip the per-track naive way)")
 
     p = add("real-check", cmd_real_check, "replay the real depth-camera recordings through the node: "
@@ -812,7 +819,7 @@ def build_parser():
     p.add_argument("--config", help="config giving [data] real_root, [model] path and the [node] mixture and radius "
                                     "settings" + CONFIG_HELP)
     p.add_argument("--split", default="test", choices=("train", "test", "all"),
-                   help="which subjects (model/evaluate_real.py TEST_SUBJECTS; default test)")
+                   help="which subjects (model/data/real_splits.py TEST_SUBJECTS; default test)")
     p.add_argument("--source", action="append", help="only this folder (repeatable)")
     p.add_argument("--each-stretch", action="store_true", help="print every 10-s stretch")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
@@ -830,7 +837,7 @@ def build_parser():
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
                    help="replay every clip as a stereo camera with this depth noise sees it (e.g. 0.02; "
-                        "model/sensor.py, every effect on): noise, missing keypoints and frames, before the drops")
+                        "model/data/sensor.py, every effect on): noise, missing keypoints and frames, before the drops")
 
     p = add("baseline", cmd_baseline, "build the constant-velocity positions model")
     p.add_argument("--out", type=Path, default=Path("model/weights/constant_velocity_xyz.onnx"))

@@ -1,11 +1,11 @@
-"""The node's configuration: config.toml, checked against SCHEMA (model/tomlconfig.py has the rules: types,
+"""The node's configuration: config.toml, checked against SCHEMA (model/runtime/tomlconfig.py has the rules: types,
 finite floats, list lengths), then against RANGES (every number's allowed values) and BELOW (keys that must
 be smaller than another). A bad value is a ConfigError naming the file, the key, the value and what is
 allowed, so `skelcast run` exits with status 2 before it publishes anything."""
 
 from pathlib import Path
 
-from skelcast.model.tomlconfig import ConfigError, Key, load_toml
+from skelcast.model.runtime.tomlconfig import ConfigError, Key, load_toml
 
 __all__ = ["SCHEMA", "ConfigError", "load_config"]
 

@@ -32,7 +32,7 @@ model's at every weight. The radius the node publishes is scored on the publishe
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS
+from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.messages import ExpertsStatus
 
 EXPERTS = ("model", "zero_velocity", "constant_velocity")

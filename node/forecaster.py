@@ -1,14 +1,14 @@
 """The node's model: an ONNX positions forecaster, checked against the model contract when loaded.
 
-The contract (model/contract.py): input `history` float32 [N, 30, 17, 3] (world metres at 25 Hz,
+The contract (model/runtime/contract.py): input `history` float32 [N, 30, 17, 3] (world metres at 25 Hz,
 canonical joints), output `forecast` [N, H, 17, 3], metadata with the joints, rate, window, horizon H and
 `radius_m` [H][17]. A file that breaks any of it is refused at start-up, naming what is wrong: the node
 makes one forecast when it loads a file, of a person standing still, so outputs of another shape than the
 metadata says, or NaN, are found then, not at the first person. A model
 that takes missing joints (`takes_missing`) accepts NaN in `history`; one that estimates the present pose
 also has the output `present` [N, 17, 3]. A file with `window_radius` metadata gives each window its own
-radius (model/window_radius.py); without it every window gets `radius_m`. A file with `safety_scores` metadata
-(`skelcast fit-safety`, model/safety.py) carries the body scores the node's whole-body set starts from.
+radius (model/runtime/window_radius.py); without it every window gets `radius_m`. A file with `safety_scores` metadata
+(`skelcast fit-safety`, model/evaluation/safety.py) carries the body scores the node's whole-body set starts from.
 """
 
 import hashlib
@@ -16,10 +16,10 @@ import json
 
 import numpy as np
 
-from skelcast.model.contract import HISTORY, ModelFileError, input_shape
-from skelcast.model.runtime import OnnxForecaster
-from skelcast.model.safety import read_safety_scores
-from skelcast.model.skeleton import expmap_positions
+from skelcast.model.runtime.conformal import read_safety_scores
+from skelcast.model.runtime.contract import HISTORY, ModelFileError, input_shape
+from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
+from skelcast.model.runtime.skeleton import expmap_positions
 
 # The Human3.6M rest pose with its feet on the floor (z = 0): the person of the forecast made at load.
 STANDING = expmap_positions(np.zeros((1, 99)))[0]

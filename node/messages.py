@@ -1,7 +1,7 @@
 """The node's published messages, schema v1, in code: one class per kind, the fields of docs/protocol.md.
 
 docs/protocol.md ("Forecast stream (ZeroMQ), version 1") is the schema in prose; these classes are the
-same schema in code, and tests/test_protocol.py checks the one against the other. A field's value goes
+same schema in code, and tests/node/test_protocol.py checks the one against the other. A field's value goes
 on the wire as it is (numpy arrays as array maps, node/protocol.py), nested dataclasses as maps, and the
 fields' order here is their order in the msgpack map. An optional field (`OPTIONAL`) is left out of the
 map while it is None. `encode()` gives the bytes to publish, with the topic, `schema`, `version` and
@@ -13,8 +13,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS, HISTORY
-from skelcast.model.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.model.runtime.contract import HISTORY
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.model.runtime.skeleton import CANONICAL_EDGES, CANONICAL_JOINTS, CANONICAL_PARENTS
 from skelcast.node.protocol import encode
 
 FRAME_ID = "world"  # x forward, y left, z up, metres

@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS
-from skelcast.model.skeleton import CANONICAL_JOINTS
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
 
 log = logging.getLogger(__name__)
 

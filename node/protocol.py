@@ -6,7 +6,7 @@ topic prefix it wants; single-frame messages keep ZMQ_CONFLATE usable (it drops 
 
 import msgpack
 
-from skelcast.model.wire import WireError, decode_array, encode_array
+from skelcast.model.runtime.wire import WireError, decode_array, encode_array
 
 SCHEMA = "skelcast/forecast_stream"
 VERSION = 1

@@ -30,7 +30,7 @@ counted in status `rejected`).
 Every frame dropped is counted once, by why (stale, out of order, outside the workspace, bad, or dropped in the
 driver), and status `input` says when for a second everything that arrived was dropped (node/input_health.py).
 
-Each forecast's radius is the model's for that window (model/window_radius.py: wider for a fast, noisy,
+Each forecast's radius is the model's for that window (model/runtime/window_radius.py: wider for a fast, noisy,
 holed or short history), and every published forecast is scored when its steps' truth arrives, the
 radius rescaled online to cover `radius_target_coverage` of the joints at each step
 (node/calibration.py). Each forecast also gets a whole-body set, `safety_radius`: the model's radius times one
@@ -54,7 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS, JOINT_NAMES
+from skelcast.model.runtime.contract import JOINT_NAMES
+from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.calibration import BodyCalibration, RadiusCalibration
 from skelcast.node.experts import ExpertMixture, baseline_forecasts
 from skelcast.node.input_health import InputHealth

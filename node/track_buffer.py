@@ -43,8 +43,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from skelcast.model.contract import FRAME_NS, HISTORY
-from skelcast.model.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
+from skelcast.model.runtime.contract import HISTORY
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.model.runtime.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
 MAX_GAP_NS = 100_000_000  # never interpolate across a longer hole between frames
 # 12 of 17: a side view hides the far arm (3 joints) and a couple more; past that, over a third of the
@@ -68,7 +69,7 @@ class TrackBuffer:
 
     `impute=True` (a model that needs every joint): missing joints are imputed, a hole over `max_gap_ns`
     (at most MAX_GAP_NS) restarts the track, and it is ready with a full window. `impute=False` (a model
-    that takes NaN, model/contract.py `takes_missing`): `window_positions` keeps unseen joints and ticks
+    that takes NaN, model/runtime/contract.py `takes_missing`): `window_positions` keeps unseen joints and ticks
     NaN, holes up to `max_gap_ns` are bridged with unseen ticks, and the track is ready once `min_history`
     ticks were seen.
     """

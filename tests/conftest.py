@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from skelcast.node.protocol import decode
+
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_CONFIG = REPO / "config.toml"
 
@@ -62,8 +64,8 @@ def camera_model(h36m_root, tmp_path_factory):
     trained for 5 steps on subject 1 and exported with a 0.25 m radius everywhere (about 15 s, once)."""
     import numpy as np
 
-    from skelcast.model.export import export_positions_onnx
-    from skelcast.model.train import PositionsTrainer, load_train_config
+    from skelcast.model.training.export import export_positions_onnx
+    from skelcast.model.training.train import PositionsTrainer, load_train_config
 
     config = load_train_config(REPO / "model" / "configs" / "mhu_xyz_camera.toml")
     config["data"].update(h36m_root=h36m_root, train_subjects=[1])
@@ -106,6 +108,19 @@ def straight_and_resumed(tmp_path):
 
 # --- shared by the node's tests -------------------------------------------------------------------------------
 
+class Collect:
+    """A publisher that keeps what the node sends, decoded: (kind, body) pairs."""
+
+    def __init__(self):
+        self.messages = []
+
+    def send(self, message):
+        self.messages.append(decode(message))
+
+    def kind(self, kind):
+        return [body for k, body in self.messages if k == kind]
+
+
 class FakeClock:
     """A host clock (epoch ns) that moves only when told: each reading advances it by `tick_ns`, and
     `sleep(seconds)` (a driver's pacing) by the time slept, which `slept` keeps."""
@@ -131,8 +146,8 @@ def fake_clock():
 @pytest.fixture(scope="session")
 def demo_frames():
     """The frames of the shipped demo clip (read once; do not change them)."""
-    from skelcast.model.demo_clip import DEMO_CLIP
-    from skelcast.model.recording import read_recording
+    from skelcast.model.data.demo_clip import DEMO_CLIP
+    from skelcast.model.data.recording import read_recording
 
     assert DEMO_CLIP.is_file(), f"demo clip missing: {DEMO_CLIP}"
     return list(read_recording(DEMO_CLIP))

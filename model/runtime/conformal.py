@@ -1,0 +1,51 @@
+"""Conformal safety sets at run time: body scores, the split conformal quantile, the scores a model file carries.
+
+A forecast's body score is its largest normalised error: max over steps k and joints j of |error[k, j]| / r[k, j],
+r the model's per-window radius. Every joint at every step lies inside q r exactly when the body score is at most q.
+Split conformal prediction (Vovk et al. 2005; Angelopoulos and Bates 2021) chooses q from n scores of windows the
+model and its radius never saw: the ceil((n + 1)(1 - alpha))-th smallest, whose miss rate on an exchangeable new
+window is at most alpha. How the shipped scores are measured: model/evaluation/safety.py.
+"""
+
+import json
+import math
+
+import numpy as np
+
+SCORE_DECIMALS = 4  # stored scores are rounded up to this: a stored quantile is never below the measured one
+
+
+def conformal_rank(n, miss_rate):
+    """The 1-based rank ceil((n + 1)(1 - miss_rate)) of the split conformal quantile of n scores."""
+    return math.ceil(round((n + 1) * (1.0 - miss_rate), 9))  # round: 1000 x 0.999 is 999.0000000000001 in floats
+
+
+def conformal_quantile(scores, miss_rate):
+    """The split conformal quantile of `scores` at level 1 - miss_rate: inf when there are too few for one."""
+    scores = np.asarray(scores, dtype=np.float64)
+    rank = conformal_rank(len(scores), miss_rate)
+    if rank > len(scores):
+        return math.inf
+    return float(np.partition(scores, rank - 1)[rank - 1])
+
+
+def min_scores(miss_rate):
+    """The fewest scores whose conformal quantile at `miss_rate` is finite."""
+    n = max(1, math.floor((1.0 - miss_rate) / miss_rate))  # (n + 1)(1 - a) <= n from here on, up to rounding
+    while conformal_rank(n, miss_rate) > n:
+        n += 1
+    return n
+
+
+def body_scores(errors, radius):
+    """(n,) the largest normalised error of each forecast: errors and radius (n, H, 17) metres."""
+    return (np.asarray(errors) / np.maximum(np.asarray(radius), 1e-6)).max(axis=(1, 2))
+
+
+def read_safety_scores(metadata):
+    """(n,) float64 calibration scores from a model file's metadata; empty when it has none. ValueError when
+    they are not finite non-negative numbers."""
+    scores = np.asarray(json.loads(metadata.get("safety_scores", "[]")), dtype=np.float64)
+    if scores.ndim != 1 or not np.isfinite(scores).all() or (scores < 0).any():
+        raise ValueError("metadata safety_scores must be a list of finite non-negative numbers")
+    return scores

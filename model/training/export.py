@@ -1,0 +1,379 @@
+"""Exporting a trained forecaster to a self-contained ONNX file with its metadata (`skelcast export`).
+
+Both representations of model/runtime/contract.py: a positions checkpoint (the node's model) becomes history
+[N, 30, 17, 3] -> forecast [N, 10, 17, 3] world metres, with its per-joint error radii (model/evaluation/radius.py)
+measured on subject 11 and their coverage on CMU windows; an exp-map checkpoint (the paper's model)
+becomes history [N, 30, 99] (and action [N, 15] if label-conditioned) -> forecast [N, 25, 99] raw rows.
+`export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX.
+"""
+
+import hashlib
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from skelcast.model.data.demo_clip import DEMO_CLIP
+from skelcast.model.data.mocap import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
+from skelcast.model.data.recording import load_frames
+from skelcast.model.evaluation.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.evaluation.predictors import load_predictor, training_seconds
+from skelcast.model.evaluation.radius import (
+    RADIUS_PERCENTILE,
+    cmu_windows,
+    error_radius,
+    fit_window_radius,
+    joint_errors,
+    positions_metadata,
+    radius_coverage,
+    sensor_histories,
+    subject_errors,
+)
+from skelcast.model.evaluation.safety import fit_safety_scores, safety_metadata
+from skelcast.model.nets.checkpoint import load_checkpoint, load_state, model_from_onnx
+from skelcast.model.nets.positions import MocapOrCameraModel
+from skelcast.model.runtime.contract import (
+    EXPMAP_COLUMNS,
+    EXPMAP_HORIZON,
+    HISTORY,
+    POSITIONS_HORIZON,
+    Contract,
+    ModelFileError,
+)
+from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
+from skelcast.model.training.lean import lean
+
+
+class _FixedHorizon(torch.nn.Module):
+    def __init__(self, forecaster, horizon):
+        super().__init__()
+        self.forecaster, self.horizon = forecaster, horizon
+
+    def forward(self, history, action=None):
+        if action is None:
+            return self.forecaster(history, self.horizon)
+        return self.forecaster(history, self.horizon, action)
+
+
+def git_commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def export_onnx(checkpoint, out, validation=None):
+    """Write `out` (input history [N, 30, 99], output forecast [N, 25, 99]); returns the metadata."""
+    forecaster, state = load_checkpoint(checkpoint)
+    config, labelled = state["config"], state["model_config"]["num_labels"] > 0
+    examples = {"history": torch.zeros(2, config["data"]["history"], EXPMAP_COLUMNS)}
+    if labelled:
+        examples["action"] = torch.zeros(2, len(H36M_ACTIONS))
+    _save_graph(forecaster, EXPMAP_HORIZON, examples, out)
+    contract = Contract("expmap", EXPMAP_HORIZON, history=config["data"]["history"],
+                        action_order=tuple(H36M_ACTIONS) if labelled else None)
+    metadata = contract.metadata() | {
+        "trained_on": "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
+                      + " (non-commercial research licence)",
+        "training_steps": str(state["step"]),
+        "training_seconds": json.dumps(training_seconds(checkpoint, state["step"])),
+        "training_config": json.dumps(config),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation) if validation is not None else "null",
+    }
+    _add_metadata(out, metadata)
+    return metadata
+
+
+def _save_graph(forecaster, horizon, examples, out, outputs=("forecast",)):
+    """`examples`: {input name: example tensor}, batch first (dynamic in the file); `outputs` the output names."""
+    batch = torch.export.Dim("batch")
+    program = torch.onnx.export(
+        _FixedHorizon(forecaster, horizon).eval(), tuple(examples.values()), input_names=list(examples),
+        output_names=list(outputs), dynamo=True, dynamic_shapes={name: {0: batch} for name in examples},
+        external_data=False)
+    program.save(str(out))
+    model = onnx.load(str(out))
+    _drop_node_metadata(model.graph)
+    onnx.save(model, str(out))
+
+
+def _drop_node_metadata(graph):
+    """The exporter's per-node notes (a Python stack trace each: most of a file with branches)."""
+    for node in graph.node:
+        del node.metadata_props[:]
+        for attribute in node.attribute:
+            if attribute.type == onnx.AttributeProto.GRAPH:
+                _drop_node_metadata(attribute.g)
+
+
+def _add_metadata(path, metadata):
+    """Add `metadata` to a file's, replacing entries of the same keys."""
+    model = onnx.load(str(path))
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key not in metadata]
+    del model.metadata_props[:]
+    for key, value in kept + list(metadata.items()):
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save(model, str(path))
+
+
+def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=None):
+    """Fit per-window radii to a positions model file (model/evaluation/radius.py fit_window_radius) and write them into
+    its metadata, with what they were fitted on and their checks; returns the WindowRadiusFit."""
+    forecaster = OnnxForecaster(path, threads=threads)
+    contract = forecaster.contract()
+    fit = fit_window_radius(forecaster, contract.radius_m, contract.takes_missing, h36m_root, cmu_root, real_root)
+    real = (f" and {fit.real_fit_windows} windows of the real depth-camera recordings' train split "
+            "(model/data/real_splits.py), as recorded" if fit.real_fit_windows else "")
+    _add_metadata(path, {
+        "window_radius": fit.window_radius.to_json(),
+        "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/runtime/window_radius.py) fitted on "
+                                    f"{fit.fit_windows} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT} "
+                                    "subaction 1, clean and through the simulated camera (model/data/sensor.py)" + real,
+        "window_radius_checks": json.dumps(fit.checks)})
+    return fit
+
+
+def write_safety_scores(path, h36m_root, threads=2):
+    """Measure a positions model file's whole-body calibration scores (model/evaluation/safety.py fit_safety_scores) and write
+    them into its metadata; returns the sorted scores."""
+    forecaster = OnnxForecaster(path, threads=threads)
+    contract = forecaster.contract()
+    scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
+                               h36m_root)
+    _add_metadata(path, safety_metadata(scores))
+    return scores
+
+
+def export_positions_onnx(checkpoint, out, radius, radius_count, validation, calibration):
+    """Write the node's model `out` (history [N, 30, 17, 3] -> forecast [N, 10, 17, 3], world metres).
+
+    `radius` is the (10, 17) error radius from model/evaluation/radius.py; `validation` and `calibration` are the
+    figures to carry in the metadata. Returns the metadata.
+    """
+    forecaster, state = load_checkpoint(checkpoint)
+    config = state["config"]
+    model_config = state["model_config"]
+    _save_graph(forecaster, POSITIONS_HORIZON, {"history": torch.zeros(2, config["data"]["history"], 17, 3)}, out,
+                ("forecast", "present") if model_config["denoise"] else ("forecast",))
+    metadata = positions_metadata(
+        Path(out).stem, radius, radius_count,
+        "Human3.6M subjects " + ",".join(map(str, config["data"]["train_subjects"]))
+        + " (non-commercial research licence)", takes_missing=model_config["masked"])
+    metadata |= {
+        "frame_convention": "REP-103 world frame: x forward, y left, z up; any origin and heading (the model "
+                            "canonicalises each window inside the graph)",
+        "training_steps": str(state["step"]),
+        "training_seconds": json.dumps(training_seconds(checkpoint, state["step"])),
+        "training_config": json.dumps(config),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation),
+        "radius_calibration": json.dumps(calibration),
+    }
+    _add_metadata(out, metadata)
+    return metadata
+
+
+def _positions_figures(predict, h36m_root, cmu_root):
+    """(radius, windows it was measured on, its coverage, the subject-11 validation) of a positions model."""
+    errors = subject_errors(predict, h36m_root, POSITIONS_HORIZON, H36M_VALIDATION_SUBJECT)
+    radius = error_radius(errors)
+    cmu_errors = joint_errors(predict, cmu_windows(cmu_root, POSITIONS_HORIZON))
+    calibration = {"h36m_s11": radius_coverage(errors, radius), "cmu_train": radius_coverage(cmu_errors, radius)}
+    return radius, len(errors), calibration, evaluate_positions(predict, h36m_root, H36M_VALIDATION_SUBJECT)
+
+
+def _positions_report(out, calibration, h36m_root, cmu_root, threads):
+    """The printed lines for a written positions file: its table through ONNX, its radius coverage, and its
+    per-window radii, which this fits and writes into it."""
+    return [format_positions_table(evaluate_positions(OnnxForecaster(out), h36m_root, H36M_VALIDATION_SUBJECT)),
+            "radius coverage: " + json.dumps({k: round(v["overall"], 4) for k, v in calibration.items()}),
+            str(write_window_radius(out, h36m_root, cmu_root, threads))]
+
+
+def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
+    """`skelcast export --combine`: write `out`, one graph of two positions model files
+    (model/nets/positions.py MocapOrCameraModel), with its figures measured as for a checkpoint.
+    Returns (metadata, the text to print)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model = MocapOrCameraModel(model_from_onnx(mocap), model_from_onnx(camera)).eval()
+    _save_graph(model, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out, ("forecast", "present"))
+    radius, count, calibration, validation = _positions_figures(OnnxForecaster(out, threads), h36m_root, cmu_root)
+    parts = {role: OnnxForecaster(path).metadata for role, path in (("mocap", mocap), ("camera", camera))}
+    metadata = positions_metadata(out.stem, radius, count, " and ".join(
+        f"{role}: {m.get('trained_on', 'unknown')}" for role, m in parts.items()), takes_missing=True) | {
+        "frame_convention": parts["mocap"].get("frame_convention", ""),
+        "combines": json.dumps({role: {"file": Path(path).name, "sha256": sha256(Path(path))}
+                                for role, path in (("mocap", mocap), ("camera", camera))}),
+        "git_commit": git_commit(),
+        "validation": json.dumps(validation["mean"]),
+        "radius_calibration": json.dumps(calibration),
+    }
+    _add_metadata(out, metadata)
+    lines = _positions_report(out, calibration, h36m_root, cmu_root, threads)
+    lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {mocap} and {camera}")
+    return metadata, "\n".join(lines)
+
+
+PRECISIONS = ("int8", "fp16")
+
+
+def lower_precision(model, out, precision):
+    """`skelcast quantize`: write `out`, `model` in a lower precision, its metadata kept, every branch of the graph
+    included. "int8": onnxruntime's dynamic quantisation (MatMul weights int8, activations quantised per call);
+    "fp16": onnxruntime's float16 conversion, inputs and outputs kept float32. Returns `out`."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if precision == "int8":
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8, extra_options={"EnableSubgraph": True})
+        described = "int8 weights (onnxruntime dynamic quantisation)"
+    elif precision == "fp16":
+        from onnxruntime.transformers.float16 import convert_float_to_float16
+
+        onnx.save(convert_float_to_float16(onnx.load(str(model)), keep_io_types=True), str(out))
+        described = "float16 weights and arithmetic (onnxruntime float16 conversion)"
+    else:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    _add_metadata(out, {"precision": f"{described} of {Path(model).name}"})
+    return out
+
+
+def batch_dependence(path, threads=1):
+    """The largest change (m) of a positions model's forecast of one `lean_check_windows` window between running it
+    alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8
+    quantises each call's activations with one scale for the whole batch, so there one person's forecast moves
+    with who else is in the tick."""
+    model = OnnxForecaster(path, threads)
+    windows = check_windows_for(model)
+    alone = np.concatenate([model(windows[i:i + 1]) for i in range(len(windows))])
+    return float(np.linalg.norm(model(windows) - alone, axis=-1).max())
+
+
+LEAN_TOLERANCE_M = 1e-4
+
+
+def lean_check_windows(rng):
+    """Windows (n, 30, 17, 3) of the demo clip as mocap and through the simulated camera, holes included, in
+    one batch: every part of a combined model runs on them, alone and mixed."""
+    clip = np.stack([frame.positions for frame in load_frames(DEMO_CLIP)])
+    windows = np.stack([clip[i:i + HISTORY + POSITIONS_HORIZON] for i in range(0, len(clip) - 40, 7)])
+    return sensor_histories(windows, True, rng)[0]
+
+
+def check_windows_for(forecaster):
+    """`lean_check_windows` (seed 0) that `forecaster` takes: without the holed ones unless it takes missing joints."""
+    windows = lean_check_windows(np.random.default_rng(0))
+    if not forecaster.contract().takes_missing:
+        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
+    return windows
+
+
+def _parts_of(path):
+    """The torch model of a positions file: a trained model, or a combined one rebuilt from its two part files
+    (next to it, as its `combines` metadata names them, each checked by its sha256)."""
+    combines = OnnxForecaster(path).metadata.get("combines")
+    if combines is None:
+        return model_from_onnx(path)
+    parts = {}
+    for role, part in json.loads(combines).items():
+        part_path = Path(path).parent / part["file"]
+        if not part_path.is_file() or sha256(part_path) != part["sha256"]:
+            raise ModelFileError(f"{path}: combines {part['file']} (sha256 {part['sha256'][:12]}), not found "
+                                 f"beside it as that file")
+        parts[role] = model_from_onnx(part_path)
+    return MocapOrCameraModel(parts["mocap"], parts["camera"]).eval()
+
+
+def forecast_cost(model):
+    """{part: {"flops_per_window", "weight_bytes"}} of a positions torch model (one part unless combined):
+    multiply-adds counted by torch's FlopCounterMode on one window (2 FLOPs each), and the fp32 bytes of its
+    weights, all of which a forecast reads."""
+    combined = isinstance(model, MocapOrCameraModel)
+    parts = {"mocap": model.mocap, "camera": model.camera} if combined else {"model": model}
+    cost = {}
+    for role, part in parts.items():
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            part(torch.zeros(1, HISTORY, 17, 3), POSITIONS_HORIZON)
+        cost[role] = {"flops_per_window": int(counter.get_total_flops()),
+                      "weight_bytes": int(sum(t.numel() * 4 for t in part.state_dict().values()))}
+    return cost
+
+
+def write_lean(model, out, threads=1, widths=None, roots=None):
+    """`skelcast lean`: write `out`, the lean twin (model/training/lean.py) of the positions model file `model`, with its
+    metadata and figures (the forecasts are the same to LEAN_TOLERANCE_M, which this checks on
+    `lean_check_windows`, else ModelFileError) and its `cost`. Returns (out, the largest difference in metres).
+
+    With `widths` (attention dimensions, MHU context units) the twin is also narrowed to them, chosen on the same
+    windows. That is an approximation: the difference is recorded, not held to the tolerance, and the figures
+    that depend on the forecasts (subject-11 validation, radii and their coverage, per-window radii) are
+    measured again on `roots` (h36m_root, cmu_root), as `skelcast export` measures them."""
+    model, out = Path(model), Path(out)
+    representation = OnnxForecaster(model).contract().representation
+    if representation != "positions":
+        raise ModelFileError(f"{model}: a {representation} model; lean folds the node's positions models")
+    if widths and roots is None:
+        raise ValueError("a narrowed file's figures are measured again: it needs the data roots")
+    original = OnnxForecaster(model, threads)
+    windows = check_windows_for(original)
+    folded = lean(_parts_of(model), widths, torch.from_numpy(windows))
+    _save_graph(folded, POSITIONS_HORIZON, {"history": torch.zeros(2, HISTORY, 17, 3)}, out,
+                [o for o in original.outputs])
+    difference = float(np.abs(OnnxForecaster(out, threads)(windows) - original(windows)).max())
+    if not widths and not difference <= LEAN_TOLERANCE_M:
+        out.unlink()
+        raise ModelFileError(f"{out}: the lean graph forecasts up to {difference:.2e} m from {model.name}'s, more "
+                             f"than {LEAN_TOLERANCE_M} m; not written")
+    graph = {"lean_of": model.name, "sha256": sha256(model), "max_difference_m": difference,
+             "checked_on": f"{len(windows)} demo-clip windows, mocap and camera-like"}
+    metadata = dict(original.metadata)
+    if widths:
+        graph["narrowed"] = {"attention_width": widths[0], "context_width": widths[1],
+                             "chosen_on": graph["checked_on"]}
+        radius, count, calibration, validation = _positions_figures(OnnxForecaster(out, threads), *roots)
+        metadata |= positions_metadata(out.stem, radius, count, metadata.get("trained_on", "unknown"),
+                                       takes_missing=original.contract().takes_missing) | {
+            "git_commit": git_commit(), "validation": json.dumps(validation["mean"]),
+            "radius_calibration": json.dumps(calibration)}
+    _add_metadata(out, metadata | {"name": out.stem, "graph": json.dumps(graph),
+                                   "cost": json.dumps(forecast_cost(folded))})
+    if widths:
+        write_window_radius(out, *roots, threads)
+    return out, difference
+
+
+def sha256(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def export_checkpoint(checkpoint, out, h36m_root, cmu_root, threads):
+    """`skelcast export`: write `out` from a trainer checkpoint, with its subject-11 figures measured through
+    torch into the metadata and again through the written file for the printed table.
+
+    A positions checkpoint also gets its error radii (subject 11), their coverage on the CMU windows of
+    `cmu_root` and its per-window radii (`write_window_radius`). Returns (metadata, the text to print).
+    """
+    out = Path(out)
+    predict = load_predictor(checkpoint, threads)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    subject = H36M_VALIDATION_SUBJECT
+    if load_state(checkpoint)["model_config"]["representation"] == "positions":
+        radius, count, calibration, validation = _positions_figures(predict, h36m_root, cmu_root)
+        metadata = export_positions_onnx(checkpoint, out, radius, count, validation["mean"], calibration)
+        lines = _positions_report(out, calibration, h36m_root, cmu_root, threads)
+    else:
+        validation = evaluate(predict, h36m_root, subject, labelled=predict.labelled)
+        metadata = export_onnx(checkpoint, out, validation)
+        exported = load_predictor(out, threads)
+        lines = [format_table(evaluate(exported, h36m_root, subject, labelled=exported.labelled))]
+    lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) after {metadata['training_steps']} steps")
+    return metadata, "\n".join(lines)

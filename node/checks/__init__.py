@@ -1,0 +1,1 @@
+"""Developer checks of the node: benchmarks, dropout, separation, safety and real-recording checks."""

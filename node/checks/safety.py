@@ -1,0 +1,122 @@
+"""`skelcast safety-check`: what a planner gets from the whole-body set, on clips replayed through the node.
+
+Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step as `skelcast
+separation-check` does, once per miss rate, and every forecast the node made after `settle_s` of the clip
+whose recorded future covers its 10 steps is scored against that future:
+
+- whole body inside: every joint at every step within its `safety_radius` of the forecast (then node/client/geometry.py's
+  bone capsules hold every bone too: a capsule's radius is the larger of its joints');
+- per-joint coverage: the share of joint-steps within `safety_radius`, and within `radius` for comparison;
+- volume (m^3): of the union over the 10 steps of the person's capsules and spheres (node/client/geometry.py
+  `forecast_volume(person, "safety_radius")`), measured by Monte Carlo in their bounding box on every
+  `volume_every`-th forecast, beside the ISO 13855 set for the same horizon: the observed body's capsules
+  (`body_volume`) grown by 1.6 m/s x the horizon.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from skelcast.model.data.recording import RecordingError, load_frames
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.checks.separation import replay_forecasts
+from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
+from skelcast.node.client.separation import ISO13855_SPEED_M_S
+
+VOLUME_SAMPLES = 20_000  # Monte Carlo points per volume: about 1 % of the bounding box's volume as its error
+VOLUME_BATCH = 2_000  # points per distance evaluation: bounds the memory of points x capsules
+
+
+def union_volume(capsules, rng, samples=VOLUME_SAMPLES):
+    """m^3 of the union of `capsules` (any leading shape), by uniform samples in their bounding box."""
+    start, end = (np.asarray(a, np.float64).reshape(-1, 3) for a in (capsules.start, capsules.end))
+    radius = np.asarray(capsules.radius, np.float64).reshape(-1)
+    low = np.minimum(start, end).min(axis=0) - radius.max()
+    high = np.maximum(start, end).max(axis=0) + radius.max()
+    inside = 0
+    for count in np.diff(np.r_[0:samples:VOLUME_BATCH, samples]):
+        inside += int(inside_any(rng.uniform(low, high, (count, 3)), start, end, radius).sum())
+    return float(np.prod(high - low) * inside / samples)
+
+
+def inside_any(points, start, end, radius):
+    """(P,) whether each point (P, 3) lies in any of the capsules start-end (C, 3), radius (C,)."""
+    axis = end - start
+    length2 = np.maximum(np.einsum("ci,ci->c", axis, axis), 1e-12)
+    t = np.clip(np.einsum("pci,ci->pc", points[:, None] - start, axis) / length2, 0.0, 1.0)
+    gap = points[:, None] - (start + t[..., None] * axis)
+    return (np.einsum("pci,pci->pc", gap, gap) <= radius**2).any(axis=1)
+
+
+def iso13855_capsules(person, horizon_s):
+    """The ISO 13855 set of a person for `horizon_s`: the observed body's capsules grown at 1.6 m/s."""
+    body = body_volume(person).capsules()
+    return Capsules(body.start, body.end, body.radius + ISO13855_SPEED_M_S * horizon_s)
+
+
+@dataclass(frozen=True)
+class SetCheck:
+    """One clip at one miss rate: per scored forecast, whether the whole body stayed inside; the coverages; the
+    volumes measured."""
+
+    clip: str
+    miss_rate: float
+    whole_inside: np.ndarray  # (N,) bool
+    joint_inside: np.ndarray  # (N, H, 17) bool: within safety_radius
+    joint_inside_radius: np.ndarray  # (N, H, 17) bool: within radius
+    volume_m3: np.ndarray  # (M,) of the whole-body set, every volume_every-th forecast
+    iso_volume_m3: np.ndarray  # (M,) of the ISO 13855 set of the same forecasts
+
+
+def check_clip(forecaster, clip, miss_rate, settle_s, volume_every, seed=0):
+    """The SetCheck of one clip replayed through a node at `miss_rate`."""
+    frames = load_frames(clip)
+    if not frames:
+        raise RecordingError(f"{clip}: no frames to replay")
+    recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
+    settled_ns = frames[0].capture_time_ns + int(settle_s * 1e9)
+    rng = np.random.default_rng(seed)
+    whole, joints, joints_radius, volumes, iso_volumes = [], [], [], [], []
+    for n, (dt_s, person) in enumerate(replay_forecasts(forecaster, frames, miss_rate=miss_rate)):
+        forecast = person_array(person, "forecast")
+        future = [(person["track_id"], person["origin_ns"] + (k + 1) * FRAME_NS) for k in range(len(forecast))]
+        if person["origin_ns"] < settled_ns or not all(key in recorded for key in future):
+            continue
+        error = np.linalg.norm(forecast - np.stack([recorded[key] for key in future]), axis=-1)
+        inside = error <= person_array(person, "safety_radius")
+        whole.append(inside.all())
+        joints.append(inside)
+        joints_radius.append(error <= person_array(person, "radius"))
+        if len(whole) % volume_every == 1 or volume_every == 1:
+            volumes.append(union_volume(forecast_volume(person, "safety_radius").capsules(), rng))
+            iso_volumes.append(union_volume(iso13855_capsules(person, len(forecast) * dt_s), rng))
+    return SetCheck(Path(clip).name, miss_rate, np.array(whole, bool), np.array(joints, bool).reshape(-1, 10, 17),
+                    np.array(joints_radius, bool).reshape(-1, 10, 17), np.array(volumes), np.array(iso_volumes))
+
+
+def summary(label, checks):
+    """One line: the forecasts of `checks` (one miss rate) together."""
+    whole = np.concatenate([c.whole_inside for c in checks])
+    if not len(whole):
+        return f"{label}: no forecast with its recorded future after the settling time"
+    joints, joints_radius, volume, iso = (np.concatenate([getattr(c, f) for c in checks]) for f in (
+        "joint_inside", "joint_inside_radius", "volume_m3", "iso_volume_m3"))
+    missed = int((~whole).sum())
+    return (f"{label}: miss rate {checks[0].miss_rate:g}, {len(whole)} forecasts; whole future inside the set in "
+            f"{100 * whole.mean():.2f} % ({missed} missed); joint-steps inside safety_radius {100 * joints.mean():.2f} "
+            f"%, inside radius {100 * joints_radius.mean():.2f} %; volume (union over the steps, {len(volume)} "
+            f"forecasts) median {np.median(volume):.3f} m^3, 95th percentile {np.percentile(volume, 95):.3f} m^3; "
+            f"ISO 13855 set median {np.median(iso):.3f} m^3, 95th {np.percentile(iso, 95):.3f} m^3; median ratio "
+            f"{np.median(volume) / np.median(iso):.2f}")
+
+
+def run_safety_check(forecaster, clips, miss_rates, settle_s, volume_every):
+    """The report: per miss rate, each clip and all together."""
+    lines = [(f"model {forecaster.name}; forecasts after {settle_s:g} s of each clip; volumes by Monte Carlo "
+              f"({VOLUME_SAMPLES} points) on every {volume_every}th forecast")]
+    for miss_rate in miss_rates:
+        checks = [check_clip(forecaster, clip, miss_rate, settle_s, volume_every) for clip in clips]
+        lines += [summary(f"  {c.clip}", [c]) for c in checks]
+        lines.append(summary("  all", checks))
+    return "\n".join(lines)

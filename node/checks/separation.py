@@ -1,0 +1,231 @@
+"""`skelcast separation-check`: the two ISO/TS 15066 protective distances on replayed clips, and what happened.
+
+Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock, as
+`skelcast dropout-check` does (node/checks/dropout.py: every 25 Hz tick, each frame 1 ms after its tick), and
+every forecast the node made (a tracked person's, not a re-sent one) is assessed by node/client/separation.py
+against a fixed robot: the protective distance S_p with the human's travel S_h from the forecast and at the
+ISO 13855 speed.
+
+The recorded future says what the person really did. With S the distance from the robot to the body at
+the forecast's origin and s_k the distance to the recorded body at origin + (k + 1) dt (the same shapes,
+without a radius), for the steps k that cover T_r + T_s (node/client/separation.py response_steps; past the
+horizon too), the actual approach is A = max(0, S - min_k s_k). The forecast-based S_p is violated when
+A exceeds its S_h (the person came closer within the robot's response than it allowed for), the ISO 13855
+one when A exceeds 1.6 m/s x (T_r + T_s). Forecasts whose recorded future ends before T_r + T_s are left out.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from skelcast.model.data.recording import RecordingError, load_frames
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.checks.dropout import stepped_replay
+from skelcast.node.client.geometry import (
+    BONES,
+    Capsules,
+    body_volume,
+    distance,
+    forecast_volume,
+    person_array,
+    segment_closest,
+    shapes,
+)
+from skelcast.node.client.separation import ISO13855_SPEED_M_S, assess, response_steps
+from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.protocol import decode
+
+
+class _MadeForecasts:
+    """A publisher keeping every person of every forecast the node made (not the re-sent ones of silent tracks)."""
+
+    def __init__(self):
+        self.people = []  # (dt_s, person map)
+
+    def send(self, message):
+        kind, body = decode(message)
+        if kind == "forecast":
+            self.people += [(body["dt_s"], p) for p in body["people"] if p["state"] == "tracked"]
+
+
+def replay_forecasts(forecaster, frames, **settings):
+    """Step a fresh node (Node keyword `settings`) through `frames` (time order) on every 25 Hz tick of their span:
+    [(dt_s, person map)]."""
+    published = _MadeForecasts()
+    for _ in stepped_replay(forecaster, published, "separation-check", frames, **settings):
+        pass
+    return published.people
+
+
+@dataclass(frozen=True)
+class ClipCheck:
+    """One clip's forecasts: the protective distance and travel from the forecast, the actual approach (metres)."""
+
+    clip: str
+    protective_m: np.ndarray  # (N,) S_p with S_h from the forecast
+    human_travel_m: np.ndarray  # (N,) S_h from the forecast
+    actual_approach_m: np.ndarray  # (N,) A
+
+
+def check_clip(forecaster, clip, robot, robot_stop):
+    """The ClipCheck of one clip against `robot` (node/client/geometry.py Robot) stopping as `robot_stop`."""
+    frames = load_frames(clip)
+    if not frames:
+        raise RecordingError(f"{clip}: no frames to replay")
+    recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
+    poses = np.stack(list(recorded.values()))
+    body_m = dict(zip(recorded, distance(shapes(poses, np.zeros(poses.shape[:2])), robot).per_step))
+    rows = []
+    for dt_s, person in replay_forecasts(forecaster, frames):
+        steps = response_steps(robot_stop.response_s, dt_s)
+        future = [(person["track_id"], person["origin_ns"] + (k + 1) * round(dt_s * 1e9)) for k in range(steps)]
+        if not all(key in body_m for key in future):
+            continue  # the recording ends (or the track has a hole) before the robot would stand still
+        separation = assess(person, robot, robot_stop, dt_s)
+        actual = max(0.0, separation.current_distance_m - min(body_m[key] for key in future))
+        rows.append((separation.protective_distance_m, separation.human_travel_m, actual))
+    return ClipCheck(Path(clip).name, *(np.array(column, float) for column in (zip(*rows) if rows else ((),) * 3)))
+
+
+@dataclass(frozen=True)
+class SeparationCheck:
+    """Clips replayed against one robot; str() is the report."""
+
+    model: str
+    robot: str  # how the robot was given, for the report
+    robot_stop: object  # node/client/separation.py RobotStop
+    clips: list  # [ClipCheck]
+
+    def summary(self, label, checks):
+        """One line: the forecasts of `checks` together."""
+        protective, travel, actual = (np.concatenate([getattr(c, f) for c in checks])
+                                      for f in ("protective_m", "human_travel_m", "actual_approach_m"))
+        if not len(protective):
+            return f"{label}: no forecast with its recorded future"
+        iso_travel = self.robot_stop.iso13855_travel()
+        iso = self.robot_stop.protective_distance(iso_travel)
+        over, over_iso, count = int((actual > travel).sum()), int((actual > iso_travel).sum()), len(protective)
+        excess = max(0.0, float((actual - travel).max()))
+        return (f"{label}: {count} forecasts; S_p from the forecast mean {protective.mean():.3f} m, 5th percentile "
+                f"{np.percentile(protective, 5):.3f} m, 95th {np.percentile(protective, 95):.3f} m, max "
+                f"{protective.max():.3f} m (the mean {iso - protective.mean():.3f} m under ISO 13855's, above it in "
+                f"{int((protective > iso).sum())}); the person came closer than S_h allowed for in "
+                f"{over} ({100 * over / count:.2f} %, by up to {excess:.3f} m), than ISO 13855's in {over_iso} "
+                f"({100 * over_iso / count:.2f} %); actual approach mean {actual.mean():.3f} m, 95th "
+                f"{np.percentile(actual, 95):.3f} m, max {actual.max():.3f} m")
+
+    def __str__(self):
+        stop = self.robot_stop
+        iso = stop.protective_distance(stop.iso13855_travel())
+        lines = [f"model {self.model}; robot {self.robot}",
+                 (f"T_r {stop.reaction_time_s:g} s, T_s {stop.stopping_time_s:g} s, S_s "
+                  f"{stop.stopping_distance_m:g} m, v_r {stop.robot_speed_m_s:g} m/s, C "
+                  f"{stop.intrusion_distance_m:g} m, Z_d {stop.sensing_uncertainty_m:g} m, Z_r "
+                  f"{stop.robot_uncertainty_m:g} m; ISO 13855: S_h "
+                  f"{ISO13855_SPEED_M_S:g} m/s x {stop.response_s:g} s = {stop.iso13855_travel():.3f} m, "
+                  f"S_p {iso:.3f} m")]
+        lines += [self.summary(c.clip, [c]) for c in self.clips]
+        lines.append(self.summary("all", self.clips))
+        return "\n".join(lines)
+
+
+def run_separation_check(model_path, clips, robot, robot_text, robot_stop, threads=1):
+    """A SeparationCheck of `clips` through the node with the model at `model_path`."""
+    forecaster = PositionsForecaster(model_path, threads=threads)
+    return SeparationCheck(str(model_path), robot_text, robot_stop,
+                           [check_clip(forecaster, clip, robot, robot_stop) for clip in clips])
+
+
+def _stadium(start, end, radius, points=24):
+    """(2 points + 2, 2) outline of a 2D capsule: the exact orthographic picture of a 3D capsule."""
+    heading = np.arctan2(*(end - start)[::-1]) if np.any(end != start) else 0.0
+    half = np.linspace(-np.pi / 2, np.pi / 2, points)
+    around = [start + radius * np.stack([np.cos(heading + np.pi + half), np.sin(heading + np.pi + half)], 1),
+              end + radius * np.stack([np.cos(heading + half), np.sin(heading + half)], 1)]
+    return np.concatenate(around)
+
+
+def _add_capsule(ax, plane, start, end, radius, **style):
+    """Draw a capsule projected on the `plane` axes (two of x, y, z) of matplotlib axes `ax`."""
+    from matplotlib.patches import Polygon
+
+    ax.add_patch(Polygon(_stadium(start[plane], end[plane], radius), closed=True, **style))
+
+
+def _closest_points(capsules, robot):
+    """The nearest surface points (body, robot) of one step's capsules and the robot's, or None at contact."""
+    body = Capsules(capsules.start[:, None], capsules.end[:, None], capsules.radius[:, None])
+    s, t = segment_closest(body.start, body.end, robot.start[None], robot.end[None])
+    on_body = body.start + s[..., None] * (body.end - body.start)
+    on_robot = robot.start[None] + t[..., None] * (robot.end - robot.start)[None]
+    gap = np.linalg.norm(on_robot - on_body, axis=-1) - body.radius - robot.radius[None]
+    i, j = np.unravel_index(np.argmin(gap), gap.shape)
+    if gap[i, j] <= 0:
+        return None
+    direction = (on_robot[i, j] - on_body[i, j]) / np.linalg.norm(on_robot[i, j] - on_body[i, j])
+    return on_body[i, j] + direction * body.radius[i, 0], on_robot[i, j] - direction * robot.radius[j]
+
+
+def render_scene(person, robot, robot_stop, dt_s, path):
+    """Draw one person's forecast and the robot from above (x-y) and the side (x-z) to `path` (.png): the body at
+    the origin (grey, its skeleton black), the forecast volume of each step (light red; the step nearest the robot
+    darker, the last step's skeleton dark red), the robot (blue), the nearest points of the forecast (green) and,
+    from above, the two protective distances around the robot; returns the forecast's Separation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    separation = assess(person, robot, robot_stop, dt_s)
+    ahead, now, arm = forecast_volume(person).capsules(), body_volume(person).capsules(), robot.capsules
+    nearest_step = separation.min_distance_step
+    nearest = _closest_points(Capsules(ahead.start[nearest_step], ahead.end[nearest_step], ahead.radius[nearest_step]),
+                              arm)
+    skeletons = ((person_array(person, "observed"), "0.1"), (person_array(person, "forecast")[-1], "darkred"))
+    figure, axes = plt.subplots(1, 2, figsize=(12, 6))
+    for ax, plane, name in zip(axes, ([0, 1], [0, 2]), ("from above (x-y)", "from the side (x-z)")):
+        for k, i in np.ndindex(ahead.radius.shape):
+            _add_capsule(ax, plane, ahead.start[k, i], ahead.end[k, i], ahead.radius[k, i], color="tab:red",
+                         alpha=0.2 if k == nearest_step else 0.04, linewidth=0)
+        for i in range(now.radius.shape[1]):
+            _add_capsule(ax, plane, now.start[0, i], now.end[0, i], now.radius[0, i], color="0.4", alpha=0.25,
+                         linewidth=0)
+        for i in range(len(arm.radius)):
+            _add_capsule(ax, plane, arm.start[i], arm.end[i], max(arm.radius[i], 0.02), color="tab:blue")
+            if plane == [0, 1]:
+                for protective, style in ((separation.protective_distance_m, "--"),
+                                          (separation.protective_distance_iso13855_m, ":")):
+                    _add_capsule(ax, plane, arm.start[i], arm.end[i], arm.radius[i] + protective, fill=False,
+                                 edgecolor="tab:blue", linestyle=style, linewidth=1.5)
+        for positions, colour in skeletons:
+            for parent, child in BONES:
+                ax.plot(*positions[[parent, child]][:, plane].T, color=colour, linewidth=1)
+        if nearest is not None:
+            ax.plot(*np.stack(nearest)[:, plane].T, color="tab:green", linewidth=2)
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)" if plane == [0, 1] else "z (m)")
+        ax.set_title(name, fontsize=10)
+    figure.suptitle(f"track {separation.track_id}: now {separation.current_distance_m:.2f} m from the robot, forecast "
+                    f"min {separation.min_distance_m:.2f} m at +{(nearest_step + 1) * dt_s:.2f} s (green); protective "
+                    f"distance {separation.protective_distance_m:.2f} m from the forecast (dashed), "
+                    f"{separation.protective_distance_iso13855_m:.2f} m at 1.6 m/s (dotted)", fontsize=10)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    return separation
+
+
+def render_clip_moment(model_path, clip, at_s, robot, robot_stop, path, threads=1):
+    """render_scene of the forecast made nearest `at_s` seconds into `clip`; its Separation."""
+    frames = load_frames(clip)
+    if not frames:
+        raise RecordingError(f"{clip}: no frames to replay")
+    made = replay_forecasts(PositionsForecaster(model_path, threads=threads), frames)
+    if not made:
+        raise RecordingError(f"{clip}: the node made no forecast")
+    wanted_ns = frames[0].capture_time_ns + at_s * 1e9
+    dt_s, person = min(made, key=lambda entry: abs(entry[1]["origin_ns"] - wanted_ns))
+    return render_scene(person, robot, robot_stop, dt_s, path)

@@ -1,0 +1,148 @@
+"""`skelcast separation`: ISO/TS 15066 speed and separation monitoring from the node's forecasts.
+
+For every forecast message and every person in it, with the robot's geometry (node/client/geometry.py Robot) and
+its stopping figures (config.toml [separation], `RobotStop`):
+
+- the least distance from the robot to the person's forecast volume (node/client/geometry.py) over the horizon,
+  and the step where it is least; and the current separation S, the distance to the body at the origin;
+- the protective separation distance of ISO/TS 15066, S_p = S_h + S_r + S_s + C + Z_d + Z_r, where
+  S_r = v_r T_r is the robot's travel during its reaction time T_r, S_s its stopping distance, C the
+  intrusion distance (ISO 13855), Z_d and Z_r the position uncertainties of the human sensing and of the
+  robot; and S_h the human's travel toward the robot during T_r + T_s (T_s the stopping time), two ways:
+  - from the forecast: S_h = max(0, S - min_k d_k) over the forecast steps k that cover T_r + T_s (step k
+    is at (k + 1) dt, dt = 40 ms; the steps up to the first at or after T_r + T_s), d_k the distance
+    to the forecast volume of step k (the published radius and body thickness included). Where
+    T_r + T_s is longer than the horizon (H dt = 0.4 s) the person is taken to approach at the ISO 13855
+    speed for the rest: S_h = max(0, S - min_k d_k) + 1.6 m/s x (T_r + T_s - H dt);
+  - with the standard's constant approach speed (ISO 13855, whole-body approach): S_h = 1.6 m/s x (T_r + T_s).
+- the robot must stop (`stop`) while S < S_p.
+"""
+
+import json
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from skelcast.node.client.clients import subscribe
+from skelcast.node.client.geometry import Robot, body_volume, distance, forecast_volume, valid_until_ns
+
+ISO13855_SPEED_M_S = 1.6  # ISO 13855's whole-body approach speed
+
+
+@dataclass(frozen=True)
+class RobotStop:
+    """The robot's figures of ISO/TS 15066 (config.toml [separation])."""
+
+    reaction_time_s: float  # T_r
+    stopping_time_s: float  # T_s
+    stopping_distance_m: float  # S_s
+    robot_speed_m_s: float  # v_r, toward the person
+    intrusion_distance_m: float  # C
+    sensing_uncertainty_m: float  # Z_d
+    robot_uncertainty_m: float  # Z_r
+
+    @property
+    def response_s(self):
+        """T_r + T_s: how long the person moves before the robot stands still."""
+        return self.reaction_time_s + self.stopping_time_s
+
+    def protective_distance(self, human_travel_m):
+        """S_p = S_h + v_r T_r + S_s + C + Z_d + Z_r, for the human's travel S_h."""
+        return (human_travel_m + self.robot_speed_m_s * self.reaction_time_s + self.stopping_distance_m
+                + self.intrusion_distance_m + self.sensing_uncertainty_m + self.robot_uncertainty_m)
+
+    def iso13855_travel(self):
+        """S_h at the constant ISO 13855 speed."""
+        return ISO13855_SPEED_M_S * self.response_s
+
+
+def robot_geometry(points=(), links=()):
+    """(Robot, description) from flat point coordinates [x, y, z, ...] and links [[x0, y0, z0, x1, y1, z1, radius]];
+    ValueError for anything else."""
+    points, links = list(points or ()), [list(link) for link in links or ()]
+    if len(points) % 3 or not (points or links):
+        raise ValueError(f"robot points need x y z each (got {len(points)} numbers), and a point or a link is needed")
+    if any(len(link) != 7 or link[6] < 0 for link in links):
+        raise ValueError("a robot link is x0 y0 z0 x1 y1 z1 radius, radius >= 0")
+    triples = [tuple(points[i:i + 3]) for i in range(0, len(points), 3)]
+    robot = Robot.of(points=triples, links=[(link[:3], link[3:6], link[6]) for link in links])
+    text = ", ".join([f"point ({x:g}, {y:g}, {z:g}) m" for x, y, z in triples]
+                     + [f"link ({a:g}, {b:g}, {c:g})-({d:g}, {e:g}, {f:g}) m radius {r:g} m"
+                        for a, b, c, d, e, f, r in links])
+    return robot, text
+
+
+def response_steps(response_s, dt_s):
+    """How many forecast steps it takes to cover `response_s`: step k is at (k + 1) dt."""
+    return max(1, math.ceil(response_s / dt_s - 1e-9))
+
+
+def forecast_travel(current_m, per_step_m, response_s, dt_s):
+    """S_h from a forecast: the largest approach within the response time, the ISO speed beyond the horizon."""
+    covered = min(response_steps(response_s, dt_s), len(per_step_m))
+    beyond_s = max(0.0, response_s - len(per_step_m) * dt_s)
+    return max(0.0, current_m - float(np.min(per_step_m[:covered]))) + ISO13855_SPEED_M_S * beyond_s
+
+
+@dataclass(frozen=True)
+class Separation:
+    """One person of one forecast: distances and the two protective distances, metres."""
+
+    track_id: int
+    state: str
+    origin_ns: int
+    valid_until_ns: int
+    current_distance_m: float  # S: the robot to the body at the origin
+    min_distance_m: float  # the robot to the forecast volume, least over the horizon
+    min_distance_step: int  # where it is least (0-based; at origin + (step + 1) dt)
+    human_travel_m: float  # S_h from the forecast
+    protective_distance_m: float  # S_p with that S_h
+    protective_distance_iso13855_m: float  # S_p with S_h at 1.6 m/s
+    stop: bool  # S < S_p (forecast)
+    stop_iso13855: bool  # S < S_p (ISO 13855)
+
+    def __str__(self):
+        return (f"track {self.track_id} {self.state}: now {self.current_distance_m:.3f} m, forecast min "
+                f"{self.min_distance_m:.3f} m at step {self.min_distance_step}; protective distance "
+                f"{self.protective_distance_m:.3f} m (forecast{', STOP' if self.stop else ''}) / "
+                f"{self.protective_distance_iso13855_m:.3f} m (ISO 13855 1.6 m/s"
+                f"{', STOP' if self.stop_iso13855 else ''})")
+
+
+def assess(person, robot, robot_stop, dt_s):
+    """The Separation of one person map (decoded or raw msgpack) from `robot` (node/client/geometry.py Robot)."""
+    current = distance(body_volume(person), robot).min_m
+    ahead = distance(forecast_volume(person), robot)
+    travel = forecast_travel(current, ahead.per_step, robot_stop.response_s, dt_s)
+    protective = robot_stop.protective_distance(travel)
+    iso = robot_stop.protective_distance(robot_stop.iso13855_travel())
+    return Separation(int(person["track_id"]), str(person["state"]), int(person["origin_ns"]),
+                      valid_until_ns(person, round(dt_s * 1e9)), current, ahead.min_m, ahead.step, travel, protective,
+                      iso, current < protective, current < iso)
+
+
+def assess_forecast(body, robot, robot_stop):
+    """[Separation] of every person in a forecast message's body."""
+    return [assess(person, robot, robot_stop, body["dt_s"]) for person in body["people"]]
+
+
+def watch(endpoint, robot, robot_stop, as_json=False, count=0, timeout_s=5.0, write=print):
+    """For `count` forecasts (0 = for ever, newest only), write each person's Separation: a line, or JSON."""
+    subscriber = subscribe(endpoint, "forecast")
+    try:
+        for _ in range(count) if count else iter(int, 1):
+            message = subscriber.receive(timeout_s=timeout_s)
+            if message is None:
+                raise TimeoutError(f"no forecast from {endpoint} within {timeout_s} s")
+            _, body = message
+            separations = assess_forecast(body, robot, robot_stop)
+            if as_json:
+                for separation in separations:
+                    write(json.dumps(asdict(separation)))
+            else:
+                write(f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(separations)} people")
+                for separation in separations:
+                    write(f"  {separation}")
+    finally:
+        subscriber.close()

@@ -1,0 +1,117 @@
+"""model/evaluation/safety.py (the split conformal quantile and body scores) and node/calibration.py BodyCalibration."""
+
+import json
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from skelcast.model.evaluation.safety import safety_metadata
+from skelcast.model.runtime.conformal import body_scores, conformal_quantile, min_scores, read_safety_scores
+from skelcast.node.calibration import UNCALIBRATED_BODY_SCALE, BodyCalibration
+
+
+def brute_force_quantile(scores, miss_rate):
+    """The smallest score s with at least (n + 1)(1 - miss_rate) of the n scores at or below it, in exact
+    arithmetic; inf when no score has that many."""
+    needed = (len(scores) + 1) * (1 - Fraction(str(miss_rate)))
+    candidates = [s for s in sorted(scores) if sum(x <= s for x in scores) >= needed]
+    return candidates[0] if candidates else math.inf
+
+
+@pytest.mark.parametrize("n, miss_rate", [(9, 0.1), (10, 0.1), (99, 0.01), (150, 0.05), (999, 0.001), (1000, 0.001),
+                                          (998, 0.001), (30, 0.5)])
+def test_the_conformal_quantile_is_the_brute_force_one(n, miss_rate):
+    rng = np.random.default_rng(n)
+    for scores in (rng.exponential(size=n), rng.integers(0, 5, n).astype(float)):  # ties too
+        assert conformal_quantile(scores, miss_rate) == brute_force_quantile(scores.tolist(), miss_rate)
+
+
+def test_too_few_scores_have_no_finite_quantile():
+    for miss_rate in (0.1, 0.01, 0.001, 0.0001):
+        n = min_scores(miss_rate)
+        assert math.isfinite(conformal_quantile(np.ones(n), miss_rate))
+        assert conformal_quantile(np.ones(n - 1), miss_rate) == math.inf
+    assert min_scores(0.001) == 999
+
+
+def test_the_whole_body_set_misses_at_most_the_miss_rate_on_exchangeable_errors():
+    """Forecasts with heavy-tailed, per-joint and per-step different errors: the scale from 4,000 calibration
+    forecasts holds whole test forecasts (every joint at every step) but for the miss rate, and does not
+    overshoot it by much (the finite-sample quantile is tight for continuous scores)."""
+    rng = np.random.default_rng(0)
+    radius = rng.uniform(0.02, 0.3, (10, 17))
+
+    def forecasts(n):
+        errors = radius * np.abs(rng.standard_t(3, (n, 10, 17))) * rng.lognormal(0, 0.5, (n, 1, 1))
+        return errors, np.broadcast_to(radius, errors.shape)
+
+    miss_rate = 0.01
+    scale = conformal_quantile(body_scores(*forecasts(4000)), miss_rate)
+    errors, test_radius = forecasts(100_000)
+    missed = (errors > scale * test_radius).any(axis=(1, 2)).mean()
+    spread = math.sqrt(miss_rate * (1 - miss_rate) / 4000)  # the coverage given a calibration set varies this much
+    assert miss_rate - 4 * spread < missed <= miss_rate + 4 * spread
+
+
+def test_body_scores_are_the_largest_normalised_error_of_each_forecast():
+    errors = np.zeros((2, 10, 17))
+    errors[0, 3, 5], errors[1, 9, 16] = 0.3, 0.05
+    radius = np.full((2, 10, 17), 0.1)
+    np.testing.assert_allclose(body_scores(errors, radius), [3.0, 0.5])
+
+
+def test_the_metadata_rounds_scores_up_and_reads_back():
+    metadata = safety_metadata(np.array([0.12341, 2.5]))
+    np.testing.assert_array_equal(read_safety_scores(metadata), [0.1235, 2.5])
+    assert "subject 11" in metadata["safety_definition"]
+    assert len(read_safety_scores({})) == 0
+    with pytest.raises(ValueError, match="finite non-negative"):
+        read_safety_scores({"safety_scores": json.dumps([1.0, -2.0])})
+
+
+def test_the_body_calibration_starts_from_the_file_and_follows_the_node_s_scores():
+    prior = np.random.default_rng(1).exponential(size=2000)
+    body = BodyCalibration(0.001, prior, window=3000)
+    assert body.scale == conformal_quantile(prior, 0.001)
+    np.testing.assert_allclose(body.scaled(np.full((10, 17), 0.1)), 0.1 * body.scale, rtol=1e-6)
+    body.add(np.full(3000, 7.0))  # a harder sensor: its scores push the file's out of the window
+    assert body.scale == 7.0 and len(body.scores) == 3000
+
+
+def test_without_enough_scores_the_body_scale_is_wide_and_uncalibrated():
+    body = BodyCalibration(0.001)
+    assert body.scale == UNCALIBRATED_BODY_SCALE
+    body.add(np.full(998, 0.5))
+    assert body.scale == UNCALIBRATED_BODY_SCALE
+    body.add([0.5])
+    assert body.scale == 0.5
+
+
+def test_the_shipped_default_model_carries_enough_calibration_scores_for_the_default_miss_rate():
+    from skelcast.node.config import load_config
+    from skelcast.node.forecaster import PositionsForecaster
+
+    config = load_config()
+    forecaster = PositionsForecaster(config["model"]["path"])
+    assert len(forecaster.safety_scores) >= min_scores(config["safety"]["miss_rate"])
+    assert math.isfinite(conformal_quantile(forecaster.safety_scores, config["safety"]["miss_rate"]))
+
+
+def test_the_body_calibration_keeps_the_newest_window_of_scores_oldest_first():
+    body = BodyCalibration(0.1, [1.0, 2.0, 3.0], window=4)
+    body.add([4.0, 5.0])
+    np.testing.assert_array_equal(body.scores, [2.0, 3.0, 4.0, 5.0])
+    body.add(np.arange(10.0, 16.0))  # more than the window at once: its newest
+    np.testing.assert_array_equal(body.scores, [12.0, 13.0, 14.0, 15.0])
+
+
+def test_a_saved_body_state_restores_on_top_of_the_file_s_scores_and_a_bad_one_is_refused():
+    first = BodyCalibration(0.1, [1.0, 2.0], window=5)
+    first.add([3.12341, 4.0])
+    restored = BodyCalibration(0.1, [9.0, 9.0], window=5)
+    restored.load(first.state())
+    np.testing.assert_array_equal(restored.scores, [9.0, 1.0, 2.0, 3.1235, 4.0])  # rounded up
+    with pytest.raises(ValueError, match="finite non-negative"):
+        restored.load([1.0, float("nan")])

@@ -1,0 +1,49 @@
+"""node/checks/safety.py: the volumes it measures and what it scores on a replayed clip."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from skelcast.model.data.demo_clip import DEMO_CLIP
+from skelcast.node.checks.safety import check_clip, inside_any, iso13855_capsules, summary, union_volume
+from skelcast.node.client.geometry import Capsules, capsule_distance
+from skelcast.node.forecaster import PositionsForecaster
+
+MODEL = Path(__file__).resolve().parents[3] / "model" / "weights" / "constant_velocity_xyz.onnx"
+
+
+def test_the_measured_volume_of_a_sphere_and_of_two_overlapping_capsules_is_the_closed_form_one():
+    rng = np.random.default_rng(0)
+    sphere = Capsules(np.zeros((1, 3)), np.zeros((1, 3)), np.array([0.5]))
+    assert abs(union_volume(sphere, rng) - 4 / 3 * math.pi * 0.5**3) < 0.02
+    # Two capsules along x, overlapping for 0.5 m: one capsule 1.5 m long.
+    overlapping = Capsules(np.array([[0.0, 0, 0], [0.5, 0, 0]]), np.array([[1.0, 0, 0], [1.5, 0, 0]]),
+                           np.array([0.3, 0.3]))
+    assert abs(union_volume(overlapping, rng) - (4 / 3 * math.pi * 0.3**3 + math.pi * 0.3**2 * 1.5)) < 0.02
+
+
+def test_a_point_is_inside_a_capsule_exactly_when_geometry_puts_it_at_distance_zero():
+    rng = np.random.default_rng(1)
+    start, end, radius = rng.uniform(-1, 1, (20, 3)), rng.uniform(-1, 1, (20, 3)), rng.uniform(0.05, 0.4, 20)
+    points = rng.uniform(-1.5, 1.5, (3000, 3))
+    probe = Capsules(points[:, None], points[:, None], np.zeros((3000, 1)))
+    expected = (capsule_distance(probe, Capsules(start, end, radius)) <= 0).any(axis=1)
+    np.testing.assert_array_equal(inside_any(points, start, end, radius), expected)
+
+
+def test_the_iso_set_is_the_body_grown_at_1_6_m_s():
+    person = {"observed": np.zeros((17, 3), np.float32)}
+    body = iso13855_capsules(person, 0.4)
+    assert body.radius.shape == (1, 33) and np.all(body.radius >= 0.64)
+
+
+def test_a_replayed_clip_scores_each_settled_forecast_against_its_recorded_future():
+    forecaster = PositionsForecaster(MODEL)
+    check = check_clip(forecaster, DEMO_CLIP, miss_rate=0.1, settle_s=2.0, volume_every=20)
+    assert len(check.whole_inside) > 20
+    np.testing.assert_array_equal(check.whole_inside, check.joint_inside.all(axis=(1, 2)))
+    assert len(check.volume_m3) == len(check.iso_volume_m3) == math.ceil(len(check.whole_inside) / 20)
+    assert (check.volume_m3 > 0).all() and (check.iso_volume_m3 > 0).all()
+    line = summary("demo", [check])
+    assert line.startswith(f"demo: miss rate 0.1, {len(check.whole_inside)} forecasts; whole future inside the set in")

@@ -404,7 +404,7 @@ def demo_positions(demo_frames):
 def test_demo_clip_is_a_recording_of_canonical_frames(demo_frames, demo_positions):
     # the packaged clip (installed, or this checkout in an editable install) is the repository's
     assert DEMO_CLIP.parts[-4:] == ("model", "data", "clips", "cmu_walking.mcap")
-    assert DEMO_CLIP.read_bytes() == (REPO / "model" / "clips" / "cmu_walking.mcap").read_bytes()
+    assert DEMO_CLIP.read_bytes() == (REPO / "model" / "data" / "clips" / "cmu_walking.mcap").read_bytes()
     assert len(demo_frames) > 0
     assert demo_positions.shape == (len(demo_frames), len(CANONICAL_JOINTS), 3)
     assert np.isfinite(demo_positions).all()

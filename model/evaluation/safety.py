@@ -19,7 +19,7 @@ from skelcast.model.runtime.conformal import SCORE_DECIMALS, body_scores
 from skelcast.model.runtime.contract import HISTORY
 
 CALIBRATION_SUBACTION = 2  # subject 11's files the per-window radius was not fitted on
-REPORTED_MISS_RATES = (0.1, 0.01, 0.001)  # the miss-rate / size curve a check prints (issue 29)
+REPORTED_MISS_RATES = (0.1, 0.01, 0.001)  # the miss-rate / size curve a check prints
 
 
 def fit_safety_scores(predict, radius_table, window_radius, takes_missing, h36m_root, seed=0):

@@ -1,4 +1,4 @@
-"""Fault injection (issue 31): what real hardware does to the node, and that it recovers and says what happened.
+"""Fault injection: what real hardware does to the node, and that it recovers and says what happened.
 
 A scripted serial bridge streams the demo clip at 25 Hz in the wire format, byte for byte, into the serial
 driver (`SerialBridgeDriver.receive`, the bytes the port read and the host time they arrived) and the node
@@ -211,7 +211,7 @@ def test_frames_of_the_wrong_joint_count_are_counted_and_starve_the_input_loudly
 
 
 def test_frames_that_all_arrive_stale_starve_the_input_and_status_says_so(forecaster, fake_clock, demo_frames):
-    """The issue's silent outage: every frame dropped as too old while status said `driver running` and nothing
+    """A silent outage: every frame dropped as too old while status said `driver running` and nothing
     else. Here the link gets 0.3 s slower, which the clock takes for delay (it is within its tolerance), at a node
     that takes frames at most 0.2 s old."""
     def slower(bridge, k):
@@ -249,8 +249,8 @@ def test_a_host_clock_stepped_back_an_hour_silences_no_timer(forecaster, fake_cl
 
 
 def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_second(forecaster, demo_frames):
-    """The issue's first finding, in real time through the threaded node: a bridge's reset (a hello, then its
-    numbers and clock from 0) once stopped every forecast until the node restarted."""
+    """In real time through the threaded node: after a bridge's reset (a hello, then its numbers and clock from 0)
+    the node forecasts again without a restart."""
     bridge = Pty()
     driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
     out = Collect()
@@ -288,7 +288,7 @@ STEADY0 = datetime.timedelta(seconds=1000)  # dai.Clock (the host's steady clock
 
 def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_within_a_second(
         forecaster, fake_clock, demo_frames, monkeypatch, caplog):
-    """The real-cameras issue's lost device: the detections queue closes under the driver (depthai's
+    """A lost camera: the detections queue closes under the driver (depthai's
     QueueException) 3 s in; the driver waits 0.5 s, opens the device again (booted anew: its clock from 0) and
     the node, stepped every 40 ms all along, forecasts again."""
     settings = DepthAISettings()

@@ -1,4 +1,4 @@
-"""SIGINT and SIGTERM at any moment (issue 31): `skelcast run` and `record` stop with status 0, no traceback, and a
+"""SIGINT and SIGTERM at any moment: `skelcast run` and `record` stop with status 0, no traceback, and a
 complete recording, however many signals come and whenever (node/signals.py, node/__main__.py)."""
 
 import os

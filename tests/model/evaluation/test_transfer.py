@@ -45,7 +45,7 @@ README_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directio
 
 @pytest.mark.parametrize("observed,generated", README_EXAMPLES)
 def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_root, observed, generated):
-    """Issue 18's bar, first half: over 4 s, a mean joint speed within a factor of 2 of the target
+    """The transfer bar, first half: over 4 s, a mean joint speed within a factor of 2 of the target
     activity's on subject 11."""
     comparison, speed = _transfer_example(h36m_root, observed, generated)
     assert 0.5 <= speed / comparison.speed <= 2.0, comparison
@@ -53,7 +53,7 @@ def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_roo
 
 @pytest.mark.parametrize("observed,generated", README_EXAMPLES)
 def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_root, observed, generated):
-    """Issue 18's bar, second half: the generated 4 s nearer to a real segment of the target activity than
+    """The transfer bar, second half: the generated 4 s nearer to a real segment of the target activity than
     of the observed one."""
     comparison, _ = _transfer_example(h36m_root, observed, generated)
     assert comparison.distance < comparison.observed_distance, comparison

@@ -136,9 +136,9 @@ def perturbed(model):
     return model.eval()
 
 
-# Last predicted frames recorded with the code before the exp-map and positions predictors shared one decoding
-# loop (issue 13): a change to any step of Fig. 2's loop, to a skeleton x or to the order parameters are
-# initialised in moves them.
+# Last predicted frames of fixed-seed models pin the decoding loop the exp-map and positions predictors share:
+# a change to any step of Fig. 2's loop, to a skeleton x or to the order parameters are initialised in moves
+# them.
 @pytest.mark.parametrize("context,features,labels,expected", [
     ("attention", "pose_velocity", 3, [[-1.906180739402771, -1.2692118883132935, -0.17921718955039978,
                                         5.06862735748291],

@@ -50,7 +50,7 @@ def small_forecaster(seed=0):
 
 
 def test_a_fixed_seed_forecast_is_the_recorded_one():
-    # Recorded with the code before the positions and exp-map predictors shared one decoding loop (issue 13).
+    # A fixed-seed forecast pins the decoding loop the positions and exp-map predictors share.
     torch.manual_seed(0)
     predictor = PositionsPredictor(torch.linspace(-0.01, 0.01, 102), torch.linspace(0.01, 0.1, 102), 8, 8, 8)
     for p in predictor.parameters():

@@ -23,7 +23,7 @@ from skelcast.model.training.train import TRAIN_SCHEMA, Trainer, load_train_conf
 ROOT = Path(__file__).resolve().parents[3]
 CONFIGS = ROOT / "model" / "configs"
 SHIPPED = ROOT / "model" / "weights" / "mhu_h36m.onnx"
-# Issue 3's bar: the full model's relative margin over zero-velocity in the paper's Table 1 (subject 5).
+# The shipped model's bar: the full model's relative margin over zero-velocity in the paper's Table 1 (subject 5).
 PAPER_MARGINS = {80: 0.025, 160: 0.042, 320: 0.056, 400: 0.058, 560: 0.056, 1000: 0.027}
 
 

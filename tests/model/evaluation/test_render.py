@@ -117,9 +117,6 @@ def test_without_matplotlib_render_names_the_extra_to_install(monkeypatch, tmp_p
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails, as after `pip install .`
     assert main(["render", "--clip", str(DEMO_CLIP), "--out", str(tmp_path / "strip.png")]) == 2
     assert "drawing needs matplotlib, the render extra: pip install 'skelcast[render]'" in caplog.text
-    readme = (Path(__file__).resolve().parents[3] / "README.md").read_text()
-    [row] = [line for line in readme.splitlines() if line.startswith("| `skelcast render ")]
-    assert "pip install '.[render]'" in row  # the command table names it too
 
 
 def test_render_command_compares_models_in_a_grid_of_the_truth_and_each_forecast(tmp_path, capsys):

@@ -165,7 +165,7 @@ def cmd_quantize(args):
     A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
     """
     from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
-    from skelcast.model.training.export import batch_dependence, lower_precision  # onnx: only for this command
+    from skelcast.model.training.onnx_files import batch_dependence, lower_precision  # onnx: only for this command
 
     if args.out.exists():
         raise CommandError(f"{args.out} exists: quantize writes a new file")
@@ -226,7 +226,7 @@ def cmd_fit_safety(args):
     """
     from skelcast.model.evaluation.safety import REPORTED_MISS_RATES
     from skelcast.model.runtime.conformal import conformal_quantile
-    from skelcast.model.training.export import write_safety_scores  # onnx: only for this command
+    from skelcast.model.training.onnx_files import write_safety_scores  # onnx: only for this command
 
     config = load_config(args.config)
     scores = write_safety_scores(args.model, args.h36m_root or config["data"]["h36m_root"], args.threads)
@@ -244,7 +244,7 @@ def cmd_fit_radius(args):
     real recordings' train split); checked on its subaction-2 files, with --cmu-root on CMU windows and with
     --real on the real test split: coverage and mean radius, beside the file's one table for every window.
     """
-    from skelcast.model.training.export import write_window_radius  # onnx: only for this command
+    from skelcast.model.training.onnx_files import write_window_radius  # onnx: only for this command
 
     config = load_config(args.config)
     fit = write_window_radius(args.model, args.h36m_root or config["data"]["h36m_root"], args.cmu_root,

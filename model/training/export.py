@@ -4,7 +4,8 @@ Both representations of model/runtime/contract.py: a positions checkpoint (the n
 [N, 30, 17, 3] -> forecast [N, 10, 17, 3] world metres, with its per-joint error radii (model/evaluation/radius.py)
 measured on subject 11 and their coverage on CMU windows; an exp-map checkpoint (the paper's model)
 becomes history [N, 30, 99] (and action [N, 15] if label-conditioned) -> forecast [N, 25, 99] raw rows.
-`export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX.
+`export_checkpoint` is the command: it measures the figures, writes the file and checks it through ONNX. What
+changes a written file with onnx alone (its metadata, its precision) is model/training/onnx_files.py.
 """
 
 import hashlib
@@ -17,23 +18,17 @@ import onnx
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.mocap import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
-from skelcast.model.data.recording import load_frames
 from skelcast.model.evaluation.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
 from skelcast.model.evaluation.predictors import load_predictor, training_seconds
 from skelcast.model.evaluation.radius import (
-    RADIUS_PERCENTILE,
     cmu_windows,
     error_radius,
-    fit_window_radius,
     joint_errors,
     positions_metadata,
     radius_coverage,
-    sensor_histories,
     subject_errors,
 )
-from skelcast.model.evaluation.safety import fit_safety_scores, safety_metadata
 from skelcast.model.nets.checkpoint import load_checkpoint, load_state, model_from_onnx
 from skelcast.model.nets.positions import MocapOrCameraModel
 from skelcast.model.runtime.contract import (
@@ -46,6 +41,7 @@ from skelcast.model.runtime.contract import (
 )
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.training.lean import lean
+from skelcast.model.training.onnx_files import add_metadata, check_windows_for, write_window_radius
 
 
 class _FixedHorizon(torch.nn.Module):
@@ -86,7 +82,7 @@ def export_onnx(checkpoint, out, validation=None):
         "git_commit": git_commit(),
         "validation": json.dumps(validation) if validation is not None else "null",
     }
-    _add_metadata(out, metadata)
+    add_metadata(out, metadata)
     return metadata
 
 
@@ -110,45 +106,6 @@ def _drop_node_metadata(graph):
         for attribute in node.attribute:
             if attribute.type == onnx.AttributeProto.GRAPH:
                 _drop_node_metadata(attribute.g)
-
-
-def _add_metadata(path, metadata):
-    """Add `metadata` to a file's, replacing entries of the same keys."""
-    model = onnx.load(str(path))
-    kept = [(p.key, p.value) for p in model.metadata_props if p.key not in metadata]
-    del model.metadata_props[:]
-    for key, value in kept + list(metadata.items()):
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    onnx.save(model, str(path))
-
-
-def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=None):
-    """Fit per-window radii to a positions model file (model/evaluation/radius.py fit_window_radius) and write them into
-    its metadata, with what they were fitted on and their checks; returns the WindowRadiusFit."""
-    forecaster = OnnxForecaster(path, threads=threads)
-    contract = forecaster.contract()
-    fit = fit_window_radius(forecaster, contract.radius_m, contract.takes_missing, h36m_root, cmu_root, real_root)
-    real = (f" and {fit.real_fit_windows} windows of the real depth-camera recordings' train split "
-            "(model/data/real_splits.py), as recorded" if fit.real_fit_windows else "")
-    _add_metadata(path, {
-        "window_radius": fit.window_radius.to_json(),
-        "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/runtime/window_radius.py) fitted on "
-                                    f"{fit.fit_windows} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT} "
-                                    "subaction 1, clean and through the simulated camera (model/data/sensor.py)" + real,
-        "window_radius_checks": json.dumps(fit.checks)})
-    return fit
-
-
-def write_safety_scores(path, h36m_root, threads=2):
-    """Measure a positions model file's whole-body calibration scores (model/evaluation/safety.py fit_safety_scores) and write
-    them into its metadata; returns the sorted scores."""
-    forecaster = OnnxForecaster(path, threads=threads)
-    contract = forecaster.contract()
-    scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
-                               h36m_root)
-    _add_metadata(path, safety_metadata(scores))
-    return scores
 
 
 def export_positions_onnx(checkpoint, out, radius, radius_count, validation, calibration):
@@ -176,7 +133,7 @@ def export_positions_onnx(checkpoint, out, radius, radius_count, validation, cal
         "validation": json.dumps(validation),
         "radius_calibration": json.dumps(calibration),
     }
-    _add_metadata(out, metadata)
+    add_metadata(out, metadata)
     return metadata
 
 
@@ -216,65 +173,13 @@ def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
         "validation": json.dumps(validation["mean"]),
         "radius_calibration": json.dumps(calibration),
     }
-    _add_metadata(out, metadata)
+    add_metadata(out, metadata)
     lines = _positions_report(out, calibration, h36m_root, cmu_root, threads)
     lines.append(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {mocap} and {camera}")
     return metadata, "\n".join(lines)
 
 
-PRECISIONS = ("int8", "fp16")
-
-
-def lower_precision(model, out, precision):
-    """`skelcast quantize`: write `out`, `model` in a lower precision, its metadata kept, every branch of the graph
-    included. "int8": onnxruntime's dynamic quantisation (MatMul weights int8, activations quantised per call);
-    "fp16": onnxruntime's float16 conversion, inputs and outputs kept float32. Returns `out`."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if precision == "int8":
-        from onnxruntime.quantization import QuantType, quantize_dynamic
-
-        quantize_dynamic(str(model), str(out), weight_type=QuantType.QInt8, extra_options={"EnableSubgraph": True})
-        described = "int8 weights (onnxruntime dynamic quantisation)"
-    elif precision == "fp16":
-        from onnxruntime.transformers.float16 import convert_float_to_float16
-
-        onnx.save(convert_float_to_float16(onnx.load(str(model)), keep_io_types=True), str(out))
-        described = "float16 weights and arithmetic (onnxruntime float16 conversion)"
-    else:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    _add_metadata(out, {"precision": f"{described} of {Path(model).name}"})
-    return out
-
-
-def batch_dependence(path, threads=1):
-    """The largest change (m) of a positions model's forecast of one `lean_check_windows` window between running it
-    alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8
-    quantises each call's activations with one scale for the whole batch, so there one person's forecast moves
-    with who else is in the tick."""
-    model = OnnxForecaster(path, threads)
-    windows = check_windows_for(model)
-    alone = np.concatenate([model(windows[i:i + 1]) for i in range(len(windows))])
-    return float(np.linalg.norm(model(windows) - alone, axis=-1).max())
-
-
 LEAN_TOLERANCE_M = 1e-4
-
-
-def lean_check_windows(rng):
-    """Windows (n, 30, 17, 3) of the demo clip as mocap and through the simulated camera, holes included, in
-    one batch: every part of a combined model runs on them, alone and mixed."""
-    clip = np.stack([frame.positions for frame in load_frames(DEMO_CLIP)])
-    windows = np.stack([clip[i:i + HISTORY + POSITIONS_HORIZON] for i in range(0, len(clip) - 40, 7)])
-    return sensor_histories(windows, True, rng)[0]
-
-
-def check_windows_for(forecaster):
-    """`lean_check_windows` (seed 0) that `forecaster` takes: without the holed ones unless it takes missing joints."""
-    windows = lean_check_windows(np.random.default_rng(0))
-    if not forecaster.contract().takes_missing:
-        windows = windows[~np.isnan(windows).any(axis=(1, 2, 3))]
-    return windows
 
 
 def _parts_of(path):
@@ -344,7 +249,7 @@ def write_lean(model, out, threads=1, widths=None, roots=None):
                                        takes_missing=original.contract().takes_missing) | {
             "git_commit": git_commit(), "validation": json.dumps(validation["mean"]),
             "radius_calibration": json.dumps(calibration)}
-    _add_metadata(out, metadata | {"name": out.stem, "graph": json.dumps(graph),
+    add_metadata(out, metadata | {"name": out.stem, "graph": json.dumps(graph),
                                    "cost": json.dumps(forecast_cost(folded))})
     if widths:
         write_window_radius(out, *roots, threads)

@@ -254,7 +254,7 @@ def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_p
 
 
 def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_path):
-    from skelcast.model.training.export import batch_dependence, lean_check_windows
+    from skelcast.model.training.onnx_files import batch_dependence, lean_check_windows
     from skelcast.node.forecaster import PositionsForecaster
 
     model = REPO / "model" / "weights" / "mhu_xyz_adaptive_lean.onnx"  # its weights are used inside ONNX If branches

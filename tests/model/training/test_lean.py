@@ -71,7 +71,8 @@ def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
 
 
 def test_the_shipped_lean_model_forecasts_as_its_reference_and_the_node_takes_it():
-    from skelcast.model.training.export import LEAN_TOLERANCE_M, lean_check_windows
+    from skelcast.model.training.export import LEAN_TOLERANCE_M
+    from skelcast.model.training.onnx_files import lean_check_windows
 
     windows = lean_check_windows(np.random.default_rng(5))
     assert np.isnan(windows).any() and (~np.isnan(windows).any(axis=(1, 2, 3))).any()  # both parts run
@@ -190,6 +191,6 @@ def test_the_shipped_narrowed_default_reproduces_its_figures_within_one_percent_
     forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx")
     assert forecaster.takes_missing and forecaster.window_radius is not None
     assert forecaster.name == "mhu_xyz_adaptive_narrow"
-    from skelcast.model.training.export import batch_dependence
+    from skelcast.model.training.onnx_files import batch_dependence
 
     assert batch_dependence(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx") < 1e-5  # a person's forecast is their own

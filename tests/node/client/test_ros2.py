@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 try:
-    from skelcast.node.client import ros2_bridge
+    from skelcast.node.client import ros2_bridge, ros2_cloud, ros2_markers
 except ImportError as exc:  # the wheels are not installed, or their libraries do not load here
     REASON = f"the ros2 extra cannot be imported ({exc}): pip install '.[ros2]'"
     if os.environ.get("SKELCAST_REQUIRE_ROS2") == "1":
@@ -285,12 +285,12 @@ def test_a_coasting_person_beside_a_tracked_one_keeps_its_steps_still_ahead_numb
     coasting = person_map(demo_frames, origin - 3 * 40_000_000) | {"state": "coasting", "track_id": 5}
     lost = person_map(demo_frames, origin - 25 * 40_000_000) | {"state": "lost", "track_id": 6}
     body = {"origin_ns": origin, "horizon": 10, "dt_s": 0.04, "people": [tracked, coasting, lost]}
-    points, layout = ros2_bridge.cloud_points(body)
-    assert layout == ros2_bridge.POINT_LAYOUT and len(points) == (10 + 7) * 17
+    points, layout = ros2_cloud.cloud_points(body)
+    assert layout == ros2_cloud.POINT_LAYOUT and len(points) == (10 + 7) * 17
     ahead = points[points["track_id"] == 5].reshape(7, 17)
     assert np.all(ahead["step"] == np.arange(7)[:, None]) and np.all(ahead["joint"] == np.arange(17))
     np.testing.assert_array_equal(ahead["x"], coasting["forecast"][3:, :, 0])  # its step 3 is 40 ms after origin
-    assert ros2_bridge.cloud_points(body | {"people": [lost]})[0].size == 0
+    assert ros2_cloud.cloud_points(body | {"people": [lost]})[0].size == 0
 
 
 def test_the_clouds_fields_are_the_documented_table(bridged):
@@ -353,8 +353,8 @@ def test_the_radius_spheres_are_grouped_by_size_rounded_up_to_a_centimetre(demo_
     person = person_map(demo_frames, 1_800_000_000_000_000_000)
     person["radius"][:] = 0.1
     person["radius"][9, 16], person["radius"][0, 0] = 0.2512, 0.0301
-    markers = ros2_bridge.PersonMarkers(7, 10, FRAME_ID)
-    drawn = markers.update(person, ros2_bridge.stamp(1))
+    markers = ros2_markers.PersonMarkers(7, 10, FRAME_ID)
+    drawn = markers.update(person, ros2_cloud.stamp(1))
     spheres = {m.id: m for m in drawn if m.ns == "radius"}
     assert set(spheres) == {7 * 1000 + 10, 7 * 1000 + 26, 7 * 1000 + 4}
     assert spheres[7026].scale.x == pytest.approx(0.52) and len(spheres[7026].points) == 1
@@ -362,7 +362,7 @@ def test_the_radius_spheres_are_grouped_by_size_rounded_up_to_a_centimetre(demo_
                                                                       pytest.approx(0.12 * 0.2))  # the last step
     assert len(spheres[7010].points) == 168 and spheres[7004].scale.x == pytest.approx(0.08)
     person["radius"][:] = 0.1  # the 26 and 4 cm sizes unused now: deleted
-    again = markers.update(person, ros2_bridge.stamp(2))
+    again = markers.update(person, ros2_cloud.stamp(2))
     assert {(m.id, m.action) for m in again if m.ns == "radius"} == {(7010, 0), (7026, 2), (7004, 2)}
 
 
@@ -453,12 +453,12 @@ def test_a_frame_id_ros_refuses_is_a_config_error(frame_id, tmp_path):
     assert result.returncode == 2 and "[ros2] frame_id" in result.stderr and "not a ROS frame name" in result.stderr
 
 
-def test_the_readme_snippet_turns_a_cloud_into_people_steps_joints(bridged):
-    readme = (REPO / "README.md").read_text()
-    snippet = re.search(r"```python\n(import numpy as np\nimport rclpy\n.*?)```", readme, re.DOTALL)[1]
+def test_the_documented_snippet_turns_a_cloud_into_people_steps_joints(bridged):
+    planner_doc = (REPO / "docs" / "planner.md").read_text()
+    snippet = re.search(r"```python\n(import numpy as np\nimport rclpy\n.*?)```", planner_doc, re.DOTALL)[1]
     assert len(snippet.strip().splitlines()) <= 20
     namespace = {}
-    exec(snippet[:snippet.index("rclpy.init()")], namespace)  # noqa: S102 (the README's code; not the node that spins)
+    exec(snippet[:snippet.index("rclpy.init()")], namespace)  # noqa: S102 (the documented code; not the node that spins)
     cloud = next(c for c in bridged.reader.topic("forecast", "default") if c["width"] == 170)
     message = types.SimpleNamespace(fields=[types.SimpleNamespace(name=n, offset=o, datatype=d, count=c)
                                             for n, o, d, c in cloud["fields"]],

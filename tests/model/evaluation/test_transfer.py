@@ -40,10 +40,10 @@ def test_clip_activities_are_read_from_the_file_name_and_a_missing_one_is_named(
 
 
 TRANSFER_MODEL = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_h36m_transfer.onnx"
-README_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directions", "walking"), ("walking", "sitting")]
+TRANSFER_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directions", "walking"), ("walking", "sitting")]
 
 
-@pytest.mark.parametrize("observed,generated", README_EXAMPLES)
+@pytest.mark.parametrize("observed,generated", TRANSFER_EXAMPLES)
 def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_root, observed, generated):
     """The transfer bar, first half: over 4 s, a mean joint speed within a factor of 2 of the target
     activity's on subject 11."""
@@ -51,7 +51,7 @@ def test_the_shipped_transfer_model_moves_at_the_target_activitys_speed(h36m_roo
     assert 0.5 <= speed / comparison.speed <= 2.0, comparison
 
 
-@pytest.mark.parametrize("observed,generated", README_EXAMPLES)
+@pytest.mark.parametrize("observed,generated", TRANSFER_EXAMPLES)
 def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_root, observed, generated):
     """The transfer bar, second half: the generated 4 s nearer to a real segment of the target activity than
     of the observed one."""
@@ -61,7 +61,8 @@ def test_the_shipped_transfer_model_looks_more_like_the_target_activity(h36m_roo
 
 @cache  # both halves of the bar read the same generation
 def _transfer_example(h36m_root, observed, generated):
-    """A README example: 4 s of `generated` after subject 11's `observed`_1 clip from 4 s, against real clips."""
+    """A transfer example of docs/results.md: 4 s of `generated` after subject 11's `observed`_1 clip from 4 s,
+    against real clips."""
     result = transfer_clip(TRANSFER_MODEL, h36m_root / "S11" / f"{observed}_1.txt.gz", 4.0, 4.0, generated)
     comparison = compare_with_activities(result.generated, generated, observed, h36m_root, 11)
     return comparison, mean_joint_speed(result.generated)

@@ -40,7 +40,8 @@ def test_clip_activities_are_read_from_the_file_name_and_a_missing_one_is_named(
 
 
 TRANSFER_MODEL = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_h36m_transfer.onnx"
-TRANSFER_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directions", "walking"), ("walking", "sitting")]
+TRANSFER_EXAMPLES = [("walking", "directions"), ("sitting", "walking"), ("directions", "walking"),
+                     ("walking", "sitting")]
 
 
 @pytest.mark.parametrize("observed,generated", TRANSFER_EXAMPLES)

@@ -458,7 +458,7 @@ def test_the_documented_snippet_turns_a_cloud_into_people_steps_joints(bridged):
     snippet = re.search(r"```python\n(import numpy as np\nimport rclpy\n.*?)```", planner_doc, re.DOTALL)[1]
     assert len(snippet.strip().splitlines()) <= 20
     namespace = {}
-    exec(snippet[:snippet.index("rclpy.init()")], namespace)  # noqa: S102 (the documented code; not the node that spins)
+    exec(snippet[:snippet.index("rclpy.init()")], namespace)  # noqa: S102 (the documented code, not a node that spins)
     cloud = next(c for c in bridged.reader.topic("forecast", "default") if c["width"] == 170)
     message = types.SimpleNamespace(fields=[types.SimpleNamespace(name=n, offset=o, datatype=d, count=c)
                                             for n, o, d, c in cloud["fields"]],

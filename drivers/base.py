@@ -55,8 +55,13 @@ class Driver(ABC):
         """Sleep before a retry, cut short by stop()."""
         self._stop_requested.wait(seconds)
 
-    def health(self):
+    def health(self) -> DriverHealth:
         return DriverHealth(**vars(self._health))
+
+    @classmethod
+    def from_settings(cls, settings) -> "Driver":
+        """The driver of its device settings (drivers/settings.py), as the factory builds it."""
+        return cls(settings)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,8 @@ at one rate, so depth comes at the network's pace and is paired with the frame t
 Host side (no device needed, tested with real depthai objects): `people_from_detections` turns a
 `SpatialImgDetections` message into canonical 17-joint skeletons in metres, `NearestTracker` keeps track
 ids across frames, `capture_time_ns` maps the message's host-synced timestamp to epoch ns, and
-`optical_to_level` is the default sensor-to-world transform for a camera at a height, pitch and roll.
+`optical_to_level` (drivers/settings.py) the default sensor-to-world transform for a camera at a height, pitch
+and roll.
 
 Capture times go through a DeviceClock (drivers/device_clock.py) of the device's own timestamps against those
 host-synced ones: depthai's sync sets the offset, and the clock keeps one wild stamp from moving it and follows
@@ -31,21 +32,20 @@ import datetime
 import logging
 import re
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import depthai as dai
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from skelcast.drivers.base import Driver, DriverError, SensorTransform
+from skelcast.drivers.base import Driver, DriverError
 from skelcast.drivers.device_clock import DeviceClock
+from skelcast.drivers.settings import USB_SPEED_NAMES, DepthAISettings
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.skeleton import to_canonical
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MODEL = "luxonis/yolov8-nano-pose-estimation:coco-512x288"
 COCO_KEYPOINTS = 17
 OPTICAL_FRAME = "oak_optical"  # x right, y down, z forward, metres
 QUEUE_SIZE = 2  # newest detections only: a planner wants the latest pose, not a backlog
@@ -55,74 +55,13 @@ MATCH_DISTANCE_M = 0.5  # a person moves well under this between frames at >= 10
 FORGET_TRACK_S = 1.0  # the node's default lost_after_s: an id unseen this long is not reused
 WARN_EVERY_S = 30.0  # a device that stays missing or lost is warned about again this often (health says it always)
 MIN_DEPTHAI = (3, 4)  # the first with SpatialDetectionNetwork.spatialLocationCalculator and spatial keypoints
-# [driver] depthai_usb_speed (node/config.py lists the same names): the fastest link the device may use.
-USB_SPEEDS = {"high": dai.UsbSpeed.HIGH, "super": dai.UsbSpeed.SUPER, "super-plus": dai.UsbSpeed.SUPER_PLUS}
-
-# Optical (x right, y down, z forward) -> REP-103 body of a level camera (x forward, y left, z up).
-_OPTICAL_TO_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+# [driver] depthai_usb_speed (drivers/settings.py USB_SPEED_NAMES): the fastest link the device may use.
+USB_SPEEDS = dict(zip(USB_SPEED_NAMES, (dai.UsbSpeed.HIGH, dai.UsbSpeed.SUPER, dai.UsbSpeed.SUPER_PLUS), strict=True))
 
 
 class DepthAIError(DriverError):
     """What retrying cannot fix: depthai too old, a model that cannot be had (the zoo offline, a missing,
     unreadable or other-platform archive), a device that cannot run the pipeline."""
-
-
-@dataclass(frozen=True)
-class DepthAISettings:
-    """The depthai_* keys of config.toml's [driver] section."""
-
-    model: str | Path = DEFAULT_MODEL  # a Luxonis zoo slug (str), or a local NN archive (Path) for offline use
-    device_id: str = ""  # "" = the first device found
-    fps: float = 10.0  # the colour camera, the stereo pair and the network alike
-    stereo_resolution: tuple = (640, 400)  # width, height of the depth map
-    depth_min_m: float = 0.3
-    depth_max_m: float = 6.0
-    detection_confidence: float = 0.5
-    keypoint_confidence: float = 0.5
-    keypoint_radius_px: int = 5  # half-size of the depth window around each keypoint
-    camera_height_m: float = 1.2  # above the floor
-    camera_pitch_deg: float = 0.0  # positive = looking down
-    camera_roll_deg: float = 0.0  # about the viewing axis, positive = rolled to its right (left side up)
-    ir_projector: float = 0.0  # IR dot projector intensity, 0 (off) to 1; devices without one ignore it
-    usb_speed: str = "super"  # a USB_SPEEDS name; depthai's own default
-
-    @classmethod
-    def from_config(cls, driver):
-        """The settings of a loaded config's [driver] section; DriverError names a bad key."""
-        archive = driver["depthai_archive"]
-        if archive is not None and not archive.is_file():
-            raise DepthAIError(f"[driver] depthai_archive: NN archive {archive} does not exist")
-        if not 0 <= driver["depthai_depth_min_m"] < driver["depthai_depth_max_m"]:
-            raise DriverError(f"[driver] depthai_depth_min_m ({driver['depthai_depth_min_m']}) must be >= 0 and "
-                              f"below depthai_depth_max_m ({driver['depthai_depth_max_m']})")
-        return cls(model=archive or driver["depthai_model"], device_id=driver["depthai_device_id"],
-                   fps=driver["depthai_fps"], stereo_resolution=tuple(driver["depthai_stereo_resolution"]),
-                   depth_min_m=driver["depthai_depth_min_m"], depth_max_m=driver["depthai_depth_max_m"],
-                   detection_confidence=driver["depthai_detection_confidence"],
-                   keypoint_confidence=driver["depthai_keypoint_confidence"],
-                   keypoint_radius_px=driver["depthai_keypoint_radius_px"],
-                   camera_height_m=driver["depthai_camera_height_m"],
-                   camera_pitch_deg=driver["depthai_camera_pitch_deg"],
-                   camera_roll_deg=driver["depthai_camera_roll_deg"],
-                   ir_projector=driver["depthai_ir_projector"], usb_speed=driver["depthai_usb_speed"])
-
-    def camera_transform(self):
-        """The optical frame -> the level frame on the floor under the camera (optical_to_level)."""
-        return optical_to_level(self.camera_height_m, self.camera_pitch_deg, self.camera_roll_deg)
-
-
-def optical_to_level(height_m, pitch_deg, roll_deg=0.0):
-    """Sensor transform of a camera `height_m` above the floor, pitched down by `pitch_deg` and rolled by
-    `roll_deg` about its viewing axis.
-
-    The world frame is the floor under the camera, x along the camera's heading, z up (REP-103). The angles
-    are those of sensor_rpy_deg (extrinsic x-y-z, here with no yaw): roll about the camera's forward axis,
-    then pitch about the level y axis, so a roll turns the image about the optical axis whatever the pitch.
-    A positive pitch turns x toward -z (the camera looks down), a positive roll turns y toward z (the
-    camera's left side goes up).
-    """
-    optical_to_body = SensorTransform(_OPTICAL_TO_BODY, np.zeros(3))
-    return optical_to_body.then(SensorTransform.from_config([roll_deg, pitch_deg, 0.0], [0.0, 0.0, height_m]))
 
 
 def require_depthai(version):
@@ -234,8 +173,8 @@ def check_device(device, settings, archive):
                            "depthai_device_id to an OAK-D family camera (`skelcast devices`)")
     platform, supported = device.getPlatform(), archive.getSupportedPlatforms()
     if platform not in supported:
-        key = "depthai_archive" if isinstance(settings.model, Path) else "depthai_model"
-        raise DepthAIError(f"[driver] {key}: {settings.model} is for {', '.join(p.name for p in supported)}, "
+        key = "depthai_model" if settings.archive is None else "depthai_archive"
+        raise DepthAIError(f"[driver] {key}: {settings.source} is for {', '.join(p.name for p in supported)}, "
                            f"{where} is {platform.name}: use an archive built for {platform.name}")
 
 
@@ -272,7 +211,7 @@ class DepthAIPoseDriver(Driver):
 
     name = "depthai"
 
-    def __init__(self, settings=DepthAISettings(), reconnect_s=(0.5, 5.0)):
+    def __init__(self, settings: DepthAISettings, reconnect_s: tuple[float, float] = (0.5, 5.0)):
         super().__init__()
         self.settings, self.reconnect_s = settings, reconnect_s
         self.tracker = NearestTracker()
@@ -324,7 +263,7 @@ class DepthAIPoseDriver(Driver):
                     # silence watchdog closes it, two owners racing for one device.
                     device.setMaxReconnectionAttempts(0)
                     if archive is None:
-                        archive = resolve_model(self.settings.model, device.getPlatformAsString())
+                        archive = resolve_model(self.settings.source, device.getPlatformAsString())
                     check_device(device, self.settings, archive)
                     self._set_ir_projector(device)
                     with dai.Pipeline(device) as pipeline:

@@ -9,34 +9,28 @@ interpolated across the jump from the last pose back to the first.
 
 import dataclasses
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from skelcast.drivers.base import Driver
+from skelcast.drivers.settings import ReplaySettings
 from skelcast.model.data.recording import load_frames
 from skelcast.model.runtime.rate import FRAME_NS
 
 LOOP_GAP_NS = 200_000_000
 
 
-@dataclass(frozen=True)
-class ReplaySettings:
-    """The replay keys of config.toml's [driver] section."""
-
-    recording: Path  # a recording (MCAP) or a Human3.6M / CMU text file
-    rate: float = 1.0  # 1.0 = real time, 0 = as fast as frames can be read
-    loop: bool = False
-
-    @classmethod
-    def from_config(cls, driver):
-        """The settings of a loaded config's [driver] section (node/config.py has checked the types)."""
-        return cls(driver["recording"], rate=driver["rate"], loop=driver["loop"])
-
-
 class ReplayDriver(Driver):
+    """The frames of a recording (MCAP) or a Human3.6M / CMU text file, released and stamped on the host clock.
+
+    `rate` 1.0 plays in real time, 2.0 twice as fast, 0 as fast as frames can be read; with `loop` the file
+    starts again after its end (LOOP_GAP_NS later, so a track restarts). `clock` and `sleep` are the host's
+    unless a test passes fake ones. A file without frames, or a negative rate, is a ValueError.
+    """
+
     name = "replay"
 
-    def __init__(self, path, rate=1.0, loop=False, clock=time.time_ns, sleep=time.sleep):
+    def __init__(self, path: str | Path, rate: float = 1.0, loop: bool = False, clock=time.time_ns,
+                 sleep=time.sleep):
         super().__init__()
         if rate < 0:
             raise ValueError(f"replay rate must be >= 0 (0 = as fast as possible), got {rate}")
@@ -46,6 +40,10 @@ class ReplayDriver(Driver):
         if not self._frames:
             raise ValueError(f"{self.path}: no frames to replay")
         self._health.connected = True
+
+    @classmethod
+    def from_settings(cls, settings: ReplaySettings) -> "ReplayDriver":
+        return cls(settings.recording, rate=settings.rate, loop=settings.loop)
 
     def _wait_until(self, target_ns):
         while not self._stopping:

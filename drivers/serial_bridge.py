@@ -22,6 +22,7 @@ from serial.tools.list_ports import comports
 
 from skelcast.drivers.base import Driver, DriverError
 from skelcast.drivers.device_clock import DeviceClock
+from skelcast.drivers.settings import SerialSettings
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.rate import FPS
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
@@ -112,7 +113,7 @@ def encode_hello(sequence, device_time_us, joint_count, names_hash, firmware_ver
     return frame_bytes(header + HELLO_BODY.pack(joint_count, names_hash, firmware_version, rate_hz))
 
 
-def open_port(port, baud=460800):
+def open_port(port: str, baud: int) -> "serial.Serial":
     """The serial port at `port` opened to send at `baud`; OSError names the port when it cannot be opened."""
     try:
         return serial.Serial(port, baud)
@@ -241,26 +242,9 @@ def check_joint_map(joint_map):
         raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(joint_map)}")
 
 
-@dataclass(frozen=True)
-class SerialSettings:
-    """The serial_* keys of config.toml's [driver] section."""
-
-    port: str = "/dev/ttyACM0"
-    baud: int = 460800
-    joint_map: tuple = tuple(range(len(CANONICAL_JOINTS)))  # entry i: the wire joint that is canonical joint i
-
-    @classmethod
-    def from_config(cls, driver):
-        """The settings of a loaded config's [driver] section; DriverError names a bad key."""
-        try:
-            check_joint_map(driver["serial_joint_map"])
-        except ValueError as exc:
-            raise DriverError(f"[driver] serial_joint_map: {exc}") from None
-        return cls(driver["serial_port"], driver["serial_baud"], tuple(driver["serial_joint_map"]))
-
-
 class SerialBridgeDriver(Driver):
-    """Frames from a serial mocap bridge. `joint_map[i]` = the wire joint that is canonical joint i.
+    """Frames from a serial mocap bridge at `settings.port` and `settings.baud`, one track (`track_id`);
+    `settings.joint_map[i]` is the wire joint that is canonical joint i.
 
     A port that does not exist when the driver starts is a DriverError (a mistyped port would otherwise
     wait for ever); one that exists but cannot be opened, or that goes away later (unplugged), is
@@ -275,15 +259,15 @@ class SerialBridgeDriver(Driver):
 
     name = "serial"
 
-    def __init__(self, port, baud=460800, joint_map=None, track_id=0, reconnect_s=(0.1, 2.0),
-                 warn_every_s=WARN_EVERY_S):
+    def __init__(self, settings: SerialSettings, track_id: int = 0, reconnect_s: tuple[float, float] = (0.1, 2.0),
+                 warn_every_s: float = WARN_EVERY_S):
         super().__init__()
-        self.port, self.baud, self.track_id = port, baud, track_id
-        self.joint_map = list(range(len(CANONICAL_JOINTS))) if joint_map is None else list(joint_map)
+        self.port, self.baud, self.track_id = settings.port, settings.baud, track_id
+        self.joint_map = list(settings.joint_map)
         check_joint_map(self.joint_map)
         self.reconnect_s, self.warn_every_s = reconnect_s, warn_every_s
         self.receiver = Receiver()
-        self.clock = DeviceClock(f"serial:{port}")
+        self.clock = DeviceClock(f"serial:{self.port}")
         self._sequence = None  # the newest message's
 
     def _check_port_exists(self):

@@ -16,9 +16,9 @@ frame, after the sensor transform; all frames of a batch at once) and per foreca
   pose than `max_joint_speed_m_s` could carry it by that step, is not published.
 
 Each is counted by reason (`rejected`, in the node's status) and logged at WARNING, at most once a second per
-reason (the count says how many). The defaults reject nothing of the demo clip, Human3.6M or CMU: their
-joints stay within 8 m of the origin and 2.3 m of the floor, and the fastest moves 47 m/s between two frames
-(a pitcher's hand peaks near 40 m/s).
+reason (the count says how many). The shipped config's limits reject nothing of the demo clip, Human3.6M or
+CMU: their joints stay within 8 m of the origin and 2.3 m of the floor, and the fastest moves 47 m/s between two
+frames (a pitcher's hand peaks near 40 m/s).
 """
 
 import logging
@@ -28,6 +28,7 @@ import numpy as np
 
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
+from skelcast.node.config import NodeSettings
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +37,12 @@ WARN_EVERY_S = 1.0  # per reason: a bad sensor must not flood the log; the count
 
 
 class Plausibility:
-    def __init__(self, workspace_xy_m=50.0, workspace_z_min_m=-3.0, workspace_z_max_m=6.0,
-                 max_joint_speed_m_s=60.0, clock=time.monotonic):
-        self.workspace_xy_m, self.max_joint_speed_m_s = workspace_xy_m, max_joint_speed_m_s
-        self.workspace_z_m = (workspace_z_min_m, workspace_z_max_m)
+    """The checks above with the workspace and joint speed of `settings` ([node]), and the count of what each
+    refused (`rejected`, by reason); `clock` (monotonic seconds) paces the warnings."""
+
+    def __init__(self, settings: NodeSettings, clock=time.monotonic):
+        self.workspace_xy_m, self.max_joint_speed_m_s = settings.workspace_xy_m, settings.max_joint_speed_m_s
+        self.workspace_z_m = (settings.workspace_z_min_m, settings.workspace_z_max_m)
         self.rejected = dict.fromkeys(REASONS, 0)
         self._clock, self._warned_s = clock, {}
 

@@ -57,6 +57,7 @@ import numpy as np
 from skelcast.model.runtime.contract import JOINT_NAMES
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.calibration import BodyCalibration, RadiusCalibration
+from skelcast.node.config import NodeSettings, SafetySettings, node_settings
 from skelcast.node.experts import ExpertMixture, baseline_forecasts
 from skelcast.node.input_health import InputHealth
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
@@ -106,25 +107,37 @@ class Track:
 
 
 class Node:
-    def __init__(self, driver, forecaster, publisher, transform, coast_after_s=0.2, lost_after_s=1.0,
-                 max_age_s=0.5, status_every_s=1.0, clock=time.time_ns, timer_clock=time.monotonic_ns,
-                 recorder=None, queue_wait_s=0.01,
-                 max_gap_s=0.4, min_history=8, radius_target_coverage=0.95, radius_learning_rate=0.03,
-                 expert_learning_rate=2.0, expert_memory_s=2.0, plausibility=None, state_path=None, miss_rate=0.001):
+    """The streaming node: a driver's frames in, one forecast message per completed grid tick out (module docstring).
+
+    `driver` yields the frames, `forecaster` (node/forecaster.py) forecasts stacked windows, `publisher` sends the
+    encoded messages, `transform` moves the driver's frames into the world frame. `settings` ([node]) and `safety`
+    ([safety]) are the packaged config's when None, with `changes` of their fields by name (e.g. `max_age_s=1e9`).
+    `clock` is the host's epoch clock of the published stamps, `timer_clock` the monotonic clock of `run`'s
+    timers; `recorder` (model/data/recording.py RecordingWriter) records input frames and forecasts;
+    `queue_wait_s` is how long one look at `run`'s queue waits for a frame.
+    """
+
+    def __init__(self, driver, forecaster, publisher, transform, settings: NodeSettings | None = None,
+                 safety: SafetySettings | None = None, *, clock=time.time_ns, timer_clock=time.monotonic_ns,
+                 recorder=None, queue_wait_s: float = 0.01, **changes):
+        settings, safety = node_settings(settings, safety, **changes)
         self.driver, self.forecaster, self.publisher, self.transform = driver, forecaster, publisher, transform
+        self.settings, self.safety = settings, safety
         self.recorder = recorder  # a model.recording.RecordingWriter: input frames and forecasts, or None
-        self.plausibility = plausibility or Plausibility()  # refuses impossible frames, joints and forecasts
-        self.coast_after_ns, self.lost_after_ns = int(coast_after_s * 1e9), int(lost_after_s * 1e9)
-        self.max_age_ns = int(max_age_s * 1e9)
-        self.max_gap_ns, self.min_history = int(max_gap_s * 1e9), min_history  # a model that takes missing joints
-        self.calibration = RadiusCalibration(forecaster.horizon, radius_target_coverage, radius_learning_rate)
-        self.experts = ExpertMixture(forecaster.horizon, expert_learning_rate, expert_memory_s)
-        self.body = BodyCalibration(miss_rate, forecaster.safety_scores)
-        self.state_path = state_path  # what the node learned of its sensor, kept across restarts (None: not kept)
+        self.plausibility = Plausibility(settings)  # refuses impossible frames, joints and forecasts
+        self.coast_after_ns, self.lost_after_ns = int(settings.coast_after_s * 1e9), int(settings.lost_after_s * 1e9)
+        self.max_age_ns = int(settings.max_age_s * 1e9)
+        # How a model that takes missing joints is buffered.
+        self.max_gap_ns, self.min_history = int(settings.max_gap_s * 1e9), settings.min_history
+        horizon = forecaster.horizon
+        self.calibration = RadiusCalibration(horizon, settings.radius_target_coverage, settings.radius_learning_rate)
+        self.experts = ExpertMixture(horizon, settings.expert_learning_rate, settings.expert_memory_s)
+        self.body = BodyCalibration(safety.miss_rate, forecaster.safety_scores)
+        self.state_path = settings.state_path  # what the node learned of its sensor, kept (None: not kept)
         self._next_state_ns = None
-        if state_path is not None:
+        if self.state_path is not None:
             self.load_state()
-        self.status_every_ns = int(status_every_s * 1e9)
+        self.status_every_ns = int(settings.status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.timer_clock = timer_clock  # run(): the monotonic clock (ns) its timers run on
         self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame

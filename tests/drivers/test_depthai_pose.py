@@ -9,6 +9,7 @@ import datetime
 import re
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -24,24 +25,24 @@ from skelcast.drivers.depthai_pose import (
     USB_SPEEDS,
     DepthAIError,
     DepthAIPoseDriver,
-    DepthAISettings,
     NearestTracker,
     capture_time_ns,
     configure_keypoint_depth,
-    optical_to_level,
     people_from_detections,
     require_depthai,
     resolve_model,
 )
+from skelcast.drivers.settings import USB_SPEED_NAMES, optical_to_level
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
 from skelcast.node.assembly import build_driver
 from skelcast.node.cli import main
-from skelcast.node.config import SCHEMA, ConfigError, load_config
+from skelcast.node.config import ConfigError, load_config, packaged_config
 
 J = CANONICAL_JOINTS.index
 COCO_LEFT_HIP, COCO_RIGHT_HIP, COCO_NOSE, COCO_LEFT_EAR, COCO_RIGHT_EAR, COCO_LEFT_EYE, COCO_RIGHT_EYE = (
     11, 12, 0, 3, 4, 1, 2)
 NO_DEVICE = not dai.Device.getAllAvailableDevices()
+SHIPPED = packaged_config().driver.depthai  # the shipped config.toml's depthai settings
 
 
 def coco_person(seed, depth_mm=2500.0):
@@ -103,13 +104,13 @@ def test_detections_without_pose_keypoints_are_counted_not_converted():
     people, malformed = people_from_detections(message, 0.5)
     assert len(people) == 1 and malformed == 1
 
-    driver = DepthAIPoseDriver()
+    driver = DepthAIPoseDriver(SHIPPED)
     frames = list(driver.convert(message, datetime.timedelta(seconds=10), 10**18))
     assert len(frames) == 1 and driver.health().errors == 1 and "17 keypoints" in driver.health().last_error
 
 
 def test_convert_gives_frames_with_tracks_and_capture_times():
-    driver = DepthAIPoseDriver()
+    driver = DepthAIPoseDriver(SHIPPED)
     near, far = coco_person(3, depth_mm=1500.0), coco_person(4, depth_mm=4000.0)
     epoch_now = 1_700_000_000_000_000_000
     first = list(driver.convert(spatial_detections([near, far], datetime.timedelta(seconds=100)),
@@ -232,7 +233,7 @@ def run_host_calculator(depth, keypoints_px, settings):
         [detection] = result.detections
         spatial = np.array([[k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z]
                             for k in detection.getKeypoints()])
-        return spatial, list(DepthAIPoseDriver().convert(result, stamp, 10**18))
+        return spatial, list(DepthAIPoseDriver(SHIPPED).convert(result, stamp, 10**18))
 
 
 def synthetic_scene():
@@ -251,7 +252,7 @@ def synthetic_scene():
 
 def test_host_pipeline_keypoints_match_the_pinhole_model_in_the_optical_frame():
     depth, pixels, depth_mm = synthetic_scene()
-    got, frames = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=6.0))
+    got, frames = run_host_calculator(depth, pixels, replace(SHIPPED, depth_min_m=0.3, depth_max_m=6.0))
     expected = np.column_stack([(pixels[:, 0] - CX) / FX * depth_mm, (pixels[:, 1] - CY) / FY * depth_mm, depth_mm])
     # x right and y down (depthai 3.x; 2.x reported y up), millimetres
     np.testing.assert_allclose(got[:16], expected[:16], atol=1.0)
@@ -265,9 +266,9 @@ def test_host_pipeline_keypoints_match_the_pinhole_model_in_the_optical_frame():
 
 def test_host_pipeline_uses_the_configured_depth_range():
     depth, pixels, depth_mm = synthetic_scene()
-    spatial, _ = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=0.3, depth_max_m=9.0))
+    spatial, _ = run_host_calculator(depth, pixels, replace(SHIPPED, depth_min_m=0.3, depth_max_m=9.0))
     assert spatial[16, 2] == pytest.approx(8000.0, abs=1.0)
-    spatial, _ = run_host_calculator(depth, pixels, DepthAISettings(depth_min_m=2.0, depth_max_m=9.0))
+    spatial, _ = run_host_calculator(depth, pixels, replace(SHIPPED, depth_min_m=2.0, depth_max_m=9.0))
     z = spatial[:, 2]
     assert (z[depth_mm < 2000] == 0).all() and (z[depth_mm >= 2000] > 0).all()
 
@@ -292,7 +293,7 @@ def test_missing_or_corrupt_archive_is_a_clear_error(tmp_path):
 
 @pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")
 def test_no_device_is_a_reconnecting_state_and_stop_is_prompt():
-    driver = DepthAIPoseDriver(reconnect_s=(0.05, 0.2))
+    driver = DepthAIPoseDriver(SHIPPED, reconnect_s=(0.05, 0.2))
     frames = []
     reader = threading.Thread(target=lambda: frames.extend(driver.frames()))
     reader.start()
@@ -313,8 +314,8 @@ def test_config_builds_the_driver_and_its_camera_transform(shipped_config):
         "driver.kind": "depthai", "driver.depthai_camera_height_m": 1.5, "driver.depthai_camera_pitch_deg": 20.0,
         "driver.depthai_keypoint_confidence": 0.3, "driver.sensor_xyz_m": [1.0, 0.0, 0.0]}))
     driver, transform = build_driver(config)
-    assert isinstance(driver, DepthAIPoseDriver) and driver.settings == DepthAISettings(
-        keypoint_confidence=0.3, camera_height_m=1.5, camera_pitch_deg=20.0)  # the rest: the shipped defaults
+    assert isinstance(driver, DepthAIPoseDriver) and driver.settings == replace(
+        SHIPPED, keypoint_confidence=0.3, camera_height_m=1.5, camera_pitch_deg=20.0)  # the rest: the shipped defaults
     expected = optical_to_level(1.5, 20.0).then(SensorTransform.from_config([0, 0, 0], [1.0, 0.0, 0.0]))
     point = np.array([0.1, 0.2, 3.0])
     np.testing.assert_allclose(transform.apply(point), expected.apply(point), atol=1e-6)
@@ -325,14 +326,14 @@ def test_the_new_depthai_keys_reach_the_settings_and_the_transform(shipped_confi
         "driver.kind": "depthai", "driver.depthai_camera_roll_deg": 90.0, "driver.depthai_ir_projector": 0.4,
         "driver.depthai_usb_speed": "high", "driver.depthai_keypoint_radius_px": 8}))
     driver, transform = build_driver(config)
-    assert driver.settings == DepthAISettings(camera_roll_deg=90.0, ir_projector=0.4, usb_speed="high",
+    assert driver.settings == replace(SHIPPED, camera_roll_deg=90.0, ir_projector=0.4, usb_speed="high",
                                               keypoint_radius_px=8)
     point = np.array([0.5, 0.0, 3.0])
     np.testing.assert_allclose(transform.apply(point), optical_to_level(1.2, 0.0, 90.0).apply(point), atol=1e-6)
 
 
 def test_the_usb_speed_names_of_the_config_are_the_drivers():
-    assert set(SCHEMA["driver"]["depthai_usb_speed"].choices) == set(USB_SPEEDS)
+    assert set(USB_SPEED_NAMES) == set(USB_SPEEDS)
 
 
 @pytest.mark.parametrize("edits, add, message", [
@@ -355,15 +356,20 @@ def test_bad_new_depthai_keys_are_refused_naming_the_key(shipped_config, edits, 
 
 @pytest.mark.parametrize("changes, message", [
     ({"driver.depthai_archive": "missing.tar.xz"}, r"^\[driver\] depthai_archive: NN archive .* does not exist$"),
-    ({"driver.depthai_depth_min_m": 3.0, "driver.depthai_depth_max_m": 1.0},
-     r"^\[driver\] depthai_depth_min_m \(3.0\) must be >= 0 and below depthai_depth_max_m \(1.0\)$"),
 ])
 def test_bad_depthai_settings_are_named(shipped_config, changes, message):
     config = load_config(shipped_config(changes))
     with pytest.raises(DriverError, match=message):
         build_driver(config, "depthai")
     with pytest.raises(DriverError, match=message):  # the check is the settings' own
-        DepthAISettings.from_config(config["driver"])
+        config.driver.depthai.check()
+
+
+def test_a_depth_range_that_ends_before_it_starts_is_refused_with_the_config(shipped_config):
+    path = shipped_config({"driver.depthai_depth_min_m": 3.0, "driver.depthai_depth_max_m": 1.0})
+    with pytest.raises(ConfigError, match=re.escape(
+            "[driver] depthai_depth_max_m (1.0) must be above [driver] depthai_depth_min_m (3.0)")):
+        load_config(path)
 
 
 def test_without_depthai_the_other_drivers_build_and_the_depthai_ones_say_what_is_missing(
@@ -391,7 +397,7 @@ def test_record_with_no_device_stops_on_time_and_says_why(tmp_path, caplog):
 @pytest.mark.skipif(NO_DEVICE, reason="no OAK device attached (dai.Device.getAllAvailableDevices() is empty)")
 def test_a_real_device_starts_the_pipeline():
     """Needs the zoo model cached or the network; people in view are not required."""
-    driver = DepthAIPoseDriver()
+    driver = DepthAIPoseDriver(SHIPPED)
     reader = threading.Thread(target=lambda: [None for _ in driver.frames()], daemon=True)
     reader.start()
     waited = threading.Event()
@@ -410,7 +416,7 @@ def test_a_device_that_cannot_be_opened_is_counted_and_retried(monkeypatch):
     monkeypatch.setenv("DEPTHAI_SEARCH_TIMEOUT", "200")  # ms: fail the open fast
     ghost = dai.DeviceInfo("14442C10D13EABCE00")
     monkeypatch.setattr(dai.Device, "getAllAvailableDevices", staticmethod(lambda: [ghost]))
-    driver = DepthAIPoseDriver(DepthAISettings(device_id="14442C10D13EABCE00"), reconnect_s=(0.05, 0.1))
+    driver = DepthAIPoseDriver(replace(SHIPPED, device_id="14442C10D13EABCE00"), reconnect_s=(0.05, 0.1))
     reader = threading.Thread(target=lambda: list(driver.frames()))
     reader.start()
     waited = threading.Event()
@@ -582,7 +588,7 @@ class FakeOak:
             monkeypatch.setattr(depthai_pose, "resolve_model", lambda model, platform: archive)
 
     def run(self, settings=None):
-        self.driver = DepthAIPoseDriver(settings or DepthAISettings(), reconnect_s=(0.001, 0.002))
+        self.driver = DepthAIPoseDriver(settings or SHIPPED, reconnect_s=(0.001, 0.002))
         return list(self.driver.frames())
 
 
@@ -619,7 +625,7 @@ def test_a_device_lost_mid_run_is_reconnected_not_fatal(monkeypatch, caplog):
 def test_device_stamps_go_through_the_device_clock_wild_ones_dropped_and_jumps_followed(caplog):
     """Capture times are depthai's host-synced ones, through a DeviceClock of the device's own stamps: one stamp
     100 s off is dropped and counted, three in a row 5 s off are a jump, followed without losing them."""
-    driver, person, epoch = DepthAIPoseDriver(), coco_person(0), 1_700_000_000_000_000_000
+    driver, person, epoch = DepthAIPoseDriver(SHIPPED), coco_person(0), 1_700_000_000_000_000_000
 
     def convert(k, device_shift_s=0.0):
         synced = datetime.timedelta(seconds=1000, milliseconds=100 * k)  # on dai.Clock
@@ -657,11 +663,11 @@ def test_the_driver_alone_reconnects(monkeypatch):
 
 
 @pytest.mark.parametrize("oak_kind, settings, message", [
-    ({"stereo": False}, DepthAISettings(),
+    ({"stereo": False}, SHIPPED,
      rf"^\[driver\] depthai_device_id: OAK device {FAKE_ID} \(OAK-D\) has no calibrated stereo pair"),
-    ({"colour": False}, DepthAISettings(),
+    ({"colour": False}, SHIPPED,
      rf"^\[driver\] depthai_device_id: OAK device {FAKE_ID} \(OAK-D\) has no colour camera on CAM_A"),
-    ({"archive_platforms": (dai.Platform.RVC4,)}, DepthAISettings(model=Path("pose-rvc4.tar.xz")),
+    ({"archive_platforms": (dai.Platform.RVC4,)}, replace(SHIPPED, archive=Path("pose-rvc4.tar.xz")),
      rf"^\[driver\] depthai_archive: pose-rvc4.tar.xz is for RVC4, OAK device {FAKE_ID} \(OAK-D\) is RVC2"),
 ])
 def test_settings_that_can_never_work_fail_at_once_naming_the_setting(monkeypatch, oak_kind, settings, message):
@@ -676,13 +682,13 @@ def test_a_zoo_model_that_cannot_be_resolved_fails_without_retry(monkeypatch, tm
     monkeypatch.setenv("DEPTHAI_ZOO_CACHE_PATH", str(tmp_path))
     oak = FakeOak(monkeypatch, connections=[[]] * 10, archive_platforms=None)
     with pytest.raises(DepthAIError, match=r"^\[driver\] depthai_model: cannot get 'luxonis/no-such-model' for RVC2"):
-        oak.run(DepthAISettings(model="luxonis/no-such-model"))
+        oak.run(replace(SHIPPED, model="luxonis/no-such-model"))
     assert len(oak.opened) == 1 and oak.driver.health().state == "failed"
 
 
 def test_fps_defaults_to_10_and_stereo_runs_at_the_network_rate(monkeypatch, shipped_config):
-    assert DepthAISettings().fps == 10.0 and load_config(shipped_config())["driver"]["depthai_fps"] == 10.0
-    for settings in (DepthAISettings(), DepthAISettings(fps=12.0, keypoint_radius_px=7)):
+    assert SHIPPED.fps == 10.0 and load_config(shipped_config()).driver.depthai.fps == 10.0
+    for settings in (SHIPPED, replace(SHIPPED, fps=12.0, keypoint_radius_px=7)):
         oak = FakeOak(monkeypatch, connections=[[]])
         oak.run(settings)
         [pipeline] = oak.pipelines
@@ -697,12 +703,12 @@ def test_fps_defaults_to_10_and_stereo_runs_at_the_network_rate(monkeypatch, shi
 
 def test_usb_speed_and_ir_projector_reach_the_device(monkeypatch, caplog):
     oak = FakeOak(monkeypatch, connections=[[]], ir_projector=True)
-    oak.run(DepthAISettings(usb_speed="high", ir_projector=0.6))
+    oak.run(replace(SHIPPED, usb_speed="high", ir_projector=0.6))
     assert oak.opened[0]["usb_speed"] == dai.UsbSpeed.HIGH and oak.opened[0]["ir_projector"] == 0.6
     oak = FakeOak(monkeypatch, connections=[[]])  # no IR projector on this one: left off, with a warning
-    oak.run(DepthAISettings(ir_projector=0.6))
+    oak.run(replace(SHIPPED, ir_projector=0.6))
     assert oak.opened[0]["usb_speed"] == dai.UsbSpeed.SUPER and oak.opened[0]["ir_projector"] is None
     assert f"OAK device {FAKE_ID} has no IR dot projector" in caplog.text
     oak = FakeOak(monkeypatch, connections=[[]], ir_projector=True)
-    oak.run(DepthAISettings())
+    oak.run(SHIPPED)
     assert oak.opened[0]["ir_projector"] is None  # 0: the projector stays as depthai starts it, off

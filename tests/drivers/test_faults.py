@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 import zmq
 from conftest import Collect
-from test_depthai_pose import FAKE_ID, FakeOak, spatial_detections
-from test_serial_bridge import Pty
+from test_depthai_pose import FAKE_ID, SHIPPED, FakeOak, spatial_detections
+from test_serial_bridge import Pty, serial_settings
 
 from skelcast.drivers import depthai_pose
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.depthai_pose import DepthAIPoseDriver, DepthAISettings
+from skelcast.drivers.depthai_pose import DepthAIPoseDriver
 from skelcast.drivers.serial_bridge import SerialBridgeDriver, encode_hello, encode_skeleton, joint_names_hash
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.model.runtime.tomlconfig import PACKAGE_ROOT
@@ -80,7 +80,7 @@ def stream(forecaster, fake_clock, demo_frames, send, ticks=TICKS, bridge=None, 
     """Tick by tick, the bytes `send(bridge, k)` arrive at the driver and what it makes of them at a node with
     `settings`. Returns what the node published."""
     bridge = bridge or Bridge([frame.positions for frame in demo_frames])
-    driver = SerialBridgeDriver("/dev/ttyFAULTS")
+    driver = SerialBridgeDriver(serial_settings("/dev/ttyFAULTS"))
     driver._health.connected, driver._health.state = True, "running"  # as frames() leaves it with its port open
     out, clock = Collect(), fake_clock(HOST0)
     node = Node(driver, forecaster, out, SensorTransform.identity(), clock=clock, **settings)
@@ -231,7 +231,8 @@ def test_a_host_clock_stepped_back_an_hour_silences_no_timer(forecaster, fake_cl
     status, coasting and loss run on a monotonic clock, so status still comes every second and counts what was
     dropped, and the track, whose frames now come before its newest, is lost and started again."""
     out, clock, monotonic0 = Collect(), fake_clock(HOST0), 5_000_000_000
-    node = Node(SerialBridgeDriver("/dev/ttyFAULTS"), forecaster, out, SensorTransform.identity(), clock=clock)
+    node = Node(SerialBridgeDriver(serial_settings("/dev/ttyFAULTS")), forecaster, out, SensorTransform.identity(),
+                clock=clock)
     back_ns = [3600 * 10**9 if k >= FAULT else 0 for k in range(TICKS)]
     for k, frame in enumerate(demo_frames[:TICKS]):
         clock.now = arrival(k) - back_ns[k]
@@ -252,7 +253,7 @@ def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_sec
     """In real time through the threaded node: after a bridge's reset (a hello, then its numbers and clock from 0)
     the node forecasts again without a restart."""
     bridge = Pty()
-    driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
+    driver = SerialBridgeDriver(serial_settings(bridge.path), reconnect_s=(0.05, 0.2))
     out = Collect()
     node = Node(driver, forecaster, out, SensorTransform.identity(), status_every_s=0.5)
     runner = threading.Thread(target=node.run, daemon=True)
@@ -291,7 +292,7 @@ def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_withi
     """A lost camera: the detections queue closes under the driver (depthai's
     QueueException) 3 s in; the driver waits 0.5 s, opens the device again (booted anew: its clock from 0) and
     the node, stepped every 40 ms all along, forecasts again."""
-    settings = DepthAISettings()
+    settings = SHIPPED
     camera = settings.camera_transform()
     clock = fake_clock(HOST0)
 
@@ -375,8 +376,8 @@ def test_subscribers_that_never_read_hold_nothing_up(forecaster, fake_clock, dem
             time.sleep(0.001)
         reader.start()
         clock = fake_clock(HOST0)
-        node = Node(SerialBridgeDriver("/dev/ttyFAULTS"), forecaster, publisher, SensorTransform.identity(),
-                    clock=clock)
+        node = Node(SerialBridgeDriver(serial_settings("/dev/ttyFAULTS")), forecaster, publisher,
+                    SensorTransform.identity(), clock=clock)
         for k, frame in enumerate(demo_frames[:250]):
             clock.now = arrival(k)
             node.step([dataclasses.replace(frame, capture_time_ns=HOST0 + k * FRAME_NS,

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from skelcast.drivers.base import SensorTransform
-from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver, ReplaySettings
+from skelcast.drivers.replay import LOOP_GAP_NS, ReplayDriver
+from skelcast.drivers.settings import ReplaySettings
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.mocap import DataFormatError
 from skelcast.model.data.recording import load_frames, write_recording
@@ -109,7 +110,7 @@ def test_an_inf_coordinate_makes_its_point_missing_and_no_other(recwarn):
 
 def test_settings_come_from_the_driver_section_and_build_the_driver(tmp_path):
     config = load_config(Path(__file__).resolve().parents[2] / "config.toml")
-    settings = ReplaySettings.from_config(config["driver"])
+    settings = config.driver.replay
     assert settings == ReplaySettings(DEMO_CLIP.resolve(), rate=1.0, loop=True)  # the shipped config's
     driver, transform = build_driver(config)
     assert isinstance(driver, ReplayDriver) and (driver.path, driver.rate, driver.loop) == (

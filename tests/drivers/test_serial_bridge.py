@@ -5,6 +5,7 @@ import os
 import select
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,6 @@ from skelcast.drivers.serial_bridge import (
     SKELETON_I16,
     Receiver,
     SerialBridgeDriver,
-    SerialSettings,
     cobs_decode,
     cobs_encode,
     crc16,
@@ -37,6 +37,12 @@ from skelcast.drivers.serial_bridge import (
 )
 from skelcast.model.data.recording import write_recording
 from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.node.config import ConfigError, load_config, packaged_config
+
+
+def serial_settings(port, **changes):
+    """The shipped config.toml's serial settings at `port`, with `changes`."""
+    return replace(packaged_config().driver.serial, port=str(port), **changes)
 
 
 def pose(seed, joints=17):
@@ -112,7 +118,7 @@ def test_sequence_steps_wrap_and_go_back():
 
 
 def test_the_driver_maps_device_time_across_its_wrap_with_the_least_delay():
-    driver = SerialBridgeDriver("/dev/null-not-opened", baud=1_000_000)
+    driver = SerialBridgeDriver(serial_settings("/dev/null-not-opened", baud=1_000_000))
     host0 = 1_700_000_000_000_000_000
     near_wrap = (1 << 32) - 20_000  # us
     # Frames every 10 ms across the u32 wrap, arriving 2 ms (the first), then 0.5, 3, 0.5 and 0.6 ms after they
@@ -131,7 +137,7 @@ def test_the_driver_maps_device_time_across_its_wrap_with_the_least_delay():
 
 def test_frames_with_too_few_joints_are_each_counted_and_stay_counted():
     """The receiver's own tally once overwrote the driver's: 10-joint frames were dropped with errors 0."""
-    driver, now = SerialBridgeDriver("/dev/null-not-opened"), time.time_ns()
+    driver, now = SerialBridgeDriver(serial_settings("/dev/null-not-opened")), time.time_ns()
     assert driver.receive(b"".join(encode_skeleton(k, 40_000 * k, pose(k, joints=10)) for k in range(5)), now) == []
     assert driver.receive(encode_skeleton(5, 200_000, pose(5)) + b"\x01\x02\x00", now + 40_000_000)  # + a corrupt one
     health = driver.health()
@@ -183,10 +189,10 @@ def collect(driver, count, timeout_s=20):
 
 
 def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
-    baud = 460800
+    baud = packaged_config().driver.serial.baud
     link = tmp_path / "ttyBRIDGE"
     first = Pty(link)
-    driver = SerialBridgeDriver(str(link), baud=baud, reconnect_s=(0.05, 0.2))
+    driver = SerialBridgeDriver(serial_settings(link, baud=baud), reconnect_s=(0.05, 0.2))
     rng = np.random.default_rng(0)
     intact, sent_ns = [], []
 
@@ -248,18 +254,19 @@ def test_pty_stream_with_corruption_wraps_and_an_unplug(tmp_path):
 
 def test_a_joint_map_reorders_a_bridge_layout():
     reverse = list(range(16, -1, -1))
-    driver = SerialBridgeDriver("/dev/null-not-opened", joint_map=reverse)
+    driver = SerialBridgeDriver(serial_settings("/dev/null-not-opened", joint_map=reverse))
     (frame,) = driver.receive(encode_skeleton(0, 0, pose(3)), time.time_ns())
     np.testing.assert_array_equal(frame.positions, pose(3)[reverse])
     with pytest.raises(ValueError, match="joint_map needs 17"):
-        SerialBridgeDriver("/dev/x", joint_map=[0, 1])
+        SerialBridgeDriver(serial_settings("/dev/x", joint_map=(0, 1)))
 
 
-def test_settings_name_a_bad_driver_key():
-    driver = {"serial_port": "/dev/ttyUSB3", "serial_baud": 115200, "serial_joint_map": list(range(17))}
-    assert SerialSettings.from_config(driver) == SerialSettings("/dev/ttyUSB3", 115200, tuple(range(17)))
-    with pytest.raises(DriverError, match=r"^\[driver\] serial_joint_map: joint_map needs 17 entries, got 3$"):
-        SerialSettings.from_config(driver | {"serial_joint_map": [0, 1, 2]})
+def test_the_config_builds_the_serial_settings_and_names_a_bad_key(shipped_config):
+    config = load_config(shipped_config({"driver.serial_port": "/dev/ttyUSB3", "driver.serial_baud": 115200}))
+    assert (config.driver.serial.port, config.driver.serial.baud) == ("/dev/ttyUSB3", 115200)
+    assert config.driver.serial.joint_map == tuple(range(17))
+    with pytest.raises(ConfigError, match=r"\[driver\] serial_joint_map must have 17 items, got 3"):
+        load_config(shipped_config({"driver.serial_joint_map": [0, 1, 2]}))
 
 
 def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
@@ -269,7 +276,7 @@ def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
     port = Pty()
     try:
         ticks = iter(range(0, 10**9, 40_000_000))  # the sender's clock: 40 ms a reading
-        sent = send_recording(ReplayDriver(clip, rate=0), open_port(port.path, 460800), millimetres=True,
+        sent = send_recording(ReplayDriver(clip, rate=0), open_port(port.path, packaged_config().driver.serial.baud), millimetres=True,
                               clock=lambda: next(ticks))
         stream = b""
         while select.select([port.master], [], [], 0.2)[0]:
@@ -283,7 +290,7 @@ def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
     assert [m.device_time_us for m in skeletons] == [40_000, 80_000, 120_000, 160_000, 200_000]
     np.testing.assert_allclose(skeletons[3].positions, pose(3), atol=0.0005)  # int16 millimetres
     with pytest.raises(OSError, match=f"cannot open {tmp_path / 'absent'}: "):
-        open_port(str(tmp_path / "absent"))
+        open_port(str(tmp_path / "absent"), packaged_config().driver.serial.baud)
 
 
 def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_config, free_endpoint, skelcast):
@@ -373,7 +380,7 @@ def test_lost_frames_reach_the_status_message(tmp_path):
     from skelcast.node.runner import Node
 
     bridge = Pty()
-    driver = SerialBridgeDriver(bridge.path, reconnect_s=(0.05, 0.2))
+    driver = SerialBridgeDriver(serial_settings(bridge.path), reconnect_s=(0.05, 0.2))
     sequences = [*range(10), *range(25, 35)]  # 10..24 never arrive (sent in a burst: their stamps 1 ms apart)
     frames, done, thread = collect(driver, len(sequences) + 5)
     try:
@@ -399,7 +406,7 @@ def test_lost_frames_reach_the_status_message(tmp_path):
 def test_a_port_that_cannot_be_opened_warns_at_once_then_rarely_and_status_says_why(tmp_path, caplog):
     not_a_tty = tmp_path / "ttyNOT"
     not_a_tty.write_bytes(b"")  # exists, but is no terminal: every open fails
-    driver = SerialBridgeDriver(str(not_a_tty), reconnect_s=(0.01, 0.02), warn_every_s=0.5)
+    driver = SerialBridgeDriver(serial_settings(str(not_a_tty)), reconnect_s=(0.01, 0.02), warn_every_s=0.5)
     thread = threading.Thread(target=lambda: list(driver.frames()), daemon=True)
     with caplog.at_level(logging.WARNING, logger="skelcast.drivers.serial_bridge"):
         thread.start()
@@ -416,7 +423,7 @@ def test_a_port_that_cannot_be_opened_warns_at_once_then_rarely_and_status_says_
 
 
 def test_a_port_that_does_not_exist_fails_the_driver_by_name(tmp_path):
-    driver = SerialBridgeDriver(str(tmp_path / "ttyTYPO"))
+    driver = SerialBridgeDriver(serial_settings(str(tmp_path / "ttyTYPO")))
     with pytest.raises(DriverError, match=rf"^serial port {tmp_path / 'ttyTYPO'} does not exist \(serial ports "
                                           r"here: .*; \[driver\] serial_port or --port\)$"):
         next(driver.frames())

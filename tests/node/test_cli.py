@@ -273,9 +273,10 @@ def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_
 
 def test_the_bench_crowd_of_64_stays_inside_the_workspace():
     from skelcast.node.checks.bench import crowd_frames
+    from skelcast.node.config import packaged_config
     from skelcast.node.plausibility import Plausibility
 
-    plausibility = Plausibility()
+    plausibility = Plausibility(packaged_config().node)
     for batch in crowd_frames(64, 5):
         assert not plausibility.outside_workspace(np.stack([f.positions for f in batch]), range(64)).any()
 

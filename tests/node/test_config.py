@@ -1,4 +1,5 @@
-"""node/config.py (load_config against SCHEMA) and the shipped config.toml."""
+"""node/config.py (load_config: the settings dataclasses built from a checked file), the loader's rules
+(model/runtime/tomlconfig.py, model/runtime/settings.py) and the shipped config.toml."""
 
 import re
 import shutil
@@ -7,6 +8,8 @@ from pathlib import Path
 import pytest
 
 import skelcast.node.config as node_config
+from skelcast.model.runtime.settings import fields_with_rules
+from skelcast.model.runtime.tomlconfig import load_toml
 from skelcast.node.config import ConfigError, Key, load_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -24,14 +27,11 @@ def write_config(tmp_path):
     return write
 
 
-@pytest.fixture
-def data_only_schema(monkeypatch):
-    """The loader's rules tested on the [data] section alone (the node's sections are tested elsewhere)."""
-    monkeypatch.setattr(node_config, "SCHEMA", {"data": node_config.SCHEMA["data"]})
+DATA_ONLY = {"data": node_config.SCHEMA["data"]}  # the loader's rules on the [data] table alone
 
 
 def test_shipped_config_loads_with_absolute_resolved_paths():
-    data = load_config(SHIPPED)["data"]
+    data = vars(load_config(SHIPPED).data)
     assert set(data) == {"h36m_root", "cmu_root", "real_root"}
     assert data["h36m_root"] == (REPO / "../shared/data/h3.6m/dataset").resolve()
     assert data["cmu_root"] == (REPO / "../shared/data/cmu/train").resolve()
@@ -47,8 +47,8 @@ def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_p
     expected = {"h36m_root": tmp_path.resolve().parent / "shared/data/h3.6m/dataset",
                 "cmu_root": tmp_path.resolve().parent / "shared/data/cmu/train",
                 "real_root": tmp_path.resolve().parent / "shared/data/real"}
-    assert load_config(copy)["data"] == expected
-    assert load_config("../config.toml")["data"] == expected
+    assert vars(load_config(copy).data) == expected
+    assert vars(load_config("../config.toml").data) == expected
 
 
 @pytest.mark.parametrize("text, fragment", [
@@ -69,11 +69,10 @@ def test_paths_resolve_against_the_config_folder_not_the_working_directory(tmp_p
     ('[data]\nh36m_root = "unterminated\n', "not valid TOML: Illegal character '\\n' (at line 2"),
     ('[data]\nh36m_root = "a"\nh36m_root = "b"\n', "not valid TOML: Cannot overwrite a value (at line 3"),
 ])
-@pytest.mark.usefixtures("data_only_schema")
 def test_bad_config_names_the_file_and_the_key(write_config, text, fragment):
     path = write_config(text)
     with pytest.raises(ConfigError) as caught:
-        load_config(path)
+        load_toml(path, DATA_ONLY)
     assert str(caught.value).startswith(f"{path}: ")
     assert fragment in str(caught.value)
 
@@ -102,15 +101,12 @@ def test_unreadable_config_is_a_config_error(tmp_path, kind):
 NODE = {"count": "3", "rate": "2.5", "enabled": "true", "mode": '"fast"'}  # TOML values
 
 
-@pytest.fixture
-def node_schema(monkeypatch):
-    """[data] plus a made-up [node] section with one key of each type."""
-    monkeypatch.setattr(node_config, "SCHEMA", {"data": node_config.SCHEMA["data"], "node": {
-        "count": Key(int),
-        "rate": Key(float),
-        "enabled": Key(bool),
-        "mode": Key(str, choices=("fast", "slow")),
-    }})
+NODE_SCHEMA = {"data": node_config.SCHEMA["data"], "node": {  # [data] and a made-up [node], a key of each type
+    "count": Key(int),
+    "rate": Key(float),
+    "enabled": Key(bool),
+    "mode": Key(str, choices=("fast", "slow")),
+}}
 
 
 def with_node(**values):
@@ -118,20 +114,17 @@ def with_node(**values):
     return DATA + "[node]\n" + "".join(f"{k} = {v}\n" for k, v in {**NODE, **values}.items())
 
 
-@pytest.mark.usefixtures("node_schema")
 def test_typed_keys_load_with_their_types(write_config):
-    values = load_config(write_config(with_node()))["node"]
+    values = load_toml(write_config(with_node()), NODE_SCHEMA)["node"]
     assert values == {"count": 3, "rate": 2.5, "enabled": True, "mode": "fast"}
     assert [type(v) for v in values.values()] == [int, float, bool, str]
 
 
-@pytest.mark.usefixtures("node_schema")
 def test_int_is_accepted_for_float(write_config):
-    rate = load_config(write_config(with_node(rate="2")))["node"]["rate"]
+    rate = load_toml(write_config(with_node(rate="2")), NODE_SCHEMA)["node"]["rate"]
     assert rate == 2.0 and type(rate) is float
 
 
-@pytest.mark.usefixtures("node_schema")
 @pytest.mark.parametrize("key, value, fragment", [
     ("count", "true", "[node] count must be int, got bool True"),
     ("count", "2.5", "[node] count must be int, got float 2.5"),
@@ -147,7 +140,7 @@ def test_int_is_accepted_for_float(write_config):
 def test_mistyped_key_is_rejected(write_config, key, value, fragment):
     path = write_config(with_node(**{key: value}))
     with pytest.raises(ConfigError) as caught:
-        load_config(path)
+        load_toml(path, NODE_SCHEMA)
     assert str(caught.value).startswith(f"{path}: ")
     assert fragment in str(caught.value)
 
@@ -196,14 +189,14 @@ def test_the_node_settings_reach_the_node(shipped_config, free_endpoint):
 
 def test_an_optional_path_may_be_empty_and_is_otherwise_resolved(write_config):
     text = SHIPPED.read_text()
-    assert load_config(write_config(text))["driver"]["depthai_archive"] is None
+    assert load_config(write_config(text)).driver.depthai.archive is None
     path = write_config(text.replace('depthai_archive = ""', 'depthai_archive = "models/pose.tar.xz"'))
-    assert load_config(path)["driver"]["depthai_archive"] == path.parent / "models/pose.tar.xz"
+    assert load_config(path).driver.depthai.archive == path.parent / "models/pose.tar.xz"
 
 
 def test_the_shipped_config_fixture_edits_what_is_there_and_fails_on_what_is_not(shipped_config):
     config = load_config(shipped_config({"node.max_age_s": 0.25, "record.path": "x.mcap"}))
-    assert config["node"]["max_age_s"] == 0.25 and config["record"]["path"] == "x.mcap"  # not [model] path
+    assert config.node.max_age_s == 0.25 and config.record.path == "x.mcap"  # not [model] path
     with pytest.raises(ConfigError, match=r"unknown key \[node\] speed"):
         load_config(shipped_config(add={"node.speed": 2}))
     with pytest.raises(AssertionError, match=r"config.toml has 0 \[driver\] recordings lines, expected one"):
@@ -247,8 +240,23 @@ def test_impossible_values_are_refused_naming_the_key_the_value_and_what_is_allo
     assert str(caught.value).startswith(f"{path}: {message}")
 
 
-def test_every_number_of_the_node_config_has_a_range_or_is_a_path_or_choice():
-    """A new numeric key must come with its range: RANGES names every int and float key of SCHEMA."""
-    numeric = {(section, name) for section, keys in node_config.SCHEMA.items() for name, key in keys.items()
-               if key.kind in (int, float) or (key.kind is list and key.item in (int, float))}
-    assert numeric - set(node_config.RANGES) == set()
+def test_every_number_of_the_node_config_has_a_range():
+    """A new numeric key must come with its range: every int and float field of the settings classes has one."""
+    def unranged(settings):
+        for name, kind, rules in fields_with_rules(settings):
+            if hasattr(kind, "__dataclass_fields__"):
+                yield from unranged(kind)
+            elif (kind in (int, float) or kind in (tuple[int, ...], tuple[float, ...])) and rules.low is None:
+                yield f"{settings.__name__}.{name}"
+    assert [name for settings in node_config.TABLES.values() for name in unranged(settings)] == []
+
+
+def test_load_config_builds_one_typed_settings_object_per_table():
+    config = load_config(SHIPPED)
+    assert list(config.tables()) == list(node_config.SCHEMA)
+    assert {table: list(keys) for table, keys in config.tables().items()} == {
+        table: list(keys) for table, keys in node_config.SCHEMA.items()}
+    assert config.driver.serial.baud == 460800 and config.driver.serial.joint_map == tuple(range(17))
+    assert config.node.state_path is None and config.publish.udp_targets == ()
+    with pytest.raises(AttributeError):  # built once: nothing changes it afterwards
+        config.node.max_age_s = 1.0

@@ -30,9 +30,10 @@ import skelcast.node.cli
 from skelcast.model.evaluation.evaluate import evaluate_positions
 from skelcast.node.assembly import build_node
 from skelcast.node.config import load_config
+from dataclasses import replace
 
 config = load_config()
-config["publish"]["endpoint"] = "tcp://127.0.0.1:*"
+config = replace(config, publish=replace(config.publish, endpoint="tcp://127.0.0.1:*"))
 node, publisher = build_node(config)
 publisher.close()
 print(node.forecaster.name, node.driver.name, "torch" in sys.modules)

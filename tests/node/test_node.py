@@ -659,9 +659,10 @@ def test_human36m_and_cmu_are_never_refused(data_root):
     from types import SimpleNamespace
 
     from skelcast.model.data.mocap import cmu_files, cmu_positions, h36m_positions
+    from skelcast.node.config import packaged_config
     from skelcast.node.plausibility import Plausibility
 
-    plausibility = Plausibility()
+    plausibility = Plausibility(packaged_config().node)
     files = sorted((data_root / "h3.6m" / "dataset").glob("S*/*.txt*"))
     sequences = [h36m_positions(p) for p in files] + [cmu_positions(p) for p in cmu_files(data_root / "cmu/train")]
     assert len(sequences) > 100

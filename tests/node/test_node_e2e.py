@@ -90,7 +90,7 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     person = bodies[-1]["people"][0]
     assert person["history_ticks"] == 30
     (k,) = np.flatnonzero((clip == person["observed"]).all(axis=(1, 2)))
-    model = load_config(folder / "config.toml")["model"]["path"]  # the model the node ran
+    model = load_config(folder / "config.toml").model.path  # the model the node ran
     expected = PositionsForecaster(model)(clip[k - 29:k + 1][None])[0]
     np.testing.assert_array_equal(person["forecast"], expected)
 

@@ -32,7 +32,7 @@ def test_protective_distance_is_the_sum_of_iso_ts_15066_terms():
 
 
 def test_the_separation_config_section_is_range_checked(shipped_config):
-    assert RobotStop(**load_config(shipped_config())["separation"]).response_s == pytest.approx(0.4)
+    assert RobotStop(**vars(load_config(shipped_config()).separation)).response_s == pytest.approx(0.4)
     with pytest.raises(ConfigError, match=r"\[separation\] reaction_time_s must be 0.0 to 2.0, got -0.1"):
         load_config(shipped_config({"separation.reaction_time_s": -0.1}))
 
@@ -133,7 +133,7 @@ def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_
     assert done.returncode == 0, done.stderr
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     assert len(rows) >= 5  # one person per forecast in the demo clip
-    stop = RobotStop(**load_config(config)["separation"])
+    stop = RobotStop(**vars(load_config(config).separation))
     for row in rows:
         assert {"track_id", "origin_ns", "min_distance_m", "min_distance_step", "protective_distance_m",
                 "protective_distance_iso13855_m"} <= set(row)

@@ -8,7 +8,7 @@ import numpy as np
 
 from skelcast.model.data.mocap import load_h36m
 from skelcast.model.data.recording import load_frames
-from skelcast.model.evaluation.render import Motion
+from skelcast.model.evaluation.render import Motion, render, render_comparison
 from skelcast.model.runtime.contract import HISTORY
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.runtime.rate import FPS
@@ -72,3 +72,14 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
         truth = truth if len(truth) else None
     title = f"{clip.name} from {start_s:.2f} s" + (f", {Path(model_path).name}" if model_path else "")
     return Motion(observed, truth, forecast, 1.0 / FPS), title
+
+
+def draw_clip(clip, model_paths, start_s, track, out):
+    """`skelcast render`: `clip`'s motion from `start_s` drawn to `out`, with the forecast of the one model of
+    `model_paths`, or with several a grid of the truth and each one's forecast. Returns the line it prints."""
+    if len(model_paths) > 1:
+        motions = {Path(m).stem: clip_motion(clip, m, start_s, track)[0] for m in model_paths}
+        count = render_comparison(motions, out, f"{Path(clip).name} from {start_s:.2f} s")
+        return f"wrote {out}: {count} panels"
+    motion, title = clip_motion(clip, model_paths[0] if model_paths else None, start_s, track)
+    return f"wrote {out}: {render(motion, out, title)} frames"

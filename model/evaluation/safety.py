@@ -15,7 +15,7 @@ import numpy as np
 
 from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT
 from skelcast.model.evaluation.radius import forecast_errors, sensor_histories, subaction_windows
-from skelcast.model.runtime.conformal import SCORE_DECIMALS, body_scores
+from skelcast.model.runtime.conformal import SCORE_DECIMALS, body_scores, conformal_quantile
 from skelcast.model.runtime.contract import HISTORY
 
 CALIBRATION_SUBACTION = 2  # subject 11's files the per-window radius was not fitted on
@@ -43,3 +43,11 @@ def safety_metadata(scores):
                                  f"{CALIBRATION_SUBACTION}, {HISTORY} ticks observed as mocap and through the "
                                  "simulated camera (model/evaluation/safety.py)"}
 
+
+def describe_scores(scores):
+    """The lines `skelcast fit-safety` prints: how many scores, and the whole-body scale the node starts from at each
+    of REPORTED_MISS_RATES."""
+    lines = [f"{len(scores)} body scores (largest normalised error of a forecast) of subject 11, subaction 2"]
+    lines += [f"  miss rate {miss_rate:g}: whole-body scale {conformal_quantile(scores, miss_rate):.3f} x the radius"
+              for miss_rate in REPORTED_MISS_RATES]
+    return "\n".join(lines)

@@ -14,6 +14,7 @@ import numpy as np
 from skelcast.model.data.mocap import H36M_ACTIONS, load_h36m
 from skelcast.model.evaluation.clips import observed_window
 from skelcast.model.evaluation.evaluate import action_one_hot
+from skelcast.model.evaluation.render import Motion, render
 from skelcast.model.runtime.contract import HISTORY
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.runtime.rate import FPS
@@ -140,3 +141,21 @@ def transfer_clip(model_path, clip, start_s, seconds, to, against=None):
             raise TransferError(f"{option}: {exc}") from None
     observed_rows = observed_window(load_h36m(Path(clip)), start_s, clip)
     return transfer(model, observed_rows, labels["--to"], round(seconds * FPS), labels["--against"])
+
+
+def draw_transfer(model_path, clip, start_s, seconds, to, out, against=None, h36m_root=None, subject=11):
+    """`skelcast transfer`: `transfer_clip` drawn to `out` (model/evaluation/render.py), its figures and, with
+    `h36m_root` and a clip named by its activity, how the motion compares with `subject`'s real clips of both
+    activities. Returns the lines the command prints."""
+    result = transfer_clip(model_path, clip, start_s, seconds, to, against)
+    count = render(Motion(result.observed, None, result.generated, 1.0 / FPS), Path(out),
+                   f"{Path(clip).name} from {start_s:.2f} s, then {to}")
+    lines = [f"wrote {out}: {count} frames ({len(result.generated)} generated)", result.describe(against)]
+    observed = clip_activity(clip)
+    if h36m_root is None or observed is None:
+        lines.append("(no comparison with real clips: " + ("no [data] h36m_root; pass --h36m-root)" if h36m_root is None
+                                                           else f"{Path(clip).name} names no Human3.6M activity)"))
+    else:
+        comparison = compare_with_activities(result.generated, to, observed, h36m_root, subject)
+        lines.append(comparison.describe(mean_joint_speed(result.generated), subject))
+    return "\n".join(lines)

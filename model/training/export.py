@@ -257,6 +257,21 @@ def write_lean(model, out, threads=1, widths=None, roots=None):
 
 
 def sha256(path):
+def make_lean(model, out, threads=1, widths=None, roots=None):
+    """`skelcast lean`: `write_lean`, and the lines the command prints: how near the forecasts are, and for a
+    narrowed file its figures measured again."""
+    out, difference = write_lean(model, out, threads, widths, roots)
+    lines = [f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): forecasts within {difference:.1e} m of {model}"]
+    if widths:
+        metadata = OnnxForecaster(out).metadata
+        world = json.loads(metadata["validation"])["world"]["model"]
+        coverage = {name: round(c["overall"], 4) for name, c in json.loads(metadata["radius_calibration"]).items()}
+        lines.append(f"narrowed to {widths[0]} attention dimensions and {widths[1]} MHU context units; measured "
+                     f"again: subject 11 world MPJPE {' / '.join(f'{e:.1f}' for e in world)} mm at 80-400 ms, radius "
+                     f"coverage {coverage}, per-window radii refitted")
+    return "\n".join(lines)
+
+
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

@@ -82,6 +82,18 @@ def lower_precision(model, out, precision):
     return out
 
 
+def describe_lowered(model, out):
+    """The lines `skelcast quantize` prints of `out`, `model` lowered: the sizes, and for a positions model how far a
+    forecast moves with the batch it is in."""
+    model, out = Path(model), Path(out)
+    lines = [f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, from {model.stat().st_size / 1e6:.1f} MB)"]
+    if OnnxForecaster(out).contract().representation == "positions":
+        lines.append(f"batch dependence: a demo-clip window's forecast alone and in a batch of 129 differs by up to "
+                     f"{batch_dependence(out) * 1e3:.1f} mm (under 0.01 mm for float32: one person's forecast must "
+                     "not move with who else is in the tick)")
+    return "\n".join(lines)
+
+
 def lean_check_windows(rng):
     """Windows (n, 30, 17, 3) of the demo clip as mocap and through the simulated camera, holes included, in
     one batch: every part of a combined model runs on them, alone and mixed."""

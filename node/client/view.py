@@ -25,12 +25,13 @@ Channels, with Foxglove's own schemas: SCENE_TOPIC (`foxglove.SceneUpdate`), TRA
 panel to follow a person) and STATUS_TOPIC (the node's status messages as JSON, for the Raw Messages panel).
 The same messages go to the WebSocket server and, when asked, to an MCAP file.
 
-The node never imports this module: foxglove is imported here only, and node/cli.py imports this module inside
-`cmd_view`.
+The node never imports this module: foxglove is imported here only, and node/cli/client.py imports this module
+inside `cmd_view`.
 """
 
 import logging
 import math
+import signal
 import threading
 import time
 from contextlib import closing
@@ -359,3 +360,21 @@ def run_view(view, messages, stop, seconds=None):
                  f"{seconds:g} s have passed" if seconds else "Ctrl-C")
         stop.wait()
     return view.shown
+
+
+def serve_view(host, port, mcap_path=None, robot=None, robot_stop=None, endpoint=None, timeout_s=5.0, recording=None,
+               rate=1.0, seconds=None):
+    """`skelcast view`: a View on `host`:`port` (and `mcap_path`) serving the forecasts of a session recording
+    (paced at `rate` times the recorded pace) or of the node at `endpoint`, until SIGINT or SIGTERM or `seconds`.
+    The number of forecasts shown."""
+    recorded = recorded_forecasts(recording) if recording else None  # a bad file fails before serving
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    view = View(host, port, mcap_path, robot, robot_stop)
+    log.info("Foxglove WebSocket server on %s (in Foxglove: Open connection, Foxglove WebSocket, this URL)", view.url)
+    try:
+        messages = paced(recorded, rate, stop) if recorded else node_messages(endpoint, timeout_s, stop)
+        return run_view(view, messages, stop, seconds)
+    finally:
+        view.close()

@@ -7,17 +7,8 @@ due. It never waits and reads no clock but for the stamps it publishes, so a tes
 clock, frame by frame. Its two times: `now_ns` is host epoch time, that of capture stamps (how old a frame
 is) and of what it stamps; `timer_ns`, on a monotonic clock in `run`, times everything it does when due (status,
 the grid period, coasting and loss, state saving, the input's health), so a host clock stepped back (NTP, a
-clock set by hand) silences none of it. `Node.run` is the pump around it: a reader thread pulls frames from the driver
-into a bounded queue (memory stays bounded; a full queue holds the driver back, and frames that waited
-too long are dropped as stale and counted), and the main thread hands what it finds there to `step`,
-waiting at most `queue_wait_s` for a frame when there is none.
-
-Track lifecycle, on the timer clock: `tracked` while frames arrive; `coasting` after `coast_after_s`
-without one (its last forecast is re-published on each grid period, flagged); `lost` after
-`lost_after_s` (published once, then forgotten). With a model that takes missing joints, status calls a
-tracked track `warming` while fewer than HISTORY of its window's ticks were seen: not forecast yet, or
-forecast from a short or holed history. (With any other model status is as it was: `tracked` from the
-first frame, though the first forecast waits for a full window.)
+clock set by hand) silences none of it. `Node.run` is the pump around it (node/pump.py): a reader thread
+pulls frames from the driver into a bounded queue, and the main thread hands what it finds there to `step`.
 
 The model decides how a track is buffered (node/track_buffer.py): one that takes missing joints gets
 NaN for what was not seen, holes up to `max_gap_s` bridged and a forecast from `min_history` seen ticks;
@@ -30,27 +21,17 @@ counted in status `rejected`).
 Every frame dropped is counted once, by why (stale, out of order, outside the workspace, bad, or dropped in the
 driver), and status `input` says when for a second everything that arrived was dropped (node/input_health.py).
 
-Each forecast's radius is the model's for that window (model/runtime/window_radius.py: wider for a fast, noisy,
-holed or short history), and every published forecast is scored when its steps' truth arrives, the
-radius rescaled online to cover `radius_target_coverage` of the joints at each step
-(node/calibration.py). Each forecast also gets a whole-body set, `safety_radius`: the model's radius times one
-scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised errors (node/calibration.py
-BodyCalibration), so that the whole person over the whole horizon lies inside it but for that miss rate. Each
-track keeps its last H forecasts for the scoring (H the horizon: an older one has no step left), and a lost
-track's go with it.
+The track lifecycle (tracked, coasting, lost; `warming` in status) is node/tracks.py's.
+
+Every published forecast is scored when its steps' truth arrives (node/scoring.py).
 """
 
 import gc
-import json
 import logging
-import os
-import queue
 import threading
 import time
 import uuid
 from collections import Counter, deque
-from contextlib import contextmanager
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -62,48 +43,16 @@ from skelcast.node.experts import ExpertMixture, baseline_forecasts
 from skelcast.node.input_health import InputHealth
 from skelcast.node.messages import Forecast, Latency, Meta, Person, Status
 from skelcast.node.plausibility import Plausibility
+from skelcast.node.pump import DriverReader, collected_between_ticks
+from skelcast.node.scoring import BodyScore, due_steps, score_steps
+from skelcast.node.sensor_state import STATE_EVERY_NS, load_sensor_state, save_sensor_state
 from skelcast.node.track_buffer import TrackBuffer
+from skelcast.node.tracks import Track, advance_lifecycle, status_state
 
 log = logging.getLogger(__name__)
 
-QUEUE_FRAMES = 256
-STATE_FORMAT = "skelcast/sensor_state/1"
-STATE_EVERY_NS = 10_000_000_000  # how often the sensor state is saved while the node runs (and at stop)
 JOINTS_XYZ = (len(JOINT_NAMES), 3)
 WARN_EVERY_NS = 1_000_000_000  # a kind of bad frame is logged at most this often (status counts every one)
-
-
-@contextmanager
-def collected_between_ticks():
-    """Python's automatic garbage collection off, and what exists now (modules, the model, the config) frozen out
-    of it, while the node runs; Node.step collects once per status period instead, just after a tick's work.
-    Left automatic, a collection falls inside a tick now and then: one track's p99 arrival-to-publish went from
-    2.76-2.80 to 2.32-2.74 ms with this (`skelcast bench --tracks 1 --ticks 1000`, three runs each)."""
-    gc.freeze()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-        gc.unfreeze()
-
-
-@dataclass
-class BodyScore:
-    """One published forecast's largest normalised error over its steps scored so far."""
-
-    value: float = 0.0
-
-
-@dataclass
-class Track:
-    buffer: TrackBuffer
-    # The last H forecasts published, to score as their steps' ticks arrive: (Person, the model's radius (H, 17)
-    # before the online scale, the experts' forecasts (E, H, 17, 3), its BodyScore).
-    published: deque
-    state: str = "tracked"
-    last_arrival_ns: int = 0  # timer clock
-    person: Person = None  # the last published entry, for coasting
 
 
 class Node:
@@ -129,10 +78,7 @@ class Node:
         self.max_age_ns = int(settings.max_age_s * 1e9)
         # How a model that takes missing joints is buffered.
         self.max_gap_ns, self.min_history = int(settings.max_gap_s * 1e9), settings.min_history
-        horizon = forecaster.horizon
-        self.calibration = RadiusCalibration(horizon, settings.radius_target_coverage, settings.radius_learning_rate)
-        self.experts = ExpertMixture(horizon, settings.expert_learning_rate, settings.expert_memory_s)
-        self.body = BodyCalibration(safety.miss_rate, forecaster.safety_scores)
+        self._start_learning()
         self.state_path = settings.state_path  # what the node learned of its sensor, kept (None: not kept)
         self._next_state_ns = None
         if self.state_path is not None:
@@ -140,11 +86,10 @@ class Node:
         self.status_every_ns = int(settings.status_every_s * 1e9)
         self.clock = clock  # the host clock (epoch ns) of the stamps the node publishes, and of run()
         self.timer_clock = timer_clock  # run(): the monotonic clock (ns) its timers run on
-        self.queue_wait_s = queue_wait_s  # run(): how long one look at the queue waits for a frame
         self.session = uuid.uuid4().hex[:12]
         self.tracks = {}
-        self.queue = queue.Queue(maxsize=QUEUE_FRAMES)
         self.stop_event = threading.Event()
+        self.reader = DriverReader(driver, self.stop_event, queue_wait_s, self._driver_failed)
         self.seq = 0
         self.counters = {"frames_in": 0, "dropped_stale": 0, "dropped_out_of_order": 0, "published": 0, "errors": 0}
         self.input_health = InputHealth()
@@ -154,8 +99,14 @@ class Node:
         self._window_counts = (0, 0)  # frames_in, published at the last status
         self._last_status_ns = 0
         self._next_status_ns = self._next_period_ns = None  # set by the first step
-        self._reader = None
         self.driver_error = None  # why the driver stopped, when it failed
+
+    def _start_learning(self):
+        """What the node learns of its sensor, from nothing: radius calibration, expert mixture, body scores."""
+        horizon, s = self.forecaster.horizon, self.settings
+        self.calibration = RadiusCalibration(horizon, s.radius_target_coverage, s.radius_learning_rate)
+        self.experts = ExpertMixture(horizon, s.expert_learning_rate, s.expert_memory_s)
+        self.body = BodyCalibration(self.safety.miss_rate, self.forecaster.safety_scores)
 
     # --- the node's logic: one step at a time -------------------------------------------------------
     def step(self, frames, now_ns, timer_ns=None):
@@ -176,7 +127,10 @@ class Node:
         period_elapsed = timer_ns >= self._next_period_ns
         if period_elapsed:
             self._next_period_ns = timer_ns + FRAME_NS
-        self._update_lifecycle(timer_ns, period_elapsed)
+        coasting, lost = advance_lifecycle(self.tracks, timer_ns, self.coast_after_ns, self.lost_after_ns)
+        people = lost + (coasting if period_elapsed else [])
+        if people:  # a lost track's last forecast once more, a coasting one's once per grid period
+            self._publish_forecast(max(p.origin_ns for p in people), people)
         if timer_ns >= self._next_status_ns:
             self.send_status(timer_ns)
             self._next_status_ns = timer_ns + self.status_every_ns
@@ -279,7 +233,7 @@ class Node:
         for frame, ticks in self._ingest(frames, now_ns, now_ns if timer_ns is None else timer_ns):
             track = self.tracks[frame.track_id]
             for tick in ticks:
-                self._due(track, tick, track.published, due)
+                due_steps(track.buffer, tick, track.published, due)
             # A frame that completes several ticks (a drop, a slow sensor) is forecast from the newest.
             if track.buffer.ready and track.buffer.last_tick_ns == ticks[-1]:
                 pending.setdefault(ticks[-1], []).append((track, self._snapshot(track, frame, now_ns)))
@@ -324,7 +278,7 @@ class Node:
             entry = (track.person, model_radii[k], experts[:, k], BodyScore())
             # A later frame of this batch may already hold the truth of its first steps.
             for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
-                self._due(track, truth_tick, [entry], due)
+                due_steps(track.buffer, truth_tick, [entry], due)
             track.published.append(entry)
             people.append(track.person)
             forecast.append(snapshot)
@@ -335,47 +289,14 @@ class Node:
         now = self.clock()
         self.latencies_ms.extend((now - snapshot["completed_by_ns"]) / 1e6 for snapshot in forecast)
 
+    def _score(self, due):
+        score_steps(due, self.calibration, self.experts, self.body, self.forecaster.horizon)
+
     def _model_radius(self, seen_histories):
         """(N, H, 17) metres: the model's radius of each window (its seen joints, NaN elsewhere), unscaled."""
         if self.forecaster.window_radius is None:
             return np.broadcast_to(self.forecaster.radius, (len(seen_histories), *self.forecaster.radius.shape))
         return self.forecaster.window_radius(np.stack(seen_histories))
-
-    @staticmethod
-    def _due(track, tick_ns, forecasts, due):
-        """Append to `due` each step of `forecasts` (the track's (Person, experts) entries) that falls on
-        `tick_ns`, with what was seen there."""
-        truth = track.buffer.seen_at(tick_ns)
-        if truth is None:  # the track restarted since
-            return
-        for person, model_radius, experts, body_score in forecasts:
-            step = (tick_ns - person.origin_ns) // FRAME_NS - 1  # step k: origin + (k + 1) dt
-            if 0 <= step < len(person.forecast):
-                due.append((step, person.forecast[step], person.radius[step], model_radius[step], experts[:, step],
-                            body_score, *truth))
-
-    def _score(self, due):
-        """Score the `due` forecast steps against their truth: one call each to the radius calibration, the
-        expert mixture and the whole-body calibration, for all tracks."""
-        if due:
-            steps, predicted, radius, model_radius, experts, body_scores, truth, seen = zip(*due)
-            steps, predicted, truth, seen = np.array(steps), np.stack(predicted), np.stack(truth), np.stack(seen)
-            model_radius = np.stack(model_radius)
-            self.calibration.score(steps, predicted, np.stack(radius), model_radius, truth, seen)
-            self.experts.score(steps, np.stack(experts), predicted, truth, seen)
-            self._score_bodies(steps, predicted, model_radius, truth, seen, body_scores)
-
-    def _score_bodies(self, steps, predicted, model_radius, truth, seen, body_scores):
-        """Raise each scored forecast's BodyScore to its largest normalised error at the seen joints of this step;
-        a forecast whose last step this is hands its score to the whole-body calibration."""
-        normalised = np.linalg.norm(predicted - truth, axis=-1) / np.maximum(model_radius, 1e-6)
-        worst = np.where(seen & np.isfinite(normalised), normalised, 0.0).max(axis=1)
-        finished = []
-        for step, value, body_score in zip(steps.tolist(), worst.tolist(), body_scores):
-            body_score.value = max(body_score.value, value)
-            if step == self.forecaster.horizon - 1:
-                finished.append(body_score.value)
-        self.body.add(finished)
 
     def _publish_forecast(self, origin_ns, people):
         publish_ns = self.clock()
@@ -386,21 +307,6 @@ class Node:
         self._record(lambda: self.recorder.write_forecast(message.partition(b" ")[2], publish_ns))
         self.seq += 1
         self.counters["published"] += 1
-
-    def _update_lifecycle(self, timer_ns, period_elapsed):
-        coasting, lost = [], []
-        for track_id, track in list(self.tracks.items()):
-            silent = timer_ns - track.last_arrival_ns
-            if silent > self.lost_after_ns:
-                lost.append(track.person.with_state("lost") if track.person else None)
-                del self.tracks[track_id]
-            elif silent > self.coast_after_ns:
-                track.state = "coasting"
-                if track.person:
-                    coasting.append(track.person.with_state("coasting"))
-        people = [p for p in lost if p] + (coasting if period_elapsed else [])
-        if people:
-            self._publish_forecast(max(p.origin_ns for p in people), people)
 
     def _record(self, write):
         """Run one recorder write; a failing recorder (disk full) is reported and switched off, the node goes on."""
@@ -414,48 +320,16 @@ class Node:
             self.recorder = None
 
     def load_state(self):
-        """Start from the radius calibration, expert weights and body scores saved for this sensor at `state_path`. A
-        file that does not fit (unreadable, another model, another horizon) is reported and the node starts fresh:
-        wide radii and the model trusted, which is safe."""
-        try:
-            state = json.loads(self.state_path.read_text())
-        except FileNotFoundError:
-            log.info("no saved sensor state at %s yet: starting uncalibrated", self.state_path)
-            return
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            log.warning("cannot read the sensor state %s (%s): starting uncalibrated", self.state_path, exc)
-            return
-        model = self.forecaster.describe()
-        try:
-            if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-                raise ValueError(f"not a {STATE_FORMAT} file")
-            if state.get("model_sha256") != model["sha256"]:
-                raise ValueError(f"saved for another model (sha256 {str(state.get('model_sha256'))[:12]}, this one "
-                                 f"{model['sha256'][:12]})")
-            self.calibration.load(state["radius_calibration"])
-            self.experts.load(state["experts"])
-            self.body.load(state.get("body_scores", []))  # a state saved before the whole-body set has none
-        except (ValueError, KeyError, TypeError) as exc:
-            log.warning("the sensor state %s does not fit (%s): starting uncalibrated", self.state_path, exc)
-            self.calibration = RadiusCalibration(self.forecaster.horizon, self.calibration.target_coverage,
-                                                 self.calibration.learning_rate)
-            self.experts = ExpertMixture(self.forecaster.horizon, self.experts.learning_rate, self.experts.memory_s)
-            self.body = BodyCalibration(self.body.miss_rate, self.forecaster.safety_scores)
-            return
-        log.info("started from the sensor state saved at %s", self.state_path)
+        """Start from what was learned of this sensor and saved at `state_path` (node/sensor_state.py); a file that
+        does not fit is reported and the node starts fresh."""
+        if not load_sensor_state(self.state_path, self.forecaster.describe()["sha256"], self.calibration,
+                                 self.experts, self.body):
+            self._start_learning()
 
     def save_state(self):
-        """Write the radius calibration, expert weights and body scores to `state_path` (atomically); a failure is
-        logged and counted, and the node goes on."""
-        state = {"format": STATE_FORMAT, "model_sha256": self.forecaster.describe()["sha256"],
-                 "radius_calibration": self.calibration.state(), "experts": self.experts.state(),
-                 "body_scores": self.body.state()}
-        temporary = self.state_path.with_name(self.state_path.name + ".tmp")
-        try:
-            temporary.write_text(json.dumps(state))
-            os.replace(temporary, self.state_path)
-        except OSError as exc:
-            log.error("cannot save the sensor state to %s: %s", self.state_path, exc)
+        """Save what was learned of this sensor to `state_path`; a failure is logged and counted, the node goes on."""
+        if not save_sensor_state(self.state_path, self.forecaster.describe()["sha256"], self.calibration,
+                                 self.experts, self.body):
             self.counters["errors"] += 1
 
     def meta(self):
@@ -466,7 +340,7 @@ class Node:
         frames, published = self._window_counts
         states = {}
         for track in self.tracks.values():
-            state = self._status_state(track)
+            state = status_state(track)
             states[state] = states.get(state, 0) + 1
         status = Status(
             input_hz=(self.counters["frames_in"] - frames) / seconds if seconds else 0.0,
@@ -477,14 +351,6 @@ class Node:
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = timer_ns
         return status
-
-    @staticmethod
-    def _status_state(track):
-        """A track's state in status: `warming` while tracked with fewer than a full window of seen ticks, for a
-        model that takes missing joints (the buffer does not impute)."""
-        if track.state == "tracked" and not track.buffer.impute and track.buffer.seen_ticks < track.buffer.window:
-            return "warming"
-        return track.state
 
     def send_status(self, timer_ns):
         """Publish meta and status now, at timer time `timer_ns` (step() does when they are due; run() once more at
@@ -503,58 +369,29 @@ class Node:
                  f" ({driver.last_error})" if driver.state != "running" and driver.last_error else "")
 
     # --- the pump: a driver thread, a queue, and step() ---------------------------------------------
-    def _drain(self):
-        """Every frame waiting (None marks the driver's end), after waiting up to queue_wait_s for the first."""
-        try:
-            frames = [self.queue.get(timeout=self.queue_wait_s)]
-        except queue.Empty:
-            return []
-        while True:
-            try:
-                frames.append(self.queue.get_nowait())
-            except queue.Empty:
-                return frames
-
-    def _read_driver(self):
-        try:
-            for frame in self.driver.frames():
-                while not self.stop_event.is_set():
-                    try:
-                        self.queue.put(frame, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if self.stop_event.is_set():
-                    break
-        except Exception as exc:  # noqa: BLE001 (a driver failure must reach the status line, not kill the node silently)
-            log.error("driver %s failed: %s", self.driver.name, exc)
-            self.counters["errors"] += 1
-            self.driver_error = f"driver {self.driver.name} failed: {exc}"
-        finally:
-            self.queue.put(None)  # end of stream
+    def _driver_failed(self, message):
+        self.counters["errors"] += 1
+        self.driver_error = message
 
     def run(self):
         """Run until stop() or the driver ends and its tracks are lost; returns the counters. Garbage is collected
-        once per status period (`collected_between_ticks`)."""
-        finished = False
+        once per status period (node/pump.py `collected_between_ticks`)."""
         with collected_between_ticks():
-            self._reader = threading.Thread(target=self._read_driver, name="driver", daemon=True)
-            self._reader.start()
+            self.reader.start()
             while not self.stop_event.is_set():
-                frames = self._drain()
-                finished = finished or any(f is None for f in frames)
-                self.step([f for f in frames if f is not None], self.clock(), self.timer_clock())
-                if finished and not self.tracks and self.queue.empty():
+                frames = self.reader.drain()
+                self.step(frames, self.clock(), self.timer_clock())
+                if self.reader.done and not self.tracks:
                     break
         self.stop()
         self.send_status(self.timer_clock())
         return dict(self.counters)
 
     def stop(self):
+        """Stop the driver and the reader, close the recorder, save the sensor state."""
         self.stop_event.set()
         self.driver.stop()
-        if self._reader and self._reader is not threading.current_thread():
-            self._reader.join(timeout=2)
+        self.reader.join()
         if self.recorder is not None:
             self._record(self.recorder.close)
             self.recorder = None

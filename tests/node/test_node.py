@@ -484,7 +484,7 @@ def test_run_pumps_the_driver_thread_through_step_until_its_tracks_are_lost(fake
     node = Node(ListDriver(walking_frames(1, 40, START), then_wait=False), PositionsForecaster(MODEL), out,
                 SensorTransform.identity(), max_age_s=10.0, clock=fake_clock(START, MS), queue_wait_s=0.0005)
     counters = node.run()
-    assert not node._reader.is_alive() and not node.tracks
+    assert not node.reader.thread.is_alive() and not node.tracks
     assert counters["frames_in"] == 40 and counters["errors"] == 0
     forecasts = out.kind("forecast")
     assert len([f for f in forecasts if f["people"][0]["state"] == "tracked"]) == 11
@@ -500,7 +500,7 @@ def test_stop_ends_a_run_whose_driver_went_quiet():
     threading.Timer(0.3, node.stop_event.set).start()  # as `skelcast run` does on SIGTERM
     started = time.monotonic()
     counters = node.run()
-    assert time.monotonic() - started < 3 and not node._reader.is_alive() and driver._stopping
+    assert time.monotonic() - started < 3 and not node.reader.thread.is_alive() and driver._stopping
     assert counters["frames_in"] == 40 and len(out.kind("forecast")) >= 11
 
 

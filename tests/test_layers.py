@@ -12,7 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("model", "node", "drivers")
-COMPOSITION_ROOT = {"skelcast.node.cli"}
+COMPOSITION_ROOT = {"skelcast.node.cli", "skelcast.node.cli.training", "skelcast.node.cli.evaluation"}
 LOWER_ROOMS = ("skelcast.model.runtime", "skelcast.model.data")
 TORCH_LIBRARIES = ("torch", "onnx", "onnxscript")
 HARDWARE = {"depthai": "skelcast.drivers.depthai_pose", "serial": "skelcast.drivers.serial_bridge"}

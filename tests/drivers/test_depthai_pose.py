@@ -381,7 +381,7 @@ def test_without_depthai_the_other_drivers_build_and_the_depthai_ones_say_what_i
     with pytest.raises(DriverError, match=r"^the depthai driver needs the depthai package \(.*\): pip install depthai$"):
         build_driver(config, "depthai")
     assert main(["devices"]) == 2
-    assert "listing OAK devices needs the depthai package" in caplog.text
+    assert "skelcast devices needs the oak extra (import of depthai halted" in caplog.text
 
 
 @pytest.mark.skipif(not NO_DEVICE, reason="an OAK device is attached: this test is about having none")

@@ -1,4 +1,4 @@
-"""node/cli.py: the `skelcast` command and its subcommands."""
+"""node/cli/: the `skelcast` command and its subcommands."""
 
 import json
 import logging
@@ -13,10 +13,13 @@ from skelcast.model.data.recording import load_frames, read_metadata, read_recor
 from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
-SUBCOMMANDS = ["info", "make-demo", "datasets", "train", "evaluate", "export", "quantize", "lean", "fit-radius",
-               "fit-safety", "report", "record", "devices", "render", "transfer", "serial-send", "run", "echo", "hz",
-               "separation", "separation-check", "safety-check", "view", "ros2", "ros2-bench", "bench", "real-check", "dropout-check",
-               "baseline", "config"]
+SUBCOMMANDS = ["run", "record", "config",  # listed by room, in node/cli/__init__.py GROUPS order
+               "info", "make-demo", "datasets",
+               "devices", "serial-send",
+               "echo", "hz", "separation", "view", "ros2",
+               "bench", "real-check", "dropout-check", "separation-check", "safety-check", "ros2-bench",
+               "train", "export", "quantize", "lean", "fit-radius", "fit-safety",
+               "evaluate", "report", "render", "transfer", "baseline"]
 
 
 def error_messages(caplog):

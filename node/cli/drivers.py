@@ -1,0 +1,41 @@
+"""The drivers' commands: the attached OAK devices, and a recording streamed as a serial mocap bridge sends it."""
+
+from skelcast.model.data.demo_clip import DEMO_CLIP
+from skelcast.node.cli.common import add_command
+from skelcast.node.signals import PROCESS_SIGNALS
+
+
+def cmd_devices(args):
+    """List the attached OAK (DepthAI) devices: the ids [driver] depthai_device_id takes."""
+    from skelcast.drivers.depthai_pose import describe_devices
+
+    devices = describe_devices()
+    for line in devices:
+        print(line)
+    if not devices:
+        print("no OAK device found (check the USB cable, and on Linux the udev rule in the README)")
+    return 0
+
+
+def cmd_serial_send(args):
+    """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
+    from skelcast.drivers.replay import ReplayDriver
+    from skelcast.drivers.serial_bridge import open_port, send_recording
+
+    driver = ReplayDriver(args.recording, rate=1.0, loop=False)
+    link = open_port(args.port, args.baud)
+    with PROCESS_SIGNALS.calling(driver.stop):
+        sent = send_recording(driver, link, millimetres=args.millimetres)
+    print(f"sent {sent} frames of {args.recording} to {args.port}")
+    return 0
+
+
+def register(subparsers) -> None:
+    add_command(subparsers, "devices", cmd_devices, "list the attached OAK (DepthAI) devices", "oak")
+
+    p = add_command(subparsers, "serial-send", cmd_serial_send,
+                    "stream a recording over a serial port in the bridge's wire format", runs_until_stopped=True)
+    p.add_argument("--port", required=True)
+    p.add_argument("--baud", type=int, default=460800)
+    p.add_argument("--millimetres", action="store_true", help="int16 mm frames (type 2) instead of float32")
+    p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))

@@ -17,30 +17,27 @@ import sys
 import tempfile
 import time
 import tracemalloc
+from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
-from skelcast.drivers.base import SensorTransform
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.recording import load_frames
 from skelcast.model.data.sensor import Camera, observe_track
-from skelcast.model.runtime.contract import HISTORY
+from skelcast.model.runtime.contract import HISTORY, SkeletonFrame
 from skelcast.model.runtime.rate import FPS, FRAME_NS
+from skelcast.node.checks.harness import check_node
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node, collected_between_ticks
 from skelcast.node.track_buffer import TrackBuffer
 from skelcast.node.transport import Publisher
 
-
-class _NoDriver:
-    name = "bench"
-
-    def stop(self):
-        pass
+SOURCE = "bench"  # the benchmarked node's messages' source
 
 
-def crowd_frames(tracks, ticks, camera_noise=None):
+def crowd_frames(tracks: int, ticks: int, camera_noise: float | None = None) -> list[list[SkeletonFrame]]:
     """Per tick, the frames of every track (copies of the demo clip in rows of 16 people 1 m apart, the rows 2 m
     apart, so 64 tracks stay well inside the node's workspace), on the 25 Hz grid. With `camera_noise` each
     track is what a stereo camera with that depth noise makes of it (model/data/sensor.py, every effect on, seeded
@@ -57,7 +54,7 @@ def crowd_frames(tracks, ticks, camera_noise=None):
              for track in range(tracks)] for k, frame in enumerate(clip)]
 
 
-def core_rates():
+def core_rates() -> tuple[float, float]:
     """(GFLOP/s, GB/s) of one core of this machine: the best of a few float32 1024^3 matrix products, and of
     copies of a 256 MB array (bytes read and written), in a child process whose BLAS has one thread."""
     code = ("import time, numpy as np\n"
@@ -73,14 +70,14 @@ def core_rates():
     return float(flops), float(bandwidth)
 
 
-def bound_ms(cost, part, tracks, rates):
+def bound_ms(cost: dict, part: str, tracks: int, rates: tuple[float, float]) -> float:
     """The least time one tick's forecasts could take on this core: the FLOPs of `tracks` windows of the model's
     `part` at the core's matrix-product rate, or reading its weights once at its copy bandwidth, the larger."""
     flops, bandwidth = rates
     return max(tracks * cost[part]["flops_per_window"] / flops / 1e6, cost[part]["weight_bytes"] / bandwidth / 1e6)
 
 
-def kernels_per_call(model_path, history, threads=1):
+def kernels_per_call(model_path: str | Path, history: Sequence[np.ndarray] | np.ndarray, threads: int = 1) -> int:
     """How many onnxruntime kernels one call of the model on `history` runs (those inside an `If` branch, not the
     `If`), from the profile of the second of two calls. At one window the arithmetic is tiny and each kernel
     costs about the same fixed time to dispatch, so model time / kernels is that cost on this core."""
@@ -99,7 +96,7 @@ def kernels_per_call(model_path, history, threads=1):
                and e["args"].get("op_name") != "If" and last["ts"] <= e["ts"] <= last["ts"] + last["dur"])
 
 
-def bytes_per_track(node, batches, tracks):
+def bytes_per_track(node: Node, batches: Sequence[Sequence[SkeletonFrame]], tracks: int) -> float:
     """Python memory the node holds per track after `batches` (buffers, calibration, state), by tracemalloc."""
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
@@ -127,7 +124,7 @@ def _node_way(node, batches, forecaster):
     return model_ms, total_ms
 
 
-def _naive_way(batches, forecaster, publisher, node):
+def _naive_way(batches, forecaster, node):
     """Rebuild each window from its last frames and call the model per track, every tick."""
     model_ms, total_ms, recent = [], [], {}
     for batch in batches:
@@ -172,8 +169,9 @@ class _TimedForecaster:
         return out
 
 
-def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoint="tcp://127.0.0.1:*",
-              camera_noise=None, naive=True):
+def run_bench(model_path: str | Path, track_counts: Sequence[int] = (1, 4, 16), ticks: int = 200, threads: int = 1,
+              endpoint: str = "tcp://127.0.0.1:*", camera_noise: float | None = None,
+              naive: bool = True) -> tuple[list[dict], tuple[float, float], str | None]:
     """(rows of figures, one per (track count, way), the core's rates); `camera_noise`: see crowd_frames."""
     forecaster = _TimedForecaster(PositionsForecaster(model_path, threads=threads))
     cost = forecaster.cost
@@ -185,12 +183,12 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
         for tracks in track_counts:
             batches = crowd_frames(tracks, ticks, camera_noise)
             for way in ("node", "naive") if naive else ("node",):
-                node = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
+                node = check_node(forecaster, publisher, SOURCE, max_age_s=1e9)
                 started = time.perf_counter()
                 if way == "node":
                     model_ms, total_ms = _node_way(node, batches, forecaster)
                 else:
-                    model_ms, total_ms = _naive_way(batches, forecaster, publisher, node)
+                    model_ms, total_ms = _naive_way(batches, forecaster, node)
                 elapsed = time.perf_counter() - started
                 row = {"tracks": tracks, "way": way, "ticks": len(total_ms),
                        "model_p50_ms": float(np.percentile(model_ms, 50)),
@@ -202,7 +200,7 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
                     if tracks == min(track_counts):  # the same graph at every count: counted once, printed once
                         windows = [t.buffer.window_positions() for t in node.tracks.values() if t.buffer.ready]
                         row["kernels"] = kernels_per_call(model_path, windows[:1], threads)
-                    fresh = Node(_NoDriver(), forecaster, publisher, SensorTransform.identity(), max_age_s=1e9)
+                    fresh = check_node(forecaster, publisher, SOURCE, max_age_s=1e9)
                     row["bytes_per_track"] = bytes_per_track(fresh, batches[:HISTORY + 10], tracks)
                     row["bound_ms"] = None if part is None else bound_ms(cost, part, tracks, rates)
                 rows.append(row)
@@ -211,7 +209,8 @@ def run_bench(model_path, track_counts=(1, 4, 16), ticks=200, threads=1, endpoin
     return rows, rates, part
 
 
-def format_rows(rows, rates, part, model_path, threads, camera_noise=None):
+def format_rows(rows: Sequence[dict], rates: tuple[float, float], part: str | None, model_path: str | Path,
+                threads: int, camera_noise: float | None = None) -> str:
     source = "the demo clip" + ("" if camera_noise is None else f" through a camera, {camera_noise:g} depth noise")
     lines = [f"model {model_path}, onnxruntime threads {threads}, input {source}",
              f"one core: {rates[0]:.0f} GFLOP/s (float32 matrix product), {rates[1]:.1f} GB/s (copy)"

@@ -1,9 +1,9 @@
 """`skelcast real-check`: real depth-camera recordings replayed through the node, scored as the node scores itself.
 
 Per folder of ../shared/data/real (the test split of model/data/real_splits.py by default), the split's
-recordings are played back to back as one session of one sensor (`dropout_check.session_frames`: each
-recording 1 s after the previous one, its people under new track ids), stepped through `Node.step` on
-every 25 Hz tick as `dropout-check` does. The node publishes its mixture of the model and the baselines
+recordings are played back to back as one session of one sensor (node/checks/harness.py `session_frames`:
+each recording 1 s after the previous one, its people under new track ids), stepped through `Node.step` on
+every 25 Hz tick (harness.py `stepped_replay`). The node publishes its mixture of the model and the baselines
 (node/experts.py) with its radius calibrated online (node/calibration.py); both score every published
 forecast step against the observed truth as it arrives. This check reads their running totals every
 STRETCH_S seconds and reports per stretch, after the node's first WARMUP_S seconds on the sensor:
@@ -17,13 +17,16 @@ The weights and the radius scale are the node's, so a sensor's warm-up is the no
 it, not each person's: most recorded people are in view for 2-10 s.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from skelcast.model.data.real import load_real, real_frames
+from skelcast.model.data.real import RealTrack, load_real, real_frames
 from skelcast.model.data.real_splits import split_tracks
-from skelcast.node.checks.dropout import session_frames, stepped_replay
+from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.node.checks.harness import session_frames, stepped_replay
 from skelcast.node.experts import EXPERTS
 from skelcast.node.forecaster import PositionsForecaster
 
@@ -32,12 +35,7 @@ WARMUP_S = 5.0
 MIN_STRETCH_STEPS = 500  # forecast steps scored in a stretch for it to count: 2 s of one person seen whole
 
 
-class _Discard:
-    def send(self, message):
-        pass
-
-
-def recording_clips(tracks):
+def recording_clips(tracks: Sequence[RealTrack]) -> list[list[SkeletonFrame]]:
     """One clip (list of frames in time order) per recording: the people of one file together."""
     by_file = {}
     for track in tracks:
@@ -54,7 +52,7 @@ class Stretch:
     coverage: float  # of the published radius, all steps
 
     @property
-    def ratio(self):
+    def ratio(self) -> float:
         return self.error_mm["published"] / min(self.error_mm["model"], self.error_mm["zero_velocity"])
 
 
@@ -69,12 +67,12 @@ class SensorReplay:
     scale: np.ndarray  # (H,) radius scale at the end
 
     @property
-    def counted(self):
+    def counted(self) -> list[Stretch]:
         """The stretches with at least MIN_STRETCH_STEPS scored steps (the others: a recording's last seconds,
         or a sensor that saw people for a moment only)."""
         return [s for s in self.stretches if s.scored >= MIN_STRETCH_STEPS]
 
-    def lines(self, each_stretch=False):
+    def lines(self, each_stretch: bool = False) -> list[str]:
         counted = self.counted
         out = [(f"{self.source}: {self.recordings} recordings, {self.seconds:.0f} s, {len(counted)} stretches counted "
                f"({len(self.stretches) - len(counted)} with fewer than {MIN_STRETCH_STEPS} scored steps left out); "
@@ -110,14 +108,15 @@ def _stretch(start_s, end_s, before, after):
                    (after[2] - before[2]) / max(after[3] - before[3], 1))
 
 
-def replay_sensor(forecaster, source, clips, settings):
+def replay_sensor(forecaster, source: str, clips: Sequence[Sequence[SkeletonFrame]],
+                  settings: dict) -> SensorReplay:
     """A SensorReplay of one folder's clips played as one session (module docstring)."""
     frames = session_frames(clips)
     start = frames[0].capture_time_ns
     marks = [start + int(WARMUP_S * 1e9)]
     stretches, before, at_warmup = [], None, None
     node = None
-    for node, tick in stepped_replay(forecaster, _Discard(), "real-check", frames, **settings):
+    for node, tick, _ in stepped_replay(forecaster, frames, "real-check", **settings):
         if tick >= marks[-1]:
             now = _totals(node)
             if before is None:
@@ -143,7 +142,7 @@ class RealCheck:
     sensors: list
     each_stretch: bool = False
 
-    def __str__(self):
+    def __str__(self) -> str:
         lines = [(f"model {self.model}, real recordings {self.root} ({self.split} split), one node per folder; "
                  f"per {STRETCH_S:g}-s stretch after the first {WARMUP_S:g} s: mean per-joint error of the "
                  "published forecast and of each expert (mm, all 10 steps), published / min(model, zero-velocity), "
@@ -162,7 +161,8 @@ class RealCheck:
         return "\n".join(lines)
 
 
-def run_real_check(model_path, root, split="test", sources=None, threads=1, settings=None, each_stretch=False):
+def run_real_check(model_path: str | Path, root: str | Path, split: str = "test", sources: Sequence[str] | None = None,
+                   threads: int = 1, settings: dict | None = None, each_stretch: bool = False) -> RealCheck:
     """A RealCheck of the recordings under `root` (model/data/real.py), one session per folder; `settings` are Node
     keywords (e.g. expert_learning_rate) beside the defaults."""
     forecaster = PositionsForecaster(model_path, threads=threads)

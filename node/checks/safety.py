@@ -1,11 +1,11 @@
 """`skelcast safety-check`: what a planner gets from the whole-body set, on clips replayed through the node.
 
-Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step as `skelcast
-separation-check` does, once per miss rate, and every forecast the node made after `settle_s` of the clip
+Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock
+(node/checks/harness.py), once per miss rate, and every forecast the node made after `settle_s` of the clip
 whose recorded future covers its 10 steps is scored against that future:
 
-- whole body inside: every joint at every step within its `safety_radius` of the forecast (then node/client/geometry.py's
-  bone capsules hold every bone too: a capsule's radius is the larger of its joints');
+- whole body inside: every joint at every step within its `safety_radius` of the forecast (then
+  node/client/geometry.py's bone capsules hold every bone too: a capsule's radius is the larger of its joints');
 - per-joint coverage: the share of joint-steps within `safety_radius`, and within `radius` for comparison;
 - volume (m^3): of the union over the 10 steps of the person's capsules and spheres (node/client/geometry.py
   `forecast_volume(person, "safety_radius")`), measured by Monte Carlo in their bounding box on every
@@ -13,14 +13,14 @@ whose recorded future covers its 10 steps is scored against that future:
   (`body_volume`) grown by 1.6 m/s x the horizon.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from skelcast.model.data.recording import RecordingError, load_frames
 from skelcast.model.runtime.rate import FRAME_NS
-from skelcast.node.checks.separation import replay_forecasts
+from skelcast.node.checks.harness import load_clip, replay_forecasts
 from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
 from skelcast.node.client.separation import ISO13855_SPEED_M_S
 
@@ -28,7 +28,7 @@ VOLUME_SAMPLES = 20_000  # Monte Carlo points per volume: about 1 % of the bound
 VOLUME_BATCH = 2_000  # points per distance evaluation: bounds the memory of points x capsules
 
 
-def union_volume(capsules, rng, samples=VOLUME_SAMPLES):
+def union_volume(capsules: Capsules, rng: np.random.Generator, samples: int = VOLUME_SAMPLES) -> float:
     """m^3 of the union of `capsules` (any leading shape), by uniform samples in their bounding box."""
     start, end = (np.asarray(a, np.float64).reshape(-1, 3) for a in (capsules.start, capsules.end))
     radius = np.asarray(capsules.radius, np.float64).reshape(-1)
@@ -40,7 +40,7 @@ def union_volume(capsules, rng, samples=VOLUME_SAMPLES):
     return float(np.prod(high - low) * inside / samples)
 
 
-def inside_any(points, start, end, radius):
+def inside_any(points: np.ndarray, start: np.ndarray, end: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """(P,) whether each point (P, 3) lies in any of the capsules start-end (C, 3), radius (C,)."""
     axis = end - start
     length2 = np.maximum(np.einsum("ci,ci->c", axis, axis), 1e-12)
@@ -49,7 +49,7 @@ def inside_any(points, start, end, radius):
     return (np.einsum("pci,pci->pc", gap, gap) <= radius**2).any(axis=1)
 
 
-def iso13855_capsules(person, horizon_s):
+def iso13855_capsules(person: dict, horizon_s: float) -> Capsules:
     """The ISO 13855 set of a person for `horizon_s`: the observed body's capsules grown at 1.6 m/s."""
     body = body_volume(person).capsules()
     return Capsules(body.start, body.end, body.radius + ISO13855_SPEED_M_S * horizon_s)
@@ -69,16 +69,15 @@ class SetCheck:
     iso_volume_m3: np.ndarray  # (M,) of the ISO 13855 set of the same forecasts
 
 
-def check_clip(forecaster, clip, miss_rate, settle_s, volume_every, seed=0):
+def check_clip(forecaster, clip: str | Path, miss_rate: float, settle_s: float, volume_every: int,
+               seed: int = 0) -> SetCheck:
     """The SetCheck of one clip replayed through a node at `miss_rate`."""
-    frames = load_frames(clip)
-    if not frames:
-        raise RecordingError(f"{clip}: no frames to replay")
+    frames = load_clip(clip)
     recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
     settled_ns = frames[0].capture_time_ns + int(settle_s * 1e9)
     rng = np.random.default_rng(seed)
     whole, joints, joints_radius, volumes, iso_volumes = [], [], [], [], []
-    for n, (dt_s, person) in enumerate(replay_forecasts(forecaster, frames, miss_rate=miss_rate)):
+    for n, (dt_s, person) in enumerate(replay_forecasts(forecaster, frames, "safety-check", miss_rate=miss_rate)):
         forecast = person_array(person, "forecast")
         future = [(person["track_id"], person["origin_ns"] + (k + 1) * FRAME_NS) for k in range(len(forecast))]
         if person["origin_ns"] < settled_ns or not all(key in recorded for key in future):
@@ -95,7 +94,7 @@ def check_clip(forecaster, clip, miss_rate, settle_s, volume_every, seed=0):
                     np.array(joints_radius, bool).reshape(-1, 10, 17), np.array(volumes), np.array(iso_volumes))
 
 
-def summary(label, checks):
+def summary(label: str, checks: Sequence[SetCheck]) -> str:
     """One line: the forecasts of `checks` (one miss rate) together."""
     whole = np.concatenate([c.whole_inside for c in checks])
     if not len(whole):
@@ -111,7 +110,8 @@ def summary(label, checks):
             f"{np.median(volume) / np.median(iso):.2f}")
 
 
-def run_safety_check(forecaster, clips, miss_rates, settle_s, volume_every):
+def run_safety_check(forecaster, clips: Sequence[str | Path], miss_rates: Sequence[float], settle_s: float,
+                     volume_every: int) -> str:
     """The report: per miss rate, each clip and all together."""
     lines = [(f"model {forecaster.name}; forecasts after {settle_s:g} s of each clip; volumes by Monte Carlo "
               f"({VOLUME_SAMPLES} points) on every {volume_every}th forecast")]

@@ -1,10 +1,9 @@
 """`skelcast separation-check`: the two ISO/TS 15066 protective distances on replayed clips, and what happened.
 
-Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock, as
-`skelcast dropout-check` does (node/checks/dropout.py: every 25 Hz tick, each frame 1 ms after its tick), and
-every forecast the node made (a tracked person's, not a re-sent one) is assessed by node/client/separation.py
-against a fixed robot: the protective distance S_p with the human's travel S_h from the forecast and at the
-ISO 13855 speed.
+Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock
+(node/checks/harness.py: every 25 Hz tick, each frame 1 ms after its tick), and every forecast the node made
+(a tracked person's, not a re-sent one) is assessed by node/client/separation.py against a fixed robot: the
+protective distance S_p with the human's travel S_h from the forecast and at the ISO 13855 speed.
 
 The recorded future says what the person really did. With S the distance from the robot to the body at
 the forecast's origin and s_k the distance to the recorded body at origin + (k + 1) dt (the same shapes,
@@ -14,17 +13,19 @@ A exceeds its S_h (the person came closer within the robot's response than it al
 one when A exceeds 1.6 m/s x (T_r + T_s). Forecasts whose recorded future ends before T_r + T_s are left out.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from skelcast.model.data.recording import RecordingError, load_frames
+from skelcast.model.data.recording import RecordingError
 from skelcast.model.runtime.rate import FRAME_NS
-from skelcast.node.checks.dropout import stepped_replay
+from skelcast.node.checks.harness import load_clip, replay_forecasts
 from skelcast.node.client.geometry import (
     BONES,
     Capsules,
+    Robot,
     body_volume,
     distance,
     forecast_volume,
@@ -32,30 +33,10 @@ from skelcast.node.client.geometry import (
     segment_closest,
     shapes,
 )
-from skelcast.node.client.separation import ISO13855_SPEED_M_S, assess, response_steps
+from skelcast.node.client.separation import ISO13855_SPEED_M_S, RobotStop, Separation, assess, response_steps
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.protocol import decode
 
-
-class _MadeForecasts:
-    """A publisher keeping every person of every forecast the node made (not the re-sent ones of silent tracks)."""
-
-    def __init__(self):
-        self.people = []  # (dt_s, person map)
-
-    def send(self, message):
-        kind, body = decode(message)
-        if kind == "forecast":
-            self.people += [(body["dt_s"], p) for p in body["people"] if p["state"] == "tracked"]
-
-
-def replay_forecasts(forecaster, frames, **settings):
-    """Step a fresh node (Node keyword `settings`) through `frames` (time order) on every 25 Hz tick of their span:
-    [(dt_s, person map)]."""
-    published = _MadeForecasts()
-    for _ in stepped_replay(forecaster, published, "separation-check", frames, **settings):
-        pass
-    return published.people
+SOURCE = "separation-check"  # the replayed node's messages' source
 
 
 @dataclass(frozen=True)
@@ -68,16 +49,14 @@ class ClipCheck:
     actual_approach_m: np.ndarray  # (N,) A
 
 
-def check_clip(forecaster, clip, robot, robot_stop):
-    """The ClipCheck of one clip against `robot` (node/client/geometry.py Robot) stopping as `robot_stop`."""
-    frames = load_frames(clip)
-    if not frames:
-        raise RecordingError(f"{clip}: no frames to replay")
+def check_clip(forecaster, clip: str | Path, robot: Robot, robot_stop: RobotStop) -> ClipCheck:
+    """The ClipCheck of one clip against `robot` stopping as `robot_stop`."""
+    frames = load_clip(clip)
     recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
     poses = np.stack(list(recorded.values()))
     body_m = dict(zip(recorded, distance(shapes(poses, np.zeros(poses.shape[:2])), robot).per_step))
     rows = []
-    for dt_s, person in replay_forecasts(forecaster, frames):
+    for dt_s, person in replay_forecasts(forecaster, frames, SOURCE):
         steps = response_steps(robot_stop.response_s, dt_s)
         future = [(person["track_id"], person["origin_ns"] + (k + 1) * round(dt_s * 1e9)) for k in range(steps)]
         if not all(key in body_m for key in future):
@@ -94,10 +73,10 @@ class SeparationCheck:
 
     model: str
     robot: str  # how the robot was given, for the report
-    robot_stop: object  # node/client/separation.py RobotStop
+    robot_stop: RobotStop
     clips: list  # [ClipCheck]
 
-    def summary(self, label, checks):
+    def summary(self, label: str, checks: Sequence[ClipCheck]) -> str:
         """One line: the forecasts of `checks` together."""
         protective, travel, actual = (np.concatenate([getattr(c, f) for c in checks])
                                       for f in ("protective_m", "human_travel_m", "actual_approach_m"))
@@ -115,7 +94,7 @@ class SeparationCheck:
                 f"({100 * over_iso / count:.2f} %); actual approach mean {actual.mean():.3f} m, 95th "
                 f"{np.percentile(actual, 95):.3f} m, max {actual.max():.3f} m")
 
-    def __str__(self):
+    def __str__(self) -> str:
         stop = self.robot_stop
         iso = stop.protective_distance(stop.iso13855_travel())
         lines = [f"model {self.model}; robot {self.robot}",
@@ -130,7 +109,8 @@ class SeparationCheck:
         return "\n".join(lines)
 
 
-def run_separation_check(model_path, clips, robot, robot_text, robot_stop, threads=1):
+def run_separation_check(model_path: str | Path, clips: Sequence[str | Path], robot: Robot, robot_text: str,
+                         robot_stop: RobotStop, threads: int = 1) -> SeparationCheck:
     """A SeparationCheck of `clips` through the node with the model at `model_path`."""
     forecaster = PositionsForecaster(model_path, threads=threads)
     return SeparationCheck(str(model_path), robot_text, robot_stop,
@@ -167,7 +147,7 @@ def _closest_points(capsules, robot):
     return on_body[i, j] + direction * body.radius[i, 0], on_robot[i, j] - direction * robot.radius[j]
 
 
-def render_scene(person, robot, robot_stop, dt_s, path):
+def render_scene(person: dict, robot: Robot, robot_stop: RobotStop, dt_s: float, path: str | Path) -> Separation:
     """Draw one person's forecast and the robot from above (x-y) and the side (x-z) to `path` (.png): the body at
     the origin (grey, its skeleton black), the forecast volume of each step (light red; the step nearest the robot
     darker, the last step's skeleton dark red), the robot (blue), the nearest points of the forecast (green) and,
@@ -218,12 +198,11 @@ def render_scene(person, robot, robot_stop, dt_s, path):
     return separation
 
 
-def render_clip_moment(model_path, clip, at_s, robot, robot_stop, path, threads=1):
+def render_clip_moment(model_path: str | Path, clip: str | Path, at_s: float, robot: Robot, robot_stop: RobotStop,
+                       path: str | Path, threads: int = 1) -> Separation:
     """render_scene of the forecast made nearest `at_s` seconds into `clip`; its Separation."""
-    frames = load_frames(clip)
-    if not frames:
-        raise RecordingError(f"{clip}: no frames to replay")
-    made = replay_forecasts(PositionsForecaster(model_path, threads=threads), frames)
+    frames = load_clip(clip)
+    made = replay_forecasts(PositionsForecaster(model_path, threads=threads), frames, SOURCE)
     if not made:
         raise RecordingError(f"{clip}: the node made no forecast")
     wanted_ns = frames[0].capture_time_ns + at_s * 1e9

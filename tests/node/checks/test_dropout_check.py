@@ -1,13 +1,12 @@
-"""node/checks/dropout.py and `skelcast dropout-check`: demo-clip sessions replayed through the node with dropped frames."""
+"""node/checks/dropout.py and `skelcast dropout-check`: demo-clip sessions replayed through the node, frames dropped."""
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from skelcast.model.data.recording import write_recording
-from skelcast.node.checks.dropout import SESSION_GAP_S, dropped_mask, run_dropout_check, session_frames
+from skelcast.node.checks.dropout import dropped_mask, run_dropout_check
 from skelcast.node.cli import main
 
 MODEL = Path(__file__).resolve().parents[3] / "model" / "weights" / "constant_velocity_xyz.onnx"
@@ -61,17 +60,6 @@ def test_the_cli_prints_both_replays(short_clip, capsys):
     assert lines[6].startswith("with drops: ") and len(lines) == 10
     assert len(lines[3].split()) == 5 + 10 and len(lines[5].split()) == 4 + 10  # one figure per step
     assert lines[4].startswith("  ... after the first 10 s ") and len(lines[4].split()) == 6 + 10
-
-
-def test_a_session_plays_its_clips_one_after_another_as_new_people(demo_frames):
-    first, second = demo_frames[:50], [replace(f, track_id=7) for f in demo_frames[100:125]]
-    session = session_frames([first, second], min_seconds=5.0)
-    stamps = np.array([f.capture_time_ns for f in session])
-    assert np.all(np.diff(stamps) >= 0) and (stamps[-1] - stamps[0]) / 1e9 >= 5.0
-    gaps = np.diff(stamps)[np.diff(stamps) > 40_000_000]
-    assert len(gaps) >= 3 and np.all(gaps == SESSION_GAP_S * 1e9)
-    assert [f.track_id for f in session[:76]] == [0] * 50 + [1] * 25 + [2]  # a new id per clip played
-    np.testing.assert_array_equal(session[50].positions, second[0].positions)
 
 
 def test_the_cli_replays_a_session_of_several_clips(short_clip, capsys):

@@ -58,6 +58,14 @@ def cmu_root(data_root):
     return data_root / "cmu" / "train"
 
 
+def needs_history_model(name, commit):
+    """Skip a test of a model file that no command uses, kept in the git history only (model/weights/manifest.toml),
+    saying how to restore it for the test."""
+    return pytest.mark.skipif(not (REPO / "model" / "weights" / name).is_file(),
+                              reason=f"{name} is in the git history only: "
+                                     f"git show {commit}:model/weights/{name} > model/weights/{name}")
+
+
 @pytest.fixture(scope="session")
 def camera_model(h36m_root, tmp_path_factory):
     """A tiny camera-ready positions model (ONNX: takes NaN for missing joints, outputs the present pose too),

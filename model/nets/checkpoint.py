@@ -123,7 +123,7 @@ def model_from_onnx(path):
 
 def warm_start(model, path):
     """Load into a positions `model` the weights of the positions model file `path` (same dimensions), so
-    training starts from what that model knows: e.g. the shipped mhu_xyz.onnx, or a camera model.
+    training starts from what that model knows: e.g. mhu_xyz.onnx, or a camera model.
 
     The donor is rebuilt as its file describes it (`model_from_onnx`). Where `model` adds the seen-joint
     flags of a masked model, some input weights widen: the donor's columns are copied and the new ones

@@ -32,7 +32,7 @@ from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 
 MODEL = Path(__file__).resolve().parents[2] / "model" / "weights" / "constant_velocity_xyz.onnx"
-SHIPPED_MODEL = MODEL.with_name("mhu_xyz.onnx")  # with per-window radii (model/runtime/window_radius.py)
+SHIPPED_MODEL = MODEL.with_name("mhu_xyz_adaptive_real_lean.onnx")  # with per-window radii (model/runtime/window_radius.py)
 
 
 def edited_model(tmp_path, **metadata):
@@ -646,11 +646,9 @@ def test_an_impossible_forecast_is_never_published(stepped_node, caplog, how, wh
 
 
 def test_the_demo_clip_is_never_refused(stepped_node, demo_frames):
-    from skelcast.model.runtime.tomlconfig import PACKAGE_ROOT
-
     out = Collect()
     frames = [dataclasses.replace(f, positions=f.positions.copy()) for f in demo_frames]
-    drive(stepped_node(out, forecaster=PositionsForecaster(PACKAGE_ROOT / "model/weights/mhu_xyz.onnx")), frames)
+    drive(stepped_node(out, forecaster=PositionsForecaster(SHIPPED_MODEL)), frames)
     assert set(out.kind("status")[-1]["rejected"].values()) == {0}
     assert len(tracked_people(out)) > 800
 

@@ -95,7 +95,7 @@ def test_evaluate_with_a_short_history_needs_a_model_that_takes_missing_joints(h
     result, text = evaluate_model(camera_model, h36m_root, metric="positions", num_windows=8, seen_frames=8)
     assert "only the newest 8 of 30 observed frames seen" in text and result["seen_frames"] == 8
     assert np.isfinite(result["mean"]["world"]["model"]).all()
-    shipped = "model/weights/mhu_xyz.onnx"
+    shipped = "model/weights/constant_velocity_xyz.onnx"
     assert main(["evaluate", "--metric", "positions", "--model", shipped, "--seen-frames", "8", "--h36m-root",
                  str(h36m_root)]) == 2
     assert "takes complete windows only" in caplog.text

@@ -17,7 +17,7 @@ from skelcast.node.cli import main
 
 REPO = Path(__file__).resolve().parents[3]
 DEMO = REPO / "model/data/clips/cmu_walking.mcap"
-XYZ_MODEL = REPO / "model/weights/mhu_xyz.onnx"
+XYZ_MODEL = REPO / "model/weights/mhu_xyz_adaptive_real_lean.onnx"
 
 
 def walking_motion(observed=30, future=10):

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import needs_history_model
 
 from skelcast.model.data.mocap import h36m_positions
 from skelcast.model.evaluation.predictors import load_predictor
@@ -186,9 +187,10 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
     assert meta["units"] == "m" and json.loads(meta["training_config"])["model"]["representation"] == "positions"
 
 
-SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz.onnx"
+SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz.onnx"  # the default's mocap part
 
 
+@needs_history_model(SHIPPED.name, "3bef618")
 def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
     from skelcast.model.evaluation.evaluate import evaluate_positions
 
@@ -289,6 +291,7 @@ def test_a_camera_model_trains_on_holed_windows_and_exports_nan_in_present_out(h
     assert np.abs(outputs["forecast"] - forecast).max() < 1e-4 and np.abs(outputs["present"] - present).max() < 1e-4
 
 
+@needs_history_model(SHIPPED.name, "3bef618")
 @pytest.mark.parametrize("masked", [False, True])
 def test_a_warm_start_from_the_shipped_file_forecasts_as_it_does(h36m_root, masked):
     from skelcast.model.nets.checkpoint import ModelConfig, build_model, warm_start
@@ -304,6 +307,7 @@ def test_a_warm_start_from_the_shipped_file_forecasts_as_it_does(h36m_root, mask
 CAMERA_SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz_camera.onnx"
 
 
+@needs_history_model(CAMERA_SHIPPED.name, "3bef618")
 def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_figures(h36m_root):
     from skelcast.model.evaluation.evaluate import evaluate_positions
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from conftest import needs_history_model
 
 from skelcast.model.nets.checkpoint import ModelConfig, build_model
 from skelcast.model.nets.positions import MocapOrCameraModel
@@ -12,6 +13,7 @@ from skelcast.model.training.lean import FoldedPredictor, lean
 from skelcast.node.forecaster import PositionsForecaster
 
 WEIGHTS = __import__("pathlib").Path(__file__).resolve().parents[3] / "model" / "weights"
+DEFAULT = WEIGHTS / "mhu_xyz_adaptive_real_lean.onnx"  # config.toml's, the lean twin of mhu_xyz_adaptive_real.onnx
 
 
 def trained_looking(seed, **config):
@@ -70,33 +72,44 @@ def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
         torch.testing.assert_close(combined(strided)[0], mixed[0])  # torch.cond wants alike branches
 
 
-def test_the_shipped_lean_model_forecasts_as_its_reference_and_the_node_takes_it():
+@needs_history_model("mhu_xyz_adaptive_real.onnx", "805fa49")
+def test_the_default_lean_model_forecasts_as_its_reference():
     from skelcast.model.training.export import LEAN_TOLERANCE_M
     from skelcast.model.training.onnx_files import lean_check_windows
 
     windows = lean_check_windows(np.random.default_rng(5))
     assert np.isnan(windows).any() and (~np.isnan(windows).any(axis=(1, 2, 3))).any()  # both parts run
-    reference = OnnxForecaster(WEIGHTS / "mhu_xyz_adaptive.onnx").run(windows)
-    shipped = OnnxForecaster(WEIGHTS / "mhu_xyz_adaptive_lean.onnx").run(windows)
+    reference = OnnxForecaster(WEIGHTS / "mhu_xyz_adaptive_real.onnx").run(windows)
+    shipped = OnnxForecaster(DEFAULT).run(windows)
     for name in ("forecast", "present"):
         assert np.abs(shipped[name] - reference[name]).max() < LEAN_TOLERANCE_M
-    forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_lean.onnx")
+
+
+def test_the_node_takes_the_default_lean_model_checked_against_its_reference_when_written():
+    import json
+
+    from skelcast.model.training.export import LEAN_TOLERANCE_M
+
+    forecaster = PositionsForecaster(DEFAULT)
     assert forecaster.takes_missing and forecaster.window_radius is not None
-    assert forecaster.name == "mhu_xyz_adaptive_lean"  # what the node's messages and status call it
+    assert forecaster.name == "mhu_xyz_adaptive_real_lean"  # what the node's messages and status call it
+    graph = json.loads(forecaster.model.metadata["graph"])
+    assert graph["lean_of"] == "mhu_xyz_adaptive_real.onnx" and graph["max_difference_m"] < LEAN_TOLERANCE_M
 
 
-def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_without_its_parts(tmp_path, monkeypatch):
+def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_without_its_parts(tmp_path, monkeypatch,
+                                                                                            camera_model):
     import shutil
 
     from skelcast.model.training import export
 
     monkeypatch.setattr(export, "LEAN_TOLERANCE_M", 0.0)
     with pytest.raises(ModelFileError, match="more than 0.0 m; not written"):
-        export.write_lean(WEIGHTS / "mhu_xyz.onnx", tmp_path / "lean.onnx")
+        export.write_lean(camera_model, tmp_path / "lean.onnx")
     assert not (tmp_path / "lean.onnx").exists()
     with pytest.raises(ModelFileError, match="mhu_h36m.onnx: a expmap model; lean folds the node's positions models"):
         export.write_lean(WEIGHTS / "mhu_h36m.onnx", tmp_path / "lean.onnx")
-    shutil.copy(WEIGHTS / "mhu_xyz_adaptive.onnx", tmp_path / "alone.onnx")
+    shutil.copy(DEFAULT, tmp_path / "alone.onnx")
     with pytest.raises(ModelFileError, match="combines mhu_xyz.onnx .* not found beside it"):
         export.write_lean(tmp_path / "alone.onnx", tmp_path / "lean.onnx")
 
@@ -137,15 +150,15 @@ def test_a_combined_model_narrows_its_mocap_part_on_the_windows_seen_whole():
     assert torch.isfinite(forecast).all()
 
 
-def test_lean_narrow_needs_both_widths_and_names_a_width_out_of_range(tmp_path, caplog, h36m_root):
+def test_lean_narrow_needs_both_widths_and_names_a_width_out_of_range(tmp_path, caplog, h36m_root, camera_model):
     from skelcast.node.cli import main
 
-    lean_command = ["lean", "--model", str(WEIGHTS / "mhu_xyz.onnx"), "--out", str(tmp_path / "n.onnx")]
+    lean_command = ["lean", "--model", str(camera_model), "--out", str(tmp_path / "n.onnx")]
     assert main([*lean_command, "--attention-width", "64"]) == 2
     assert "give both or neither" in caplog.text
     assert main([*lean_command, "--attention-width", "600", "--context-width", "64", "--h36m-root",
                  str(h36m_root)]) == 2
-    assert "attention_width must be 1 to 512, the model's, got 600" in caplog.text
+    assert "attention_width must be 1 to 32, the model's, got 600" in caplog.text  # camera_model's width
     assert not (tmp_path / "n.onnx").exists()
 
 
@@ -172,7 +185,9 @@ def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(came
     assert PositionsForecaster(narrow).window_radius is not None
 
 
-def test_the_shipped_narrowed_default_reproduces_its_figures_within_one_percent_of_its_reference(h36m_root):
+@needs_history_model("mhu_xyz_adaptive_narrow.onnx", "3e34256")
+@needs_history_model("mhu_xyz_adaptive.onnx", "0dc14c5")
+def test_the_narrowed_model_reproduces_its_figures_within_one_percent_of_its_reference(h36m_root):
     import json
 
     from skelcast.model.data.sensor import Camera

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import needs_history_model
 
 from skelcast.model.data.mocap import sample_windows
 from skelcast.model.evaluation.evaluate import evaluate
@@ -476,6 +477,7 @@ def test_shipped_transfer_model_reproduces_its_results_and_is_retrained_by_its_c
     assert model.metadata["training_steps"] == "1100"
 
 
+@needs_history_model("mhu_h36m_label.onnx", "d204261")
 def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):
     from skelcast.model.data.mocap import load_h36m
     from skelcast.model.evaluation.evaluate import action_one_hot

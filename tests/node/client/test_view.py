@@ -40,7 +40,7 @@ from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node
 
 REPO = Path(__file__).resolve().parents[3]
-MODEL = REPO / "model" / "weights" / "mhu_xyz.onnx"
+MODEL = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
 LAYOUT = REPO / "docs" / "foxglove_layout.json"
 STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
                  intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)

@@ -1,4 +1,5 @@
-"""What subscribers that never read cost the node: a benchmark, `python -m skelcast.node.checks.publish_bench` (prints figures).
+"""What subscribers that never read cost the node: a benchmark (prints figures),
+`python -m skelcast.node.checks.publish_bench`.
 
 The node runs here as `skelcast run` runs it (the demo clip replayed in real time, the shipped model, the
 Publisher of node/transport.py) with one planner reading every forecast in a process of its own, alone, then
@@ -29,13 +30,13 @@ WARM_UP_S = 2.0  # a track's first forecast waits for its 1.2 s window
 FORECAST_TOPIC = topic_prefix("forecast")
 
 
-def cpu_s():
+def cpu_s() -> float:
     """CPU seconds this process took so far, all its threads, user and system."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
 
 
-def subscribe(endpoint, idle, conflate):
+def subscribe(endpoint: str, idle: int, conflate: bool) -> None:
     """A subscriber process's part: one planner reading every forecast, or `idle` subscribers that never read.
     Runs until stdin closes, then prints (JSON) the CPU seconds per second it took once connected, and the
     planner's latencies (ms, with each forecast's publish_ns)."""
@@ -54,7 +55,7 @@ def subscribe(endpoint, idle, conflate):
     print(json.dumps({"cpu_per_s": cpu_per_s, "latencies": latencies}), flush=True)
 
 
-def start_subscribers(endpoint, idle=0, conflate=False):
+def start_subscribers(endpoint: str, idle: int = 0, conflate: bool = False) -> subprocess.Popen:
     """A process running subscribe(); it imports this module, which imports nothing heavy at its top."""
     code = f"from skelcast.node.checks.publish_bench import subscribe; subscribe({endpoint!r}, {idle}, {conflate})"
     child = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -63,7 +64,8 @@ def start_subscribers(endpoint, idle=0, conflate=False):
     return child
 
 
-def run_once(forecaster, seconds, idle, conflate, processes):
+def run_once(forecaster, seconds: float, idle: int, conflate: bool,
+             processes: int) -> tuple[tuple[list[float], list[float], list[float]], tuple[float, float]]:
     """(node latencies, send times, planner latencies) in ms, and (the node's, the idle subscribers') CPU seconds
     per second, of one run with `idle` subscribers beside the planner, in `processes` processes."""
     from skelcast.drivers.base import SensorTransform
@@ -101,7 +103,7 @@ def run_once(forecaster, seconds, idle, conflate, processes):
     return (list(node.latencies_ms)[warm:], sends[warm:], planned), (node_cpu_s, idle_cpu_s)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> None:
     import numpy as np
 
     from skelcast.node.forecaster import PositionsForecaster

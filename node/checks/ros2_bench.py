@@ -19,6 +19,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,7 @@ FIRST_CLOUD_S = 60.0  # for the bridge to start and DDS to match it with the sub
 FLOOR_TOPIC = "/skelcast_bench/floor"
 
 
-def bench_messages(count, people, first_origin_ns):
+def bench_messages(count: int, people: int, first_origin_ns: int) -> list[tuple[int, bytes]]:
     """[(origin_ns, encoded forecast)]: `count` messages 40 ms apart, each with `people` tracked people whose
     poses walk along the demo clip (a person a metre to the side of the previous one)."""
     poses = np.stack([f.positions for f in load_frames(DEMO_CLIP)])
@@ -59,20 +60,20 @@ def bench_messages(count, people, first_origin_ns):
     return out
 
 
-def free_endpoint():
+def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp://127.0.0.1:{s.getsockname()[1]}"
 
 
-def machine():
+def machine() -> str:
     cpuinfo = Path("/proc/cpuinfo")
     names = [line.split(":", 1)[1].strip() for line in (cpuinfo.read_text().splitlines() if cpuinfo.exists() else [])
              if line.startswith("model name")]
     return f"{os.cpu_count()} CPUs ({names[0] if names else platform.processor()}), Python {platform.python_version()}"
 
 
-def send_paced(messages, send):
+def send_paced(messages: Sequence[tuple[int, object]], send: Callable[[object], None]) -> dict[int, int]:
     """Call send(message) for each (origin_ns, message) at RATE_HZ; {origin_ns: host time just before}."""
     sent, start = {}, time.monotonic()
     for i, (origin_ns, message) in enumerate(messages):
@@ -83,7 +84,7 @@ def send_paced(messages, send):
     return sent
 
 
-def percentiles(sent, arrivals):
+def percentiles(sent: dict[int, int], arrivals: dict[int, int]) -> str:
     latencies = np.array([(arrivals[o] - t) / 1e6 for o, t in sent.items() if o in arrivals])
     if not len(latencies):
         raise RuntimeError("no cloud arrived while measuring")
@@ -92,7 +93,7 @@ def percentiles(sent, arrivals):
             f"{latencies.max():.2f} ms")
 
 
-def run_ros2_bench(count, people, config=None):
+def run_ros2_bench(count: int, people: int, config: str | Path | None = None) -> str:
     """Send `count` forecasts of `people` people through a `skelcast ros2` process, then the same clouds straight
     from rclpy; the figures as text."""
     os.environ.update(ROS_DOMAIN_ID=str(random.randint(1, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",

@@ -28,7 +28,7 @@ from skelcast.model.data.recording import load_frames
 from skelcast.model.data.sensor import Camera, observe_track
 from skelcast.model.runtime.contract import HISTORY, SkeletonFrame
 from skelcast.model.runtime.rate import FPS, FRAME_NS
-from skelcast.node.checks.harness import check_node
+from skelcast.node.checks.harness import driverless_node
 from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.runner import Node, collected_between_ticks
 from skelcast.node.track_buffer import TrackBuffer
@@ -183,7 +183,7 @@ def run_bench(model_path: str | Path, track_counts: Sequence[int] = (1, 4, 16), 
         for tracks in track_counts:
             batches = crowd_frames(tracks, ticks, camera_noise)
             for way in ("node", "naive") if naive else ("node",):
-                node = check_node(forecaster, publisher, SOURCE, max_age_s=1e9)
+                node = driverless_node(forecaster, publisher, SOURCE, max_age_s=1e9)
                 started = time.perf_counter()
                 if way == "node":
                     model_ms, total_ms = _node_way(node, batches, forecaster)
@@ -200,7 +200,7 @@ def run_bench(model_path: str | Path, track_counts: Sequence[int] = (1, 4, 16), 
                     if tracks == min(track_counts):  # the same graph at every count: counted once, printed once
                         windows = [t.buffer.window_positions() for t in node.tracks.values() if t.buffer.ready]
                         row["kernels"] = kernels_per_call(model_path, windows[:1], threads)
-                    fresh = check_node(forecaster, publisher, SOURCE, max_age_s=1e9)
+                    fresh = driverless_node(forecaster, publisher, SOURCE, max_age_s=1e9)
                     row["bytes_per_track"] = bytes_per_track(fresh, batches[:HISTORY + 10], tracks)
                     row["bound_ms"] = None if part is None else bound_ms(cost, part, tracks, rates)
                 rows.append(row)

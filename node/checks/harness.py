@@ -67,9 +67,9 @@ class MadeForecasts:
         return people
 
 
-def check_node(forecaster, publisher, source: str, **settings) -> Node:
+def driverless_node(forecaster, publisher, source: str, **settings) -> Node:
     """A node without a driver, sensor and world frames the same, for frames handed to it directly; `settings`
-    are Node keywords beside the defaults."""
+    are Node keywords: `clock`, or [node] and [safety] settings changed by name (e.g. `max_age_s=1e9`)."""
     return Node(NoDriver(source), forecaster, publisher, SensorTransform.identity(), **settings)
 
 
@@ -82,10 +82,11 @@ class Step(NamedTuple):
 
 
 def stepped_replay(forecaster, frames: Sequence[SkeletonFrame], source: str, **settings) -> Iterator[Step]:
-    """Step a fresh node (`check_node`) through `frames` (time order) on every 25 Hz tick of their span, each frame
-    arriving ARRIVAL_DELAY_NS after the grid tick at or after its capture; a Step after each."""
+    """Step a fresh node (`driverless_node`, `settings` its keywords) through `frames` (time order) on every 25 Hz
+    tick of their span, each frame arriving ARRIVAL_DELAY_NS after the grid tick at or after its capture; a Step
+    after each."""
     clock, published = SteppedClock(), MadeForecasts()
-    node = check_node(forecaster, published, source, clock=clock, status_every_s=STATUS_EVERY_S, **settings)
+    node = driverless_node(forecaster, published, source, clock=clock, status_every_s=STATUS_EVERY_S, **settings)
     arrivals = defaultdict(list)  # grid tick at or after the capture -> frames
     for frame in frames:
         arrivals[-(-frame.capture_time_ns // FRAME_NS) * FRAME_NS].append(replace(frame))

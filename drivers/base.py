@@ -8,10 +8,13 @@ into its world frame with the configured `SensorTransform` and asks `health()` f
 
 import threading
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from skelcast.model.runtime.contract import SkeletonFrame
 
 
 class DriverError(RuntimeError):
@@ -40,10 +43,10 @@ class Driver(ABC):
         self._stop_requested = threading.Event()
 
     @abstractmethod
-    def frames(self):
+    def frames(self) -> Iterator[SkeletonFrame]:
         """Yield SkeletonFrames in the driver's frame until stopped or exhausted."""
 
-    def stop(self):
+    def stop(self) -> None:
         """Ask `frames()` to return soon; safe to call from another thread or a signal handler."""
         self._stop_requested.set()
 
@@ -72,19 +75,19 @@ class SensorTransform:
     translation: np.ndarray  # (3,)
 
     @classmethod
-    def from_config(cls, rpy_deg, translation_m):
+    def from_config(cls, rpy_deg, translation_m) -> "SensorTransform":
         rotation = Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix()
         return cls(rotation, np.asarray(translation_m, dtype=np.float64))
 
     @classmethod
-    def identity(cls):
+    def identity(cls) -> "SensorTransform":
         return cls(np.eye(3), np.zeros(3))
 
-    def then(self, outer):
+    def then(self, outer: "SensorTransform") -> "SensorTransform":
         """The transform that applies this one, then `outer`."""
         return SensorTransform(outer.rotation @ self.rotation, outer.rotation @ self.translation + outer.translation)
 
-    def apply(self, positions):
+    def apply(self, positions: np.ndarray) -> np.ndarray:
         """(..., 3) sensor-frame points -> world frame. A point with a non-finite coordinate (NaN = missing, or
         inf) comes out NaN: transformed as it is, an inf would make NaN of its other coordinates (inf x 0)."""
         points = np.asarray(positions, dtype=np.float64)

@@ -32,6 +32,7 @@ import datetime
 import logging
 import re
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import depthai as dai
@@ -52,7 +53,7 @@ QUEUE_SIZE = 2  # newest detections only: a planner wants the latest pose, not a
 POLL_S = 0.1  # how long one queue read waits, so stop() and a lost device are noticed promptly
 NO_MESSAGE_TIMEOUT_S = 5.0  # a running pipeline silent this long is treated as a lost device
 MATCH_DISTANCE_M = 0.5  # a person moves well under this between frames at >= 10 Hz
-FORGET_TRACK_S = 1.0  # the node's default lost_after_s: an id unseen this long is not reused
+FORGET_TRACK_S = 1.0  # as the shipped [node] lost_after_s: an id unseen this long is not reused
 WARN_EVERY_S = 30.0  # a device that stays missing or lost is warned about again this often (health says it always)
 MIN_DEPTHAI = (3, 4)  # the first with SpatialDetectionNetwork.spatialLocationCalculator and spatial keypoints
 # [driver] depthai_usb_speed (drivers/settings.py USB_SPEED_NAMES): the fastest link the device may use.
@@ -64,7 +65,7 @@ class DepthAIError(DriverError):
     unreadable or other-platform archive), a device that cannot run the pipeline."""
 
 
-def require_depthai(version):
+def require_depthai(version: str) -> None:
     """DepthAIError unless `version` (depthai.__version__) is MIN_DEPTHAI or later."""
     found = tuple(int(number) for number in re.findall(r"\d+", version)[:2])
     if found < MIN_DEPTHAI:
@@ -73,7 +74,7 @@ def require_depthai(version):
                            f"SpatialDetectionNetwork), found {version}: pip install 'depthai>={needed},<4'")
 
 
-def people_from_detections(detections, keypoint_confidence):
+def people_from_detections(detections, keypoint_confidence: float) -> tuple[list, int]:
     """Skeletons of a SpatialImgDetections message: [(positions (17, 3) m, confidence (17,))], optical frame.
 
     A keypoint with no depth (z <= 0: outside the depth thresholds or no stereo match), or below
@@ -99,7 +100,7 @@ def people_from_detections(detections, keypoint_confidence):
     return people, malformed
 
 
-def capture_time_ns(timestamp, clock_now, epoch_now_ns):
+def capture_time_ns(timestamp, clock_now, epoch_now_ns: int) -> int:
     """Epoch ns of a message timestamp (a timedelta on depthai's host-synced steady clock, dai.Clock)."""
     age_ns = (clock_now - timestamp) // datetime.timedelta(microseconds=1) * 1000
     return epoch_now_ns - age_ns
@@ -117,7 +118,7 @@ class NearestTracker:
         self._tracks = {}  # id -> (centroid, last seen ns)
         self._next_id = 0
 
-    def assign(self, people_positions, time_ns):
+    def assign(self, people_positions: list[np.ndarray], time_ns: int) -> list[int]:
         """Track ids for (17, 3) skeletons seen at `time_ns`, in their order."""
         self._tracks = {i: t for i, t in self._tracks.items() if time_ns - t[1] <= self.forget_after_ns}
         centroids = [np.nanmean(p, axis=0) if np.isfinite(p).any() else None for p in people_positions]
@@ -136,13 +137,13 @@ class NearestTracker:
         return ids
 
 
-def describe_devices():
+def describe_devices() -> list[str]:
     """One line per attached OAK device (`skelcast devices`): its id, name, platform and state."""
     return [f"{info.getDeviceId()}  name {info.name}  platform {info.platform.name}  state {info.state.name}"
             for info in dai.Device.getAllAvailableDevices()]
 
 
-def resolve_model(model, platform="RVC2"):
+def resolve_model(model: str | Path, platform: str = "RVC2") -> "dai.NNArchive":
     """The NN archive of a zoo slug (str) or a local archive (Path); DepthAIError when it cannot be had."""
     if isinstance(model, Path):
         if not model.is_file():
@@ -161,7 +162,7 @@ def resolve_model(model, platform="RVC2"):
     return dai.NNArchive(str(cached))
 
 
-def check_device(device, settings, archive):
+def check_device(device, settings: DepthAISettings, archive) -> None:
     """DepthAIError naming the setting when `device` can never run the pipeline with `archive`: retrying
     would only fail the same way inside depthai's build, for ever."""
     where = f"OAK device {device.getDeviceId()} ({device.getDeviceName()})"
@@ -178,7 +179,7 @@ def check_device(device, settings, archive):
                            f"{where} is {platform.name}: use an archive built for {platform.name}")
 
 
-def build_pipeline(pipeline, settings, archive):
+def build_pipeline(pipeline, settings: DepthAISettings, archive):
     """Camera + stereo depth + SpatialDetectionNetwork on `pipeline`; returns the detections queue.
 
     The colour sensor, the stereo pair (its cameras run at the rate their outputs are requested at) and the
@@ -197,7 +198,7 @@ def build_pipeline(pipeline, settings, archive):
     return network.out.createOutputQueue(maxSize=QUEUE_SIZE, blocking=False)
 
 
-def configure_keypoint_depth(config, settings):
+def configure_keypoint_depth(config, settings: DepthAISettings):
     """The SpatialLocationCalculatorConfig that gives each keypoint its depth (device and host alike)."""
     config.setCalculateSpatialKeypoints(True)
     config.setKeypointRadius(settings.keypoint_radius_px)
@@ -207,7 +208,11 @@ def configure_keypoint_depth(config, settings):
 
 
 class DepthAIPoseDriver(Driver):
-    """Skeletons from an OAK camera, in its optical frame (frame_id "oak_optical"), one track per person."""
+    """Skeletons from an OAK camera, in its optical frame (frame_id "oak_optical"), one track per person.
+
+    `settings` ([driver] depthai_*) choose the device, the network and the depth; a missing or lost device is
+    retried with a backoff from `reconnect_s[0]` doubling up to `reconnect_s[1]` seconds (module docstring).
+    """
 
     name = "depthai"
 
@@ -239,7 +244,7 @@ class DepthAIPoseDriver(Driver):
             log.warning("depthai: OAK device %s has no IR dot projector (an OAK-D Pro has one); "
                         "[driver] depthai_ir_projector %.2f ignored", device.getDeviceId(), intensity)
 
-    def frames(self):
+    def frames(self) -> Iterator[SkeletonFrame]:
         try:
             require_depthai(dai.__version__)
             yield from self._connected_frames()
@@ -293,7 +298,7 @@ class DepthAIPoseDriver(Driver):
             last_message, self._delay = time.monotonic(), self.reconnect_s[0]
             yield from self.convert(message, dai.Clock.now(), time.time_ns())
 
-    def convert(self, message, clock_now, epoch_now_ns):
+    def convert(self, message, clock_now, epoch_now_ns: int) -> list[SkeletonFrame]:
         """SkeletonFrames of one SpatialImgDetections message (the host side of the driver), and of any the device
         clock held before it; none while it holds this one (a stamp far from its estimate)."""
         synced = capture_time_ns(message.getTimestamp(), clock_now, epoch_now_ns)

@@ -56,12 +56,12 @@ class DeviceClock:
             unwrapped = last_unwrapped + (step - self.wrap if step >= self.wrap // 2 else step)
         return unwrapped, sent_ns - unwrapped * self.tick_ns
 
-    def behind(self, device_time, sent_ns):
+    def behind(self, device_time: int, sent_ns: int) -> bool:
         """Whether this stamp puts the device's clock more than the tolerance behind the host's: the device
         restarted (its time began again) or its clock went back."""
         return self.offset_ns is not None and self._candidate(device_time, sent_ns)[1] - self.offset_ns > self.tolerance_ns
 
-    def reset(self, why):
+    def reset(self, why: str) -> None:
         """The device says it restarted: forget the offset, so the next stamp sets it. Counted, and logged
         with `why` once the next stamp re-synchronises, unless the clock was never synchronised."""
         self._drop_held()
@@ -72,7 +72,7 @@ class DeviceClock:
         self.offset_ns, self._anchor = None, None
         self._offsets.clear()
 
-    def stamp(self, item, device_time, sent_ns):
+    def stamp(self, item, device_time: int, sent_ns: int) -> list[tuple[object, int]]:
         """[(item, host ns)] for what this stamp releases: `item` itself with its host time, nothing while it
         is held (far from the estimate), or every held item with its own once `confirm` agree."""
         self._sent_ns = sent_ns

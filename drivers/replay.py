@@ -9,11 +9,13 @@ interpolated across the jump from the last pose back to the first.
 
 import dataclasses
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from skelcast.drivers.base import Driver
 from skelcast.drivers.settings import ReplaySettings
 from skelcast.model.data.recording import load_frames
+from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
 
 LOOP_GAP_NS = 200_000_000
@@ -52,7 +54,7 @@ class ReplayDriver(Driver):
                 return
             self._sleep(min(remaining, 50_000_000) / 1e9)
 
-    def frames(self):
+    def frames(self) -> Iterator[SkeletonFrame]:
         first = self._frames[0].capture_time_ns
         duration = self._frames[-1].capture_time_ns - first
         # Start on the 25 Hz grid: a 25 Hz recording then lands on the node's grid ticks and passes through

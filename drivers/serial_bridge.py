@@ -14,6 +14,7 @@ import logging
 import os
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,16 +43,16 @@ WARN_EVERY_S = 30.0  # a port that stays closed is warned about again this often
 log = logging.getLogger(__name__)
 
 
-def joint_names_hash(names=CANONICAL_JOINTS):
+def joint_names_hash(names: tuple[str, ...] = CANONICAL_JOINTS) -> int:
     """u32: the first 4 bytes (little-endian) of SHA-256 over the comma-joined joint names."""
     return int.from_bytes(hashlib.sha256(",".join(names).encode()).digest()[:4], "little")
 
 
-def crc16(payload):
+def crc16(payload: bytes) -> int:
     return binascii.crc_hqx(payload, 0xFFFF)
 
 
-def cobs_encode(data):
+def cobs_encode(data: bytes) -> bytes:
     """Consistent overhead byte stuffing: `data` without any 0x00 byte (the delimiter is not appended)."""
     out, block = bytearray(), bytearray()
     for byte in data:
@@ -66,7 +67,7 @@ def cobs_encode(data):
     return bytes(out + bytes([len(block) + 1]) + block)
 
 
-def cobs_decode(data):
+def cobs_decode(data: bytes) -> bytes:
     """The inverse of `cobs_encode`; ValueError for a malformed block."""
     out, i, n = bytearray(), 0, len(data)
     while i < n:
@@ -80,12 +81,13 @@ def cobs_decode(data):
     return bytes(out)
 
 
-def frame_bytes(payload):
+def frame_bytes(payload: bytes) -> bytes:
     """One wire frame: COBS(payload || crc16 LE) || 0x00."""
     return cobs_encode(payload + struct.pack("<H", crc16(payload))) + b"\x00"
 
 
-def encode_skeleton(sequence, device_time_us, positions, confidence=None, millimetres=False):
+def encode_skeleton(sequence: int, device_time_us: int, positions: np.ndarray, confidence: np.ndarray | None = None,
+                    millimetres: bool = False) -> bytes:
     """A skeleton frame: positions (J, 3) metres (NaN = missing), confidence (J,) in [0, 1] or None.
 
     Message type 2 (int16 mm) sends a missing joint as -32768 on every axis.
@@ -104,11 +106,12 @@ def encode_skeleton(sequence, device_time_us, positions, confidence=None, millim
     return frame_bytes(body)
 
 
-def encode_heartbeat(sequence, device_time_us):
+def encode_heartbeat(sequence: int, device_time_us: int) -> bytes:
     return frame_bytes(HEADER.pack(VERSION, HEARTBEAT, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0))
 
 
-def encode_hello(sequence, device_time_us, joint_count, names_hash, firmware_version, rate_hz):
+def encode_hello(sequence: int, device_time_us: int, joint_count: int, names_hash: int, firmware_version: int,
+                 rate_hz: int) -> bytes:
     header = HEADER.pack(VERSION, HELLO, sequence & 0xFFFF, device_time_us & 0xFFFFFFFF, 0, 0)
     return frame_bytes(header + HELLO_BODY.pack(joint_count, names_hash, firmware_version, rate_hz))
 
@@ -121,7 +124,7 @@ def open_port(port: str, baud: int) -> "serial.Serial":
         raise OSError(f"cannot open {port}: {exc}") from None
 
 
-def send_recording(driver, link, millimetres=False, clock=time.monotonic_ns):
+def send_recording(driver: Driver, link, millimetres: bool = False, clock=time.monotonic_ns) -> int:
     """Stream a driver's frames (for `skelcast serial-send`, a real-time replay) over an open serial `link`
     as a bridge would: a 0x00 to resynchronise, the hello, then one skeleton frame per frame (int16 mm with
     `millimetres`, else float32) stamped with the microseconds since the start. Closes the link when the
@@ -147,7 +150,7 @@ class Message:
     hello: tuple = None  # (joint count, names hash, firmware version, rate Hz)
 
 
-def parse_payload(payload, wire_bytes):
+def parse_payload(payload: bytes, wire_bytes: int) -> "Message":
     """A checked payload (CRC removed) -> Message; ValueError says what is wrong."""
     if len(payload) < HEADER.size:
         raise ValueError(f"payload of {len(payload)} bytes is shorter than the {HEADER.size}-byte header")
@@ -186,11 +189,11 @@ class Receiver:
         self.last_error = ""  # why the newest rejected frame was
 
     @property
-    def rejected(self):
+    def rejected(self) -> int:
         """Frames (and runaway buffers) dropped so far, whatever the reason."""
         return self.counts["crc_errors"] + self.counts["malformed"] + self.counts["overflow"]
 
-    def feed(self, data):
+    def feed(self, data: bytes) -> list["Message"]:
         """Messages completed by `data`, in order."""
         self._buffer += data
         messages = []
@@ -230,13 +233,13 @@ class Receiver:
         return message
 
 
-def sequence_step(previous, sequence):
+def sequence_step(previous: int, sequence: int) -> int:
     """Steps from one u16 sequence number to the next, across the wrap: 1 when consecutive, more after lost
     messages, 0 or less when the numbering went back (the bridge restarted)."""
     return ((sequence - previous + 0x8000) & 0xFFFF) - 0x8000
 
 
-def check_joint_map(joint_map):
+def check_joint_map(joint_map) -> None:
     """ValueError unless `joint_map` has one entry (a wire joint index) per canonical joint."""
     if len(joint_map) != len(CANONICAL_JOINTS):
         raise ValueError(f"joint_map needs {len(CANONICAL_JOINTS)} entries, got {len(joint_map)}")
@@ -299,7 +302,7 @@ class SerialBridgeDriver(Driver):
             return port
         return None
 
-    def frames(self):
+    def frames(self) -> Iterator[SkeletonFrame]:
         self._check_port_exists()
         while not self._stopping:
             port = self._open()
@@ -318,7 +321,7 @@ class SerialBridgeDriver(Driver):
                 port.close()
         self._health.connected, self._health.state = False, "stopped"
 
-    def receive(self, data, arrival_ns):
+    def receive(self, data: bytes, arrival_ns: int) -> list[SkeletonFrame]:
         """The frames completed by `data`, bytes read from the port at host time `arrival_ns` (epoch ns); the
         health counts the rest. frames() calls it with each read."""
         rejected = self.receiver.rejected

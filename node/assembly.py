@@ -11,9 +11,14 @@ import logging
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.node.config import Config, ConfigError
+
+if TYPE_CHECKING:  # imported when a node is built: a driver-only command needs neither
+    from skelcast.node.runner import Node
+    from skelcast.node.transport import Publisher
 
 log = logging.getLogger("skelcast")
 
@@ -45,7 +50,7 @@ def forecast_settings(config: Config) -> dict:
         "expert_memory_s")} | {"miss_rate": config.safety.miss_rate}
 
 
-def build_node(config: Config, driver_kind: str | None = None, port: str | None = None):
+def build_node(config: Config, driver_kind: str | None = None, port: str | None = None) -> tuple["Node", "Publisher"]:
     """(node, its publisher, bound) of a config: driver, model, publisher, transform, recorder."""
     from skelcast.model.data.recording import RecordingWriter
     from skelcast.node.forecaster import PositionsForecaster

@@ -61,10 +61,10 @@ class RadiusCalibration:
         self._scale = self._scales()
 
     @property
-    def scale(self):
+    def scale(self) -> np.ndarray:
         return self._scale
 
-    def scaled(self, radius):
+    def scaled(self, radius: np.ndarray) -> np.ndarray:
         """(..., H, 17) float32 metres: the model's radius of a forecast times the current scale of each step."""
         return (radius * self._scale[:, None]).astype(np.float32)
 
@@ -80,7 +80,8 @@ class RadiusCalibration:
             scales[k] = np.partition(self.scores[k, :n], rank - 1)[rank - 1]
         return np.clip(scales, SCALE_MIN, SCALE_MAX)
 
-    def score(self, steps, predicted, radius, model_radius, truth, seen):
+    def score(self, steps: np.ndarray, predicted: np.ndarray, radius: np.ndarray, model_radius: np.ndarray,
+              truth: np.ndarray, seen: np.ndarray) -> None:
         """Score steps of published forecasts, in order: their poses `predicted` (n, 17, 3), published `radius` and
         the model's `model_radius` (n, 17) at `steps` (n,) against the observed `truth` (n, 17, 3) at the `seen`
         joints (n, 17) bool, each entry updating its step's alpha in turn (so a tick's entries of all tracks are
@@ -113,26 +114,26 @@ class RadiusCalibration:
         self.scores[step, at], self.inside[step, at] = scores, inside
         self.filled[step] += len(scores)
 
-    def recent_coverage(self):
+    def recent_coverage(self) -> np.ndarray:
         """(H,) the fraction of recently scored joint-steps inside their radius, per step; NaN before any."""
         n = np.minimum(self.filled, self.window)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.array([self.inside[k, :n[k]].sum() for k in range(len(n))]) / n
 
-    def status(self):
+    def status(self) -> RadiusCalibrationStatus:
         return RadiusCalibrationStatus(
             target_coverage=float(self.target_coverage), scale=[float(s) for s in self._scale],
             coverage=[float(c) for c in self.recent_coverage()],
             scored=[int(n) for n in np.minimum(self.filled, self.window)])
 
-    def state(self):
+    def state(self) -> dict:
         """What a restarted node needs to start calibrated: alpha and each step's recent scores, oldest first."""
         n = np.minimum(self.filled, self.window)
         order = [(self.filled[k] - n[k] + np.arange(n[k])) % self.window for k in range(len(n))]
         return {"alpha": self.alpha.tolist(), "scores": [self.scores[k, o].tolist() for k, o in enumerate(order)],
                 "inside": [self.inside[k, o].tolist() for k, o in enumerate(order)]}
 
-    def load(self, state):
+    def load(self, state: dict) -> None:
         """Restore `state()`; ValueError naming what does not fit this calibration's horizon."""
         alpha, scores, inside = (np.asarray(state[key], dtype=object) for key in ("alpha", "scores", "inside"))
         if len(alpha) != len(self.alpha) or len(scores) != len(self.alpha) or len(inside) != len(self.alpha):
@@ -182,16 +183,16 @@ class BodyCalibration:
         self._scale = self._quantile()
 
     @property
-    def scores(self):
+    def scores(self) -> np.ndarray:
         """(n,) the body scores held, oldest first."""
         n = min(self._filled, self.window)
         return self._ring[(self._filled - n + np.arange(n)) % self.window]
 
     @property
-    def scale(self):
+    def scale(self) -> float:
         return self._scale
 
-    def scaled(self, radius):
+    def scaled(self, radius: np.ndarray) -> np.ndarray:
         """(..., H, 17) float32 metres: the model's radius of a forecast times the whole-body scale."""
         return (np.asarray(radius) * self._scale).astype(np.float32)
 
@@ -204,17 +205,17 @@ class BodyCalibration:
         self._ring[(self._filled + np.arange(len(scores))) % self.window] = scores
         self._filled += len(scores)
 
-    def add(self, scores):
+    def add(self, scores: list[float]) -> None:
         """Add finished forecasts' body scores, oldest first."""
         if len(scores):
             self._write(np.asarray(scores, dtype=np.float64))
             self._scale = self._quantile()
 
-    def state(self):
+    def state(self) -> list[float]:
         """The scores held, oldest first, rounded up to 1e-4 (a restored quantile is never below this one)."""
         return (np.ceil(self.scores * 1e4) / 1e4).tolist()
 
-    def load(self, scores):
+    def load(self, scores: list[float]) -> None:
         """Add `state()` scores of a node that ran before, on top of the file's; ValueError when they are not finite
         non-negative numbers."""
         scores = np.asarray(scores, dtype=np.float64)

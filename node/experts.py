@@ -39,7 +39,7 @@ EXPERTS = ("model", "zero_velocity", "constant_velocity")
 PRIOR = (0.9, 0.05, 0.05)  # the weights before anything was scored: the model trusted until shown otherwise
 
 
-def baseline_forecasts(history, model_forecast):
+def baseline_forecasts(history: np.ndarray, model_forecast: np.ndarray) -> np.ndarray:
     """(E, N, H, 17, 3): the experts' forecasts of windows `history` (N, 30, 17, 3; NaN = unseen), the model's
     forecast (N, H, 17, 3) first. A joint unseen at the window's last tick (or, for constant velocity, at the
     one before) takes the model's forecast in the baselines."""
@@ -66,7 +66,7 @@ class ExpertMixture:
         self.scored = np.zeros(horizon, np.int64)
 
     @property
-    def weights(self):
+    def weights(self) -> np.ndarray:
         """(E, H): each expert's weight at each step, summing to 1 per step; the model's alone unmixed."""
         if not self.learning_rate:
             return np.eye(len(EXPERTS), 1).repeat(self.horizon, axis=1)
@@ -74,11 +74,12 @@ class ExpertMixture:
         w = np.exp(logits)
         return w / w.sum(axis=0)
 
-    def combine(self, experts):
+    def combine(self, experts: np.ndarray) -> np.ndarray:
         """(N, H, 17, 3) float32: the published forecasts of the experts' (E, N, H, 17, 3)."""
         return np.einsum("ek,enkjc->nkjc", self.weights, experts).astype(np.float32)
 
-    def score(self, steps, experts, published, truth, seen):
+    def score(self, steps: np.ndarray, experts: np.ndarray, published: np.ndarray, truth: np.ndarray,
+              seen: np.ndarray) -> None:
         """Update from scored forecast steps of one tick: `steps` (n,), the experts' poses there (n, E, 17, 3), the
         published pose (n, 17, 3), the observed truth (n, 17, 3) and the `seen` joints (n, 17) bool."""
         scored = seen.any(axis=1)
@@ -97,11 +98,11 @@ class ExpertMixture:
             recent = self.recent_error[:, step]
             self.recent_error[:, step] = np.where(np.isnan(recent), mean, recent + (1 - self.discount) * (mean - recent))
 
-    def state(self):
+    def state(self) -> dict:
         """What a restarted node needs to start from these weights."""
         return {"loss": self.loss.tolist(), "recent_error": self.recent_error.tolist()}
 
-    def load(self, state):
+    def load(self, state: dict) -> None:
         """Restore `state()`; ValueError naming what does not fit."""
         loss, recent = np.asarray(state["loss"], dtype=float), np.asarray(state["recent_error"], dtype=float)
         if loss.shape != self.loss.shape or recent.shape != self.recent_error.shape:
@@ -110,7 +111,7 @@ class ExpertMixture:
             raise ValueError("expert state: a loss is not finite")
         self.loss[:], self.recent_error[:] = loss, recent
 
-    def status(self):
+    def status(self) -> ExpertsStatus:
         return ExpertsStatus(experts=list(EXPERTS), learning_rate=float(self.learning_rate),
                              weights=self.weights.T.tolist(), recent_error_m=self.recent_error[:-1].T.tolist(),
                              published_error_m=self.recent_error[-1].tolist(), scored=self.scored.tolist())

@@ -28,14 +28,14 @@ class InputHealth:
         self._first_drop_ns = self._last_drop_ns = None  # since the last frame used
         self._warned_ns = None  # the last starving warning, while starved
 
-    def used(self, now_ns):
+    def used(self, now_ns: int) -> None:
         """A frame went into a track at `now_ns`."""
         self._last_used_ns = now_ns
         self._dropped.clear()
         self._details.clear()
         self._first_drop_ns = self._last_drop_ns = None
 
-    def dropped(self, counter, now_ns, count=1, detail=""):
+    def dropped(self, counter: str, now_ns: int, count: int = 1, detail: str = "") -> None:
         """`count` frames or messages dropped at `now_ns`, counted in status as `counter`; `detail` says more."""
         self._dropped[counter] += count
         if detail:
@@ -44,7 +44,7 @@ class InputHealth:
         if self._first_drop_ns is None:
             self._first_drop_ns = now_ns
 
-    def status(self, now_ns):
+    def status(self, now_ns: int) -> InputStatus:
         if self._last_used_ns is not None and now_ns - self._last_used_ns < self.starved_after_ns:
             return InputStatus("flowing", "")
         if (self._first_drop_ns is not None and now_ns - self._first_drop_ns >= self.starved_after_ns
@@ -55,7 +55,7 @@ class InputHealth:
                                           f"dropped: {dropped}")
         return InputStatus("idle", "")
 
-    def check(self, now_ns):
+    def check(self, now_ns: int) -> None:
         """Log starving when it starts, then at most once per warn_every_s while it lasts, and its end."""
         status = self.status(now_ns)
         if status.state == "starved":

@@ -26,9 +26,11 @@ import time
 
 import numpy as np
 
+from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
 from skelcast.node.config import NodeSettings
+from skelcast.node.track_buffer import TrackBuffer
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +55,7 @@ class Plausibility:
             self._warned_s[reason] = now
             log.warning(message + " (%s: %d since the start)", *args, reason, self.rejected[reason])
 
-    def finite_joints(self, positions, track_ids):
+    def finite_joints(self, positions: np.ndarray, track_ids: list) -> np.ndarray:
         """`positions` (F, 17, 3) of frames of `track_ids` with each joint that has a non-finite coordinate (not all
         NaN: that is a plain missing joint) made missing: NaN throughout. float32."""
         positions = np.array(positions, dtype=np.float32)
@@ -65,7 +67,7 @@ class Plausibility:
                          "taken as missing", track_ids[frame], _names(nonfinite[frame]))
         return positions
 
-    def outside_workspace(self, positions, track_ids):
+    def outside_workspace(self, positions: np.ndarray, track_ids: list) -> np.ndarray:
         """(F,) bool: whether a seen joint of each frame (F, 17, 3) world frame, of `track_ids`, lies outside the
         workspace; such a frame is dropped."""
         x, y, z = np.moveaxis(positions, -1, 0)
@@ -81,7 +83,7 @@ class Plausibility:
                          CANONICAL_JOINTS[joint], *positions[frame, joint], self.workspace_xy_m, low, high)
         return dropped
 
-    def without_jumps(self, frame, buffer):
+    def without_jumps(self, frame: SkeletonFrame, buffer: TrackBuffer) -> np.ndarray:
         """`frame.positions` with each joint that moved faster than max_joint_speed_m_s since the last frame
         `buffer` (its track's) accepted made missing."""
         previous_ns, previous = buffer.last_frame_ns, buffer.last_frame_positions
@@ -99,7 +101,8 @@ class Plausibility:
         positions[fast] = np.nan
         return positions
 
-    def possible_forecasts(self, track_ids, observed, forecasts, present=None):
+    def possible_forecasts(self, track_ids: list, observed: np.ndarray, forecasts: np.ndarray,
+                           present: np.ndarray | None = None) -> np.ndarray:
         """(N,) bool: whether each forecast (N, H, 17, 3) from its `observed` pose (N, 17, 3), and the model's
         `present` pose (N, 17, 3) if it has one, is finite and within max_joint_speed_m_s of the observed pose at
         every step."""

@@ -35,7 +35,7 @@ from collections import Counter, deque
 
 import numpy as np
 
-from skelcast.model.runtime.contract import JOINT_NAMES
+from skelcast.model.runtime.contract import JOINT_NAMES, SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.calibration import BodyCalibration, RadiusCalibration
 from skelcast.node.config import NodeSettings, SafetySettings, node_settings
@@ -109,7 +109,7 @@ class Node:
         self.body = BodyCalibration(self.safety.miss_rate, self.forecaster.safety_scores)
 
     # --- the node's logic: one step at a time -------------------------------------------------------
-    def step(self, frames, now_ns, timer_ns=None):
+    def step(self, frames: list[SkeletonFrame], now_ns: int, timer_ns: int | None = None) -> None:
         """Everything the node does at host time `now_ns` (epoch) and timer time `timer_ns` (monotonic; default
         `now_ns`, for a fake clock that is both), given the frames that arrived since the last step.
 
@@ -226,7 +226,7 @@ class Node:
             return TrackBuffer(track_id, impute=False, max_gap_ns=self.max_gap_ns, min_history=self.min_history)
         return TrackBuffer(track_id)
 
-    def process(self, frames, now_ns, timer_ns=None):
+    def process(self, frames: list[SkeletonFrame], now_ns: int, timer_ns: int | None = None) -> None:
         """Buffer `frames`, scoring the forecasts each completed tick is the truth for, and forecast every tick
         they completed: one model call and one message per tick. (The times as step()'s.)"""
         pending, due = {}, []  # tick -> [(track, window snapshot)]; forecast steps to score, in arrival order
@@ -319,23 +319,23 @@ class Node:
             self.counters["errors"] += 1
             self.recorder = None
 
-    def load_state(self):
+    def load_state(self) -> None:
         """Start from what was learned of this sensor and saved at `state_path` (node/sensor_state.py); a file that
         does not fit is reported and the node starts fresh."""
         if not load_sensor_state(self.state_path, self.forecaster.describe()["sha256"], self.calibration,
                                  self.experts, self.body):
             self._start_learning()
 
-    def save_state(self):
+    def save_state(self) -> None:
         """Save what was learned of this sensor to `state_path`; a failure is logged and counted, the node goes on."""
         if not save_sensor_state(self.state_path, self.forecaster.describe()["sha256"], self.calibration,
                                  self.experts, self.body):
             self.counters["errors"] += 1
 
-    def meta(self):
+    def meta(self) -> Meta:
         return Meta(horizon=self.forecaster.horizon, model=self.forecaster.describe(), miss_rate=self.body.miss_rate)
 
-    def status(self, timer_ns):
+    def status(self, timer_ns: int) -> Status:
         seconds = max((timer_ns - self._last_status_ns) / 1e9, 1e-9) if self._last_status_ns else None
         frames, published = self._window_counts
         states = {}
@@ -352,7 +352,7 @@ class Node:
         self._last_status_ns = timer_ns
         return status
 
-    def send_status(self, timer_ns):
+    def send_status(self, timer_ns: int) -> None:
         """Publish meta and status now, at timer time `timer_ns` (step() does when they are due; run() once more at
         the end)."""
         status = self.status(timer_ns)
@@ -373,7 +373,7 @@ class Node:
         self.counters["errors"] += 1
         self.driver_error = message
 
-    def run(self):
+    def run(self) -> dict[str, int]:
         """Run until stop() or the driver ends and its tracks are lost; returns the counters. Garbage is collected
         once per status period (node/pump.py `collected_between_ticks`)."""
         with collected_between_ticks():
@@ -387,7 +387,7 @@ class Node:
         self.send_status(self.timer_clock())
         return dict(self.counters)
 
-    def stop(self):
+    def stop(self) -> None:
         """Stop the driver and the reader, close the recorder, save the sensor state."""
         self.stop_event.set()
         self.driver.stop()

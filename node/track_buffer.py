@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from skelcast.model.runtime.contract import HISTORY
+from skelcast.model.runtime.contract import HISTORY, SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
@@ -108,7 +108,7 @@ class TrackBuffer:
         """Ticks held (at most `window`)."""
         return len(self._ticks)
 
-    def add(self, frame):
+    def add(self, frame: SkeletonFrame) -> list[int]:
         """Take one frame of this track; return the grid ticks (int ns) it completed, oldest first."""
         if frame.track_id != self.track_id:
             raise ValueError(f"frame of track {frame.track_id} given to the buffer of track {self.track_id}")
@@ -196,7 +196,7 @@ class TrackBuffer:
         return tick.positions[present].mean(axis=0) if present.any() else np.zeros(3)
 
     @property
-    def ready(self):
+    def ready(self) -> bool:
         """Imputing: `window` consecutive ticks are held, each with at least `min_joints` real joints.
         Otherwise: `min_history` seen ticks, the newest with at least `min_joints` real joints."""
         if self.impute:
@@ -204,7 +204,7 @@ class TrackBuffer:
         return (self.seen_ticks >= self.min_history and self._ticks[-1].seen_joints >= self.min_joints)
 
     @property
-    def seen_ticks(self):
+    def seen_ticks(self) -> int:
         """How many of the window's ticks had at least one joint seen (not a hole, not before the track began)."""
         return self._seen_ticks
 
@@ -213,15 +213,15 @@ class TrackBuffer:
         self._seen_ticks += sign * (tick.seen_joints > 0)
 
     @property
-    def last_tick_ns(self):
+    def last_tick_ns(self) -> int | None:
         return self._ticks[-1].time_ns if self._ticks else None
 
     @property
-    def last_frame_ns(self):
+    def last_frame_ns(self) -> int | None:
         return self._last[0] if self._last else None
 
     @property
-    def last_frame_positions(self):
+    def last_frame_positions(self) -> np.ndarray | None:
         """(17, 3) float64 of the last accepted frame, NaN where missing; None before the first."""
         return self._last[1] if self._last else None
 
@@ -234,7 +234,7 @@ class TrackBuffer:
             raise ValueError(f"track {self.track_id} holds {len(self._ticks)} of {self.window} ticks")
         return np.array([before_first(back) for back in range(missing, 0, -1)] + values, dtype=dtype)
 
-    def window_ticks(self):
+    def window_ticks(self) -> np.ndarray:
         """(window,) int64 tick times, oldest first (a short track's window reaches back before its first)."""
         return self._stack("time_ns", np.int64, lambda back: self._ticks[0].time_ns - back * self.grid_ns)
 
@@ -242,30 +242,30 @@ class TrackBuffer:
         if not self._ticks or (self.impute and len(self._ticks) < self.window):
             raise ValueError(f"track {self.track_id} holds {len(self._ticks)} of {self.window} ticks")
 
-    def window_positions(self):
+    def window_positions(self) -> np.ndarray:
         """(window, 17, 3) float32 metres, oldest first: the model's input. Imputing: imputed (no NaN);
         otherwise NaN for unseen joints and for the ticks before the track's first."""
         self._held_window()
         return self._positions.copy()
 
-    def window_imputed(self):
+    def window_imputed(self) -> np.ndarray:
         """(window, 17) bool: True where the joint was missing (its position imputed, or NaN for the model)."""
         self._held_window()
         return self._imputed.copy()
 
-    def window_confidence(self):
+    def window_confidence(self) -> np.ndarray:
         """(window, 17) float32, interpolated like the positions; 0 for imputed joints."""
         return self._stack("confidence", np.float32, lambda back: np.zeros(_NUM_JOINTS))
 
-    def newest_confidence(self):
+    def newest_confidence(self) -> np.ndarray:
         """(17,) float32: the newest tick's confidence (`window_confidence()[-1]` without the window)."""
         return self._ticks[-1].confidence.astype(np.float32)
 
-    def newest_positions(self):
+    def newest_positions(self) -> np.ndarray:
         """(17, 3) float32: the newest tick's pose, missing joints imputed (no NaN), whatever the model takes."""
         return self._ticks[-1].positions.astype(np.float32)
 
-    def seen_at(self, tick_ns):
+    def seen_at(self, tick_ns: int) -> tuple[np.ndarray, np.ndarray] | None:
         """(positions (17, 3), seen (17,) bool) of a held tick, or None when it is not held."""
         if not self._ticks:
             return None

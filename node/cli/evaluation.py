@@ -8,7 +8,7 @@ from skelcast.model.data.mocap import H36M_ACTIONS
 from skelcast.model.evaluation.evaluate import METRICS, evaluate_model, report_tables
 from skelcast.model.evaluation.evaluate_real import evaluate_real_model
 from skelcast.model.runtime.contract import HISTORY
-from skelcast.model.runtime.tomlconfig import PACKAGE_ROOT
+from skelcast.model.runtime.weights_manifest import repository_model
 from skelcast.node.cli.common import (
     CommandError,
     add_command,
@@ -20,7 +20,7 @@ from skelcast.node.cli.common import (
 )
 from skelcast.node.config import load_config
 
-TRANSFER_MODEL = PACKAGE_ROOT / "model/weights/mhu_h36m_transfer.onnx"
+TRANSFER_MODEL = "mhu_h36m_transfer.onnx"  # in the repository only: too large for the wheel
 
 
 def cmd_evaluate(args):
@@ -66,7 +66,8 @@ def cmd_transfer(args):
     from skelcast.model.evaluation.transfer import draw_transfer
 
     h36m_root = args.h36m_root or load_config(args.config).data.h36m_root
-    print(draw_transfer(args.model, args.clip, args.start, args.seconds, args.to, args.out, args.against, h36m_root,
+    model = args.model or repository_model(TRANSFER_MODEL)
+    print(draw_transfer(model, args.clip, args.start, args.seconds, args.to, args.out, args.against, h36m_root,
                         args.subject))
     return 0
 
@@ -132,8 +133,8 @@ def register(subparsers) -> None:
     p.add_argument("--to", required=True, help="activity to generate: " + ", ".join(H36M_ACTIONS))
     p.add_argument("--seconds", type=float, default=2.0, help="how long to generate")
     p.add_argument("--start", type=float, default=0.0, help="seconds into the clip of the first observed frame")
-    p.add_argument("--model", default=str(TRANSFER_MODEL),
-                   help="label-conditioned exp-map ONNX model (default: the one fine-tuned for transfer)")
+    p.add_argument("--model", help="label-conditioned exp-map ONNX model (default: the one fine-tuned for transfer, "
+                                   f"model/weights/{TRANSFER_MODEL})")
     p.add_argument("--out", type=Path, required=True, help=".png (strip of frames), .gif or .mp4 (animation)")
     p.add_argument("--against", help="also generate this activity (e.g. the clip's own) and print how far "
                                      "the two motions are apart: the label's effect")

@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seconds", type=float, default=12.0, help="each run (default 12)")
     parser.add_argument("--rounds", type=int, default=4, help="runs of each set-up, in turn (default 4)")
     args = parser.parse_args(argv)
-    forecaster = PositionsForecaster(PACKAGE_ROOT / "model" / "weights" / "mhu_xyz_adaptive_narrow.onnx")
+    forecaster = PositionsForecaster(PACKAGE_ROOT / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx")
     setups = {"planner alone": (0, True, 0),
               f"+ {args.idle} idle planners (CONFLATE)": (args.idle, True, 1),
               f"+ {args.idle} idle `hz` subscribers": (args.idle, False, 1),

@@ -50,7 +50,7 @@ ALPHA_MAX = 0.5
 class RadiusCalibration:
     """One scale per forecast step from the recent scored forecasts; `scaled(radius)` is what to publish now."""
 
-    def __init__(self, horizon, target_coverage=0.95, learning_rate=0.03, window=WINDOW):
+    def __init__(self, horizon: int, target_coverage: float, learning_rate: float, window: int = WINDOW):
         self.target_coverage, self.learning_rate, self.window = target_coverage, learning_rate, window
         self.alpha = np.full(horizon, 1.0 - target_coverage)
         self.scores = np.zeros((horizon, window))  # ring buffers of normalised scores, per step

@@ -56,7 +56,7 @@ def baseline_forecasts(history: np.ndarray, model_forecast: np.ndarray) -> np.nd
 class ExpertMixture:
     """Per-step weights over EXPERTS, learned online from the node's scored forecasts (module docstring)."""
 
-    def __init__(self, horizon, learning_rate=2.0, memory_s=2.0):
+    def __init__(self, horizon: int, learning_rate: float, memory_s: float):
         self.horizon, self.learning_rate, self.memory_s = horizon, learning_rate, memory_s
         self.discount = float(np.exp(-FRAME_NS / 1e9 / memory_s)) if memory_s > 0 else 1.0
         prior = -np.log(PRIOR) / learning_rate if learning_rate else np.zeros(len(EXPERTS))

@@ -11,11 +11,25 @@ import pytest
 from skelcast.drivers.base import SensorTransform
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.node.calibration import MIN_SCORES, START_SCALE, RadiusCalibration
+from skelcast.node.config import packaged_config
 from skelcast.node.experts import EXPERTS, PRIOR, ExpertMixture, baseline_forecasts
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 
 START = 1_700_000_000_000_000_000
+SHIPPED = packaged_config().node  # the shipped config.toml's [node] settings
+
+
+def mixture_of(horizon, **changes):
+    """An ExpertMixture with the shipped [node] learning rate and memory, but for `changes`."""
+    return ExpertMixture(horizon, **{"learning_rate": SHIPPED.expert_learning_rate,
+                                     "memory_s": SHIPPED.expert_memory_s, **changes})
+
+
+def calibration_of(horizon, **changes):
+    """A RadiusCalibration with the shipped [node] target coverage and learning rate, but for `changes`."""
+    return RadiusCalibration(horizon, **{"target_coverage": SHIPPED.radius_target_coverage,
+                                         "learning_rate": SHIPPED.radius_learning_rate, **changes})
 TICK = 40_000_000
 
 
@@ -44,7 +58,7 @@ def scored_round(mixture, rng, biases, step=0, n=4):
 
 
 def test_before_any_scoring_the_weights_are_the_prior():
-    np.testing.assert_allclose(ExpertMixture(10).weights, np.repeat(np.array(PRIOR)[:, None], 10, axis=1))
+    np.testing.assert_allclose(mixture_of(10).weights, np.repeat(np.array(PRIOR)[:, None], 10, axis=1))
 
 
 def test_the_weights_go_to_the_expert_that_is_best_at_each_step():
@@ -83,14 +97,14 @@ def test_a_forgotten_past_lets_the_weights_turn_when_the_best_expert_changes():
 
 
 def test_the_experts_state_round_trips_and_a_wrong_one_is_refused():
-    mixture, rng = ExpertMixture(10, learning_rate=3.0), np.random.default_rng(3)
+    mixture, rng = mixture_of(10, learning_rate=3.0), np.random.default_rng(3)
     for _ in range(50):
         scored_round(mixture, rng, [0.1, 0.2, 0.3], step=2)
-    restored = ExpertMixture(10, learning_rate=3.0)
+    restored = mixture_of(10, learning_rate=3.0)
     restored.load(json.loads(json.dumps(mixture.state())))
     np.testing.assert_allclose(restored.weights, mixture.weights)
     with pytest.raises(ValueError, match="shape"):
-        ExpertMixture(5).load(mixture.state())
+        mixture_of(5).load(mixture.state())
 
 
 # --- the radius calibration ---------------------------------------------------------------------------------
@@ -109,20 +123,20 @@ def score_errors(calibration, errors, step=0, model_radius=1.0):
 def test_the_scale_starts_wide_and_is_the_conformal_quantile_of_the_scores():
     calibration = RadiusCalibration(10, target_coverage=0.9, learning_rate=1e-12)  # alpha stays 0.1
     np.testing.assert_array_equal(calibration.scale, START_SCALE)
-    assert np.all(RadiusCalibration(10, learning_rate=0.0).scale == 1.0)  # calibration off
+    assert np.all(calibration_of(10, learning_rate=0.0).scale == 1.0)  # calibration off
     errors = np.random.default_rng(4).exponential(0.5, size=120)
     score_errors(calibration, errors, model_radius=0.5)
     scores = np.sort(np.repeat(errors / 0.5, 17))  # every joint's error over the model's radius
     n = len(scores)
     assert calibration.scale[0] == pytest.approx(scores[math.ceil((n + 1) * 0.9) - 1])
     assert calibration.scale[1] == START_SCALE  # a step never scored
-    short = RadiusCalibration(10)
+    short = calibration_of(10)
     score_errors(short, [0.2], model_radius=1.0)  # 17 scores: fewer than MIN_SCORES
     assert 17 < MIN_SCORES and short.scale[0] == START_SCALE
 
 
 def test_the_published_radius_covers_the_target_share_of_exchangeable_errors():
-    calibration, rng = RadiusCalibration(10), np.random.default_rng(5)
+    calibration, rng = calibration_of(10), np.random.default_rng(5)
     covered = []
     for error in rng.lognormal(-2.0, 0.6, size=3000):
         radius = calibration.scale[0] * 0.1
@@ -132,16 +146,16 @@ def test_the_published_radius_covers_the_target_share_of_exchangeable_errors():
 
 
 def test_the_calibration_state_round_trips():
-    calibration = RadiusCalibration(10)
+    calibration = calibration_of(10)
     score_errors(calibration, np.linspace(0.1, 0.5, 80), step=3)
-    restored = RadiusCalibration(10)
+    restored = calibration_of(10)
     restored.load(json.loads(json.dumps(calibration.state())))
     np.testing.assert_array_equal(restored.scale, calibration.scale)
     np.testing.assert_array_equal(restored.recent_coverage()[3], calibration.recent_coverage()[3])
     bad = calibration.state()
     bad["scores"][3][0] = -1.0
     with pytest.raises(ValueError, match="step 3"):
-        RadiusCalibration(10).load(bad)
+        calibration_of(10).load(bad)
 
 
 # --- in the node ---------------------------------------------------------------------------------------------

@@ -690,6 +690,7 @@ def test_latency_is_never_negative_when_frames_are_stamped_ahead_of_the_host_clo
 
 def test_one_calibration_call_for_many_tracks_scores_as_one_call_per_entry_in_order():
     from skelcast.node.calibration import RadiusCalibration
+    from skelcast.node.config import packaged_config
 
     rng = np.random.default_rng(3)
     n = 200
@@ -698,7 +699,8 @@ def test_one_calibration_call_for_many_tracks_scores_as_one_call_per_entry_in_or
     radius = rng.uniform(0.5, 3.0, (n, 17))
     seen = rng.random((n, 17)) < 0.8
     seen[5] = False  # nothing seen at that tick: scores nothing
-    together, one_by_one = RadiusCalibration(10, learning_rate=0.3), RadiusCalibration(10, learning_rate=0.3)
+    coverage = packaged_config().node.radius_target_coverage
+    together, one_by_one = RadiusCalibration(10, coverage, 0.3), RadiusCalibration(10, coverage, 0.3)
     model_radius = radius / 2
     together.score(steps, predicted, radius, model_radius, truth, seen)
     for i in range(n):

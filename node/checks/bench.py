@@ -30,7 +30,8 @@ from skelcast.model.runtime.contract import HISTORY, SkeletonFrame
 from skelcast.model.runtime.rate import FPS, FRAME_NS
 from skelcast.node.checks.harness import driverless_node
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.runner import Node, collected_between_ticks
+from skelcast.node.pump import collected_between_ticks
+from skelcast.node.runner import Node
 from skelcast.node.track_buffer import TrackBuffer
 from skelcast.node.transport import Publisher
 

@@ -63,7 +63,8 @@ def cmd_dropout_check(args):
 def cmd_separation_check(args):
     """Replay clips through the node against a robot: the two protective distances of every forecast, and how
     often the person's recorded approach exceeded what each allowed for; --picture draws one forecast."""
-    from skelcast.node.checks.separation import render_clip_moment, run_separation_check
+    from skelcast.node.checks.separation import run_separation_check
+    from skelcast.node.checks.separation_picture import render_clip_moment
 
     check_new_file(args.picture, args.force)
     robot_stop, robot, text = robot_stop_and_geometry(args)

@@ -10,7 +10,8 @@ import pytest
 
 from skelcast.model.data.recording import write_recording
 from skelcast.model.runtime.rate import FRAME_NS
-from skelcast.node.checks.separation import check_clip, render_scene
+from skelcast.node.checks.separation import check_clip
+from skelcast.node.checks.separation_picture import render_scene
 from skelcast.node.cli import main
 from skelcast.node.client.geometry import Robot
 from skelcast.node.client.separation import ISO13855_SPEED_M_S, RobotStop, assess, forecast_travel, robot_geometry

@@ -12,7 +12,8 @@ import numpy as np
 
 from skelcast.model.data.real_splits import SPLITS, WINDOW_STRIDE, real_windows
 from skelcast.model.evaluation.baselines import constant_velocity
-from skelcast.model.evaluation.evaluate import FRAME_MS, POSITIONS_HORIZONS_MS
+from skelcast.model.evaluation.evaluate_positions import POSITIONS_HORIZONS_MS
+from skelcast.model.evaluation.protocol import FRAME_MS
 from skelcast.model.runtime.contract import HISTORY, POSITIONS_HORIZON
 
 log = logging.getLogger(__name__)

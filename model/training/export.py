@@ -19,7 +19,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from skelcast.model.data.mocap import H36M_ACTIONS, H36M_VALIDATION_SUBJECT
-from skelcast.model.evaluation.evaluate import evaluate, evaluate_positions, format_positions_table, format_table
+from skelcast.model.evaluation.evaluate import evaluate, format_table
+from skelcast.model.evaluation.evaluate_positions import evaluate_positions, format_positions_table
 from skelcast.model.evaluation.predictors import load_predictor, training_seconds
 from skelcast.model.evaluation.radius import (
     cmu_windows,

@@ -32,7 +32,8 @@ from skelcast.model.data.mocap import H36M_ACTIONS, h36m_positions, load_h36m_su
 from skelcast.model.data.real import load_real
 from skelcast.model.data.real_splits import split_by_subjects, split_tracks, windows_of
 from skelcast.model.data.sensor import Camera
-from skelcast.model.evaluation.evaluate import evaluate, evaluate_positions
+from skelcast.model.evaluation.evaluate import evaluate
+from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 from skelcast.model.evaluation.evaluate_real import score_real
 from skelcast.model.nets.checkpoint import ModelConfig, build_model, expmap_warm_start, load_state, warm_start
 from skelcast.model.nets.expmap import BLEND_ROWS, change_activity, normalisation_stats, training_loss

@@ -27,7 +27,7 @@ class NotInstalled:  # as if these packages were not installed: importing one ra
 
 sys.meta_path.insert(0, NotInstalled())
 import skelcast.node.cli
-from skelcast.model.evaluation.evaluate import evaluate_positions
+from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 from skelcast.node.assembly import build_node
 from skelcast.node.config import load_config
 from dataclasses import replace

@@ -73,7 +73,7 @@ def test_far_side_limbs_drop_more_than_near_ones_and_missed_frames_come_in_burst
 
 
 def test_evaluate_with_a_camera_is_seeded_and_noisier_than_clean_input(h36m_root, tmp_path):
-    from skelcast.model.evaluation.evaluate import evaluate_positions
+    from skelcast.model.evaluation.evaluate_positions import evaluate_positions
     from skelcast.node.cli import main
 
     clean = evaluate_positions(None, h36m_root, 11, num_windows=16, actions=("walking",))

@@ -8,22 +8,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from skelcast.model.data.mocap import h36m_positions, load_h36m
-from skelcast.model.evaluation.evaluate import (
-    HORIZON_FRAMES,
-    HORIZONS_MS,
+from skelcast.model.evaluation.evaluate import euler_error, evaluate, format_table, markdown_tables, mpjpe
+from skelcast.model.evaluation.evaluate_positions import (
     POSITIONS_WINDOWS,
-    euler_error,
-    evaluate,
     evaluate_cmu_positions,
     evaluate_positions,
     format_positions_table,
-    format_table,
-    markdown_tables,
-    mpjpe,
     position_errors,
-    protocol_windows,
-    zero_velocity,
 )
+from skelcast.model.evaluation.protocol import HORIZON_FRAMES, HORIZONS_MS, protocol_windows, zero_velocity
 from skelcast.model.runtime.contract import POSITIONS_HORIZON
 
 # The six horizons of the protocol note's tables, as indices into HORIZONS_MS.
@@ -247,7 +240,7 @@ def oracle(root):
 
 @pytest.mark.parametrize("metric", ["euler", "mpjpe"])
 def test_true_predictions_score_zero_and_missing_subaction_is_skipped(fake_root, caplog, metric):
-    with caplog.at_level(logging.WARNING, logger="skelcast.model.evaluation.evaluate"):
+    with caplog.at_level(logging.WARNING, logger="skelcast.model.evaluation.protocol"):
         result = evaluate(oracle(fake_root), fake_root, 11, metric=metric, actions=("walking", "eating"))
     assert result["skipped"] == ["eating"]
     assert "eating" in caplog.text

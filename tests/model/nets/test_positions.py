@@ -192,7 +192,7 @@ SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz.o
 
 @needs_history_model(SHIPPED.name, "3bef618")
 def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
-    from skelcast.model.evaluation.evaluate import evaluate_positions
+    from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 
     model = PositionsForecaster(SHIPPED)
     meta = model.model.metadata
@@ -309,7 +309,7 @@ CAMERA_SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mh
 
 @needs_history_model(CAMERA_SHIPPED.name, "3bef618")
 def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_figures(h36m_root):
-    from skelcast.model.evaluation.evaluate import evaluate_positions
+    from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 
     model = PositionsForecaster(CAMERA_SHIPPED)
     assert model.model.contract().takes_missing and model.model.outputs == ["forecast", "present"]

@@ -191,7 +191,7 @@ def test_the_narrowed_model_reproduces_its_figures_within_one_percent_of_its_ref
     import json
 
     from skelcast.model.data.sensor import Camera
-    from skelcast.model.evaluation.evaluate import evaluate_positions
+    from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 
     narrowed, reference = (OnnxForecaster(WEIGHTS / name) for name in ("mhu_xyz_adaptive_narrow.onnx",
                                                                        "mhu_xyz_adaptive.onnx"))

@@ -384,9 +384,10 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--seconds", "1", "--model", str(out),
                  "--out", str(tmp_path / "same.png"), "--against", "sitting"]) == 0
     assert "from the sitting generation: 0.4 s 0.000 m, 1 s 0.000 m" in capsys.readouterr().out
-    assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(gif)]) == 2
+    refused = tmp_path / "refused.gif"  # a new file: gif exists, and would be refused for that first
+    assert main(["transfer", "--clip", str(clip), "--to", "dancing", "--model", str(out), "--out", str(refused)]) == 2
     assert main(["transfer", "--clip", str(clip), "--to", "sitting", "--against", "dancing", "--model", str(out),
-                 "--out", str(gif)]) == 2
+                 "--out", str(refused)]) == 2
     assert "--against: " in caplog.text
 
 

@@ -32,7 +32,8 @@ from sensor_msgs.msg import PointCloud2
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.recording import load_frames
 from skelcast.model.runtime.rate import FRAME_NS
-from skelcast.node.client.ros2_bridge import FORECAST_TOPIC, QOS, point_cloud
+from skelcast.node.client.ros2_bridge import FORECAST_TOPIC, QOS
+from skelcast.node.client.ros2_cloud import point_cloud
 from skelcast.node.messages import Forecast, Person
 from skelcast.node.protocol import decode
 from skelcast.node.transport import Publisher

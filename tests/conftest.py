@@ -73,7 +73,8 @@ def camera_model(h36m_root, tmp_path_factory):
     import numpy as np
 
     from skelcast.model.training.export import export_positions_onnx
-    from skelcast.model.training.train import PositionsTrainer, load_train_config
+    from skelcast.model.training.train import PositionsTrainer
+    from skelcast.model.training.train_config import load_train_config
 
     config = load_train_config(REPO / "model" / "configs" / "mhu_xyz_camera.toml")
     config["data"].update(h36m_root=h36m_root, train_subjects=[1])

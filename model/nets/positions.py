@@ -2,7 +2,9 @@
 
 World metres in, world metres out: `WorldPositionsModel` takes `history` (N, 30, 17, 3) at 25 Hz and
 returns the next `steps` frames (N, steps, 17, 3) in the same frame, so a consumer feeds raw positions.
-It is the graph model/training/export.py writes and the node runs (node/forecaster.py's PositionsForecaster).
+It is the graph model/training/export.py writes and the node runs (node/forecaster.py's PositionsForecaster);
+model/nets/mocap_or_camera.py puts two of them in one graph, and model/training/augment.py makes the training
+windows look like a sensor's.
 
 Choices, each with its reason:
 - Canonical window frame (`window_frame`): the origin is the last observed pelvis, and the window is
@@ -37,13 +39,11 @@ A camera-ready model (`[model] masked = true`, `denoise = true`) also takes what
   motion context instead trained badly: the context summarises the whole window, not the last pose.)
 """
 
-import numpy as np
 import torch
 from torch import nn
 
-from skelcast.model.data.sensor import Camera, observe
 from skelcast.model.nets.mhu import MHUPredictor, gram_loss, mse_loss
-from skelcast.model.runtime.contract import HISTORY, POSITIONS_HORIZON
+from skelcast.model.runtime.contract import POSITIONS_HORIZON
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS
 
 NUM_JOINTS = len(CANONICAL_JOINTS)
@@ -308,179 +308,3 @@ def positions_loss(model, observed, clean, history_len, mse_weight, gram_weight,
         return mse_weight * mse_loss(predicted, target) + gram_weight * gram_loss(predicted, target, start)
     return (mse_weight * mse_loss(predicted, target) + gram_weight * gram_loss(predicted, target, start, present)
             + present_weight * mse_loss(start, present))
-
-
-def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
-            min_history=HISTORY, clean_prob=0.0, still_prob=0.0):
-    """Training windows (N, T, 17, 3) as a live driver would deliver them: (observed, clean), numpy in and out.
-
-    Body size: each window scaled about its last observed pelvis by a factor in `scale_range`.
-    Keypoint noise: Gaussian on the observed frames only, its standard deviation per coordinate drawn
-    per window uniformly from [0, noise_m] metres, so clean and noisy inputs are both seen and the
-    model can read the noise level from the window's jitter.
-    Missing joints: with `missing_prob` per window, one joint (not the pelvis) drops out from a random
-    observed frame on and is imputed as the node's track buffer does: carried from its last
-    observation and moved with the pelvis.
-    A camera: with `camera_prob` per window the history is instead what a stereo camera of random
-    strengths (`random_camera`) makes of it (model/data/sensor.py), with NaN for what it missed.
-    A new track: with `short_history_prob` per window only the last `min_history` to all frames of the
-    history were seen, the earlier ones NaN.
-    As recorded: with `clean_prob` per window none of the above but the body size, so a model that
-    smooths noisy input also sees what clean mocap looks like (every other window carries some noise).
-    A person standing still: with `still_prob` per window its last observed pose held for all T frames,
-    so a model learns that no motion in means none out, whatever the skeleton (a motion learned per pose
-    invents movement for a pose unlike the training subjects'), then augmented as any other window.
-    The clean windows are the scaled ones: the truth for the future and for the present pose.
-    """
-    n = len(windows)
-    windows = hold_still(windows, history_len, rng.random(n) < still_prob)
-    centre = windows[:, history_len - 1:history_len, PELVIS:PELVIS + 1]
-    scale = rng.uniform(*scale_range, size=(n, 1, 1, 1)).astype(windows.dtype)
-    clean = centre + scale * (windows - centre)
-    windows = clean.copy()
-    sigma = rng.uniform(0.0, noise_m, size=(n, 1, 1, 1))
-    windows[:, :history_len] += sigma * rng.standard_normal(size=windows[:, :history_len].shape)
-    for i in rng.choice(n, size=rng.binomial(n, missing_prob), replace=False):
-        joint, start = rng.integers(1, NUM_JOINTS), rng.integers(1, history_len)
-        pelvis = windows[i, start:history_len, PELVIS]
-        windows[i, start:history_len, joint] = (windows[i, start - 1, joint]
-                                                + pelvis - windows[i, start - 1, PELVIS])
-    if camera_prob:
-        seen_by_camera = np.flatnonzero(rng.random(n) < camera_prob)
-        for group in np.array_split(seen_by_camera, max(1, len(seen_by_camera) // CAMERA_GROUP)):
-            if len(group):
-                windows[group, :history_len] = observe(clean[group, :history_len], rng, random_camera(rng))
-    if short_history_prob:
-        for i in np.flatnonzero(rng.random(n) < short_history_prob):
-            windows[i, :history_len - rng.integers(min_history, history_len + 1)] = np.nan
-    if clean_prob:
-        as_recorded = rng.random(n) < clean_prob
-        windows[as_recorded] = clean[as_recorded]
-    return windows, clean
-
-
-CAMERA_GROUP = 8  # windows seen by one random camera
-
-
-def hold_still(windows, history_len, still):
-    """Windows (N, T, 17, 3) with those where `still` (N,) bool replaced by their last observed pose held."""
-    return np.where(still[:, None, None, None], windows[:, history_len - 1:history_len], windows)
-
-
-def random_camera(rng):
-    """A camera with every effect of model/data/sensor.py at a random strength from none to a bad day."""
-    return Camera(depth_noise=rng.uniform(0.0, 0.03), distance_m=rng.uniform(1.5, 5.0), lateral_px=rng.uniform(0, 3),
-                  edge_outlier_prob=rng.uniform(0, 0.02), far_side_drop=rng.uniform(0, 0.6),
-                  keypoint_drop=rng.uniform(0, 0.05), miss_start=rng.uniform(0, 0.05),
-                  miss_mean_frames=rng.uniform(1, 6), jitter_ms=rng.uniform(0, 5),
-                  keypoint_offset_m=rng.uniform(0, 0.02))
-
-
-# --- one graph for either sensor ----------------------------------------------------------------------------
-
-# A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
-# canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
-# bones), and of every CMU window by under 0.9 mm (the 120 -> 25 Hz resampling's doing; those over
-# RIGID_BONES_M blend towards the camera part). A stereo camera's keypoints give 9 mm and more even
-# without depth noise (model/data/sensor.py at 0 %; 23 mm at 2 %). Real Kinect trackers smooth their joints over time and keep
-# bones steadier than that, yet over 95 % of the windows of ../shared/data/real change them by more than
-# CAMERA_BONES_M (tests/model/nets/test_positions.py); on the rest the camera part, trained on real recordings too,
-# forecasts better than the mocap part (docs/results.md, "Real depth cameras"). Between the two bounds the
-# forecasts are blended.
-RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
-
-
-# The camera part's present pose is a denoised estimate, learned on the simulated camera, which reads the
-# noise partly from bones changing length. Real Kinect trackers smooth their joints over time yet let bones
-# change length, and there that estimate is farther from the next observation than the raw last one
-# (docs/results.md, "Real depth cameras"). What tells the two apart is how rough the joint paths are: the
-# mean third difference over FIT_FRAMES is under NOISY_PATHS_M in over 95 % of the real windows and over
-# it in over 95 % of subject 11's windows through the simulated camera even without depth noise
-# (tests/model/nets/test_positions.py). Below SMOOTH_PATHS_M the camera part's forecast starts from the last
-# observation, above NOISY_PATHS_M from its present, blended in between.
-SMOOTH_PATHS_M, NOISY_PATHS_M = 0.05, 0.06
-
-
-def path_roughness(history):
-    """(N,) metres: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the mean norm
-    of each joint's third difference (zero for a path of constant acceleration)."""
-    recent = history[:, -FIT_FRAMES:]
-    third = recent[:, 3:] - 3 * recent[:, 2:-1] + 3 * recent[:, 1:-2] - recent[:, :-3]
-    return torch.linalg.vector_norm(third, dim=-1).mean(dim=(1, 2))
-
-
-# A held pose (a person or a mocap skeleton standing perfectly still, or a driver repeating its last frame)
-# carries no motion to forecast, yet the parts move a held real pose by 34-83 mm in 400 ms, pulling an
-# unfamiliar posture towards the training subjects' (training on held poses, [augment] still_prob, left
-# the camera part moving them 34-58 mm). So a window whose joints move under STILL_JOINTS_M a frame is
-# forecast to stay, one over MOVING_JOINTS_M as the parts forecast it, blended in between. Under 1 % of
-# subject 11's windows and of ../shared/data/real's move under MOVING_JOINTS_M (tests/model/nets/test_positions.py).
-STILL_JOINTS_M, MOVING_JOINTS_M = 0.00025, 0.0005
-
-
-def joint_motion(history):
-    """(N,) metres per frame: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the
-    mean distance a joint moves from one frame to the next."""
-    return torch.linalg.vector_norm(torch.diff(history[:, -FIT_FRAMES:], dim=1), dim=-1).mean(dim=(1, 2))
-
-
-def bone_length_jitter(history):
-    """(N,) metres: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the standard
-    deviation of each bone's length, averaged over the 16 bones."""
-    return bone_length_change(history[:, -FIT_FRAMES:].flatten(2))[:, 1:].mean(dim=-1)
-
-
-class MocapOrCameraModel(nn.Module):
-    """Two trained positions models in one graph (N, 30, 17, 3) -> (forecast, present), for either sensor.
-
-    `mocap` (trained on clean mocap, complete windows) forecasts a window whose joints were all seen and
-    whose bones keep their length (`bone_length_jitter` under RIGID_BONES_M); `camera` (masked and
-    denoising, trained on camera-like input) one with a joint or frame unseen or bones changing by over
-    CAMERA_BONES_M; in between the two forecasts are blended linearly. The camera part's forecast is moved
-    to start from the last observation where the joint paths are smooth (`path_roughness`), and a window
-    whose joints do not move is forecast to stay (`joint_motion`). Each sensor so gets the model
-    trained for it: a fine-tuned camera model is less accurate on clean mocap than the mocap model, and
-    the mocap model can neither take missing joints nor denoise. The present of the mocap branch is the
-    last observation.
-    """
-
-    def __init__(self, mocap, camera):
-        super().__init__()
-        self.mocap, self.camera = mocap, camera
-
-    def camera_share(self, filled, seen):
-        """(N,) in [0, 1]: the camera model's weight in each window's forecast."""
-        share = ((bone_length_jitter(filled) - RIGID_BONES_M) / (CAMERA_BONES_M - RIGID_BONES_M)).clamp(0, 1)
-        return torch.where(seen.flatten(1).all(dim=1), share, torch.ones_like(share))
-
-    def forward(self, history, steps: int = POSITIONS_HORIZON):
-        """A part runs only when some window of the batch needs it (an ONNX If in the exported graph), so a
-        cell of cameras, or a mocap stage, pays for one model."""
-        seen = observed_joints(history)
-        filled = fill_missing(history, seen)
-        share = self.camera_share(filled, seen)
-
-        def camera(history, filled):
-            forecast, present = self.camera(history, steps, filled)
-            smooth = ((NOISY_PATHS_M - path_roughness(filled)) / (NOISY_PATHS_M - SMOOTH_PATHS_M)).clamp(0, 1)
-            shift = smooth.reshape(-1, 1, 1) * (filled[:, -1] - present)  # from the present to the observation
-            return forecast + shift[:, None], present + shift
-
-        def mocap(history, filled):
-            forecast = self.mocap(filled, steps, filled)  # a masked mocap part: fill_missing may not run in a branch
-            if self.mocap.predictor.denoiser is not None:  # a denoising model as the mocap part: its forecast only
-                forecast = forecast[0]
-            return forecast, filled[:, -1].clone()  # a branch may not return a view of its input
-
-        def unused(history, filled):  # contiguous, as the other branch's outputs, whatever the input's strides
-            return history.new_zeros(history[:, :steps].shape), history.new_zeros(history[:, -1].shape)
-
-        camera_forecast, camera_present = torch.cond((share > 0).any(), camera, unused, (history, filled))
-        mocap_forecast, mocap_present = torch.cond((share < 1).any(), mocap, unused, (history, filled))
-        share = share.reshape(-1, 1, 1)
-        forecast = share[:, None] * camera_forecast + (1 - share[:, None]) * mocap_forecast
-        present = share * camera_present + (1 - share) * mocap_present
-        still = ((MOVING_JOINTS_M - joint_motion(filled)) / (MOVING_JOINTS_M - STILL_JOINTS_M)).clamp(0, 1)
-        still = still.reshape(-1, 1, 1)
-        return (still[:, None] * filled[:, -1:] + (1 - still[:, None]) * forecast,
-                still * filled[:, -1] + (1 - still) * present)

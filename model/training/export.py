@@ -31,7 +31,7 @@ from skelcast.model.evaluation.radius import (
     subject_errors,
 )
 from skelcast.model.nets.checkpoint import load_checkpoint, load_state, model_from_onnx
-from skelcast.model.nets.positions import MocapOrCameraModel
+from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel
 from skelcast.model.runtime.contract import (
     EXPMAP_COLUMNS,
     EXPMAP_HORIZON,
@@ -157,7 +157,7 @@ def _positions_report(out, calibration, h36m_root, cmu_root, threads):
 
 def export_mocap_or_camera(mocap, camera, out, h36m_root, cmu_root, threads):
     """`skelcast export --combine`: write `out`, one graph of two positions model files
-    (model/nets/positions.py MocapOrCameraModel), with its figures measured as for a checkpoint.
+    (model/nets/mocap_or_camera.py MocapOrCameraModel), with its figures measured as for a checkpoint.
     Returns (metadata, the text to print)."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

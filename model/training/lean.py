@@ -39,7 +39,8 @@ import torch
 from torch import nn
 
 from skelcast.model.nets.mhu import MotionContext
-from skelcast.model.nets.positions import MocapOrCameraModel, PositionsPredictor, WorldPositionsModel
+from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel
+from skelcast.model.nets.positions import PositionsPredictor, WorldPositionsModel
 from skelcast.model.runtime.contract import POSITIONS_HORIZON
 
 

@@ -6,7 +6,7 @@ import torch
 from conftest import needs_history_model
 
 from skelcast.model.nets.checkpoint import ModelConfig, build_model
-from skelcast.model.nets.positions import MocapOrCameraModel
+from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.training.lean import FoldedPredictor, lean

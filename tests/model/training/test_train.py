@@ -18,8 +18,10 @@ from skelcast.model.nets.expmap import offset_poses, training_loss
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.runtime.tomlconfig import ConfigError, parse_override, with_defaults
+from skelcast.model.training.augment import augment, mix_real
 from skelcast.model.training.export import export_onnx
-from skelcast.model.training.train import TRAIN_SCHEMA, Trainer, load_train_config
+from skelcast.model.training.train import Trainer
+from skelcast.model.training.train_config import TRAIN_SCHEMA, load_train_config
 
 ROOT = Path(__file__).resolve().parents[3]
 CONFIGS = ROOT / "model" / "configs"
@@ -495,7 +497,6 @@ def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_fo
 
 
 def test_real_windows_replace_their_share_of_a_batch_with_the_recorded_future_as_truth():
-    from skelcast.model.training.train import mix_real
     rng = np.random.default_rng(0)
     observed, clean = np.zeros((10, 40, 17, 3)), np.zeros((10, 40, 17, 3))
     real = rng.normal(size=(50, 40, 17, 3))
@@ -532,8 +533,6 @@ def test_real_validation_subjects_leave_the_training_windows_and_the_test_split_
 
 
 def test_still_windows_hold_their_last_observed_pose_throughout():
-    from skelcast.model.nets.positions import augment
-    from skelcast.model.training.train import mix_real
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(200, 40, 17, 3))
     observed, clean = augment(windows, 30, rng, 0.0, 0.0, (1.0, 1.0), still_prob=0.5)

@@ -21,9 +21,10 @@ def cmd_serial_send(args):
     """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
     from skelcast.drivers.replay import ReplayDriver
     from skelcast.drivers.serial_bridge import open_port, send_recording
+    from skelcast.node.config import packaged_config
 
     driver = ReplayDriver(args.recording, rate=1.0, loop=False)
-    link = open_port(args.port, args.baud)
+    link = open_port(args.port, args.baud or packaged_config().driver.serial.baud)
     with PROCESS_SIGNALS.calling(driver.stop):
         sent = send_recording(driver, link, millimetres=args.millimetres)
     print(f"sent {sent} frames of {args.recording} to {args.port}")
@@ -36,6 +37,6 @@ def register(subparsers) -> None:
     p = add_command(subparsers, "serial-send", cmd_serial_send,
                     "stream a recording over a serial port in the bridge's wire format", runs_until_stopped=True)
     p.add_argument("--port", required=True)
-    p.add_argument("--baud", type=int, default=460800)
+    p.add_argument("--baud", type=int, help="baud rate (default: the shipped config's [driver] serial_baud)")
     p.add_argument("--millimetres", action="store_true", help="int16 mm frames (type 2) instead of float32")
     p.add_argument("recording", nargs="?", default=str(DEMO_CLIP))

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skelcast.model.data.real import RealTrack, load_real, real_frames
+from skelcast.model.data.real import load_real, real_frames
 from skelcast.model.data.real_splits import split_tracks
+from skelcast.model.data.real_track import RealTrack
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.node.checks.harness import session_frames, stepped_replay
 from skelcast.node.experts import EXPERTS

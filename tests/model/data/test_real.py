@@ -8,19 +8,15 @@ import numpy as np
 import pytest
 
 from skelcast.model.data.mocap import DataFormatError
-from skelcast.model.data.real import (
+from skelcast.model.data.real import grid_segments, load_real, read_real, real_frames, real_source
+from skelcast.model.data.real_track import (
     KINECT_V1,
     KINECT_V2,
     MSR_ACTION3D,
     OPENNI_15,
     RealTrack,
     camera_to_world,
-    grid_segments,
     level_rotation,
-    load_real,
-    read_real,
-    real_frames,
-    real_source,
     to_canonical_real,
 )
 from skelcast.model.data.recording import describe_recording, load_frames

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skelcast.model.data.real import RealTrack
 from skelcast.model.data.real_splits import TEST_SUBJECTS, real_windows, split_tracks, track_windows
+from skelcast.model.data.real_track import RealTrack
 from skelcast.model.evaluation.evaluate_real import baseline_forecasts, pose_checks, score_real
 
 REPO = Path(__file__).resolve().parents[3]

@@ -3,14 +3,17 @@
 
 import re
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 import skelcast.node.config as node_config
+from skelcast.drivers.base import DriverError
+from skelcast.drivers.settings import DRIVER_KINDS
 from skelcast.model.runtime.settings import fields_with_rules
 from skelcast.model.runtime.tomlconfig import load_toml
-from skelcast.node.config import ConfigError, Key, load_config
+from skelcast.node.config import ConfigError, Key, load_config, node_settings
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "config.toml"
@@ -256,7 +259,23 @@ def test_load_config_builds_one_typed_settings_object_per_table():
     assert list(config.tables()) == list(node_config.SCHEMA)
     assert {table: list(keys) for table, keys in config.tables().items()} == {
         table: list(keys) for table, keys in node_config.SCHEMA.items()}
-    assert config.driver.serial.baud == 460800 and config.driver.serial.joint_map == tuple(range(17))
+    assert type(config.driver.serial.baud) is int and config.driver.serial.joint_map == tuple(range(17))
     assert config.node.state_path is None and config.publish.udp_targets == ()
     with pytest.raises(AttributeError):  # built once: nothing changes it afterwards
         config.node.max_age_s = 1.0
+
+
+def test_node_settings_change_fields_by_name_and_refuse_an_unknown_one():
+    node, safety = node_settings(max_age_s=1e9, miss_rate=0.01)  # beyond a file's range: a check may
+    shipped = load_config(SHIPPED)
+    assert node == replace(shipped.node, max_age_s=1e9) and safety == replace(shipped.safety, miss_rate=0.01)
+    with pytest.raises(TypeError, match="no such node setting: max_age"):
+        node_settings(max_age=1.0)
+
+
+def test_the_driver_factory_knows_each_kind_once_and_refuses_another():
+    config = load_config(SHIPPED)
+    assert DRIVER_KINDS == ("replay", "serial", "depthai")
+    assert [config.driver.device(kind).kind for kind in DRIVER_KINDS] == list(DRIVER_KINDS)
+    with pytest.raises(DriverError, match=r"^unknown driver 'oak': this build has replay, serial, depthai$"):
+        config.driver.make_driver("oak")

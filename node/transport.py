@@ -9,6 +9,8 @@ forecasts behind a status. A planner opens one Subscriber for forecasts and one 
 """
 
 import socket
+from collections.abc import Iterable
+from typing import Any
 
 import zmq
 
@@ -17,7 +19,7 @@ from skelcast.node.protocol import decode, topic_prefix
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 
 
-def parse_udp_target(text):
+def parse_udp_target(text: str) -> tuple[str, int]:
     """(host, port) of a "host:port" UDP target ([publish] udp_targets); ValueError names a bad entry."""
     host, _, port = text.rpartition(":")
     if not host or not port.isdigit():
@@ -26,7 +28,16 @@ def parse_udp_target(text):
 
 
 class Publisher:
-    def __init__(self, endpoint=DEFAULT_ENDPOINT, udp_targets=(), context=None):
+    """The node's side: binds a ZeroMQ PUB socket at `endpoint` and sends every message there, a copy to each
+    of `udp_targets` ((host, port) pairs) as one datagram.
+
+    `endpoint` is where it listens (`tcp://127.0.0.1:*` picks a free port: the attribute `endpoint` then says
+    which); `sent` counts the messages sent and `udp_errors` the datagrams the network refused. OSError when it
+    cannot bind.
+    """
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, udp_targets: Iterable[tuple[str, int]] = (),
+                 context: zmq.Context | None = None):
         self._context = context or zmq.Context.instance()
         self._socket = self._context.socket(zmq.PUB)
         self._socket.setsockopt(zmq.LINGER, 0)
@@ -42,7 +53,7 @@ class Publisher:
         self.sent = 0
         self.udp_errors = 0
 
-    def send(self, message):
+    def send(self, message: bytes) -> None:
         """Publish one message (bytes from node.protocol.encode); never blocks."""
         try:
             self._socket.send(message, zmq.NOBLOCK)
@@ -55,21 +66,35 @@ class Publisher:
             except OSError:
                 self.udp_errors += 1
 
-    def close(self):
+    def close(self) -> None:
         self._socket.close()
         if self._udp:
             self._udp.close()
 
 
 class Subscriber:
-    """Connects to a node and reads its messages of one kind, decoded (arrays as numpy).
+    """What a planner reads the node with: one ZeroMQ SUB socket connected to `endpoint`, for one `kind` of
+    message ("forecast", "meta" or "status"; docs/protocol.md), each handed over decoded as (kind, body), the
+    body a dict with its arrays as numpy.
 
     With `conflate` (the default) only the newest message waits: `receive` returns it. Without, every
     message waits in order (`skelcast hz`, `echo --all`), and a reader slower than the node falls
-    behind, up to the high-water mark. `latest` never waits and never lags, either way.
+    behind, up to the high-water mark. `latest` never waits and never lags, either way. The node may start
+    after the subscriber, stop and restart: ZeroMQ reconnects by itself, and nothing arrives meanwhile.
+
+        forecasts = Subscriber("tcp://127.0.0.1:5555", "forecast")
+        message = forecasts.receive(timeout_s=1.0)  # None when no forecast came within the second
+        if message is not None:
+            kind, body = message
+            for person in body["people"]:
+                person["forecast"]  # (H, 17, 3) metres, world frame
+
+    OSError when `endpoint` is not one ZeroMQ can connect to; WireError (model/runtime/wire.py) when a message
+    does not decode. `close` when done.
     """
 
-    def __init__(self, endpoint=DEFAULT_ENDPOINT, kind="forecast", conflate=True, context=None):
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, kind: str = "forecast", conflate: bool = True,
+                 context: zmq.Context | None = None):
         self._context = context or zmq.Context.instance()
         self._socket = self._context.socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
@@ -84,7 +109,7 @@ class Subscriber:
                           f"{DEFAULT_ENDPOINT})") from None
         self._latest = None
 
-    def receive(self, timeout_s=None):
+    def receive(self, timeout_s: float | None = None) -> tuple[str, dict[str, Any]] | None:
         """(kind, body) of the next message (the newest, with conflate), or None after timeout_s (None = wait for
         ever)."""
         if timeout_s is not None and not self._socket.poll(int(timeout_s * 1000)):
@@ -92,7 +117,7 @@ class Subscriber:
         self._latest = decode(self._socket.recv())
         return self._latest
 
-    def latest(self):
+    def latest(self) -> tuple[str, dict[str, Any]] | None:
         """(kind, body) of the newest message received, without waiting: whatever is waiting is read and all but
         the newest dropped; when nothing new came, the same message as last time (None before the first). For
         a planner's loop at its own rate: the newest forecast, never a backlog (its `publish_ns` says how old)."""
@@ -106,5 +131,5 @@ class Subscriber:
             self._latest = decode(newest)
         return self._latest
 
-    def close(self):
+    def close(self) -> None:
         self._socket.close()

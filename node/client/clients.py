@@ -6,19 +6,22 @@ TimeoutError naming the endpoint.
 
 import json
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from skelcast.node.transport import Subscriber
 
 
-def subscribe(endpoint, kind, every=False):
+def subscribe(endpoint: str, kind: str, every: bool = False) -> Subscriber:
     """A Subscriber for one kind: forecasts newest-only (CONFLATE) unless `every`, other kinds every message."""
     return Subscriber(endpoint, kind, conflate=kind == "forecast" and not every)
 
 
-def echo(endpoint, kind="forecast", count=0, timeout_s=5.0, every=False, write=print):
+def echo(endpoint: str, kind: str = "forecast", count: int = 0, timeout_s: float = 5.0, every: bool = False,
+         write: Callable[[str], Any] = print) -> None:
     """Write `count` messages (0 = for ever) of one kind, each described by describe_message."""
     subscriber = subscribe(endpoint, kind, every)
     try:
@@ -31,7 +34,7 @@ def echo(endpoint, kind="forecast", count=0, timeout_s=5.0, every=False, write=p
         subscriber.close()
 
 
-def describe_message(kind, body):
+def describe_message(kind: str, body: Mapping[str, Any]) -> str:
     """A decoded message as text: a forecast's people one line each, other kinds as JSON, a status after a line
     of what a person watching it looks for first."""
     text = json.dumps({k: v for k, v in body.items() if k not in ("schema", "version", "kind")}, default=str)
@@ -57,19 +60,22 @@ def describe_message(kind, body):
 
 @dataclass(frozen=True)
 class Rate:
-    """Forecasts received over a measurement: arrival times (monotonic s) and capture-to-receive latencies (ms)."""
+    """The forecasts one `measure_rate` received: their arrival times (monotonic seconds) and capture-to-receive
+    latencies (ms, from each message's origin_ns to the receiving host's clock, so between two machines they
+    include the offset of their clocks). `str` is the summary line `skelcast hz` prints.
+    """
 
-    arrivals: tuple
-    latencies_ms: tuple
+    arrivals: tuple[float, ...]
+    latencies_ms: tuple[float, ...]
 
-    def __str__(self):
+    def __str__(self) -> str:
         gaps = np.diff(self.arrivals)
         return (f"rate {1 / gaps.mean():.2f} Hz over {len(self.arrivals)} messages (min gap {gaps.min() * 1000:.1f} "
                 f"ms, max {gaps.max() * 1000:.1f} ms); capture-to-receive latency p50 "
                 f"{np.percentile(self.latencies_ms, 50):.1f} ms, p99 {np.percentile(self.latencies_ms, 99):.1f} ms")
 
 
-def measure_rate(endpoint, seconds=5.0, timeout_s=5.0):
+def measure_rate(endpoint: str, seconds: float = 5.0, timeout_s: float = 5.0) -> Rate:
     """Every forecast for `seconds`, like `ros2 topic hz`: a Rate (print it for the summary line)."""
     subscriber = subscribe(endpoint, "forecast", every=True)
     try:

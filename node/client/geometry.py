@@ -37,7 +37,9 @@ The distance of two segments is the closed-form clamped one (Ericson, Real-Time 
 the other recomputed after a clamp; degenerate (zero-length) segments are points.
 """
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +75,11 @@ _EPS = 1e-12  # squared length (m^2) below which a segment is a point
 
 @dataclass(frozen=True)
 class Capsules:
-    """N capsules (a sphere is one of length 0), in any leading shape: segments start-end, radius."""
+    """Capsules in any leading shape (...): the points within `radius` of the segment `start`-`end`, metres.
+
+    A sphere is a capsule whose `start` and `end` are the same point, a point one of radius 0 as well. The three
+    arrays broadcast against each other, so `capsule_distance` measures whole sets at once.
+    """
 
     start: np.ndarray  # (..., 3) metres
     end: np.ndarray  # (..., 3)
@@ -82,12 +88,18 @@ class Capsules:
 
 @dataclass(frozen=True)
 class Volume:
-    """A person over H steps: `bones` (H, 16) capsules and `joints` (H, 17) spheres; step k at origin + (k+1) dt."""
+    """Where a person may be over H forecast steps: per step, a capsule per bone and a sphere per joint.
+
+    `bones` are (H, 16) capsules along the canonical skeleton's edges (`BONES`) and `joints` (H, 17) spheres,
+    each as wide as the published radius plus the body's thickness there (module docstring). Step k is at
+    origin + (k + 1) dt. Made by `forecast_volume` (the forecast) or `body_volume` (the body now, H = 1), and
+    measured against a Robot by `distance`.
+    """
 
     bones: Capsules
     joints: Capsules
 
-    def capsules(self):
+    def capsules(self) -> Capsules:
         """Bones and joints together as (H, 33) capsules."""
         return Capsules(*(np.concatenate([getattr(self.bones, f), getattr(self.joints, f)], axis=1)
                           for f in ("start", "end", "radius")))
@@ -95,12 +107,20 @@ class Volume:
 
 @dataclass(frozen=True)
 class Robot:
-    """The robot's geometry in the world frame: points (P, 3) and capsule links (L segments and radii), metres."""
+    """The robot's geometry in the node's world frame, metres: P points and L capsule links, as P + L capsules.
+
+    Build it with `Robot.of`, as the planner knows the robot at the moment it asks (a point per tool tip, a
+    link per arm segment and its radius), e.g.
+
+        robot = Robot.of(points=[(1.0, 0.0, 1.2)], links=[((0.8, 0.3, 0.0), (0.8, 0.3, 1.1), 0.08)])
+        distance(forecast_volume(person), robot).min_m
+    """
 
     capsules: Capsules  # (P + L,)
 
     @classmethod
-    def of(cls, points=(), links=()):
+    def of(cls, points: Iterable[Sequence[float]] = (),
+           links: Iterable[tuple[Sequence[float], Sequence[float], float]] = ()) -> "Robot":
         """From points [(x, y, z)] and links [((x0, y0, z0), (x1, y1, z1), radius)]."""
         points = np.asarray(points, float).reshape(-1, 3)
         starts = np.array([a for a, _, _ in links], float).reshape(-1, 3)
@@ -112,14 +132,17 @@ class Robot:
 
 @dataclass(frozen=True)
 class Distance:
-    """The robot's least distance from a volume: per step, and over the horizon with the step where it is least."""
+    """The robot's least distance from a Volume (`distance`), surface to surface: per step, and over the horizon
+    with the step where it is least. 0 is contact: a robot point or link inside or touching the volume.
+    """
 
     per_step: np.ndarray  # (H,) metres, surface to surface, 0 at contact
     min_m: float
     step: int  # the first step with min_m (0-based: at origin + (step + 1) dt)
 
 
-def segment_closest(p0, p1, q0, q1):
+def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
+                    q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(s, t) in [0, 1] of the closest points p0 + s (p1 - p0) and q0 + t (q1 - q0) of two segments (broadcast over
     leading axes; a zero-length segment is a point)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
@@ -139,26 +162,26 @@ def segment_closest(p0, p1, q0, q1):
     return s, t
 
 
-def segment_distance(p0, p1, q0, q1):
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """Least distance between segments p0-p1 and q0-q1 (broadcast over leading axes)."""
     s, t = segment_closest(p0, p1, q0, q1)
     gap = p0 + s[..., None] * (p1 - p0) - (q0 + t[..., None] * (q1 - q0))
     return np.linalg.norm(gap, axis=-1)
 
 
-def capsule_distance(first, second):
+def capsule_distance(first: Capsules, second: Capsules) -> np.ndarray:
     """Surface distance of two sets of capsules, broadcast against each other, clamped at 0 (contact)."""
     axis = segment_distance(first.start, first.end, second.start, second.end)
     return np.maximum(axis - first.radius - second.radius, 0.0)
 
 
-def person_array(person, key):
+def person_array(person: Mapping[str, Any], key: str) -> np.ndarray:
     """A person map's array field as float64 numpy, from a decoded map or a raw msgpack one."""
     value = person[key]
     return np.asarray(decode_array(value, key) if isinstance(value, dict) else value, dtype=np.float64)
 
 
-def shapes(positions, radius):
+def shapes(positions: np.ndarray, radius: np.ndarray) -> Volume:
     """The Volume of poses (H, 17, 3) inflated by radius (H, 17) metres plus the body thicknesses."""
     positions, radius = np.asarray(positions, np.float64), np.asarray(radius, np.float64)
     parent, child = BONES[:, 0], BONES[:, 1]
@@ -171,20 +194,20 @@ def shapes(positions, radius):
 RADIUS_KEYS = ("radius", "safety_radius")  # a person's per-joint radius and its whole-body set
 
 
-def forecast_volume(person, radius_key="radius"):
+def forecast_volume(person: Mapping[str, Any], radius_key: str = "radius") -> Volume:
     """The Volume a person map's forecast may occupy: H steps, inflated by its `radius_key` (one of RADIUS_KEYS)."""
     if radius_key not in RADIUS_KEYS:
         raise ValueError(f"radius_key must be one of {RADIUS_KEYS}, got {radius_key!r}")
     return shapes(person_array(person, "forecast"), person_array(person, radius_key))
 
 
-def body_volume(person):
+def body_volume(person: Mapping[str, Any]) -> Volume:
     """The person's body at the origin (`observed`, no radius) as a one-step Volume."""
     observed = person_array(person, "observed")[None]
     return shapes(observed, np.zeros(observed.shape[:2]))
 
 
-def distance(volume, robot):
+def distance(volume: Volume, robot: Robot) -> Distance:
     """The Distance from `robot` (a Robot) to `volume` (a Volume) per step and over its steps."""
     body = volume.capsules()
     parts = Capsules(body.start[..., None, :], body.end[..., None, :], body.radius[..., None])
@@ -193,6 +216,6 @@ def distance(volume, robot):
     return Distance(per_step, float(per_step[step]), step)
 
 
-def valid_until_ns(person, dt_ns=FRAME_NS):
+def valid_until_ns(person: Mapping[str, Any], dt_ns: int = FRAME_NS) -> int:
     """The time (epoch ns) after which the person's forecast must not be used: its origin + H steps."""
     return int(person["origin_ns"]) + len(person_array(person, "radius")) * dt_ns

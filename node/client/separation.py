@@ -20,7 +20,9 @@ its stopping figures (config.toml [separation], `RobotStop`):
 
 import json
 import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +34,10 @@ ISO13855_SPEED_M_S = 1.6  # ISO 13855's whole-body approach speed
 
 @dataclass(frozen=True)
 class RobotStop:
-    """The robot's figures of ISO/TS 15066 (config.toml [separation])."""
+    """How the robot stops: the figures ISO/TS 15066's protective separation distance is made of (seconds,
+    metres, metres per second), as config.toml's [separation] gives them. `protective_distance` adds them to
+    a human's travel; `iso13855_travel` is that travel at the standard's constant approach speed.
+    """
 
     reaction_time_s: float  # T_r
     stopping_time_s: float  # T_s
@@ -43,21 +48,21 @@ class RobotStop:
     robot_uncertainty_m: float  # Z_r
 
     @property
-    def response_s(self):
+    def response_s(self) -> float:
         """T_r + T_s: how long the person moves before the robot stands still."""
         return self.reaction_time_s + self.stopping_time_s
 
-    def protective_distance(self, human_travel_m):
+    def protective_distance(self, human_travel_m: float) -> float:
         """S_p = S_h + v_r T_r + S_s + C + Z_d + Z_r, for the human's travel S_h."""
         return (human_travel_m + self.robot_speed_m_s * self.reaction_time_s + self.stopping_distance_m
                 + self.intrusion_distance_m + self.sensing_uncertainty_m + self.robot_uncertainty_m)
 
-    def iso13855_travel(self):
+    def iso13855_travel(self) -> float:
         """S_h at the constant ISO 13855 speed."""
         return ISO13855_SPEED_M_S * self.response_s
 
 
-def robot_geometry(points=(), links=()):
+def robot_geometry(points: Sequence[float] = (), links: Iterable[Sequence[float]] = ()) -> tuple[Robot, str]:
     """(Robot, description) from flat point coordinates [x, y, z, ...] and links [[x0, y0, z0, x1, y1, z1, radius]];
     ValueError for anything else."""
     points, links = list(points or ()), [list(link) for link in links or ()]
@@ -73,12 +78,12 @@ def robot_geometry(points=(), links=()):
     return robot, text
 
 
-def response_steps(response_s, dt_s):
+def response_steps(response_s: float, dt_s: float) -> int:
     """How many forecast steps it takes to cover `response_s`: step k is at (k + 1) dt."""
     return max(1, math.ceil(response_s / dt_s - 1e-9))
 
 
-def forecast_travel(current_m, per_step_m, response_s, dt_s):
+def forecast_travel(current_m: float, per_step_m: np.ndarray, response_s: float, dt_s: float) -> float:
     """S_h from a forecast: the largest approach within the response time, the ISO speed beyond the horizon."""
     covered = min(response_steps(response_s, dt_s), len(per_step_m))
     beyond_s = max(0.0, response_s - len(per_step_m) * dt_s)
@@ -87,7 +92,11 @@ def forecast_travel(current_m, per_step_m, response_s, dt_s):
 
 @dataclass(frozen=True)
 class Separation:
-    """One person of one forecast: distances and the two protective distances, metres."""
+    """One person of one forecast message against the robot (`assess`): how far it is now and over the forecast,
+    the protective distance S_p from the forecast and from ISO 13855's constant speed, and whether each says
+    stop (metres, times in epoch ns). `str` is one readable line, `dataclasses.asdict` the JSON of
+    `skelcast separation --json`.
+    """
 
     track_id: int
     state: str
@@ -102,7 +111,7 @@ class Separation:
     stop: bool  # S < S_p (forecast)
     stop_iso13855: bool  # S < S_p (ISO 13855)
 
-    def __str__(self):
+    def __str__(self) -> str:
         return (f"track {self.track_id} {self.state}: now {self.current_distance_m:.3f} m, forecast min "
                 f"{self.min_distance_m:.3f} m at step {self.min_distance_step}; protective distance "
                 f"{self.protective_distance_m:.3f} m (forecast{', STOP' if self.stop else ''}) / "
@@ -110,7 +119,7 @@ class Separation:
                 f"{', STOP' if self.stop_iso13855 else ''})")
 
 
-def assess(person, robot, robot_stop, dt_s):
+def assess(person: Mapping[str, Any], robot: Robot, robot_stop: RobotStop, dt_s: float) -> Separation:
     """The Separation of one person map (decoded or raw msgpack) from `robot` (node/client/geometry.py Robot)."""
     current = distance(body_volume(person), robot).min_m
     ahead = distance(forecast_volume(person), robot)
@@ -122,12 +131,13 @@ def assess(person, robot, robot_stop, dt_s):
                       iso, current < protective, current < iso)
 
 
-def assess_forecast(body, robot, robot_stop):
+def assess_forecast(body: Mapping[str, Any], robot: Robot, robot_stop: RobotStop) -> list[Separation]:
     """[Separation] of every person in a forecast message's body."""
     return [assess(person, robot, robot_stop, body["dt_s"]) for person in body["people"]]
 
 
-def watch(endpoint, robot, robot_stop, as_json=False, count=0, timeout_s=5.0, write=print):
+def watch(endpoint: str, robot: Robot, robot_stop: RobotStop, as_json: bool = False, count: int = 0,
+          timeout_s: float = 5.0, write: Callable[[str], Any] = print) -> None:
     """For `count` forecasts (0 = for ever, newest only), write each person's Separation: a line, or JSON."""
     subscriber = subscribe(endpoint, "forecast")
     try:

@@ -1,8 +1,9 @@
-"""Training windows made to look like a sensor's (numpy only): `augment` for mocap windows, `mix_real` for the
-real recordings mixed into a batch, `hold_still` for a person standing still.
+"""Training windows made to look like a sensor's, numpy arrays in and out: `augment` for mocap windows,
+`mix_real` for the real recordings mixed into a batch, `hold_still` for a person standing still.
 
-Each returns (observed, clean): the history as the positions model of model/nets/positions.py is shown it
-(NaN = unseen) and the truth its loss (`positions_loss`) compares the forecast and the present pose with.
+`augment` and `mix_real` return (observed, clean): the history as the positions model of model/nets/positions.py
+is shown it (NaN = unseen) and the truth its loss (`positions_loss`) compares the forecast and the present pose
+with.
 """
 
 import numpy as np

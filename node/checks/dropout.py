@@ -75,7 +75,7 @@ def drop_frames(frames: Sequence[SkeletonFrame], drop_prob: float, bursts: Seque
     return [frame for frame in frames if frame.capture_time_ns not in lost]
 
 
-def replay(forecaster, frames: Sequence[SkeletonFrame], label: str, dropped: int = 0) -> Replay:
+def replay(forecaster: PositionsForecaster, frames: Sequence[SkeletonFrame], label: str, dropped: int = 0) -> Replay:
     """A Replay of `frames` (time order) through a fresh node (harness.py `stepped_replay`)."""
     settled_at = frames[0].capture_time_ns + int(SETTLE_S * 1e9)
     before, made = (0, 0), set()  # (track, origin) of every forecast made

@@ -19,6 +19,7 @@ from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.data.recording import RecordingError, load_frames
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.forecaster import PositionsForecaster
 from skelcast.node.protocol import decode
 from skelcast.node.runner import Node
 
@@ -67,9 +68,10 @@ class MadeForecasts:
         return people
 
 
-def driverless_node(forecaster, publisher, source: str, **settings) -> Node:
-    """A node without a driver, sensor and world frames the same, for frames handed to it directly; `settings`
-    are Node keywords: `clock`, or [node] and [safety] settings changed by name (e.g. `max_age_s=1e9`)."""
+def driverless_node(forecaster: PositionsForecaster, publisher, source: str, **settings) -> Node:
+    """A node without a driver, sensor and world frames the same, for frames handed to it directly and messages
+    sent to `publisher` (anything with `send(message: bytes)`); `settings` are Node keywords: `clock`, or [node]
+    and [safety] settings changed by name (e.g. `max_age_s=1e9`)."""
     return Node(NoDriver(source), forecaster, publisher, SensorTransform.identity(), **settings)
 
 
@@ -81,7 +83,8 @@ class Step(NamedTuple):
     made: list[tuple[float, dict]]  # (dt_s, person map) of every forecast made in the step
 
 
-def stepped_replay(forecaster, frames: Sequence[SkeletonFrame], source: str, **settings) -> Iterator[Step]:
+def stepped_replay(forecaster: PositionsForecaster, frames: Sequence[SkeletonFrame], source: str,
+                   **settings) -> Iterator[Step]:
     """Step a fresh node (`driverless_node`, `settings` its keywords) through `frames` (time order) on every 25 Hz
     tick of their span, each frame arriving ARRIVAL_DELAY_NS after the grid tick at or after its capture; a Step
     after each."""
@@ -96,7 +99,7 @@ def stepped_replay(forecaster, frames: Sequence[SkeletonFrame], source: str, **s
         yield Step(node, tick, published.take())
 
 
-def replay_forecasts(forecaster, frames: Sequence[SkeletonFrame], source: str,
+def replay_forecasts(forecaster: PositionsForecaster, frames: Sequence[SkeletonFrame], source: str,
                      **settings) -> list[tuple[float, dict]]:
     """(dt_s, person map) of every forecast a fresh node made stepped through `frames` (`stepped_replay`)."""
     return [made for step in stepped_replay(forecaster, frames, source, **settings) for made in step.made]

@@ -109,7 +109,7 @@ def _stretch(start_s, end_s, before, after):
                    (after[2] - before[2]) / max(after[3] - before[3], 1))
 
 
-def replay_sensor(forecaster, source: str, clips: Sequence[Sequence[SkeletonFrame]],
+def replay_sensor(forecaster: PositionsForecaster, source: str, clips: Sequence[Sequence[SkeletonFrame]],
                   settings: dict) -> SensorReplay:
     """A SensorReplay of one folder's clips played as one session (module docstring)."""
     frames = session_frames(clips)

@@ -23,6 +23,7 @@ from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.checks.harness import load_clip, replay_forecasts
 from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
 from skelcast.node.client.separation import ISO13855_SPEED_M_S
+from skelcast.node.forecaster import PositionsForecaster
 
 VOLUME_SAMPLES = 20_000  # Monte Carlo points per volume: about 1 % of the bounding box's volume as its error
 VOLUME_BATCH = 2_000  # points per distance evaluation: bounds the memory of points x capsules
@@ -69,7 +70,7 @@ class SetCheck:
     iso_volume_m3: np.ndarray  # (M,) of the ISO 13855 set of the same forecasts
 
 
-def check_clip(forecaster, clip: str | Path, miss_rate: float, settle_s: float, volume_every: int,
+def check_clip(forecaster: PositionsForecaster, clip: str | Path, miss_rate: float, settle_s: float, volume_every: int,
                seed: int = 0) -> SetCheck:
     """The SetCheck of one clip replayed through a node at `miss_rate`."""
     frames = load_clip(clip)
@@ -110,8 +111,8 @@ def summary(label: str, checks: Sequence[SetCheck]) -> str:
             f"{np.median(volume) / np.median(iso):.2f}")
 
 
-def run_safety_check(forecaster, clips: Sequence[str | Path], miss_rates: Sequence[float], settle_s: float,
-                     volume_every: int) -> str:
+def run_safety_check(forecaster: PositionsForecaster, clips: Sequence[str | Path], miss_rates: Sequence[float],
+                     settle_s: float, volume_every: int) -> str:
     """The report: per miss rate, each clip and all together."""
     lines = [(f"model {forecaster.name}; forecasts after {settle_s:g} s of each clip; volumes by Monte Carlo "
               f"({VOLUME_SAMPLES} points) on every {volume_every}th forecast")]

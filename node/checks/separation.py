@@ -38,7 +38,7 @@ class ClipCheck:
     actual_approach_m: np.ndarray  # (N,) A
 
 
-def check_clip(forecaster, clip: str | Path, robot: Robot, robot_stop: RobotStop) -> ClipCheck:
+def check_clip(forecaster: PositionsForecaster, clip: str | Path, robot: Robot, robot_stop: RobotStop) -> ClipCheck:
     """The ClipCheck of one clip against `robot` stopping as `robot_stop`."""
     frames = load_clip(clip)
     recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}

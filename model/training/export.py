@@ -257,8 +257,8 @@ def write_lean(model, out, threads=1, widths=None, roots=None):
     return out, difference
 
 
-def sha256(path):
-def make_lean(model, out, threads=1, widths=None, roots=None):
+def make_lean(model: Path | str, out: Path | str, threads: int = 1, widths: tuple[int, int] | None = None,
+              roots: tuple[Path, Path] | None = None) -> str:
     """`skelcast lean`: `write_lean`, and the lines the command prints: how near the forecasts are, and for a
     narrowed file its figures measured again."""
     out, difference = write_lean(model, out, threads, widths, roots)
@@ -273,6 +273,7 @@ def make_lean(model, out, threads=1, widths=None, roots=None):
     return "\n".join(lines)
 
 
+def sha256(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

@@ -70,7 +70,7 @@ def offset_poses(poses, rng, std, fade_after=None, blend_rows=None):
     """Each window's poses shifted by a constant per column, N(0, std) in normalised units.
 
     The same motion from another starting pose: S11's posing holds joints outside the training range,
-    and a model that learned the future from the absolute pose let them drift (docs/results.md).
+    and a model that learned the future from the absolute pose let them drift (docs/history.md).
     With `fade_after` (the history's length), the shift fades linearly out of the future over `blend_rows`
     rows, as `change_activity`'s gap does: the observed pose's offset from the activity's own is then what a
     forecast leaves behind, not what it keeps (motion transfer: a raised arm comes down when walking starts).

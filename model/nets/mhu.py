@@ -24,12 +24,12 @@ Choices the paper leaves open (each decided here, with the reason):
   entries (eq. 9 sums them), averaged over the T frame pairs and the batch. Summed losses, with the paper's
   learning rate, momentum and clipping, took steps large enough to leave the zero-velocity start for worse
   and, for the gram loss (fourth order in the pose), to diverge; means kept training stable (short runs in
-  docs/results.md). The first pair is (first predicted frame, last observed frame), so all T predicted
+  docs/history.md). The first pair is (first predicted frame, last observed frame), so all T predicted
   frames enter. ||aa^T - bb^T||_F^2 = (a.a)^2 - 2 (a.b)^2 + (b.b)^2 avoids building the matrices.
 - Initialisation: U_vx starts as the identity (b_vh = 0) and the gate bias b_zx at GATE_BIAS = 2 (z = 0.88),
   so an untrained MHU mostly carries the pose over (eq. 8) and v is the pose plus a context term: training
   starts near the zero-velocity baseline instead of from a random pose, as highway networks bias their
-  gates for the same reason (the short runs that chose this are in docs/results.md).
+  gates for the same reason (the short runs that chose this are in docs/history.md).
 """
 
 import torch
@@ -236,7 +236,7 @@ class MotionPredictor(MHUPredictor):
     features="pose" feeds the normalised pose as the skeleton x, as the paper; "pose_velocity" feeds
     [pose; VELOCITY_SCALE * (pose - previous pose)], the highway still carrying the pose: the attention
     of eq. 3-5 sums embeddings without their order, so from poses alone the decoder cannot tell which way
-    the body is moving (docs/results.md measures both).
+    the body is moving (docs/history.md measures both).
     """
 
     def __init__(self, pose_dim, embed_dim=1024, hidden_dim=1024, attention_dim=1024, context="attention",

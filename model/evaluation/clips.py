@@ -74,7 +74,7 @@ def clip_motion(clip, model_path=None, start_s=0.0, track=None):
     return Motion(observed, truth, forecast, 1.0 / FPS), title
 
 
-def draw_clip(clip, model_paths, start_s, track, out):
+def draw_clip(clip: Path | str, model_paths: list[str], start_s: float, track: int | None, out: Path) -> str:
     """`skelcast render`: `clip`'s motion from `start_s` drawn to `out`, with the forecast of the one model of
     `model_paths`, or with several a grid of the truth and each one's forecast. Returns the line it prints."""
     if len(model_paths) > 1:

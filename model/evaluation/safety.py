@@ -44,7 +44,7 @@ def safety_metadata(scores):
                                  "simulated camera (model/evaluation/safety.py)"}
 
 
-def describe_scores(scores):
+def describe_scores(scores: np.ndarray) -> str:
     """The lines `skelcast fit-safety` prints: how many scores, and the whole-body scale the node starts from at each
     of REPORTED_MISS_RATES."""
     lines = [f"{len(scores)} body scores (largest normalised error of a forecast) of subject 11, subaction 2"]

@@ -143,7 +143,8 @@ def transfer_clip(model_path, clip, start_s, seconds, to, against=None):
     return transfer(model, observed_rows, labels["--to"], round(seconds * FPS), labels["--against"])
 
 
-def draw_transfer(model_path, clip, start_s, seconds, to, out, against=None, h36m_root=None, subject=11):
+def draw_transfer(model_path: Path | str, clip: Path | str, start_s: float, seconds: float, to: str, out: Path,
+                  against: str | None = None, h36m_root: Path | None = None, subject: int = 11) -> str:
     """`skelcast transfer`: `transfer_clip` drawn to `out` (model/evaluation/render.py), its figures and, with
     `h36m_root` and a clip named by its activity, how the motion compares with `subject`'s real clips of both
     activities. Returns the lines the command prints."""

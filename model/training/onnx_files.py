@@ -12,7 +12,7 @@ import onnx
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT
 from skelcast.model.data.recording import load_frames
-from skelcast.model.evaluation.radius import RADIUS_PERCENTILE, fit_window_radius, sensor_histories
+from skelcast.model.evaluation.radius import RADIUS_PERCENTILE, WindowRadiusFit, fit_window_radius, sensor_histories
 from skelcast.model.evaluation.safety import fit_safety_scores, safety_metadata
 from skelcast.model.runtime.contract import HISTORY, POSITIONS_HORIZON
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
@@ -29,7 +29,8 @@ def add_metadata(path: Path | str, metadata: dict[str, str]) -> None:
     onnx.save(model, str(path))
 
 
-def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=None):
+def write_window_radius(path: Path | str, h36m_root: Path | str, cmu_root: Path | str | None = None, threads: int = 2,
+                        real_root: Path | str | None = None) -> WindowRadiusFit:
     """Fit per-window radii to a positions model file (model/evaluation/radius.py fit_window_radius) and write them into
     its metadata, with what they were fitted on and their checks; returns the WindowRadiusFit."""
     forecaster = OnnxForecaster(path, threads=threads)
@@ -39,16 +40,17 @@ def write_window_radius(path, h36m_root, cmu_root=None, threads=2, real_root=Non
             "(model/data/real_splits.py), as recorded" if fit.real_fit_windows else "")
     add_metadata(path, {
         "window_radius": fit.window_radius.to_json(),
-        "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/runtime/window_radius.py) fitted on "
-                                    f"{fit.fit_windows} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT} "
-                                    "subaction 1, clean and through the simulated camera (model/data/sensor.py)" + real,
+        "window_radius_definition": f"per-window {RADIUS_PERCENTILE} % radii (model/runtime/window_radius.py) "
+                                    f"fitted on {fit.fit_windows} windows of Human3.6M subject "
+                                    f"{H36M_VALIDATION_SUBJECT} subaction 1, clean and through the simulated camera "
+                                    "(model/data/sensor.py)" + real,
         "window_radius_checks": json.dumps(fit.checks)})
     return fit
 
 
-def write_safety_scores(path, h36m_root, threads=2):
-    """Measure a positions model file's whole-body calibration scores (model/evaluation/safety.py fit_safety_scores) and write
-    them into its metadata; returns the sorted scores."""
+def write_safety_scores(path: Path | str, h36m_root: Path | str, threads: int = 2) -> np.ndarray:
+    """Measure a positions model file's whole-body calibration scores (model/evaluation/safety.py fit_safety_scores)
+    and write them into its metadata; returns the sorted scores."""
     forecaster = OnnxForecaster(path, threads=threads)
     contract = forecaster.contract()
     scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
@@ -60,7 +62,7 @@ def write_safety_scores(path, h36m_root, threads=2):
 PRECISIONS = ("int8", "fp16")
 
 
-def lower_precision(model, out, precision):
+def lower_precision(model: Path | str, out: Path | str, precision: str) -> Path:
     """`skelcast quantize`: write `out`, `model` in a lower precision, its metadata kept, every branch of the graph
     included. "int8": onnxruntime's dynamic quantisation (MatMul weights int8, activations quantised per call);
     "fp16": onnxruntime's float16 conversion, inputs and outputs kept float32. Returns `out`."""
@@ -82,7 +84,7 @@ def lower_precision(model, out, precision):
     return out
 
 
-def describe_lowered(model, out):
+def describe_lowered(model: Path | str, out: Path | str) -> str:
     """The lines `skelcast quantize` prints of `out`, `model` lowered: the sizes, and for a positions model how far a
     forecast moves with the batch it is in."""
     model, out = Path(model), Path(out)
@@ -94,7 +96,7 @@ def describe_lowered(model, out):
     return "\n".join(lines)
 
 
-def lean_check_windows(rng):
+def lean_check_windows(rng: np.random.Generator) -> np.ndarray:
     """Windows (n, 30, 17, 3) of the demo clip as mocap and through the simulated camera, holes included, in
     one batch: every part of a combined model runs on them, alone and mixed."""
     clip = np.stack([frame.positions for frame in load_frames(DEMO_CLIP)])
@@ -102,7 +104,7 @@ def lean_check_windows(rng):
     return sensor_histories(windows, True, rng)[0]
 
 
-def check_windows_for(forecaster):
+def check_windows_for(forecaster: OnnxForecaster) -> np.ndarray:
     """`lean_check_windows` (seed 0) that `forecaster` takes: without the holed ones unless it takes missing joints."""
     windows = lean_check_windows(np.random.default_rng(0))
     if not forecaster.contract().takes_missing:
@@ -110,7 +112,7 @@ def check_windows_for(forecaster):
     return windows
 
 
-def batch_dependence(path, threads=1):
+def batch_dependence(path: Path | str, threads: int = 1) -> float:
     """The largest change (m) of a positions model's forecast of one `lean_check_windows` window between running it
     alone and in one batch with the others. Rounding only (under 1e-5 m) for a float32 graph; dynamic int8
     quantises each call's activations with one scale for the whole batch, so there one person's forecast moves

@@ -1,6 +1,7 @@
 """The developer checks' commands (node/checks): the node's speed, and clips replayed through it (real recordings,
 dropped frames, a robot's protective distances, the whole-body set), each printing its figures."""
 
+import argparse
 from pathlib import Path
 
 from skelcast.model.data.demo_clip import DEMO_CLIP
@@ -20,7 +21,7 @@ from skelcast.node.cli.common import (
 from skelcast.node.config import load_config
 
 
-def cmd_bench(args):
+def cmd_bench(args: argparse.Namespace) -> int:
     """Forecast and arrival-to-publish latency for 1, 4 and 16 tracks, the node's way and the naive way."""
     from skelcast.node.checks.bench import format_rows, run_bench
 
@@ -32,7 +33,7 @@ def cmd_bench(args):
     return 0
 
 
-def cmd_real_check(args):
+def cmd_real_check(args: argparse.Namespace) -> int:
     """Replay the real depth-camera recordings through the node, one session per folder: per 10-s stretch, the
     published forecast's error beside the model's and the baselines', and the radius coverage."""
     from skelcast.node.checks.real import run_real_check
@@ -46,7 +47,7 @@ def cmd_real_check(args):
     return 0
 
 
-def cmd_dropout_check(args):
+def cmd_dropout_check(args: argparse.Namespace) -> int:
     """Replay a session of clips through the node as it is and with frames dropped (seeded: at random, plus
     bursts): how often a track with a frame got a forecast, and the realised radius coverage per step."""
     from skelcast.node.checks.dropout import run_dropout_check
@@ -60,7 +61,7 @@ def cmd_dropout_check(args):
     return 0
 
 
-def cmd_separation_check(args):
+def cmd_separation_check(args: argparse.Namespace) -> int:
     """Replay clips through the node against a robot: the two protective distances of every forecast, and how
     often the person's recorded approach exceeded what each allowed for; --picture draws one forecast."""
     from skelcast.node.checks.separation import run_separation_check
@@ -75,7 +76,7 @@ def cmd_separation_check(args):
     return 0
 
 
-def cmd_safety_check(args):
+def cmd_safety_check(args: argparse.Namespace) -> int:
     """Replay clips through the node, once per miss rate, and print what a planner gets from the whole-body set: the
     share of forecasts whose whole recorded future lay inside it, per-joint coverage (of `safety_radius` and of
     `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's
@@ -90,7 +91,7 @@ def cmd_safety_check(args):
     return 0
 
 
-def cmd_ros2_bench(args):
+def cmd_ros2_bench(args: argparse.Namespace) -> int:
     """Measure the bridge's latency, ZeroMQ message to ROS message (a benchmark, prints figures): synthetic
     forecasts of the demo clip's poses at 25 Hz into a `skelcast ros2` process, received by a ROS 2 subscriber
     here, on an isolated ROS_DOMAIN_ID with localhost-only discovery (fake people never reach a robot's graph)."""
@@ -100,7 +101,7 @@ def cmd_ros2_bench(args):
     return 0
 
 
-def model_option(parser, default_text=None):
+def model_option(parser: argparse.ArgumentParser, default_text: str | None = None) -> None:
     """--model of a check: required, or with `default_text` saying where the default comes from."""
     if default_text is None:
         parser.add_argument("--model", type=Path, required=True, help="ONNX positions model")
@@ -108,7 +109,7 @@ def model_option(parser, default_text=None):
         parser.add_argument("--model", type=Path, help=f"ONNX positions model (default: {default_text})")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "bench", cmd_bench,
                     "node latency and tick rate on this machine (a benchmark, prints figures)")
     model_option(p, "the config's")

@@ -7,6 +7,8 @@ import threading
 from pathlib import Path
 
 from skelcast.node.cli.common import CONFIG_HELP, CommandError, add_command
+from skelcast.node.client.geometry import Robot
+from skelcast.node.client.separation import RobotStop, robot_geometry, watch
 from skelcast.node.config import ConfigError, default_config_path, load_config
 from skelcast.node.signals import PROCESS_SIGNALS
 
@@ -14,7 +16,7 @@ log = logging.getLogger("skelcast")
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 
 
-def cmd_echo(args):
+def cmd_echo(args: argparse.Namespace) -> int:
     """Print the node's messages readably (newest forecast first; --all for every message)."""
     from skelcast.node.client.clients import echo
 
@@ -22,7 +24,7 @@ def cmd_echo(args):
     return 0
 
 
-def cmd_hz(args):
+def cmd_hz(args: argparse.Namespace) -> int:
     """Measure the forecast rate and capture-to-receive latency, like `ros2 topic hz`."""
     from skelcast.node.client.clients import measure_rate
 
@@ -30,10 +32,8 @@ def cmd_hz(args):
     return 0
 
 
-def robot_stop_and_geometry(args):
+def robot_stop_and_geometry(args: argparse.Namespace) -> tuple[RobotStop, Robot, str]:
     """(RobotStop from the config's [separation], Robot, its description) of a separation command's arguments."""
-    from skelcast.node.client.separation import RobotStop, robot_geometry
-
     try:
         robot, text = robot_geometry(args.robot, args.link)
     except ValueError as exc:
@@ -41,18 +41,16 @@ def robot_stop_and_geometry(args):
     return RobotStop(**vars(load_config(args.config).separation)), robot, text
 
 
-def cmd_separation(args):
+def cmd_separation(args: argparse.Namespace) -> int:
     """Speed and separation monitoring (ISO/TS 15066): for every forecast, each person's least distance from the
     robot over the horizon and the protective separation distance, with the human's travel from the forecast and
     at the ISO 13855 speed (1.6 m/s); robot figures from the config's [separation]."""
-    from skelcast.node.client.separation import watch
-
     robot_stop, robot, _ = robot_stop_and_geometry(args)
     watch(args.endpoint, robot, robot_stop, args.json, count=args.count, timeout_s=args.timeout)
     return 0
 
 
-def cmd_view(args):
+def cmd_view(args: argparse.Namespace) -> int:
     """A live 3D view in Foxglove: a Foxglove WebSocket server showing, in the world frame, each person's observed
     skeleton, forecast (fading with the step) and forecast volume, the robot with its distances (--robot, --link;
     figures from the config's [separation]) and the node's status; from a running node, or a session recording's
@@ -71,7 +69,7 @@ def cmd_view(args):
     return 0
 
 
-def cmd_ros2(args):
+def cmd_ros2(args: argparse.Namespace) -> int:
     """Bridge a running node to ROS 2: a node named `skelcast` publishing each forecast as a PointCloud2 on
     /skelcast/forecast, RViz markers on /skelcast/markers and the node's health on /diagnostics, in the config's
     [ros2] frame_id (README "ROS 2"; docs/protocol.md "ROS 2 topics"). It waits for the node, and for it again
@@ -92,7 +90,7 @@ def cmd_ros2(args):
     return 0
 
 
-def robot_options(parser):
+def robot_options(parser: argparse.ArgumentParser) -> None:
     """--robot, --link and --config of a separation command."""
     parser.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
                         help="robot points, world frame metres (x y z, repeated for more points)")
@@ -103,7 +101,7 @@ def robot_options(parser):
     parser.add_argument("--config", help="config giving [separation]" + CONFIG_HELP)
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     for name, handler, text in (("echo", cmd_echo, "print the node's messages"),
                                 ("hz", cmd_hz, "forecast rate and latency")):
         p = add_command(subparsers, name, handler, text)

@@ -21,8 +21,8 @@ class CommandError(Exception):
 Handler = Callable[[argparse.Namespace], int]
 
 
-def add_command(subparsers, name: str, handler: Handler, help_text: str, extra: str | None = None,
-                runs_until_stopped: bool = False) -> argparse.ArgumentParser:
+def add_command(subparsers: argparse._SubParsersAction, name: str, handler: Handler, help_text: str,
+                extra: str | None = None, runs_until_stopped: bool = False) -> argparse.ArgumentParser:
     """A subcommand's parser, described by its handler's docstring.
 
     `extra`: the optional dependency group (pyproject.toml) the command imports; a missing one is named by main().

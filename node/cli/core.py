@@ -1,5 +1,6 @@
 """The node's own commands: run it, record a driver's frames, check a config."""
 
+import argparse
 import logging
 from dataclasses import replace
 from pathlib import Path
@@ -7,13 +8,13 @@ from pathlib import Path
 from skelcast.drivers.settings import DRIVER_KINDS
 from skelcast.node.assembly import build_node
 from skelcast.node.cli.common import add_command, config_option
-from skelcast.node.config import load_config
+from skelcast.node.config import Config, load_config
 from skelcast.node.signals import PROCESS_SIGNALS
 
 log = logging.getLogger("skelcast")
 
 
-def print_config(config):
+def print_config(config: Config) -> None:
     for section, values in config.tables().items():
         print(f"[{section}]")
         for key, value in values.items():
@@ -23,13 +24,13 @@ def print_config(config):
               "that sets them)")
 
 
-def cmd_config(args):
+def cmd_config(args: argparse.Namespace) -> int:
     """Check a config file and print its resolved values."""
     print_config(load_config(args.config))
     return 0
 
 
-def cmd_run(args):
+def cmd_run(args: argparse.Namespace) -> int:
     """Run the node: frames from the driver, forecasts published on ZeroMQ, until Ctrl-C or the end."""
     config = load_config(args.config)
     if args.endpoint:
@@ -49,7 +50,7 @@ def cmd_run(args):
     return 2 if node.driver_error else 0
 
 
-def cmd_record(args):
+def cmd_record(args: argparse.Namespace) -> int:
     """Record a driver's frames (world frame, after the sensor transform) to a new recording file."""
     from skelcast.node.recorder import record
 
@@ -65,14 +66,14 @@ def cmd_record(args):
     return 2
 
 
-def driver_options(parser):
+def driver_options(parser: argparse.ArgumentParser) -> None:
     """--config, --driver and --port of a command that runs a driver."""
     config_option(parser)
     parser.add_argument("--driver", choices=DRIVER_KINDS, help="driver kind (overrides [driver] kind)")
     parser.add_argument("--port", help="serial driver: the port (overrides [driver] serial_port)")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "run", cmd_run, "run the node (the main job)", runs_until_stopped=True)
     driver_options(p)
     p.add_argument("--endpoint", help="ZeroMQ endpoint to bind (overrides [publish] endpoint)")

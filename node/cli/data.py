@@ -1,6 +1,7 @@
 """The data room's commands (model/data): recordings and mocap files summarised, the demo clip rebuilt, the datasets
 loaded."""
 
+import argparse
 from pathlib import Path
 
 from skelcast.model.data.demo_clip import DEMO_CLIP, build_demo_clip
@@ -10,7 +11,7 @@ from skelcast.node.cli.common import add_command, check_new_file, config_option,
 from skelcast.node.config import load_config
 
 
-def cmd_info(args):
+def cmd_info(args: argparse.Namespace) -> int:
     """Summarise a recording or a Human3.6M / CMU text file (default: the shipped demo clip)."""
     from skelcast.model.data.recording import describe_recording
 
@@ -18,7 +19,7 @@ def cmd_info(args):
     return 0
 
 
-def cmd_make_demo(args):
+def cmd_make_demo(args: argparse.Namespace) -> int:
     """Rebuild the demo clip from the CMU walking files (the shipped clip itself only with --force)."""
     check_new_file(args.out, args.force)
     cmu_root = args.cmu_root or data_root(load_config(args.config), "cmu_root", "--cmu-root")
@@ -27,7 +28,7 @@ def cmd_make_demo(args):
     return 0
 
 
-def cmd_datasets(args):
+def cmd_datasets(args: argparse.Namespace) -> int:
     """Load every Human3.6M subject and CMU file through the loaders; print sizes and time taken."""
     config = load_config(args.config)
     print(describe_datasets(data_root(config, "h36m_root", "--config"), data_root(config, "cmu_root", "--config"),
@@ -35,7 +36,7 @@ def cmd_datasets(args):
     return 0
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "info", cmd_info, "summarise a recording or mocap text file (default: the demo clip)")
     p.add_argument("recording", nargs="?", default=str(DEMO_CLIP),
                    help="recording (.mcap) or Human3.6M / CMU text file (.txt, .txt.gz)")

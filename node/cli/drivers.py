@@ -1,11 +1,13 @@
 """The drivers' commands: the attached OAK devices, and a recording streamed as a serial mocap bridge sends it."""
 
+import argparse
+
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.node.cli.common import add_command
 from skelcast.node.signals import PROCESS_SIGNALS
 
 
-def cmd_devices(args):
+def cmd_devices(args: argparse.Namespace) -> int:
     """List the attached OAK (DepthAI) devices: the ids [driver] depthai_device_id takes."""
     from skelcast.drivers.depthai_pose import describe_devices
 
@@ -17,7 +19,7 @@ def cmd_devices(args):
     return 0
 
 
-def cmd_serial_send(args):
+def cmd_serial_send(args: argparse.Namespace) -> int:
     """Stream a recording over a serial port at its real rate, as a mocap bridge would (wire format v1)."""
     from skelcast.drivers.replay import ReplayDriver
     from skelcast.drivers.serial_bridge import open_port, send_recording
@@ -31,7 +33,7 @@ def cmd_serial_send(args):
     return 0
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     add_command(subparsers, "devices", cmd_devices, "list the attached OAK (DepthAI) devices", "oak")
 
     p = add_command(subparsers, "serial-send", cmd_serial_send,

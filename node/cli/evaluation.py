@@ -1,6 +1,7 @@
 """The evaluation room's commands (model/evaluation): the Human3.6M and real-camera protocols, their report tables,
 pictures, motion transfer and the constant-velocity baseline model."""
 
+import argparse
 import json
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from skelcast.node.config import load_config
 TRANSFER_MODEL = "mhu_h36m_transfer.onnx"  # in the repository only: too large for the wheel
 
 
-def cmd_evaluate(args):
+def cmd_evaluate(args: argparse.Namespace) -> int:
     """Evaluate a model (.onnx or checkpoint .pt) with the Human3.6M protocol, zero-velocity beside it.
 
     --metric positions scores a positions model (the node's) by MPJPE, world and root-relative, with
@@ -44,14 +45,14 @@ def cmd_evaluate(args):
     return 0
 
 
-def cmd_report(args):
+def cmd_report(args: argparse.Namespace) -> int:
     """Print markdown tables of evaluate --json results (same subject, metric and windows)."""
     named = {label: json.loads(Path(path).read_text()) for label, _, path in (r.partition("=") for r in args.results)}
     print(report_tables(named, args.actions))
     return 0
 
 
-def cmd_render(args):
+def cmd_render(args: argparse.Namespace) -> int:
     """Draw a clip's observed frames, ground truth and (with --model) forecast: a PNG strip or a GIF/MP4."""
     check_new_file(args.out, args.force)
     from skelcast.model.evaluation.clips import draw_clip
@@ -60,7 +61,7 @@ def cmd_render(args):
     return 0
 
 
-def cmd_transfer(args):
+def cmd_transfer(args: argparse.Namespace) -> int:
     """Observe a Human3.6M clip, then generate the --to activity with the label-conditioned MHU, and draw it."""
     check_new_file(args.out, args.force)
     from skelcast.model.evaluation.transfer import draw_transfer
@@ -72,7 +73,7 @@ def cmd_transfer(args):
     return 0
 
 
-def cmd_baseline(args):
+def cmd_baseline(args: argparse.Namespace) -> int:
     """Build the constant-velocity positions model (ONNX) with its subject-11 error radii."""
     check_new_file(args.out, args.force)
     from skelcast.model.evaluation.baselines import write_constant_velocity_onnx  # needs onnx (train extras)
@@ -84,7 +85,7 @@ def cmd_baseline(args):
     return 0
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "evaluate", cmd_evaluate, "Human3.6M protocol errors of a model beside zero-velocity",
                     "train")
     p.add_argument("--model", help=".onnx file or trainer checkpoint .pt (omit: zero-velocity only)")

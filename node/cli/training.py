@@ -1,6 +1,7 @@
 """The training room's commands (model/training): train, export, and what changes an exported file (quantize, lean,
 fit-radius, fit-safety). Each imports its library inside the handler: only these commands need the train extra."""
 
+import argparse
 from pathlib import Path
 
 from skelcast.model.runtime.contract import ModelFileError
@@ -18,7 +19,7 @@ from skelcast.node.cli.common import (
 from skelcast.node.config import load_config
 
 
-def cmd_train(args):
+def cmd_train(args: argparse.Namespace) -> int:
     """Train a model from a training config (needs the train extras: torch)."""
     from skelcast.model.training.train import open_run
 
@@ -38,7 +39,7 @@ def export_path(args) -> Path:
     return args.checkpoint.parent / f"{args.checkpoint.parent.name}.onnx"
 
 
-def cmd_export(args):
+def cmd_export(args: argparse.Namespace) -> int:
     """Export a trained checkpoint to a self-contained ONNX file, with its subject-11 figures.
 
     A positions checkpoint also gets its error radii (subject 11), their coverage on CMU windows and its
@@ -62,7 +63,7 @@ def cmd_export(args):
     return 0
 
 
-def cmd_quantize(args):
+def cmd_quantize(args: argparse.Namespace) -> int:
     """Write an int8 or float16 copy of an ONNX model (its metadata kept; needs onnx, not torch).
 
     A speed option: measure its accuracy (`evaluate`) and speed (`bench`) against the original before using it.
@@ -75,7 +76,7 @@ def cmd_quantize(args):
     return 0
 
 
-def cmd_lean(args):
+def cmd_lean(args: argparse.Namespace) -> int:
     """Write the lean twin of a positions model (model/training/lean.py): the same forecasts to 0.1 mm, checked, in
     fewer operations; its metadata kept, with what a forecast costs (needs the train extras: torch, onnx).
 
@@ -102,7 +103,7 @@ def cmd_lean(args):
     return 0
 
 
-def cmd_fit_radius(args):
+def cmd_fit_radius(args: argparse.Namespace) -> int:
     """Fit per-window error radii to a positions model file and write them into its metadata (needs onnx).
 
     Fitted on subject 11's subaction-1 files, clean and through the simulated camera (and with --real on the
@@ -123,7 +124,7 @@ def cmd_fit_radius(args):
     return 0
 
 
-def cmd_fit_safety(args):
+def cmd_fit_safety(args: argparse.Namespace) -> int:
     """Measure a positions model file's whole-body calibration scores and write them into its metadata (needs
     onnx; run after fit-radius, whose per-window radius the scores are normalised by).
 
@@ -142,7 +143,7 @@ def cmd_fit_safety(args):
     return 0
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "train", cmd_train, "train a forecasting model from a training config", "train")
     p.add_argument("--config", required=True, help="training config, e.g. model/configs/mhu_full.toml")
     p.add_argument("--run-dir", type=Path, help="run directory (default runs/<config name>)")
@@ -158,8 +159,9 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint", type=Path)
     p.add_argument("--combine", type=Path, nargs=2, metavar=("MOCAP", "CAMERA"),
                    help="positions model files: the mocap model and the camera model, in one graph")
-    p.add_argument("--out", type=Path, help="the new file (default: runs/NAME/NAME.onnx beside runs/NAME/checkpoint.pt; "
-                                            "needed with --combine)")
+    p.add_argument("--out", type=Path,
+                   help="the new file (default: runs/NAME/NAME.onnx beside runs/NAME/checkpoint.pt; needed with "
+                        "--combine)")
     force_option(p)
     data_options(p, threads=2)
 

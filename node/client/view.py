@@ -35,6 +35,7 @@ import signal
 import threading
 import time
 from contextlib import closing
+from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -62,8 +63,8 @@ from foxglove.messages import (
 from skelcast.model.data.recording import RecordingError, load_recording
 from skelcast.model.runtime.wire import WireError
 from skelcast.node.client.clients import subscribe
-from skelcast.node.client.geometry import BONES, forecast_volume, person_array
-from skelcast.node.client.separation import assess
+from skelcast.node.client.geometry import BONES, Robot, forecast_volume, person_array
+from skelcast.node.client.separation import RobotStop, assess
 from skelcast.node.messages import FRAME_ID
 from skelcast.node.protocol import decode, topic_prefix
 
@@ -362,8 +363,9 @@ def run_view(view, messages, stop, seconds=None):
     return view.shown
 
 
-def serve_view(host, port, mcap_path=None, robot=None, robot_stop=None, endpoint=None, timeout_s=5.0, recording=None,
-               rate=1.0, seconds=None):
+def serve_view(host: str, port: int, mcap_path: Path | None = None, robot: Robot | None = None,
+               robot_stop: RobotStop | None = None, endpoint: str | None = None, timeout_s: float = 5.0,
+               recording: Path | None = None, rate: float = 1.0, seconds: float | None = None) -> int:
     """`skelcast view`: a View on `host`:`port` (and `mcap_path`) serving the forecasts of a session recording
     (paced at `rate` times the recorded pace) or of the node at `endpoint`, until SIGINT or SIGTERM or `seconds`.
     The number of forecasts shown."""

@@ -69,8 +69,8 @@ def test_a_command_never_writes_into_the_shipped_models_without_force(caplog, ar
 def test_fitting_into_a_shipped_model_in_place_needs_force(caplog, command):
     before = SHIPPED.stat().st_mtime_ns
     assert main([command, "--model", str(SHIPPED)]) == 2
-    assert error_messages(caplog) == [(f"{SHIPPED} is a shipped model (model/weights/): {command} rewrites its metadata "
-                                       "in place; pass --force to rewrite it, or give a copy")]
+    assert error_messages(caplog) == [(f"{SHIPPED} is a shipped model (model/weights/): {command} rewrites its "
+                                       "metadata in place; pass --force to rewrite it, or give a copy")]
     assert SHIPPED.stat().st_mtime_ns == before
 
 

@@ -73,7 +73,7 @@ class Camera:
     def for_evaluation(cls, depth_noise, distance_m=3.0):
         """The camera `skelcast evaluate --camera` shows the observed frames to: every effect at its default
         but the depth noise, except two. No keypoint goes missing (so models that take complete windows
-        only, as the default mhu_xyz.onnx, can be scored) and no keypoint-definition offset (its size is a
+        only, as constant_velocity_xyz.onnx, can be scored) and no keypoint-definition offset (its size is a
         guess, not a measurement)."""
         return cls(depth_noise=depth_noise, distance_m=distance_m, far_side_drop=0.0, keypoint_drop=0.0,
                    miss_start=0.0, keypoint_offset_m=0.0)

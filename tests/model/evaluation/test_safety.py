@@ -94,9 +94,9 @@ def test_the_shipped_default_model_carries_enough_calibration_scores_for_the_def
     from skelcast.node.forecaster import PositionsForecaster
 
     config = load_config()
-    forecaster = PositionsForecaster(config["model"]["path"])
-    assert len(forecaster.safety_scores) >= min_scores(config["safety"]["miss_rate"])
-    assert math.isfinite(conformal_quantile(forecaster.safety_scores, config["safety"]["miss_rate"]))
+    forecaster = PositionsForecaster(config.model.path)
+    assert len(forecaster.safety_scores) >= min_scores(config.safety.miss_rate)
+    assert math.isfinite(conformal_quantile(forecaster.safety_scores, config.safety.miss_rate))
 
 
 def test_the_body_calibration_keeps_the_newest_window_of_scores_oldest_first():

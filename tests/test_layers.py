@@ -1,8 +1,9 @@
 """The import layers of docs/architecture.md, read from the source: which room may import which.
 
 The node and the drivers run without torch: they import only the model's numpy runtime and its data I/O. The
-CLI (node/cli.py) is the one place that wires every room together, so it is exempt. Hardware libraries stay
-in their own driver. No module imports itself back through others.
+command line (node/cli/: its main and the groups of the training and evaluation commands) is the one place that
+wires every room together, so those modules are exempt. Hardware libraries stay in their own driver. No module
+imports itself back through others.
 """
 
 import ast

@@ -94,3 +94,11 @@ def test_no_module_imports_itself_back():
 
     for name in sorted(graph):
         visit(name)
+
+
+MAX_MODULE_LINES = 420  # about 400: a module longer than that holds more than one idea
+
+
+def test_no_module_is_much_over_400_lines():
+    long = {name: n for name, path in MODULES.items() if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, long

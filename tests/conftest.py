@@ -20,6 +20,27 @@ settings.register_profile("skelcast", deadline=None)
 settings.load_profile("skelcast")
 
 
+DATA_FIXTURES = {"data_root", "real_root", "h36m_root", "cmu_root", "camera_model"}
+TORCH_FIXTURES = {"camera_model", "straight_and_resumed"}
+TORCH_FOLDERS = ("model/nets", "model/training")
+SLOW_FIXTURES = {"camera_model", "bridged"}  # each takes 15-25 s to build, once
+
+
+def pytest_collection_modifyitems(config, items):
+    """The `data` and `torch` markers follow from what a test uses: a data fixture, a torch fixture, torch
+    imported by its module or a test folder of the torch rooms. `slow` is written on each slow test, and follows
+    from a fixture that is slow to build."""
+    for item in items:
+        if SLOW_FIXTURES & set(item.fixturenames):
+            item.add_marker(pytest.mark.slow)
+        folder = Path(item.fspath).parent.relative_to(Path(__file__).parent).as_posix()
+        if DATA_FIXTURES & set(item.fixturenames):
+            item.add_marker(pytest.mark.data)
+        if (TORCH_FIXTURES & set(item.fixturenames) or folder.startswith(TORCH_FOLDERS)
+                or "torch" in getattr(item.module, "__dict__", {})):
+            item.add_marker(pytest.mark.torch)
+
+
 @pytest.fixture(scope="session")
 def data_root():
     """The shared mocap folder ($SKELCAST_DATA, else ../shared/data beside the repo).
@@ -58,12 +79,23 @@ def cmu_root(data_root):
     return data_root / "cmu" / "train"
 
 
-def needs_history_model(name, commit):
-    """Skip a test of a model file that no command uses, kept in the git history only (model/weights/manifest.toml),
-    saying how to restore it for the test."""
-    return pytest.mark.skipif(not (REPO / "model" / "weights" / name).is_file(),
-                              reason=f"{name} is in the git history only: "
-                                     f"git show {commit}:model/weights/{name} > model/weights/{name}")
+@pytest.fixture(scope="session")
+def history_model(tmp_path_factory):
+    """history_model(name, commit) -> the path of a model file that left model/weights (model/weights/manifest.toml
+    names where each is), restored from the git history once per session; skipped outside a git checkout."""
+    folder = tmp_path_factory.mktemp("history_models")
+
+    def restore(name, commit):
+        path = folder / name
+        if not path.is_file():
+            shown = subprocess.run(["git", "-C", str(REPO), "show", f"{commit}:model/weights/{name}"],
+                                   check=False, capture_output=True)
+            if shown.returncode != 0:
+                pytest.skip(f"{name} of commit {commit} is not in this checkout's git history")
+            path.write_bytes(shown.stdout)
+        return path
+
+    return restore
 
 
 @pytest.fixture(scope="session")

@@ -249,6 +249,7 @@ def test_a_host_clock_stepped_back_an_hour_silences_no_timer(forecaster, fake_cl
     assert len(after) and (after[0] - (arrival(FAULT) - back_ns[FAULT])) / 1e9 <= 1.5
 
 
+@pytest.mark.slow
 def test_a_bridge_restarted_mid_stream_over_a_pty_is_forecast_again_within_a_second(forecaster, demo_frames):
     """In real time through the threaded node: after a bridge's reset (a hello, then its numbers and clock from 0)
     the node forecasts again without a restart."""
@@ -345,6 +346,7 @@ def test_a_depthai_queue_closing_mid_run_is_reconnected_and_forecast_again_withi
             "+103.400 s") in caplog.messages
 
 
+@pytest.mark.slow
 def test_subscribers_that_never_read_hold_nothing_up(forecaster, fake_clock, demo_frames):
     """50 subscribers that never read: 45 planners (CONFLATE: their socket takes everything, keeping the newest)
     and 5 sockets of every message whose buffers are full (the node's queue to them fills and drops): the node's

@@ -293,6 +293,7 @@ def test_send_recording_streams_the_hello_then_every_frame(tmp_path):
         open_port(str(tmp_path / "absent"), packaged_config().driver.serial.baud)
 
 
+@pytest.mark.slow
 def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_config, free_endpoint, skelcast):
     """serial-send -> pty A -> a relay that injects noise and bit flips -> pty B -> skelcast run --driver serial."""
     from skelcast.node.transport import Subscriber
@@ -352,6 +353,7 @@ def test_node_forecasts_from_serial_send_over_a_corrupting_pty_chain(shipped_con
     assert health["driver"]["connected"] and health["driver"]["errors"] >= 1
 
 
+@pytest.mark.slow
 def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     from skelcast.model.data.recording import read_recording
 
@@ -450,6 +452,7 @@ def test_record_on_a_bad_port_leaves_no_file_and_says_why(tmp_path, shipped_conf
     assert any(message.startswith(expected) for message in errors), errors
 
 
+@pytest.mark.slow
 def test_run_on_a_port_that_cannot_be_opened_warns_and_publishes_why(tmp_path, shipped_config, free_endpoint,
                                                                      skelcast):
     """Even at --log-level WARNING a port that never opens is said, and status names it and the OS error."""

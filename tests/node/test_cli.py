@@ -240,6 +240,7 @@ def test_run_refuses_a_model_of_another_horizon_than_its_metadata_before_publish
     assert "publishing" not in caplog.text
 
 
+@pytest.mark.slow
 def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_path, capsys, caplog):
     model = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
     out = tmp_path / "int8.onnx"
@@ -257,6 +258,7 @@ def test_quantize_writes_an_int8_model_the_node_takes_and_never_overwrites(tmp_p
     assert f"{out} exists" in caplog.text
 
 
+@pytest.mark.slow
 def test_quantize_reaches_into_the_branches_of_a_lean_model_and_writes_fp16(tmp_path):
     from skelcast.model.training.onnx_files import batch_dependence, lean_check_windows
     from skelcast.node.forecaster import PositionsForecaster
@@ -301,6 +303,7 @@ def test_bench_names_a_camera_noise_out_of_range(caplog):
     assert "--camera must be in [0, 0.2], got -0.1" in caplog.text
 
 
+@pytest.mark.slow
 def test_bench_prints_both_ways_for_each_track_count(capsys):
     assert main(["bench", "--tracks", "1", "3", "--ticks", "15"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -321,6 +324,7 @@ def test_run_names_a_bad_udp_target(caplog, shipped_config):
     assert "udp_targets entry 'no-port-here' is not host:port" in " ".join(error_messages(caplog))
 
 
+@pytest.mark.slow
 def test_run_from_any_directory_uses_the_packaged_config_model_and_clip(free_endpoint, skelcast):
     """No ./config.toml: the installed package's config, model and demo clip (CI installs non-editable)."""
     from skelcast.node.transport import Subscriber

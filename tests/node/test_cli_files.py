@@ -106,6 +106,7 @@ for argv in {commands!r}:
 """
 
 
+@pytest.mark.slow
 def test_the_torch_commands_name_the_train_extra_and_quantize_runs_without_torch(tmp_path):
     commands = [["train", "--config", str(REPO / "model/configs/mhu_full.toml"), "--run-dir", str(tmp_path / "run")],
                 ["export", "--checkpoint", str(tmp_path / "checkpoint.pt"), "--out", str(tmp_path / "e.onnx")],

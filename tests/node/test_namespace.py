@@ -1,3 +1,5 @@
+import pytest
+
 """One import namespace: skelcast.model, skelcast.node, skelcast.drivers; nothing installed as `model` & co."""
 
 import subprocess
@@ -52,6 +54,7 @@ def test_no_top_level_model_node_or_drivers_package_is_installed(tmp_path):
         assert result.returncode != 0 and f"No module named '{name}'" in result.stderr
 
 
+@pytest.mark.slow
 def test_node_and_client_run_beside_a_planners_own_model_node_and_drivers_modules(tmp_path, free_endpoint, skelcast):
     for name in ("model", "node", "drivers"):
         (tmp_path / f"{name}.py").write_text(JUNK.format(name=name))

@@ -645,6 +645,7 @@ def test_an_impossible_forecast_is_never_published(stepped_node, caplog, how, wh
     assert "rejected {'forecasts': 11}" in caplog.text  # the status line says so
 
 
+@pytest.mark.slow
 def test_the_demo_clip_is_never_refused(stepped_node, demo_frames):
     out = Collect()
     frames = [dataclasses.replace(f, positions=f.positions.copy()) for f in demo_frames]
@@ -653,6 +654,7 @@ def test_the_demo_clip_is_never_refused(stepped_node, demo_frames):
     assert len(tracked_people(out)) > 800
 
 
+@pytest.mark.slow
 def test_human36m_and_cmu_are_never_refused(data_root):
     from types import SimpleNamespace
 

@@ -33,6 +33,7 @@ def collect(subscriber, seconds):
     return out
 
 
+@pytest.mark.slow
 def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     endpoint, process, folder, skelcast = node
     every = Subscriber(endpoint, "forecast", conflate=False)
@@ -95,6 +96,7 @@ def test_node_publishes_forecasts_at_25_hz_that_equal_the_model(node):
     np.testing.assert_array_equal(person["forecast"], expected)
 
 
+@pytest.mark.slow
 def test_a_session_recording_survives_sigkill(tmp_path, shipped_config, free_endpoint, skelcast, capsys, caplog):
     """`skelcast run` recording its session, killed with SIGKILL: what it recorded up to its last chunk reads back."""
     from skelcast.node.cli import main

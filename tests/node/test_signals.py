@@ -59,6 +59,7 @@ def reached(process, moment):
     return moment in process.log.read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads a process's signal mask from /proc")
 def test_signals_at_random_instants_stop_cleanly_with_every_frame_recorded(tmp_path, shipped_config, skelcast):
     """The commands in parallel, each signalled at a seeded random instant after a moment of its start. (The first

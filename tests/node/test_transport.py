@@ -52,6 +52,7 @@ def test_conflated_subscriber_sees_only_the_newest_and_other_kinds_are_filtered(
         publisher.close()
 
 
+@pytest.mark.slow
 def test_a_slow_planner_gets_the_newest_forecast_and_the_status_too():
     """A planner taking 0.3 s a cycle, one conflated socket per kind: each cycle has the newest forecast (no
     backlog) and the status still arrives, though statuses are rarer than forecasts."""

@@ -251,6 +251,7 @@ def real_tracks(real_root):
     return load_real(real_root)
 
 
+@pytest.mark.slow
 def test_every_folder_reads_with_its_people_and_duration(real_tracks):
     counts = {source: len(tracks) for source, tracks in real_tracks.items()}
     assert counts == {"precog": 48, "msr_action3d": 566, "utkinect": 20, "sbu": 564, "kinectc3d": 4, "kinectron": 1}

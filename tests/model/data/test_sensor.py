@@ -88,6 +88,7 @@ def test_evaluate_with_a_camera_is_seeded_and_noisier_than_clean_input(h36m_root
     assert '"depth_noise": 0.01' in out.read_text()
 
 
+@pytest.mark.slow
 def test_evaluate_with_a_short_history_needs_a_model_that_takes_missing_joints(h36m_root, camera_model, caplog):
     from skelcast.model.evaluation.evaluate import evaluate_model
     from skelcast.node.cli import main

@@ -72,6 +72,7 @@ def test_zero_velocity_euler_reference_mean(euler_s11):
     assert printed(euler_s11["mean"]["zero_velocity"], 3) == EULER_S11_MEAN
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("action", sorted(MPJPE_S11_256))
 def test_zero_velocity_mpjpe_reference(mpjpe_s11, action):
     assert printed(mpjpe_s11["actions"][action]["zero_velocity"], 1) == MPJPE_S11_256[action]
@@ -314,6 +315,7 @@ def test_positions_baselines_only_and_wrong_shape(fake_root):
         evaluate_positions(lambda h: h[:, :5], fake_root, 11, num_windows=4, actions=("walking",))
 
 
+@pytest.mark.slow
 def test_cmu_positions_windows_are_seeded(cmu_root):
     first = evaluate_cmu_positions(None, cmu_root, num_windows=4)
     assert first == evaluate_cmu_positions(None, cmu_root, num_windows=4)

@@ -58,6 +58,7 @@ def test_a_test_subject_is_never_in_the_train_split_and_sbu_pairs_stay_together(
     assert TEST_SUBJECTS["kinectron"] is None
 
 
+@pytest.mark.slow
 def test_evaluate_real_on_the_shared_recordings(real_root, tmp_path):
     out = tmp_path / "real.json"
     text = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "evaluate", "--metric", "positions", "--real",
@@ -73,6 +74,7 @@ def test_evaluate_real_on_the_shared_recordings(real_root, tmp_path):
     assert all(a < b for a, b in itertools.pairwise(zero))
 
 
+@pytest.mark.slow
 def test_evaluate_real_refuses_a_missing_folder_and_another_metric(tmp_path):
     run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "evaluate", "--metric", "positions", "--real",
                           str(tmp_path / "nowhere")], capture_output=True, text=True, cwd=REPO, check=False)
@@ -106,6 +108,7 @@ def test_pose_checks_measure_a_drift_from_a_held_pose_and_a_present_behind_the_l
     assert checks["present_to_last"] == pytest.approx(20.0, abs=0.01)
 
 
+@pytest.mark.slow
 def test_the_default_model_beats_holding_the_pose_on_the_real_test_split(real_root):
     from skelcast.model.evaluation.evaluate_real import evaluate_real_model
 

@@ -28,6 +28,7 @@ def walking_motion(observed=30, future=10):
     return Motion(track[:observed], track[observed:], track[observed:] + 0.02, 0.04)
 
 
+@pytest.mark.slow
 def test_png_strip_is_a_valid_image_of_eight_panels(tmp_path):
     out = tmp_path / "strip.png"
     assert render(walking_motion(), out, "test") == 8
@@ -35,6 +36,7 @@ def test_png_strip_is_a_valid_image_of_eight_panels(tmp_path):
         assert image.format == "PNG" and image.width > 4 * image.height
 
 
+@pytest.mark.slow
 def test_gif_has_one_frame_per_observed_and_future_frame(tmp_path):
     out = tmp_path / "motion.gif"
     assert render(walking_motion(observed=30, future=10), out) == 40
@@ -59,6 +61,7 @@ def test_unknown_suffix_and_missing_ffmpeg_are_clear_errors(tmp_path):
             render(walking_motion(), tmp_path / "motion.mp4")
 
 
+@pytest.mark.slow
 def test_render_command_draws_the_demo_clip_with_the_node_model(tmp_path, capsys):
     out = tmp_path / "demo.gif"
     assert main(["render", "--clip", str(DEMO), "--model", str(XYZ_MODEL), "--start", "3", "--out", str(out)]) == 0
@@ -119,6 +122,7 @@ def test_without_matplotlib_render_names_the_extra_to_install(monkeypatch, tmp_p
     assert "drawing needs matplotlib, the render extra: pip install 'skelcast[render]'" in caplog.text
 
 
+@pytest.mark.slow
 def test_render_command_compares_models_in_a_grid_of_the_truth_and_each_forecast(tmp_path, capsys):
     out = tmp_path / "compare.png"
     models = [str(XYZ_MODEL), str(REPO / "model/weights/constant_velocity_xyz.onnx")]

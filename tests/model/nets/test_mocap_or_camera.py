@@ -1,3 +1,5 @@
+import pytest
+
 """The combined positions model (model/nets/mocap_or_camera.py): which part forecasts which window, the bounds
 its routing rests on, and `export --combine`."""
 
@@ -31,6 +33,7 @@ def tiny_model(seed, **config):
 
 
 
+@pytest.mark.slow
 def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_rest_with_camera(h36m_root):
     mocap, camera = tiny_model(0), tiny_model(1, masked=True, denoise=True)
     combined = MocapOrCameraModel(mocap, camera)
@@ -61,6 +64,7 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
     torch.testing.assert_close(forecast[3], share * from_observation[3] + (1 - share) * mocap_forecast[3])
 
 
+@pytest.mark.slow
 def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(camera_model, h36m_root, tmp_path,
                                                                             capsys):
     from skelcast.model.nets.checkpoint import model_from_onnx
@@ -89,6 +93,7 @@ def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(came
     assert main(["export", "--out", str(out)]) == 2  # neither a checkpoint nor two files to combine
 
 
+@pytest.mark.slow
 def test_the_combined_model_starts_the_camera_forecast_from_the_observation_where_paths_are_smooth(h36m_root):
     mocap, camera = tiny_model(0), tiny_model(1, masked=True, denoise=True)
     combined = MocapOrCameraModel(mocap, camera)
@@ -108,6 +113,7 @@ def test_the_combined_model_starts_the_camera_forecast_from_the_observation_wher
     torch.testing.assert_close(present[1], camera_present[1])
 
 
+@pytest.mark.slow
 def test_the_combined_model_forecasts_a_held_pose_to_stay(h36m_root):
     combined = MocapOrCameraModel(tiny_model(0), tiny_model(1, masked=True, denoise=True))
     walk = torch.from_numpy(h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")[:60].astype(np.float32))
@@ -123,6 +129,7 @@ def test_the_combined_model_forecasts_a_held_pose_to_stay(h36m_root):
     assert (forecast[1] - sequence[-1]).abs().max() > 0.01  # a walk is forecast to move
 
 
+@pytest.mark.slow
 def test_the_routing_bounds_separate_what_docs_results_says_they_do(h36m_root, real_root):
     """The shares that model/nets/mocap_or_camera.py's routing bounds rest on (docs/results.md, "Real depth cameras")."""
     from skelcast.model.data.real_splits import real_windows

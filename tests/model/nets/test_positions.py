@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import needs_history_model
 
 from skelcast.model.data.mocap import h36m_positions
 from skelcast.model.evaluation.predictors import load_predictor
@@ -135,6 +134,7 @@ def test_shipped_positions_config_loads():
     assert config["data"]["train_subjects"] == [1, 6, 7, 8, 9] and config["data"]["validation_subject"] == 11
 
 
+@pytest.mark.slow
 def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
     trainer = PositionsTrainer(small_config(h36m_root, learning_rate=0.003), tmp_path / "run")
     rng = np.random.default_rng(7)
@@ -156,12 +156,14 @@ def test_a_few_steps_lower_the_positions_loss_on_real_data(h36m_root, tmp_path):
     assert fixed_loss() < 0.9 * before
 
 
+@pytest.mark.slow
 def test_positions_resume_continues_exactly(h36m_root, straight_and_resumed):
     straight, second = straight_and_resumed(PositionsTrainer, small_config(h36m_root), stop=5, total=10)
     for a, b in zip(straight.forecaster.state_dict().values(), second.forecaster.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_path):
     trainer = PositionsTrainer(small_config(h36m_root), tmp_path / "run")
     trainer.run(steps=5)
@@ -188,14 +190,14 @@ def test_positions_export_matches_torch_and_the_node_accepts_it(h36m_root, tmp_p
     assert meta["units"] == "m" and json.loads(meta["training_config"])["model"]["representation"] == "positions"
 
 
-SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz.onnx"  # the default's mocap part
+MOCAP_PART = ("mhu_xyz.onnx", "3bef618")  # the default's mocap part, in the git history
 
 
-@needs_history_model(SHIPPED.name, "3bef618")
-def test_shipped_positions_model_reproduces_its_recorded_figures(h36m_root):
+@pytest.mark.slow
+def test_the_mocap_part_reproduces_its_recorded_figures(h36m_root, history_model):
     from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 
-    model = PositionsForecaster(SHIPPED)
+    model = PositionsForecaster(history_model(*MOCAP_PART))
     meta = model.model.metadata
     recorded = json.loads(meta["validation"])  # measured with the torch checkpoint at export
     result = evaluate_positions(model, h36m_root, 11)
@@ -272,6 +274,7 @@ def camera_config(h36m_root):
     return config
 
 
+@pytest.mark.slow
 def test_a_camera_model_trains_on_holed_windows_and_exports_nan_in_present_out(h36m_root, tmp_path):
     trainer = PositionsTrainer(camera_config(h36m_root), tmp_path / "run")
     trainer.run(steps=5, log_every=1)
@@ -292,27 +295,25 @@ def test_a_camera_model_trains_on_holed_windows_and_exports_nan_in_present_out(h
     assert np.abs(outputs["forecast"] - forecast).max() < 1e-4 and np.abs(outputs["present"] - present).max() < 1e-4
 
 
-@needs_history_model(SHIPPED.name, "3bef618")
+@pytest.mark.slow
 @pytest.mark.parametrize("masked", [False, True])
-def test_a_warm_start_from_the_shipped_file_forecasts_as_it_does(h36m_root, masked):
+def test_a_warm_start_from_a_model_file_forecasts_as_it_does(h36m_root, history_model, masked):
     from skelcast.model.nets.checkpoint import ModelConfig, build_model, warm_start
 
-    model = warm_start(build_model(ModelConfig("positions", 512, 512, 512, masked=masked)), SHIPPED).eval()
+    donor = history_model(*MOCAP_PART)
+    model = warm_start(build_model(ModelConfig("positions", 512, 512, 512, masked=masked)), donor).eval()
     sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
     windows = np.stack([sequence[i:i + 30] for i in range(0, 500, 50)]).astype(np.float32)
     with torch.no_grad():
         forecast = model(torch.from_numpy(windows)).numpy()
-    assert np.abs(forecast - PositionsForecaster(SHIPPED)(windows)).max() < 1e-5
+    assert np.abs(forecast - PositionsForecaster(donor)(windows)).max() < 1e-5
 
 
-CAMERA_SHIPPED = Path(__file__).resolve().parents[3] / "model" / "weights" / "mhu_xyz_camera.onnx"
-
-
-@needs_history_model(CAMERA_SHIPPED.name, "3bef618")
-def test_shipped_camera_model_takes_missing_joints_and_reproduces_its_recorded_figures(h36m_root):
+@pytest.mark.slow
+def test_the_first_camera_model_takes_missing_joints_and_reproduces_its_recorded_figures(h36m_root, history_model):
     from skelcast.model.evaluation.evaluate_positions import evaluate_positions
 
-    model = PositionsForecaster(CAMERA_SHIPPED)
+    model = PositionsForecaster(history_model("mhu_xyz_camera.onnx", "3bef618"))
     assert model.model.contract().takes_missing and model.model.outputs == ["forecast", "present"]
     recorded = json.loads(model.model.metadata["validation"])  # measured with the torch checkpoint at export
     result = evaluate_positions(model, h36m_root, 11)

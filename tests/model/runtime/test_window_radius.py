@@ -84,6 +84,7 @@ def test_the_radius_model_survives_metadata_and_a_broken_one_is_named():
         Contract.read(broken, "m.onnx")
 
 
+@pytest.mark.slow
 def test_fit_radius_writes_a_radius_model_the_node_uses(tmp_path, h36m_root, capsys):
     from skelcast.node.cli import main
 
@@ -118,6 +119,7 @@ def test_nan_median_is_numpys_bit_for_bit(share_unseen):
             np.testing.assert_array_equal(nan_median(values, axis), np.nanmedian(values, axis=axis))
 
 
+@pytest.mark.slow
 def test_fit_radius_with_real_recordings_fits_on_their_train_split_and_covers_their_test_split(
         tmp_path, h36m_root, real_root, capsys):
     from skelcast.node.cli import main

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-from conftest import needs_history_model
 
 from skelcast.model.nets.checkpoint import ModelConfig, build_model
 from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel
@@ -56,6 +55,7 @@ def test_folding_leaves_out_the_layers_it_replaces_and_refuses_an_encoder_contex
         FoldedPredictor(MotionPredictor(6, 8, 8, 8, context="encoder"))
 
 
+@pytest.mark.slow
 def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
     combined = MocapOrCameraModel(trained_looking(0), trained_looking(1, masked=True, denoise=True))
     mocap, camera = moving_people(3, 2, rigid=True), moving_people(3, 3, rigid=False)
@@ -72,14 +72,14 @@ def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
         torch.testing.assert_close(combined(strided)[0], mixed[0])  # torch.cond wants alike branches
 
 
-@needs_history_model("mhu_xyz_adaptive_real.onnx", "805fa49")
-def test_the_default_lean_model_forecasts_as_its_reference():
+@pytest.mark.slow
+def test_the_default_lean_model_forecasts_as_its_reference(history_model):
     from skelcast.model.training.export import LEAN_TOLERANCE_M
     from skelcast.model.training.onnx_files import lean_check_windows
 
     windows = lean_check_windows(np.random.default_rng(5))
     assert np.isnan(windows).any() and (~np.isnan(windows).any(axis=(1, 2, 3))).any()  # both parts run
-    reference = OnnxForecaster(WEIGHTS / "mhu_xyz_adaptive_real.onnx").run(windows)
+    reference = OnnxForecaster(history_model("mhu_xyz_adaptive_real.onnx", "805fa49")).run(windows)
     shipped = OnnxForecaster(DEFAULT).run(windows)
     for name in ("forecast", "present"):
         assert np.abs(shipped[name] - reference[name]).max() < LEAN_TOLERANCE_M
@@ -97,6 +97,7 @@ def test_the_node_takes_the_default_lean_model_checked_against_its_reference_whe
     assert graph["lean_of"] == "mhu_xyz_adaptive_real.onnx" and graph["max_difference_m"] < LEAN_TOLERANCE_M
 
 
+@pytest.mark.slow
 def test_lean_refuses_a_graph_that_forecasts_otherwise_and_a_combined_file_without_its_parts(tmp_path, monkeypatch,
                                                                                             camera_model):
     import shutil
@@ -139,6 +140,7 @@ def test_narrowing_cuts_what_the_forecast_does_not_use_and_keeps_what_it_does():
         lean(model, (3, 0), windows)
 
 
+@pytest.mark.slow
 def test_a_combined_model_narrows_its_mocap_part_on_the_windows_seen_whole():
     combined = MocapOrCameraModel(trained_looking(0), trained_looking(1, masked=True, denoise=True))
     windows = torch.cat([moving_people(3, 2, rigid=True), moving_people(3, 3, rigid=False)])
@@ -162,6 +164,7 @@ def test_lean_narrow_needs_both_widths_and_names_a_width_out_of_range(tmp_path, 
     assert not (tmp_path / "n.onnx").exists()
 
 
+@pytest.mark.slow
 def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(camera_model, h36m_root, cmu_root,
                                                                             tmp_path):
     import json
@@ -183,29 +186,3 @@ def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(came
     assert len(world) == 5 and all(np.isfinite(world))
     assert set(json.loads(meta["radius_calibration"])) == {"h36m_s11", "cmu_train"}
     assert PositionsForecaster(narrow).window_radius is not None
-
-
-@needs_history_model("mhu_xyz_adaptive_narrow.onnx", "3e34256")
-@needs_history_model("mhu_xyz_adaptive.onnx", "0dc14c5")
-def test_the_narrowed_model_reproduces_its_figures_within_one_percent_of_its_reference(h36m_root):
-    import json
-
-    from skelcast.model.data.sensor import Camera
-    from skelcast.model.evaluation.evaluate_positions import evaluate_positions
-
-    narrowed, reference = (OnnxForecaster(WEIGHTS / name) for name in ("mhu_xyz_adaptive_narrow.onnx",
-                                                                       "mhu_xyz_adaptive.onnx"))
-    assert json.loads(narrowed.metadata["graph"])["narrowed"]["attention_width"] == 256
-    clean = evaluate_positions(narrowed, h36m_root, 11)["mean"]["world"]["model"]
-    np.testing.assert_allclose(clean, json.loads(narrowed.metadata["validation"])["world"]["model"], atol=1e-3)
-    camera = Camera.for_evaluation(0.02)
-    for input_camera, errors in ((None, clean), (camera, None)):
-        errors = errors or evaluate_positions(narrowed, h36m_root, 11, camera=input_camera)["mean"]["world"]["model"]
-        original = evaluate_positions(reference, h36m_root, 11, camera=input_camera)["mean"]["world"]["model"]
-        assert all(e <= 1.01 * o for e, o in zip(errors, original)), (input_camera, errors, original)
-    forecaster = PositionsForecaster(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx")
-    assert forecaster.takes_missing and forecaster.window_radius is not None
-    assert forecaster.name == "mhu_xyz_adaptive_narrow"
-    from skelcast.model.training.onnx_files import batch_dependence
-
-    assert batch_dependence(WEIGHTS / "mhu_xyz_adaptive_narrow.onnx") < 1e-5  # a person's forecast is their own

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import needs_history_model
 
 from skelcast.model.data.mocap import sample_windows
 from skelcast.model.evaluation.evaluate import evaluate
@@ -60,6 +59,10 @@ def test_training_config_errors_name_the_key(tmp_path):
         load_train_config(path)
 
 
+@pytest.mark.slow
+@pytest.mark.slow
+@pytest.mark.slow
+@pytest.mark.slow
 @pytest.mark.parametrize("name,rate", [("mhu_full.toml", 0.05), ("mhu_mse.toml", 0.05), ("mhu_gram.toml", 0.05),
                                        ("mhu_full_velocity.toml", 0.003)])
 def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name, rate):
@@ -75,6 +78,7 @@ def test_a_few_steps_lower_the_loss_on_real_data(h36m_root, tmp_path, name, rate
     assert after < 0.97 * before, (before, after)  # from a near-zero-velocity start the first gains are small
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(h36m_root, tmp_path, straight_and_resumed):
     straight, second = straight_and_resumed(Trainer, small_config(h36m_root), stop=10, total=20)
     assert losses(tmp_path / "resumed") == losses(tmp_path / "straight")
@@ -82,6 +86,7 @@ def test_resume_continues_exactly(h36m_root, tmp_path, straight_and_resumed):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_export_matches_torch_on_real_windows(h36m_root, tmp_path):
     config = small_config(h36m_root)
     trainer = Trainer(config, tmp_path / "run")
@@ -143,6 +148,7 @@ def test_overrides_replace_keys_and_are_checked_like_the_file():
             load_train_config(CONFIGS / "mhu_full.toml", [parse_override(text)])
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_config(h36m_root, tmp_path):
     config = small_config(h36m_root)
     trainer = Trainer(copy.deepcopy(config), tmp_path / "run")
@@ -154,6 +160,7 @@ def test_resume_refuses_another_config(h36m_root, tmp_path):
         Trainer(changed, tmp_path / "run").resume()
 
 
+@pytest.mark.slow
 def test_bf16_precision_trains_under_autocast_and_defaults_to_fp32_for_older_files_and_runs(h36m_root, tmp_path):
     older = tmp_path / "older.toml"  # a config written before the key existed
     older.write_text("".join(line for line in (CONFIGS / "mhu_full.toml").read_text().splitlines(keepends=True)
@@ -187,6 +194,7 @@ def test_bf16_precision_trains_under_autocast_and_defaults_to_fp32_for_older_fil
         Trainer(config, tmp_path / "fp32").resume()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("architecture", ["res_gru", "erd", "lstm3lr"])
 def test_each_baseline_trains_a_few_steps_and_lowers_its_loss(h36m_root, tmp_path, architecture):
     config = small_config(h36m_root, "mhu_full.toml", learning_rate=0.003, optimizer="adam")
@@ -216,6 +224,7 @@ def test_res_gru_is_residual():
     torch.testing.assert_close(model(history, 5), history[:, -1:].expand(3, 5, 6))  # W h = 0: zero-velocity
 
 
+@pytest.mark.slow
 def test_a_checkpoint_rebuilds_from_its_model_config_and_one_without_is_refused(h36m_root, tmp_path):
     config = small_config(h36m_root, "mhu_full.toml", optimizer="adam")
     config["model"].update(architecture="res_gru", hidden_dim=16)
@@ -267,6 +276,7 @@ def test_the_speed_loss_charges_a_forecast_that_slows_down_not_one_that_keeps_th
     assert config["loss"]["speed_weight"] == 0.0  # off unless a config asks
 
 
+@pytest.mark.slow
 def test_a_label_model_trains_on_changed_activities_with_their_labels(h36m_root, tmp_path):
     config = small_config(h36m_root, "mhu_full_velocity.toml")
     config["model"]["labels"] = True
@@ -310,6 +320,7 @@ def test_a_future_decoded_in_chunks_observes_its_own_output_as_transfer_does():
     assert load_train_config(CONFIGS / "mhu_full_offset.toml")["data"]["future_chunk"] == 0  # off unless asked
 
 
+@pytest.mark.slow
 def test_an_expmap_run_starts_from_a_model_file_and_refuses_one_trained_otherwise(h36m_root, tmp_path):
     config = small_config(h36m_root, "mhu_full_velocity.toml")
     config["model"]["labels"] = True
@@ -338,6 +349,7 @@ def test_an_expmap_run_starts_from_a_model_file_and_refuses_one_trained_otherwis
         Trainer(config, tmp_path / "negative")
 
 
+@pytest.mark.slow
 def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_root, tmp_path, capsys, caplog):
     from skelcast.model.evaluation.evaluate import action_one_hot, evaluate
     from skelcast.node.cli import main
@@ -393,6 +405,7 @@ def test_label_conditioned_model_trains_exports_evaluates_and_transfers(h36m_roo
     assert "--against: " in caplog.text
 
 
+@pytest.mark.slow
 def test_a_non_finite_batch_is_skipped_and_logged_and_a_diverged_run_stops(h36m_root, tmp_path, caplog):
     trainer = Trainer(small_config(h36m_root), tmp_path / "run")
     honest = trainer.batch_loss
@@ -412,6 +425,7 @@ def test_a_non_finite_batch_is_skipped_and_logged_and_a_diverged_run_stops(h36m_
         trainer.run(steps=40)
 
 
+@pytest.mark.slow
 def test_resume_drops_log_lines_written_after_the_checkpoint(h36m_root, tmp_path):
     config = small_config(h36m_root)
     Trainer(copy.deepcopy(config), tmp_path / "run").run(steps=4)
@@ -424,6 +438,7 @@ def test_resume_drops_log_lines_written_after_the_checkpoint(h36m_root, tmp_path
     assert resumed.step == 4 and steps and max(steps) == 4
 
 
+@pytest.mark.slow
 def test_weight_average_is_validated_exported_and_resumed_exactly(h36m_root, tmp_path, straight_and_resumed):
     config = small_config(h36m_root, average_decay=0.9)
     straight, second = straight_and_resumed(Trainer, config, stop=6, total=12)
@@ -465,6 +480,7 @@ def test_shipped_expmap_model_reproduces_its_results_and_beats_zero_velocity_by_
     assert model.metadata["history"] == "30" and model.metadata["horizon"] == "25"
 
 
+@pytest.mark.slow
 def test_shipped_transfer_model_reproduces_its_results_and_is_retrained_by_its_config(h36m_root):
     model = OnnxForecaster(ROOT / "model" / "weights" / "mhu_h36m_transfer.onnx")
     result = evaluate(model, h36m_root, 11, labelled=True)
@@ -480,12 +496,12 @@ def test_shipped_transfer_model_reproduces_its_results_and_is_retrained_by_its_c
     assert model.metadata["training_steps"] == "1100"
 
 
-@needs_history_model("mhu_h36m_label.onnx", "d204261")
-def test_shipped_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root):
+@pytest.mark.slow
+def test_the_label_model_reproduces_its_results_and_its_label_changes_the_forecast(h36m_root, history_model):
     from skelcast.model.data.mocap import load_h36m
     from skelcast.model.evaluation.evaluate import action_one_hot
 
-    model = OnnxForecaster(ROOT / "model" / "weights" / "mhu_h36m_label.onnx")
+    model = OnnxForecaster(history_model("mhu_h36m_label.onnx", "d204261"))
     result = evaluate(model, h36m_root, 11, labelled=True)
     recorded = json.loads((ROOT / "docs" / "results" / "mhu_h36m_label_s11.json").read_text())
     for action, errors in recorded["actions"].items():
@@ -517,6 +533,7 @@ def test_a_real_share_without_real_recordings_is_refused(tmp_path):
         real_training_windows(tmp_path, 1.5)
 
 
+@pytest.mark.slow
 def test_real_validation_subjects_leave_the_training_windows_and_the_test_split_stays_out(real_root):
     from skelcast.model.data.real_splits import real_windows
     from skelcast.model.training.train import real_training_windows

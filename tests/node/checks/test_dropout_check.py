@@ -35,6 +35,7 @@ def test_the_drops_are_seeded_bursts_in_their_own_parts_plus_random_frames():
     assert 18 + 5 <= both.sum() <= 18 + 30
 
 
+@pytest.mark.slow
 def test_a_model_that_takes_missing_joints_keeps_forecasting_through_drops(short_clip, camera_model):
     baseline = run_dropout_check(MODEL, [short_clip])
     camera = run_dropout_check(camera_model, [short_clip])
@@ -62,6 +63,7 @@ def test_the_cli_prints_both_replays(short_clip, capsys):
     assert lines[4].startswith("  ... after the first 10 s ") and len(lines[4].split()) == 6 + 10
 
 
+@pytest.mark.slow
 def test_the_cli_replays_a_session_of_several_clips(short_clip, capsys):
     assert main(["dropout-check", "--model", str(MODEL), "--clip", str(short_clip), str(short_clip),
                  "--min-seconds", "20", "--drop-prob", "0", "--bursts"]) == 0
@@ -71,6 +73,7 @@ def test_the_cli_replays_a_session_of_several_clips(short_clip, capsys):
     assert lines[2].startswith(f"no drops: {4 * FRAMES} frames in (0 dropped), a forecast on {4 * (FRAMES - 29)} ")
 
 
+@pytest.mark.slow
 def test_the_camera_option_replays_what_a_camera_feeds_and_the_default_model_keeps_forecasting(short_clip):
     from skelcast.model.data.recording import load_frames
     from skelcast.node.checks.dropout import through_camera

@@ -14,6 +14,7 @@ REPO = Path(__file__).resolve().parents[3]
 MODEL = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
 
 
+@pytest.mark.slow
 def test_the_published_forecast_is_no_worse_than_the_better_expert_on_a_real_sensor(real_root):
     check = run_real_check(MODEL, real_root, "test", ["kinectc3d"])
     (sensor,) = check.sensors
@@ -25,6 +26,7 @@ def test_the_published_forecast_is_no_worse_than_the_better_expert_on_a_real_sen
     assert sensor.weights.sum(axis=0) == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_the_command_prints_each_folder_and_the_summary(real_root):
     run = subprocess.run([sys.executable, "-m", "skelcast.node.cli", "real-check", "--real", str(real_root),
                           "--source", "kinectron", "--source", "kinectc3d", "--model", str(MODEL)],
@@ -37,6 +39,7 @@ def test_the_command_prints_each_folder_and_the_summary(real_root):
     assert missing.returncode == 2 and "not a folder of real recordings" in missing.stderr
 
 
+@pytest.mark.slow
 def test_the_command_replays_with_the_configs_mixture(real_root, tmp_path):
     unmixed = tmp_path / "config.toml"
     text = (REPO / "config.toml").read_text()

@@ -1,3 +1,5 @@
+import pytest
+
 """node/checks/safety.py: the volumes it measures and what it scores on a replayed clip."""
 
 import math
@@ -38,6 +40,7 @@ def test_the_iso_set_is_the_body_grown_at_1_6_m_s():
     assert body.radius.shape == (1, 33) and np.all(body.radius >= 0.64)
 
 
+@pytest.mark.slow
 def test_a_replayed_clip_scores_each_settled_forecast_against_its_recorded_future():
     forecaster = PositionsForecaster(MODEL)
     check = check_clip(forecaster, DEMO_CLIP, miss_rate=0.1, settle_s=2.0, volume_every=20)

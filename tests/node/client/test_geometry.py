@@ -83,6 +83,7 @@ def random_segment_pairs(count, seed=0):
         yield p0, p1, q0, q1
 
 
+@pytest.mark.slow
 def test_segment_distance_matches_dense_sampling_including_degenerate_and_parallel_segments():
     for p0, p1, q0, q1 in random_segment_pairs(240):
         exact, sampled = segment_distance(p0, p1, q0, q1), brute_segment_distance(p0, p1, q0, q1)

@@ -247,6 +247,7 @@ def bridged(tmp_path_factory, demo_frames):
         bridge_code=bridge_code, bridge_output=processes.output(bridge))
 
 
+@pytest.mark.slow
 def test_each_cloud_is_its_zeromq_forecast_bit_for_bit_stamped_with_its_origin(bridged):
     clouds = bridged.reader.topic("forecast", "default")
     by_origin = {}
@@ -387,6 +388,7 @@ def forecast_message(people, origin_ns):
                     horizon=10, model={"name": "test", "sha256": ""}, people=people).encode()
 
 
+@pytest.mark.slow
 def test_malformed_messages_on_the_stream_are_counted_and_never_published(tmp_path, free_endpoint, demo_frames,
                                                                          monkeypatch):
     for key, value in ros_env().items():

@@ -99,6 +99,7 @@ def test_a_constant_velocity_approach_violates_only_the_iso_speed_when_faster(de
                 else (check.actual_approach_m < STOP.iso13855_travel()).all())
 
 
+@pytest.mark.slow
 def test_the_scene_picture_is_drawn(demo_frames, tmp_path):
     person = moving_person(demo_frames[0].positions, 1.0, radius_m=0.05)
     robot = Robot.of(points=[(1.5, 0.0, 1.0)], links=[((1.5, 0.0, 1.0), (1.2, 0.5, 1.2), 0.05)])
@@ -106,6 +107,7 @@ def test_the_scene_picture_is_drawn(demo_frames, tmp_path):
     assert (tmp_path / "scene.png").stat().st_size > 10_000 and separation.track_id == 7
 
 
+@pytest.mark.slow
 def test_separation_check_command_prints_both_protective_distances(demo_frames, tmp_path, capsys):
     clip = tmp_path / "walk.mcap"
     write_recording(clip, straight_walk(demo_frames, 2.5))
@@ -126,6 +128,7 @@ def running_node(shipped_config, free_endpoint, skelcast):
     return free_endpoint, config
 
 
+@pytest.mark.slow
 def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_node(running_node, skelcast):
     endpoint, config = running_node
     done = skelcast.run("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1",
@@ -148,6 +151,7 @@ def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_
     assert text.returncode == 0 and "protective distance" in text.stdout and "(ISO 13855 1.6 m/s" in text.stdout
 
 
+@pytest.mark.slow
 def test_separation_refuses_a_bad_robot_and_names_a_silent_endpoint(free_endpoint, skelcast):
     bad = skelcast.run("separation", "--endpoint", free_endpoint, "--robot", "1", "0")
     assert bad.returncode == 2 and "robot points need x y z each" in bad.stderr

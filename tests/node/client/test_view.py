@@ -225,6 +225,7 @@ def message_data(ws, timeout_s=30):
             yield *struct.unpack_from("<IQ", frame, 1), frame[13:]
 
 
+@pytest.mark.slow
 def test_view_serves_a_running_nodes_people_to_a_foxglove_websocket_client_and_writes_mcap(
         shipped_config, free_endpoint, skelcast, tmp_path):
     config = shipped_config({"publish.endpoint": free_endpoint})

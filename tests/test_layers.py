@@ -71,6 +71,41 @@ def test_the_runtime_and_data_rooms_need_no_torch_and_no_higher_room(name):
         assert not any(within(i, ("skelcast.model.data",)) for i in skelcast_imports(name))
 
 
+# Each room and the rooms it may import (docs/architecture.md, section 1); the CLI may import every room.
+BELOW = {
+    "skelcast.model.runtime": set(),
+    "skelcast.model.data": {"skelcast.model.runtime"},
+    "skelcast.model.nets": {"skelcast.model.runtime", "skelcast.model.data"},
+    "skelcast.model.evaluation": {"skelcast.model.runtime", "skelcast.model.data", "skelcast.model.nets"},
+    "skelcast.model.training": {"skelcast.model.runtime", "skelcast.model.data", "skelcast.model.nets",
+                                "skelcast.model.evaluation"},
+    "skelcast.drivers": {"skelcast.model.runtime", "skelcast.model.data"},
+    "skelcast.node": {"skelcast.model.runtime", "skelcast.model.data", "skelcast.drivers"},
+    "skelcast.node.client": {"skelcast.model.runtime", "skelcast.model.data", "skelcast.node"},
+    "skelcast.node.checks": {"skelcast.model.runtime", "skelcast.model.data", "skelcast.drivers", "skelcast.node",
+                             "skelcast.node.client"},
+}
+
+
+def room(name):
+    """The room of a module: the longest BELOW key it lies in (node/cli is a room of its own)."""
+    if within(name, ("skelcast.node.cli",)):
+        return "skelcast.node.cli"
+    return max((r for r in BELOW if within(name, (r,))), key=len, default=None)
+
+
+def test_each_room_imports_only_itself_and_the_rooms_below_it():
+    upwards = {}
+    for name in MODULES:
+        if room(name) in (None, "skelcast.node.cli"):
+            continue
+        for other in skelcast_imports(name):
+            target = room(other)
+            if target not in (None, room(name)) and target not in BELOW[room(name)] and name != "skelcast.node.__main__":
+                upwards.setdefault(name, []).append(other)
+    assert not upwards, upwards
+
+
 def test_hardware_libraries_stay_in_their_driver():
     for library, owner in HARDWARE.items():
         users = {n for n, found in IMPORTS.items() if any(within(i, (library,)) for i in found)}

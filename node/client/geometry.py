@@ -6,12 +6,15 @@ decoded by node/transport.py's Subscriber (arrays as numpy) or straight from msg
 
 - `forecast_volume(person)`: the volume the person may occupy at each of the H forecast steps: per step,
   a capsule per bone (the 16 parent-child edges of the canonical skeleton, `BONES`) whose radius is the
-  larger of its two joints' published radii plus the bone's body thickness (`BONE_THICKNESS_M`), and a
-  sphere per joint of radius its published radius plus the joint's thickness (`JOINT_THICKNESS_M`).
-  `forecast_volume(person, "safety_radius")` builds the same shapes from the whole-body set (docs/protocol.md
-  "The whole-body set"): a bone's true segment lies within the larger of its joints' radii of the forecast
-  segment whenever both true joints lie in their spheres (each point of a segment is the same mix of its ends),
-  so the capsules hold the whole body whenever the joints' spheres hold the joints.
+  larger of its two joints' radii plus the bone's body thickness (`BONE_THICKNESS_M`), and a sphere per
+  joint of radius its radius plus the joint's thickness (`JOINT_THICKNESS_M`). The radii are the whole-body
+  set's, `safety_radius` (docs/protocol.md "The whole-body set": the whole person over the whole horizon
+  inside with probability 1 - `meta.miss_rate`): a bone's true segment lies within the larger of its joints'
+  radii of the forecast segment whenever both true joints lie in their spheres (each point of a segment is
+  the same mix of its ends), so the capsules hold the whole body whenever the joints' spheres hold the joints.
+  `forecast_volume(person, "radius")` builds the same shapes from the per-joint radius instead (each joint
+  at each step inside with about 95 %, so the whole body far less often). A person without `safety_radius`
+  (an older node, another sender) is a ValueError rather than the smaller per-joint set in its place.
   `body_volume(person)` is the same shapes around the observed pose with no radius: the body now.
 - `Robot`: the robot's geometry as points and capsule links (a point is a link of length and radius 0).
 - `distance(volume, robot)`: per step, the least distance from the robot to the volume, and the step
@@ -113,7 +116,7 @@ class Robot:
     link per arm segment and its radius), e.g.
 
         robot = Robot.of(points=[(1.0, 0.0, 1.2)], links=[((0.8, 0.3, 0.0), (0.8, 0.3, 1.1), 0.08)])
-        distance(forecast_volume(person), robot).min_m
+        distance(forecast_volume(person), robot).min_m  # to the whole-body set
     """
 
     capsules: Capsules  # (P + L,)
@@ -194,10 +197,19 @@ def shapes(positions: np.ndarray, radius: np.ndarray) -> Volume:
 RADIUS_KEYS = ("radius", "safety_radius")  # a person's per-joint radius and its whole-body set
 
 
-def forecast_volume(person: Mapping[str, Any], radius_key: str = "radius") -> Volume:
-    """The Volume a person map's forecast may occupy: H steps, inflated by its `radius_key` (one of RADIUS_KEYS)."""
+class MissingRadiusError(ValueError):
+    """A person map without the radius a volume was asked to be built from (node/cli/client.py names its flag)."""
+
+
+def forecast_volume(person: Mapping[str, Any], radius_key: str = "safety_radius") -> Volume:
+    """The Volume a person map's forecast may occupy: H steps, inflated by its `radius_key` (one of RADIUS_KEYS):
+    the whole-body set unless asked for the per-joint "radius". MissingRadiusError (a ValueError) when the person
+    lacks that key."""
     if radius_key not in RADIUS_KEYS:
         raise ValueError(f"radius_key must be one of {RADIUS_KEYS}, got {radius_key!r}")
+    if person.get(radius_key) is None:
+        raise MissingRadiusError(f"the person has no {radius_key!r} (a node before the whole-body set, or another sender); "
+                         'forecast_volume(person, radius_key="radius") builds the volume from the per-joint radius')
     return shapes(person_array(person, "forecast"), person_array(person, radius_key))
 
 

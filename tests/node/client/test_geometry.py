@@ -126,14 +126,15 @@ def test_a_robot_inside_or_touching_a_capsule_is_at_distance_zero():
 
 
 def forecast_person(steps=10, origin_ns=1_000_000_000_000, seed=1):
-    """A person map (arrays as numpy, as the Subscriber decodes it): a random walk of a random pose, growing radii."""
+    """A person map (arrays as numpy, as the Subscriber decodes it): a random walk of a random pose, growing radii,
+    the whole-body set 3 times the per-joint radius."""
     rng = np.random.default_rng(seed)
     pose = rng.normal(scale=0.3, size=(17, 3)) + [1.0, 0.5, 1.0]
     forecast = (pose + np.cumsum(rng.normal(scale=0.03, size=(steps, 17, 3)), axis=0)).astype(np.float32)
     radius = (np.linspace(0.02, 0.2, steps)[:, None] * rng.uniform(0.5, 1.5, 17)).astype(np.float32)
     return wire_map(Person(track_id=3, state="tracked", last_seen_ns=origin_ns, observed=pose.astype(np.float32),
                            confidence=np.ones(17, np.float32), imputed=np.zeros(17, bool), forecast=forecast,
-                           radius=radius, origin_ns=origin_ns))
+                           radius=radius, origin_ns=origin_ns, safety_radius=3 * radius))
 
 
 def raw_person(person):
@@ -143,9 +144,9 @@ def raw_person(person):
     return msgpack.unpackb(message.encode().partition(b" ")[2])["people"][0]
 
 
-def test_the_forecast_volume_is_16_bones_and_17_joints_per_step_inflated_by_radius_and_thickness():
+def test_the_per_joint_volume_is_16_bones_and_17_joints_per_step_inflated_by_radius_and_thickness():
     person = forecast_person()
-    volume = forecast_volume(raw_person(person))  # straight from msgpack
+    volume = forecast_volume(raw_person(person), "radius")  # straight from msgpack
     assert volume.bones.radius.shape == (10, 16) and volume.joints.radius.shape == (10, 17)
     assert len(BONES) == 16 and set(BONE_THICKNESS_M) == {(CANONICAL_JOINTS[p], CANONICAL_JOINTS[c]) for p, c in BONES}
     for i, (parent, child) in enumerate(BONES):
@@ -162,8 +163,9 @@ def test_the_forecast_volume_is_16_bones_and_17_joints_per_step_inflated_by_radi
 def test_distance_per_step_and_over_the_horizon_matches_sampling_the_volume():
     person = forecast_person()
     robot = Robot.of(points=[(2.3, 0.0, 1.1)], links=[((2.6, -0.6, 0.4), (2.4, 1.2, 1.6), 0.05)])
-    result = distance(forecast_volume(person), robot)
-    volume = forecast_volume(person).capsules()
+    volume = forecast_volume(person, "radius")  # the smaller set: the robot stays clear of it at every step
+    result = distance(volume, robot)
+    volume = volume.capsules()
     robot_points = np.concatenate([capsule_surface(robot.capsules.start[i], robot.capsules.end[i],
                                                    robot.capsules.radius[i]) for i in range(2)])
     sampled = np.array([cKDTree(np.concatenate([capsule_surface(volume.start[k, i], volume.end[k, i],
@@ -187,9 +189,9 @@ def test_valid_until_is_the_origin_plus_the_horizon():
     assert valid_until_ns(raw_person(person)) == 15 * FRAME_NS
 
 
-def test_the_volume_is_built_from_the_whole_body_set_when_asked_and_refuses_other_keys():
+def test_the_volume_is_built_from_the_whole_body_set_by_default_and_refuses_other_keys():
     person = forecast_person() | {"safety_radius": np.full((10, 17), 0.5, np.float32)}
-    volume = forecast_volume(raw_person(person), "safety_radius")
+    volume = forecast_volume(raw_person(person))
     thickness = np.array([JOINT_THICKNESS_M[name] for name in CANONICAL_JOINTS])
     np.testing.assert_allclose(volume.joints.radius, 0.5 + np.broadcast_to(thickness, (10, 17)), rtol=1e-6)
     bone_thickness = [BONE_THICKNESS_M[CANONICAL_JOINTS[p], CANONICAL_JOINTS[c]] for p, c in BONES]
@@ -220,3 +222,20 @@ def test_a_bone_lies_in_its_capsule_whenever_its_two_joints_lie_in_their_spheres
     # With the smaller of the two radii some true bone would stick out: the larger one is what makes it hold.
     smaller = np.minimum(radius[:, BONES[:, 0]], radius[:, BONES[:, 1]])
     assert (np.linalg.norm(points - nearest, axis=-1) > smaller + 1e-6).any()
+
+
+def test_the_default_volume_is_the_whole_body_sets_bigger_than_the_per_joint_one():
+    person = forecast_person()
+    whole_body, per_joint = forecast_volume(person), forecast_volume(person, "radius")
+    np.testing.assert_allclose(whole_body.joints.radius - per_joint.joints.radius, 2 * person["radius"], rtol=1e-6)
+    assert (whole_body.bones.radius > per_joint.bones.radius).all()
+    robot = Robot.of(points=[(2.3, 0.0, 1.1)])
+    assert distance(whole_body, robot).min_m < distance(per_joint, robot).min_m
+
+
+def test_a_person_without_the_whole_body_set_is_an_error_naming_the_key_and_the_per_joint_radius():
+    person = {k: v for k, v in forecast_person().items() if k != "safety_radius"}  # an older node's, or another's
+    for sent in (person, raw_person(person)):
+        with pytest.raises(ValueError, match=r"no 'safety_radius'.*radius_key=\"radius\""):
+            forecast_volume(sent)
+        assert forecast_volume(sent, "radius").joints.radius.shape == (10, 17)

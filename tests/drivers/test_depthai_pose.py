@@ -11,13 +11,12 @@ import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import depthai as dai
 import numpy as np
 import pytest
+from fakes import FAKE_ID, SHIPPED, FakeOak, spatial_detections
 
-from skelcast.drivers import depthai_pose
 from skelcast.drivers.base import DriverError, SensorTransform
 from skelcast.drivers.depthai_pose import (
     COCO_KEYPOINTS,
@@ -36,13 +35,12 @@ from skelcast.drivers.settings import USB_SPEED_NAMES, optical_to_level
 from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
 from skelcast.node.assembly import build_driver
 from skelcast.node.cli import main
-from skelcast.node.config import ConfigError, load_config, packaged_config
+from skelcast.node.config import ConfigError, load_config
 
 J = CANONICAL_JOINTS.index
 COCO_LEFT_HIP, COCO_RIGHT_HIP, COCO_NOSE, COCO_LEFT_EAR, COCO_RIGHT_EAR, COCO_LEFT_EYE, COCO_RIGHT_EYE = (
     11, 12, 0, 3, 4, 1, 2)
 NO_DEVICE = not dai.Device.getAllAvailableDevices()
-SHIPPED = packaged_config().driver.depthai  # the shipped config.toml's depthai settings
 
 
 def coco_person(seed, depth_mm=2500.0):
@@ -51,22 +49,6 @@ def coco_person(seed, depth_mm=2500.0):
     xyz = np.column_stack([rng.uniform(-300, 300, COCO_KEYPOINTS), rng.uniform(-800, 800, COCO_KEYPOINTS),
                            depth_mm + rng.uniform(-150, 150, COCO_KEYPOINTS)])
     return xyz, np.full(COCO_KEYPOINTS, 0.9)
-
-
-def spatial_detections(people, timestamp=datetime.timedelta(seconds=10), device_timestamp=None):
-    """A SpatialImgDetections message of `people`, stamped `timestamp` (host-synced) and `device_timestamp` (the
-    device's own clock; default the same)."""
-    message = dai.SpatialImgDetections()
-    detections = []
-    for xyz, confidence in people:
-        detection = dai.SpatialImgDetection()
-        detection.setKeypoints([dai.SpatialKeypoint(0.5, 0.5, 0.0, *p, float(c)) for p, c in zip(xyz, confidence)])
-        detection.confidence = 0.9
-        detections.append(detection)
-    message.detections = detections
-    message.setTimestamp(timestamp)
-    message.setTimestampDevice(timestamp if device_timestamp is None else device_timestamp)
-    return message
 
 
 # --- conversion ----------------------------------------------------------------------------------------
@@ -432,164 +414,7 @@ def test_a_device_that_cannot_be_opened_is_counted_and_retried(monkeypatch):
     assert not reader.is_alive() and driver.health().state == "stopped"
 
 
-# --- the device side on fakes of dai.Device and dai.Pipeline ------------------------------------------
-
-FAKE_ID = "18443010C1E4F1BB00"
-
-
-class FakeArchive:
-    def __init__(self, platforms):
-        self.platforms = list(platforms)
-
-    def getSupportedPlatforms(self):
-        return self.platforms
-
-
-class FakeQueue:
-    """A detections queue that plays `script` (messages, or exceptions to raise), then calls `when_done`;
-    `before_each(item)` is called before each item is handed over."""
-
-    def __init__(self, script, when_done, before_each):
-        self.script, self.when_done, self.before_each = list(script), when_done, before_each
-
-    def get(self, timeout):
-        if not self.script:
-            self.when_done()
-            return None
-        item = self.script.pop(0)
-        self.before_each(item)
-        if isinstance(item, BaseException):
-            raise item
-        return item
-
-
-class FakeNode:
-    """A node of any kind the driver creates: it records its build() and fails it as depthai would."""
-
-    def __init__(self, pipeline, kind):
-        self.pipeline, self.kind, self.built, self.confidence = pipeline, kind, None, None
-        self.input = SimpleNamespace(setBlocking=lambda blocking: None)
-        self.spatialLocationCalculator = SimpleNamespace(initialConfig=dai.SpatialLocationCalculatorConfig())
-        self.out = SimpleNamespace(createOutputQueue=lambda maxSize, blocking: pipeline.queue)
-
-    def build(self, *args, **kwargs):
-        self.built = (args, kwargs)
-        oak = self.pipeline.device.oak
-        if self.kind == "Camera" and args[0] not in oak.cameras:
-            raise RuntimeError("Camera socket not found on the connected device")
-        if self.kind == "StereoDepth" and not oak.stereo_pairs:
-            raise RuntimeError("Device OAK-1 (OAK-1) does not have stereo pair available")
-        if self.kind == "SpatialDetectionNetwork" and oak.platform not in args[2].getSupportedPlatforms():
-            raise RuntimeError("the NN archive has no model for this platform")
-        return self
-
-    def setConfidenceThreshold(self, confidence):
-        self.confidence = confidence
-
-
-class FakePipeline:
-    def __init__(self, device):
-        self.device, self.nodes, self.started = device, {}, False
-        oak = device.oak
-        self.queue = FakeQueue(oak.connections.pop(0) if oak.connections else [], oak.driver.stop, oak.before_each)
-        oak.pipelines.append(self)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def create(self, kind):
-        self.nodes[kind.__name__] = FakeNode(self, kind.__name__)
-        return self.nodes[kind.__name__]
-
-    def start(self):
-        self.started = True
-
-    def isRunning(self):
-        return True
-
-
-class FakeDevice:
-    def __init__(self, oak, info, usb_speed):
-        self.oak, self.info = oak, info
-        self.opened = {"usb_speed": usb_speed, "reconnection_attempts": None, "ir_projector": None}
-        oak.opened.append(self.opened)
-        if len(oak.opened) > oak.max_opens:  # retried for ever: stop, so that the test ends and fails
-            oak.driver.stop()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def setMaxReconnectionAttempts(self, attempts):
-        self.opened["reconnection_attempts"] = attempts
-
-    def getDeviceId(self):
-        return self.info.getDeviceId()
-
-    def getDeviceName(self):
-        return "OAK-D"
-
-    def getPlatform(self):
-        return self.oak.platform
-
-    def getPlatformAsString(self):
-        return self.oak.platform.name
-
-    def getConnectedCameras(self):
-        return self.oak.cameras
-
-    def getAvailableStereoPairs(self):
-        return self.oak.stereo_pairs
-
-    def getIrDrivers(self):
-        return self.oak.ir_drivers
-
-    def setIrLaserDotProjectorIntensity(self, intensity):
-        self.opened["ir_projector"] = intensity
-        return True
-
-
-class FakeOak:
-    """One attached OAK device behind fakes of dai.Device and dai.Pipeline. Each connection's detections
-    queue plays the next script of `connections`; when it runs out the driver is stopped. `opened` records
-    each open (the USB speed asked for, depthai's reconnection attempts, the IR projector intensity set).
-    The model resolves to an archive for `archive_platforms`; None leaves resolve_model as it is. `before_each` is
-    called with each item of a script before the queue hands it over."""
-
-    def __init__(self, monkeypatch, connections=(), archive_platforms=(dai.Platform.RVC2,), stereo=True,
-                 colour=True, ir_projector=False, max_opens=4, before_each=lambda item: None):
-        self.connections, self.platform, self.max_opens = [list(c) for c in connections], dai.Platform.RVC2, max_opens
-        self.before_each = before_each
-        self.stereo_pairs = [dai.StereoPair()] if stereo else []
-        self.cameras = [dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C]
-        if colour:
-            self.cameras.insert(0, dai.CameraBoardSocket.CAM_A)
-        self.ir_drivers = [("LM3644", 2, 0x63)] if ir_projector else []
-        self.opened, self.pipelines, self.driver = [], [], None
-        oak = self
-
-        class Device(FakeDevice):
-            def __init__(self, info, usb_speed):
-                super().__init__(oak, info, usb_speed)
-
-            @staticmethod
-            def getAllAvailableDevices():
-                return [dai.DeviceInfo(FAKE_ID)]
-
-        monkeypatch.setattr(dai, "Device", Device)
-        monkeypatch.setattr(dai, "Pipeline", FakePipeline)
-        if archive_platforms is not None:
-            archive = FakeArchive(archive_platforms)
-            monkeypatch.setattr(depthai_pose, "resolve_model", lambda model, platform: archive)
-
-    def run(self, settings=None):
-        self.driver = DepthAIPoseDriver(settings or SHIPPED, reconnect_s=(0.001, 0.002))
-        return list(self.driver.frames())
+# --- the device side on fakes of dai.Device and dai.Pipeline (tests/drivers/fakes.py) --------------------
 
 
 @pytest.mark.parametrize("version, ok", [

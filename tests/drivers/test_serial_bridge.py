@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import Pty
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -148,30 +149,6 @@ def test_frames_with_too_few_joints_are_each_counted_and_stay_counted():
 
 
 # --- real pseudo-terminals --------------------------------------------------------------------------------
-
-class Pty:
-    """A pseudo-terminal pair: bytes written to `master` arrive on the serial port at `path`."""
-
-    def __init__(self, link=None):
-        # The slave stays open here too: a master reads EIO while no slave is open.
-        self.master, self._slave = os.openpty()
-        self.slave_name = os.ttyname(self._slave)
-        self.path = self.slave_name
-        if link is not None:
-            if os.path.lexists(link):
-                os.remove(link)
-            os.symlink(self.slave_name, link)
-            self.path = str(link)
-
-    def write_paced(self, data, baud):
-        for i in range(0, len(data), 64):
-            os.write(self.master, data[i:i + 64])
-            time.sleep(64 * BITS_PER_BYTE / baud)
-
-    def close(self):
-        os.close(self.master)
-        os.close(self._slave)
-
 
 def collect(driver, count, timeout_s=20):
     frames, done = [], threading.Event()
@@ -360,18 +337,21 @@ def test_record_captures_a_serial_bridge(tmp_path, shipped_config, skelcast):
     bridge, out = Pty(), tmp_path / "bridge.mcap"
     recorder = skelcast.start("record", "--config", shipped_config(), "--driver", "serial", "--port", bridge.path,
                               "--seconds", "1.5", "--out", out)
-    try:
-        time.sleep(1.0)  # the recorder opens the port
-        for k in range(60):
-            os.write(bridge.master, encode_skeleton(k, 40_000 * k, pose(k)))
+    sent = 0
+    try:  # the bridge streams until the recorder has recorded its 1.5 s, however long it takes to start
+        while recorder.poll() is None and sent < 1000:
+            os.write(bridge.master, encode_skeleton(sent, 40_000 * sent, pose(sent)))
+            sent += 1
             time.sleep(0.04)
         assert recorder.wait(timeout=10) == 0, skelcast.output(recorder)
     finally:
         skelcast.close()
         bridge.close()
     frames = list(read_recording(out))
-    assert 20 <= len(frames) <= 60 and frames[0].source.startswith("serial:")
-    np.testing.assert_array_equal(frames[0].positions, pose(0))  # identity sensor transform
+    assert 20 <= len(frames) <= sent and frames[0].source.startswith("serial:")
+    first = next(k for k in range(sent) if np.array_equal(frames[0].positions, pose(k)))  # identity transform
+    for k, frame in enumerate(frames[:20], start=first):  # then every frame as sent, none lost
+        np.testing.assert_array_equal(frame.positions, pose(k))
 
 
 def test_lost_frames_reach_the_status_message(tmp_path):

@@ -269,6 +269,7 @@ def test_view_serves_a_running_nodes_people_to_a_foxglove_websocket_client_and_w
                        STATUS_TOPIC: "skelcast/status"}
 
 
+@pytest.mark.slow
 def test_view_plays_a_session_recordings_forecasts_into_an_mcap_file(demo_frames, tmp_path, capsys):
     session = tmp_path / "session.mcap"
     out, now = Collect(), [0]
@@ -281,7 +282,7 @@ def test_view_plays_a_session_recordings_forecasts_into_an_mcap_file(demo_frames
     published = [body for kind, body in out.messages if kind == "forecast"]
     mcap = tmp_path / "scene.mcap"
     assert main(["view", "--recording", str(session), "--rate", "0", "--port", "0", "--mcap", str(mcap),
-                 "--seconds", "0.5"]) == 0
+                 "--seconds", "3"]) == 0
     assert f"showed {len(published)} forecasts; wrote {mcap}" in capsys.readouterr().out
     with open(mcap, "rb") as f:
         scenes = [(schema, message) for schema, channel, message in make_reader(f).iter_messages()

@@ -7,8 +7,8 @@ import threading
 from pathlib import Path
 
 from skelcast.node.cli.common import CONFIG_HELP, CommandError, add_command
-from skelcast.node.client.geometry import Robot
-from skelcast.node.client.separation import RobotStop, robot_geometry, watch
+from skelcast.node.client.geometry import MissingRadiusError, Robot
+from skelcast.node.client.separation import WHOLE_BODY, RobotStop, robot_geometry, watch
 from skelcast.node.config import ConfigError, default_config_path, load_config
 from skelcast.node.signals import PROCESS_SIGNALS
 
@@ -41,20 +41,36 @@ def robot_stop_and_geometry(args: argparse.Namespace) -> tuple[RobotStop, Robot,
     return RobotStop(**vars(load_config(args.config).separation)), robot, text
 
 
+def radius_key(args: argparse.Namespace) -> str:
+    """The radius a command's forecast volumes are built from: the whole-body set unless --per-joint-radius."""
+    return "radius" if args.per_joint_radius else WHOLE_BODY
+
+
+def without_whole_body_set(exc: MissingRadiusError) -> CommandError:
+    """The CommandError of a forecast that lacks the whole-body set, naming the flag that does without it."""
+    return CommandError(f"{exc}; --per-joint-radius uses the per-joint radius")
+
+
 def cmd_separation(args: argparse.Namespace) -> int:
     """Speed and separation monitoring (ISO/TS 15066): for every forecast, each person's least distance from the
     robot over the horizon and the protective separation distance, with the human's travel from the forecast and
-    at the ISO 13855 speed (1.6 m/s); robot figures from the config's [separation]."""
+    at the ISO 13855 speed (1.6 m/s); robot figures from the config's [separation]. The forecast volume is the
+    whole-body set's, its miss rate read from the node's meta, unless --per-joint-radius."""
     robot_stop, robot, _ = robot_stop_and_geometry(args)
-    watch(args.endpoint, robot, robot_stop, args.json, count=args.count, timeout_s=args.timeout)
+    try:
+        watch(args.endpoint, robot, robot_stop, args.json, count=args.count, timeout_s=args.timeout,
+              radius_key=radius_key(args))
+    except MissingRadiusError as exc:
+        raise without_whole_body_set(exc) from None
     return 0
 
 
 def cmd_view(args: argparse.Namespace) -> int:
     """A live 3D view in Foxglove: a Foxglove WebSocket server showing, in the world frame, each person's observed
-    skeleton, forecast (fading with the step) and forecast volume, the robot with its distances (--robot, --link;
-    figures from the config's [separation]) and the node's status; from a running node, or a session recording's
-    forecasts (--recording). --mcap also writes what it shows to an MCAP file Foxglove opens."""
+    skeleton, forecast (fading with the step) and forecast volume (the whole-body set unless --per-joint-radius),
+    the robot with its distances (--robot, --link; figures from the config's [separation]) and the node's status;
+    from a running node, or a session recording's forecasts (--recording). --mcap also writes what it shows to an
+    MCAP file Foxglove opens."""
     from skelcast.node.client.view import serve_view
 
     if args.rate < 0:
@@ -63,8 +79,11 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.robot or args.link:
         robot_stop, robot, text = robot_stop_and_geometry(args)
         log.info("robot: %s", text)
-    count = serve_view(args.host, args.port, args.mcap, robot, robot_stop, args.endpoint, args.timeout,
-                       args.recording, args.rate, args.seconds)
+    try:
+        count = serve_view(args.host, args.port, args.mcap, robot, robot_stop, args.endpoint, args.timeout,
+                           args.recording, args.rate, args.seconds, radius_key(args))
+    except MissingRadiusError as exc:
+        raise without_whole_body_set(exc) from None
     print(f"showed {count} forecasts" + (f"; wrote {args.mcap}" if args.mcap else ""))
     return 0
 
@@ -91,7 +110,7 @@ def cmd_ros2(args: argparse.Namespace) -> int:
 
 
 def robot_options(parser: argparse.ArgumentParser) -> None:
-    """--robot, --link and --config of a separation command."""
+    """--robot, --link, --config and --per-joint-radius of a separation command."""
     parser.add_argument("--robot", type=float, nargs="+", metavar="X Y Z",
                         help="robot points, world frame metres (x y z, repeated for more points)")
     parser.add_argument("--link", type=float, nargs=7, action="append",
@@ -99,6 +118,9 @@ def robot_options(parser: argparse.ArgumentParser) -> None:
                         help="a robot link as a capsule from (X0, Y0, Z0) to (X1, Y1, Z1) of radius R metres; "
                              "repeatable")
     parser.add_argument("--config", help="config giving [separation]" + CONFIG_HELP)
+    parser.add_argument("--per-joint-radius", action="store_true",
+                        help="forecast volumes from each joint's radius (about 95 %% joint by joint) instead of the "
+                             "whole-body set (safety_radius: the whole person inside with 1 - meta's miss_rate)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

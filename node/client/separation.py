@@ -4,14 +4,17 @@ For every forecast message and every person in it, with the robot's geometry (no
 its stopping figures (config.toml [separation], `RobotStop`):
 
 - the least distance from the robot to the person's forecast volume (node/client/geometry.py) over the horizon,
-  and the step where it is least; and the current separation S, the distance to the body at the origin;
+  and the step where it is least; and the current separation S, the distance to the body at the origin. The
+  volume is the whole-body set's (`safety_radius`) unless `radius_key="radius"` asks for the per-joint radius
+  (`skelcast separation --per-joint-radius`); `watch` reads the miss rate the whole-body set is made for from
+  the node's `meta` message and says it once it is known;
 - the protective separation distance of ISO/TS 15066, S_p = S_h + S_r + S_s + C + Z_d + Z_r, where
   S_r = v_r T_r is the robot's travel during its reaction time T_r, S_s its stopping distance, C the
   intrusion distance (ISO 13855), Z_d and Z_r the position uncertainties of the human sensing and of the
   robot; and S_h the human's travel toward the robot during T_r + T_s (T_s the stopping time), two ways:
   - from the forecast: S_h = max(0, S - min_k d_k) over the forecast steps k that cover T_r + T_s (step k
     is at (k + 1) dt, dt = 40 ms; the steps up to the first at or after T_r + T_s), d_k the distance
-    to the forecast volume of step k (the published radius and body thickness included). Where
+    to the forecast volume of step k (its radius and the body thickness included). Where
     T_r + T_s is longer than the horizon (H dt = 0.4 s) the person is taken to approach at the ISO 13855
     speed for the rest: S_h = max(0, S - min_k d_k) + 1.6 m/s x (T_r + T_s - H dt);
   - with the standard's constant approach speed (ISO 13855, whole-body approach): S_h = 1.6 m/s x (T_r + T_s).
@@ -19,7 +22,9 @@ its stopping figures (config.toml [separation], `RobotStop`):
 """
 
 import json
+import logging
 import math
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -30,6 +35,9 @@ from skelcast.node.client.clients import subscribe
 from skelcast.node.client.geometry import Robot, body_volume, distance, forecast_volume, valid_until_ns
 
 ISO13855_SPEED_M_S = 1.6  # ISO 13855's whole-body approach speed
+WHOLE_BODY = "safety_radius"  # the radius key of the whole-body set (node/client/geometry.py RADIUS_KEYS)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -119,10 +127,12 @@ class Separation:
                 f"{', STOP' if self.stop_iso13855 else ''})")
 
 
-def assess(person: Mapping[str, Any], robot: Robot, robot_stop: RobotStop, dt_s: float) -> Separation:
-    """The Separation of one person map (decoded or raw msgpack) from `robot` (node/client/geometry.py Robot)."""
+def assess(person: Mapping[str, Any], robot: Robot, robot_stop: RobotStop, dt_s: float,
+           radius_key: str = WHOLE_BODY) -> Separation:
+    """The Separation of one person map (decoded or raw msgpack) from `robot` (node/client/geometry.py Robot), its
+    forecast volume inflated by `radius_key` (geometry.py forecast_volume)."""
     current = distance(body_volume(person), robot).min_m
-    ahead = distance(forecast_volume(person), robot)
+    ahead = distance(forecast_volume(person, radius_key), robot)
     travel = forecast_travel(current, ahead.per_step, robot_stop.response_s, dt_s)
     protective = robot_stop.protective_distance(travel)
     iso = robot_stop.protective_distance(robot_stop.iso13855_travel())
@@ -131,28 +141,57 @@ def assess(person: Mapping[str, Any], robot: Robot, robot_stop: RobotStop, dt_s:
                       iso, current < protective, current < iso)
 
 
-def assess_forecast(body: Mapping[str, Any], robot: Robot, robot_stop: RobotStop) -> list[Separation]:
-    """[Separation] of every person in a forecast message's body."""
-    return [assess(person, robot, robot_stop, body["dt_s"]) for person in body["people"]]
+def assess_forecast(body: Mapping[str, Any], robot: Robot, robot_stop: RobotStop,
+                    radius_key: str = WHOLE_BODY) -> list[Separation]:
+    """[Separation] of every person in a forecast message's body, with `radius_key` (as `assess`)."""
+    return [assess(person, robot, robot_stop, body["dt_s"], radius_key) for person in body["people"]]
 
 
 def watch(endpoint: str, robot: Robot, robot_stop: RobotStop, as_json: bool = False, count: int = 0,
-          timeout_s: float = 5.0, write: Callable[[str], Any] = print) -> None:
-    """For `count` forecasts (0 = for ever, newest only), write each person's Separation: a line, or JSON."""
-    subscriber = subscribe(endpoint, "forecast")
+          timeout_s: float = 5.0, write: Callable[[str], Any] = print, radius_key: str = WHOLE_BODY) -> None:
+    """For `count` forecasts (0 = for ever, newest only), write each person's Separation: a line, or JSON with
+    `miss_rate`. With the whole-body set, the miss rate it is made for comes from the node's meta (sent with each
+    status): said once known (JSON: null until then), or said unknown when no meta came within `timeout_s`; with
+    the per-joint radius there is none (null)."""
+    forecasts = subscribe(endpoint, "forecast")
+    metas = subscribe(endpoint, "meta") if radius_key == WHOLE_BODY else None
+    miss_rate, meta_deadline = None, time.monotonic() + timeout_s
+    if metas is None:
+        write_note(write, as_json, "per-joint radius: each joint at each step inside with about 95 %, the whole "
+                                   "person less often; no miss rate")
     try:
         for _ in range(count) if count else iter(int, 1):
-            message = subscriber.receive(timeout_s=timeout_s)
+            message = forecasts.receive(timeout_s=timeout_s)
             if message is None:
                 raise TimeoutError(f"no forecast from {endpoint} within {timeout_s} s")
+            if metas is not None:
+                while (meta := metas.receive(timeout_s=0)) is not None:
+                    if meta[1].get("miss_rate", miss_rate) != miss_rate:  # an older node's meta has none
+                        miss_rate = meta[1]["miss_rate"]
+                        write_note(write, as_json, f"whole-body set: protects to a miss rate of {miss_rate:g} (the "
+                                                   "node's meta)")
+                if miss_rate is None and meta_deadline is not None and time.monotonic() > meta_deadline:
+                    write_note(write, as_json, f"whole-body set: no meta from {endpoint} within {timeout_s:g} s, so "
+                                               "the miss rate it protects to is unknown")
+                    meta_deadline = None  # said once
             _, body = message
-            separations = assess_forecast(body, robot, robot_stop)
+            separations = assess_forecast(body, robot, robot_stop, radius_key)
             if as_json:
                 for separation in separations:
-                    write(json.dumps(asdict(separation)))
+                    write(json.dumps(asdict(separation) | {"miss_rate": miss_rate}))
             else:
                 write(f"forecast seq {body['seq']} origin {body['origin_ns']} ns, {len(separations)} people")
                 for separation in separations:
                     write(f"  {separation}")
     finally:
-        subscriber.close()
+        forecasts.close()
+        if metas is not None:
+            metas.close()
+
+
+def write_note(write: Callable[[str], Any], as_json: bool, note: str) -> None:
+    """A note on the radius used: a line of the text output; in JSON, where every line is an object, a log line."""
+    if as_json:
+        log.info(note)
+    else:
+        write(note)

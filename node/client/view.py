@@ -7,8 +7,8 @@ What is drawn, in the world frame (x forward, y left, z up, metres), from each f
 - `person/<id>/forecast`: one line skeleton per forecast step, fading from the first step to the last (grey
   while the track is coasting: its forecast is out of date);
 - `person/<id>/volume`: what node/client/geometry.py's `forecast_volume` says the person may occupy, per step a sphere
-  per joint and a cylinder per bone's capsule (the published radius plus the body's thickness), fading the same
-  way;
+  per joint and a cylinder per bone's capsule (the whole-body set's `safety_radius`, or with `--per-joint-radius`
+  the per-joint `radius`, plus the body's thickness), fading the same way;
 - with a robot (`--robot`, `--link`), `robot`: points as small spheres, links as cylinders with spherical ends,
   red while speed and separation monitoring would stop it; and `robot/distance`, per person the current
   distance and the forecast's least over the horizon (node/client/separation.py `assess`).
@@ -64,7 +64,7 @@ from skelcast.model.data.recording import RecordingError, load_recording
 from skelcast.model.runtime.wire import WireError
 from skelcast.node.client.clients import subscribe
 from skelcast.node.client.geometry import BONES, Robot, forecast_volume, person_array
-from skelcast.node.client.separation import RobotStop, assess
+from skelcast.node.client.separation import WHOLE_BODY, RobotStop, assess
 from skelcast.node.messages import FRAME_ID
 from skelcast.node.protocol import decode, topic_prefix
 
@@ -158,8 +158,8 @@ def person_ids(track_id):
     return [f"person/{track_id}", f"person/{track_id}/forecast", f"person/{track_id}/volume"]
 
 
-def person_entities(person, stamp_ns):
-    """The three SceneEntities of one person map of a decoded forecast message."""
+def person_entities(person, stamp_ns, radius_key=WHOLE_BODY):
+    """The three SceneEntities of one person map of a decoded forecast message, its volume from `radius_key`."""
     observed, imputed = person_array(person, "observed"), person_array(person, "imputed").astype(bool)
     forecast = person_array(person, "forecast")
     horizon = len(forecast)
@@ -173,7 +173,7 @@ def person_entities(person, stamp_ns):
     rgb = FORECAST if person["state"] == "tracked" else OUT_OF_DATE
     steps = [skeleton_lines(pose, rgb, FORECAST_ALPHA * step_alpha(k, horizon), FORECAST_LINE_M)
              for k, pose in enumerate(forecast)]
-    volume = forecast_volume(person)
+    volume = forecast_volume(person, radius_key)
     spheres, cylinders = [], []
     for k in range(horizon):  # the bones' cylinders end inside the joints' spheres: together, the capsules
         alpha = VOLUME_ALPHA * step_alpha(k, horizon)
@@ -212,20 +212,21 @@ def robot_entities(robot, separations, stamp_ns):
                         lifetime=Duration.from_secs(ENTITY_LIFETIME_S))]
 
 
-def scene_update(body, stamp_ns, robot=None, robot_stop=None):
+def scene_update(body, stamp_ns, robot=None, robot_stop=None, radius_key=WHOLE_BODY):
     """The SceneUpdate of one forecast message's body (node/protocol.py decode's), stamped `stamp_ns`: the people's
     entities (a `lost` one's deleted instead) and, with a robot (node/client/geometry.py Robot, and its RobotStop), the
-    robot's."""
+    robot's; the forecast volumes and distances from `radius_key` (geometry.py forecast_volume)."""
     entities, deletions = [], []
     for person in body["people"]:
         if person["state"] == "lost":
             deletions += [SceneEntityDeletion(timestamp=timestamp(stamp_ns), id=entity_id)
                           for entity_id in person_ids(person["track_id"])]
         else:
-            entities += person_entities(person, stamp_ns)
+            entities += person_entities(person, stamp_ns, radius_key)
     if robot is not None:
         present = [p for p in body["people"] if p["state"] != "lost"]
-        entities += robot_entities(robot, [assess(p, robot, robot_stop, body["dt_s"]) for p in present], stamp_ns)
+        entities += robot_entities(robot, [assess(p, robot, robot_stop, body["dt_s"], radius_key) for p in present],
+                                   stamp_ns)
     return SceneUpdate(entities=entities, deletions=deletions)
 
 
@@ -252,8 +253,8 @@ def plain_json(value):
 class View:
     """The Foxglove channels of one view, logging to a WebSocket server and optionally an MCAP file."""
 
-    def __init__(self, host, port, mcap_path=None, robot=None, robot_stop=None):
-        self.robot, self.robot_stop = robot, robot_stop
+    def __init__(self, host, port, mcap_path=None, robot=None, robot_stop=None, radius_key=WHOLE_BODY):
+        self.robot, self.robot_stop, self.radius_key = robot, robot_stop, radius_key
         self._context = foxglove.Context()  # its own, not the SDK's global one: nothing else logs into this view
         try:
             self.server = foxglove.start_server(name="skelcast", host=host, port=port, context=self._context)
@@ -276,7 +277,8 @@ class View:
         """Log one message of the node (a forecast or a status), stamped `stamp_ns`."""
         stamp_ns = int(stamp_ns)
         if kind == "forecast":
-            self._scene.log(scene_update(body, stamp_ns, self.robot, self.robot_stop), log_time=stamp_ns)
+            self._scene.log(scene_update(body, stamp_ns, self.robot, self.robot_stop, self.radius_key),
+                            log_time=stamp_ns)
             self._transforms.log(frame_transforms(body, stamp_ns), log_time=stamp_ns)
             self.shown += 1
         elif kind == "status":
@@ -365,15 +367,16 @@ def run_view(view, messages, stop, seconds=None):
 
 def serve_view(host: str, port: int, mcap_path: Path | None = None, robot: Robot | None = None,
                robot_stop: RobotStop | None = None, endpoint: str | None = None, timeout_s: float = 5.0,
-               recording: Path | None = None, rate: float = 1.0, seconds: float | None = None) -> int:
+               recording: Path | None = None, rate: float = 1.0, seconds: float | None = None,
+               radius_key: str = WHOLE_BODY) -> int:
     """`skelcast view`: a View on `host`:`port` (and `mcap_path`) serving the forecasts of a session recording
-    (paced at `rate` times the recorded pace) or of the node at `endpoint`, until SIGINT or SIGTERM or `seconds`.
-    The number of forecasts shown."""
+    (paced at `rate` times the recorded pace) or of the node at `endpoint`, until SIGINT or SIGTERM or `seconds`,
+    its forecast volumes from `radius_key`. The number of forecasts shown."""
     recorded = recorded_forecasts(recording) if recording else None  # a bad file fails before serving
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    view = View(host, port, mcap_path, robot, robot_stop)
+    view = View(host, port, mcap_path, robot, robot_stop, radius_key)
     log.info("Foxglove WebSocket server on %s (in Foxglove: Open connection, Foxglove WebSocket, this URL)", view.url)
     try:
         messages = paced(recorded, rate, stop) if recorded else node_messages(endpoint, timeout_s, stop)

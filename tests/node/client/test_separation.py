@@ -1,7 +1,10 @@
 """node/client/separation.py (`skelcast separation`, subscribed to a running node) and node/checks/separation.py
 (`skelcast separation-check`, clips replayed through the node)."""
 
+import itertools
 import json
+import threading
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,10 +17,18 @@ from skelcast.node.checks.separation import check_clip
 from skelcast.node.checks.separation_picture import render_scene
 from skelcast.node.cli import main
 from skelcast.node.client.geometry import Robot
-from skelcast.node.client.separation import ISO13855_SPEED_M_S, RobotStop, assess, forecast_travel, robot_geometry
+from skelcast.node.client.separation import (
+    ISO13855_SPEED_M_S,
+    RobotStop,
+    assess,
+    forecast_travel,
+    robot_geometry,
+    watch,
+)
 from skelcast.node.config import ConfigError, load_config
 from skelcast.node.forecaster import PositionsForecaster
-from skelcast.node.messages import Person, wire_map
+from skelcast.node.messages import Forecast, Person, wire_map
+from skelcast.node.transport import Publisher
 
 REPO = Path(__file__).resolve().parents[3]
 CONSTANT_VELOCITY = REPO / "model" / "weights" / "constant_velocity_xyz.onnx"
@@ -47,21 +58,25 @@ def test_forecast_travel_covers_the_response_time_and_goes_on_at_the_iso_speed_p
     assert forecast_travel(1.0, per_step, 0.2, 0.04) == 0.0  # receding: no travel toward the robot
 
 
-def moving_person(pose, speed_m_s, radius_m=0.0, steps=10):
-    """A person map whose forecast moves `pose` along +x at `speed_m_s`, every joint's radius `radius_m`."""
+def moving_person(pose, speed_m_s, radius_m=0.0, safety_radius_m=0.0, steps=10):
+    """A person map whose forecast moves `pose` along +x at `speed_m_s`, every joint's radius `radius_m` and its
+    whole-body set `safety_radius_m`."""
     ahead = (np.arange(1, steps + 1) * FRAME_NS / 1e9 * speed_m_s)[:, None, None] * np.array([1.0, 0, 0])
     return wire_map(Person(track_id=7, state="tracked", last_seen_ns=FRAME_NS, observed=pose,
                            confidence=np.ones(17, np.float32), imputed=np.zeros(17, bool),
                            forecast=(pose + ahead).astype(np.float32),
-                           radius=np.full((steps, 17), radius_m, np.float32), origin_ns=FRAME_NS))
+                           radius=np.full((steps, 17), radius_m, np.float32), origin_ns=FRAME_NS,
+                           safety_radius=np.full((steps, 17), safety_radius_m, np.float32)))
 
 
 def test_a_person_forecast_to_walk_at_the_robot_travels_speed_times_response_plus_the_radius(demo_frames):
     pose = demo_frames[0].positions
-    walking = assess(moving_person(pose, 1.0, radius_m=0.05), FAR_AHEAD, STOP, 0.04)
-    assert walking.human_travel_m == pytest.approx(1.0 * 0.4 + 0.05, abs=1e-3)
+    person = moving_person(pose, 1.0, radius_m=0.05, safety_radius_m=0.15)
+    walking = assess(person, FAR_AHEAD, STOP, 0.04)  # the whole-body set
+    assert walking.human_travel_m == pytest.approx(1.0 * 0.4 + 0.15, abs=1e-3)
     assert walking.min_distance_step == 9 and walking.min_distance_m == pytest.approx(
-        walking.current_distance_m - 0.45, abs=1e-3)
+        walking.current_distance_m - 0.55, abs=1e-3)
+    assert assess(person, FAR_AHEAD, STOP, 0.04, "radius").human_travel_m == pytest.approx(1.0 * 0.4 + 0.05, abs=1e-3)
     assert walking.protective_distance_m == pytest.approx(STOP.protective_distance(walking.human_travel_m))
     assert walking.protective_distance_iso13855_m == pytest.approx(STOP.protective_distance(0.64))
     assert walking.valid_until_ns == FRAME_NS * 11 and not walking.stop
@@ -120,6 +135,48 @@ def test_separation_check_command_prints_both_protective_distances(demo_frames, 
     assert (tmp_path / "scene.png").is_file()
 
 
+@contextmanager
+def forecasts_only(person):
+    """A sender of forecasts of `person` every 10 ms and nothing else (no meta, no status), like another node's or
+    an older one's; yields its endpoint."""
+    publisher, stop = Publisher("tcp://127.0.0.1:*"), threading.Event()
+
+    def send_forecasts():
+        for seq in itertools.count():
+            publisher.send(Forecast(origin_ns=FRAME_NS, seq=seq, publish_ns=0, session="s", source="test", horizon=10,
+                                    model={"name": "m", "sha256": "0"}, people=[person]).encode())
+            if stop.wait(0.01):
+                return
+
+    sender = threading.Thread(target=send_forecasts)
+    sender.start()
+    try:
+        yield publisher.endpoint
+    finally:
+        stop.set()
+        sender.join()
+        publisher.close()
+
+
+def test_separation_says_the_miss_rate_is_unknown_when_no_meta_comes(demo_frames):
+    lines, rows = [], []
+    with forecasts_only(moving_person(demo_frames[0].positions, 0.0, safety_radius_m=0.15)) as endpoint:
+        watch(endpoint, FAR_AHEAD, STOP, count=40, timeout_s=0.2, write=lines.append)
+        watch(endpoint, FAR_AHEAD, STOP, as_json=True, count=3, timeout_s=0.2, write=rows.append)
+    note = f"whole-body set: no meta from {endpoint} within 0.2 s, so the miss rate it protects to is unknown"
+    assert lines.count(note) == 1 and not any("protects to a miss rate" in line for line in lines)
+    assert [json.loads(row)["miss_rate"] for row in rows] == [None] * 3
+
+
+def test_separation_of_forecasts_without_the_whole_body_set_names_the_per_joint_flag(demo_frames, caplog, capsys):
+    person = {k: v for k, v in moving_person(demo_frames[0].positions, 0.0).items() if k != "safety_radius"}
+    with forecasts_only(person) as endpoint:
+        command = ["separation", "--endpoint", endpoint, "--robot", "100", "0", "1", "--count", "1"]
+        assert main(command) == 2
+        assert "no 'safety_radius'" in caplog.text and "--per-joint-radius uses the per-joint radius" in caplog.text
+        assert main([*command, "--per-joint-radius"]) == 0 and "track 7 tracked" in capsys.readouterr().out
+
+
 @pytest.fixture
 def running_node(shipped_config, free_endpoint, skelcast):
     """`skelcast run` of the shipped config (the demo clip, looping) on a free port; (endpoint, config)."""
@@ -132,11 +189,14 @@ def running_node(shipped_config, free_endpoint, skelcast):
 def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_node(running_node, skelcast):
     endpoint, config = running_node
     done = skelcast.run("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1",
-                        "--link", "1", "0", "1", "1", "0.5", "1.5", "0.05", "--json", "--count", "5",
+                        "--link", "1", "0", "1", "1", "0.5", "1.5", "0.05", "--json", "--count", "60",
                         "--timeout", "20")
     assert done.returncode == 0, done.stderr
     rows = [json.loads(line) for line in done.stdout.splitlines()]
-    assert len(rows) >= 5  # one person per forecast in the demo clip
+    assert len(rows) >= 60  # one person per forecast in the demo clip
+    # the whole-body set's miss rate, from the node's meta (once a second): unknown (null) only until it came
+    known = [row["miss_rate"] for row in rows if row["miss_rate"] is not None]
+    assert known and set(known) == {load_config(config).safety.miss_rate} and rows[-1]["miss_rate"] is not None
     stop = RobotStop(**vars(load_config(config).separation))
     for row in rows:
         assert {"track_id", "origin_ns", "min_distance_m", "min_distance_step", "protective_distance_m",
@@ -147,8 +207,22 @@ def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_
         assert row["protective_distance_m"] == pytest.approx(stop.protective_distance(row["human_travel_m"]))
         assert row["protective_distance_iso13855_m"] == pytest.approx(stop.protective_distance(1.6 * 0.4))
     text = skelcast.run("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1",
-                        "--count", "1", "--timeout", "20")
+                        "--count", "60", "--timeout", "20")
     assert text.returncode == 0 and "protective distance" in text.stdout and "(ISO 13855 1.6 m/s" in text.stdout
+    assert text.stdout.count("whole-body set: protects to a miss rate of 0.001 (the node's meta)") == 1
+
+
+@pytest.mark.slow
+def test_separation_with_the_per_joint_radius_has_no_miss_rate(running_node, skelcast):
+    endpoint, config = running_node
+    common = ("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1", "--count", "3",
+              "--timeout", "20", "--per-joint-radius")
+    done = skelcast.run(*common, "--json")
+    assert done.returncode == 0, done.stderr
+    assert [json.loads(line)["miss_rate"] for line in done.stdout.splitlines()] == [None] * 3
+    text = skelcast.run(*common)
+    assert text.returncode == 0 and text.stdout.startswith("per-joint radius: each joint at each step inside with "
+                                                           "about 95 %") and "miss rate of" not in text.stdout
 
 
 @pytest.mark.slow

@@ -108,7 +108,7 @@ def test_a_tracked_person_is_its_skeleton_fading_forecast_volume_and_label(node_
     alphas = [step.color.a for step in steps]
     assert np.all(np.diff(alphas) < 0) and alphas[-1] == pytest.approx(0.2 * alphas[0])
 
-    volume, shapes = scene["person/0/volume"], forecast_volume(person)
+    volume, shapes = scene["person/0/volume"], forecast_volume(person, "safety_radius")  # the whole-body set
     assert len(volume.spheres) == 10 * 17 and len(volume.cylinders) == 10 * 16
     np.testing.assert_allclose([s.size.x for s in volume.spheres], 2 * shapes.joints.radius.ravel(), rtol=1e-6)
     np.testing.assert_allclose([c.size.x for c in volume.cylinders], 2 * shapes.bones.radius.ravel(), rtol=1e-6)
@@ -125,18 +125,32 @@ def test_a_tracked_person_is_its_skeleton_fading_forecast_volume_and_label(node_
     assert np.all(np.diff([s.color.a for s in volume.spheres[::17]]) < 0)  # each step's first joint
 
 
+def test_the_volume_drawn_is_the_whole_body_set_unless_the_per_joint_radius_is_asked_for(node_forecasts):
+    body = next(b for b in node_forecasts if b["people"][0]["state"] == "tracked")
+    person = body["people"][0]
+    drawn = {key: [s.size.x for s in entities_by_id(decoded(scene_update(body, body["publish_ns"], radius_key=key)))[
+        "person/0/volume"].spheres] for key in ("safety_radius", "radius")}
+    for key, sizes in drawn.items():
+        np.testing.assert_allclose(sizes, 2 * forecast_volume(person, key).joints.radius.ravel(), rtol=1e-6)
+    assert (np.array(drawn["safety_radius"]) > np.array(drawn["radius"])).all()
+
+
 def test_the_robot_shows_its_distance_from_the_person_now_and_over_the_forecast(node_forecasts):
     body = next(b for b in node_forecasts if b["people"][0]["state"] == "tracked")
     person = body["people"][0]
-    scene = entities_by_id(decoded(scene_update(body, body["publish_ns"], ROBOT, STOP)))
-    robot = scene["robot"]
-    assert len(robot.spheres) == 1 + 2 and len(robot.cylinders) == 1  # the point; the link's ends and body
-    assert robot.cylinders[0].size.x == pytest.approx(0.1) and not robot.HasField("lifetime")  # stays until replaced
-    ahead, now = distance(forecast_volume(person), ROBOT), distance(body_volume(person), ROBOT)
-    (text,) = scene["robot/distance"].texts
-    assert text.text == (f"track 0: now {now.min_m:.2f} m, forecast min {ahead.min_m:.2f} m at step {ahead.step}")
-    assert ahead.min_m > 1.0  # the demo clip walks far from this robot: no stop, the robot green
-    assert robot.spheres[0].color.g > robot.spheres[0].color.r
+    now = distance(body_volume(person), ROBOT)
+    for key in ("safety_radius", "radius"):
+        scene = entities_by_id(decoded(scene_update(body, body["publish_ns"], ROBOT, STOP, key)))
+        robot = scene["robot"]
+        assert len(robot.spheres) == 1 + 2 and len(robot.cylinders) == 1  # the point; the link's ends and body
+        assert robot.cylinders[0].size.x == pytest.approx(0.1) and not robot.HasField("lifetime")  # until replaced
+        ahead = distance(forecast_volume(person, key), ROBOT)
+        (text,) = scene["robot/distance"].texts
+        assert text.text.startswith(f"track 0: now {now.min_m:.2f} m, forecast min {ahead.min_m:.2f} m at step "
+                                    f"{ahead.step}")
+    # the demo clip walks far from this robot and its per-joint volume stays clear of it: no stop, the robot green
+    # (the node's whole-body set of a track's first forecasts is metres wide and reaches it)
+    assert ahead.min_m > 1.0 and "STOP" not in text.text and robot.spheres[0].color.g > robot.spheres[0].color.r
 
 
 def test_a_robot_the_person_walks_into_stops_and_turns_red(node_forecasts):

@@ -3,7 +3,9 @@
 Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock
 (node/checks/harness.py: every 25 Hz tick, each frame 1 ms after its tick), and every forecast the node made
 (a tracked person's, not a re-sent one) is assessed by node/client/separation.py against a fixed robot: the
-protective distance S_p with the human's travel S_h from the forecast and at the ISO 13855 speed.
+protective distance S_p with the human's travel S_h from the forecast and at the ISO 13855 speed. As a planner
+would, it measures to the forecast volume of the whole-body set (`safety_radius`, made for the packaged
+config's [safety] miss_rate), or of the per-joint radius when asked (`--per-joint-radius`).
 
 The recorded future says what the person really did. With S the distance from the robot to the body at
 the forecast's origin and s_k the distance to the recorded body at origin + (k + 1) dt (the same shapes,
@@ -22,7 +24,8 @@ import numpy as np
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.checks.harness import load_clip, replay_forecasts
 from skelcast.node.client.geometry import Robot, distance, shapes
-from skelcast.node.client.separation import ISO13855_SPEED_M_S, RobotStop, assess, response_steps
+from skelcast.node.client.separation import ISO13855_SPEED_M_S, WHOLE_BODY, RobotStop, assess, response_steps
+from skelcast.node.config import node_settings
 from skelcast.node.forecaster import PositionsForecaster
 
 SOURCE = "separation-check"  # the replayed node's messages' source
@@ -38,8 +41,9 @@ class ClipCheck:
     actual_approach_m: np.ndarray  # (N,) A
 
 
-def check_clip(forecaster: PositionsForecaster, clip: str | Path, robot: Robot, robot_stop: RobotStop) -> ClipCheck:
-    """The ClipCheck of one clip against `robot` stopping as `robot_stop`."""
+def check_clip(forecaster: PositionsForecaster, clip: str | Path, robot: Robot, robot_stop: RobotStop,
+               radius_key: str = WHOLE_BODY) -> ClipCheck:
+    """The ClipCheck of one clip against `robot` stopping as `robot_stop`, the forecast volumes from `radius_key`."""
     frames = load_clip(clip)
     recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
     poses = np.stack(list(recorded.values()))
@@ -50,7 +54,7 @@ def check_clip(forecaster: PositionsForecaster, clip: str | Path, robot: Robot, 
         future = [(person["track_id"], person["origin_ns"] + (k + 1) * round(dt_s * 1e9)) for k in range(steps)]
         if not all(key in body_m for key in future):
             continue  # the recording ends (or the track has a hole) before the robot would stand still
-        separation = assess(person, robot, robot_stop, dt_s)
+        separation = assess(person, robot, robot_stop, dt_s, radius_key)
         actual = max(0.0, separation.current_distance_m - min(body_m[key] for key in future))
         rows.append((separation.protective_distance_m, separation.human_travel_m, actual))
     return ClipCheck(Path(clip).name, *(np.array(column, float) for column in (zip(*rows) if rows else ((),) * 3)))
@@ -62,6 +66,7 @@ class SeparationCheck:
 
     model: str
     robot: str  # how the robot was given, for the report
+    volume: str  # which radius the forecast volumes were built from, for the report
     robot_stop: RobotStop
     clips: list  # [ClipCheck]
 
@@ -86,7 +91,7 @@ class SeparationCheck:
     def __str__(self) -> str:
         stop = self.robot_stop
         iso = stop.protective_distance(stop.iso13855_travel())
-        lines = [f"model {self.model}; robot {self.robot}",
+        lines = [f"model {self.model}; robot {self.robot}; forecast volume: {self.volume}",
                  (f"T_r {stop.reaction_time_s:g} s, T_s {stop.stopping_time_s:g} s, S_s "
                   f"{stop.stopping_distance_m:g} m, v_r {stop.robot_speed_m_s:g} m/s, C "
                   f"{stop.intrusion_distance_m:g} m, Z_d {stop.sensing_uncertainty_m:g} m, Z_r "
@@ -99,8 +104,11 @@ class SeparationCheck:
 
 
 def run_separation_check(model_path: str | Path, clips: Sequence[str | Path], robot: Robot, robot_text: str,
-                         robot_stop: RobotStop, threads: int = 1) -> SeparationCheck:
-    """A SeparationCheck of `clips` through the node with the model at `model_path`."""
+                         robot_stop: RobotStop, threads: int = 1, radius_key: str = WHOLE_BODY) -> SeparationCheck:
+    """A SeparationCheck of `clips` through the node with the model at `model_path`, the forecast volumes from
+    `radius_key`."""
     forecaster = PositionsForecaster(model_path, threads=threads)
-    return SeparationCheck(str(model_path), robot_text, robot_stop,
-                           [check_clip(forecaster, clip, robot, robot_stop) for clip in clips])
+    volume = (f"whole-body set (safety_radius, miss rate {node_settings()[1].miss_rate:g})" if radius_key == WHOLE_BODY
+              else "per-joint radius")
+    return SeparationCheck(str(model_path), robot_text, volume, robot_stop,
+                           [check_clip(forecaster, clip, robot, robot_stop, radius_key) for clip in clips])

@@ -1,5 +1,6 @@
 """`skelcast separation-check --picture`: one forecast of a replayed clip and the robot, drawn from above and from
-the side (matplotlib, imported when drawing), with the two protective distances of node/checks/separation.py."""
+the side (matplotlib, imported when drawing), with the two protective distances of node/checks/separation.py, the
+forecast volume from the same radius as the check's."""
 
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from skelcast.node.client.geometry import (
     person_array,
     segment_closest,
 )
-from skelcast.node.client.separation import RobotStop, Separation, assess
+from skelcast.node.client.separation import WHOLE_BODY, RobotStop, Separation, assess
 from skelcast.node.forecaster import PositionsForecaster
 
 
@@ -51,18 +52,20 @@ def _closest_points(capsules, robot):
     return on_body[i, j] + direction * body.radius[i, 0], on_robot[i, j] - direction * robot.radius[j]
 
 
-def render_scene(person: dict, robot: Robot, robot_stop: RobotStop, dt_s: float, path: str | Path) -> Separation:
+def render_scene(person: dict, robot: Robot, robot_stop: RobotStop, dt_s: float, path: str | Path,
+                 radius_key: str = WHOLE_BODY) -> Separation:
     """Draw one person's forecast and the robot from above (x-y) and the side (x-z) to `path` (.png): the body at
     the origin (grey, its skeleton black), the forecast volume of each step (light red; the step nearest the robot
     darker, the last step's skeleton dark red), the robot (blue), the nearest points of the forecast (green) and,
-    from above, the two protective distances around the robot; returns the forecast's Separation."""
+    from above, the two protective distances around the robot; the volume from `radius_key`; returns the
+    forecast's Separation."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    separation = assess(person, robot, robot_stop, dt_s)
-    ahead, now, arm = forecast_volume(person).capsules(), body_volume(person).capsules(), robot.capsules
+    separation = assess(person, robot, robot_stop, dt_s, radius_key)
+    ahead, now, arm = forecast_volume(person, radius_key).capsules(), body_volume(person).capsules(), robot.capsules
     nearest_step = separation.min_distance_step
     nearest = _closest_points(Capsules(ahead.start[nearest_step], ahead.end[nearest_step], ahead.radius[nearest_step]),
                               arm)
@@ -103,12 +106,12 @@ def render_scene(person: dict, robot: Robot, robot_stop: RobotStop, dt_s: float,
 
 
 def render_clip_moment(model_path: str | Path, clip: str | Path, at_s: float, robot: Robot, robot_stop: RobotStop,
-                       path: str | Path, threads: int = 1) -> Separation:
-    """render_scene of the forecast made nearest `at_s` seconds into `clip`; its Separation."""
+                       path: str | Path, threads: int = 1, radius_key: str = WHOLE_BODY) -> Separation:
+    """render_scene (with `radius_key`) of the forecast made nearest `at_s` seconds into `clip`; its Separation."""
     frames = load_clip(clip)
     made = replay_forecasts(PositionsForecaster(model_path, threads=threads), frames, SOURCE)
     if not made:
         raise RecordingError(f"{clip}: the node made no forecast")
     wanted_ns = frames[0].capture_time_ns + at_s * 1e9
     dt_s, person = min(made, key=lambda entry: abs(entry[1]["origin_ns"] - wanted_ns))
-    return render_scene(person, robot, robot_stop, dt_s, path)
+    return render_scene(person, robot, robot_stop, dt_s, path, radius_key)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.node.assembly import forecast_settings
-from skelcast.node.cli.client import robot_options, robot_stop_and_geometry
+from skelcast.node.cli.client import radius_key, robot_options, robot_stop_and_geometry
 from skelcast.node.cli.common import (
     CAMERA_NOISE_MAX,
     CONFIG_HELP,
@@ -63,15 +63,17 @@ def cmd_dropout_check(args: argparse.Namespace) -> int:
 
 def cmd_separation_check(args: argparse.Namespace) -> int:
     """Replay clips through the node against a robot: the two protective distances of every forecast, and how
-    often the person's recorded approach exceeded what each allowed for; --picture draws one forecast."""
+    often the person's recorded approach exceeded what each allowed for; --picture draws one forecast. The forecast
+    volume is the whole-body set's, as a planner's, unless --per-joint-radius."""
     from skelcast.node.checks.separation import run_separation_check
     from skelcast.node.checks.separation_picture import render_clip_moment
 
     check_new_file(args.picture, args.force)
     robot_stop, robot, text = robot_stop_and_geometry(args)
-    print(run_separation_check(args.model, args.clips, robot, text, robot_stop, args.threads))
+    print(run_separation_check(args.model, args.clips, robot, text, robot_stop, args.threads, radius_key(args)))
     if args.picture:
-        render_clip_moment(args.model, args.clips[0], args.picture_at, robot, robot_stop, args.picture, args.threads)
+        render_clip_moment(args.model, args.clips[0], args.picture_at, robot, robot_stop, args.picture, args.threads,
+                           radius_key(args))
         print(f"wrote {args.picture}: {Path(args.clips[0]).name} at {args.picture_at:g} s")
     return 0
 

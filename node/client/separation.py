@@ -24,7 +24,6 @@ its stopping figures (config.toml [separation], `RobotStop`):
 import json
 import logging
 import math
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -151,29 +150,30 @@ def watch(endpoint: str, robot: Robot, robot_stop: RobotStop, as_json: bool = Fa
           timeout_s: float = 5.0, write: Callable[[str], Any] = print, radius_key: str = WHOLE_BODY) -> None:
     """For `count` forecasts (0 = for ever, newest only), write each person's Separation: a line, or JSON with
     `miss_rate`. With the whole-body set, the miss rate it is made for comes from the node's meta (sent with each
-    status): said once known (JSON: null until then), or said unknown when no meta came within `timeout_s`; with
-    the per-joint radius there is none (null)."""
+    status): it waits up to `timeout_s` for one before the first forecast, so that what it writes says what it
+    protects to, and says so when none came (JSON: null until one does); with the per-joint radius there is none
+    (null)."""
     forecasts = subscribe(endpoint, "forecast")
     metas = subscribe(endpoint, "meta") if radius_key == WHOLE_BODY else None
-    miss_rate, meta_deadline = None, time.monotonic() + timeout_s
+    miss_rate = None
     if metas is None:
         write_note(write, as_json, "per-joint radius: each joint at each step inside with about 95 %, the whole "
                                    "person less often; no miss rate")
+    elif (meta := metas.receive(timeout_s=timeout_s)) is None:
+        write_note(write, as_json, f"whole-body set: no meta from {endpoint} within {timeout_s:g} s, so the miss "
+                                   "rate it protects to is unknown")
+    else:
+        miss_rate = meta[1].get("miss_rate")  # an older node's meta has none
+        write_note(write, as_json, whole_body_note(miss_rate))
     try:
         for _ in range(count) if count else iter(int, 1):
             message = forecasts.receive(timeout_s=timeout_s)
             if message is None:
                 raise TimeoutError(f"no forecast from {endpoint} within {timeout_s} s")
-            if metas is not None:
-                while (meta := metas.receive(timeout_s=0)) is not None:
-                    if meta[1].get("miss_rate", miss_rate) != miss_rate:  # an older node's meta has none
-                        miss_rate = meta[1]["miss_rate"]
-                        write_note(write, as_json, f"whole-body set: protects to a miss rate of {miss_rate:g} (the "
-                                                   "node's meta)")
-                if miss_rate is None and meta_deadline is not None and time.monotonic() > meta_deadline:
-                    write_note(write, as_json, f"whole-body set: no meta from {endpoint} within {timeout_s:g} s, so "
-                                               "the miss rate it protects to is unknown")
-                    meta_deadline = None  # said once
+            while metas is not None and (meta := metas.receive(timeout_s=0)) is not None:
+                if meta[1].get("miss_rate") != miss_rate:  # a node came, or restarted with another miss rate
+                    miss_rate = meta[1].get("miss_rate")
+                    write_note(write, as_json, whole_body_note(miss_rate))
             _, body = message
             separations = assess_forecast(body, robot, robot_stop, radius_key)
             if as_json:
@@ -187,6 +187,13 @@ def watch(endpoint: str, robot: Robot, robot_stop: RobotStop, as_json: bool = Fa
         forecasts.close()
         if metas is not None:
             metas.close()
+
+
+def whole_body_note(miss_rate: float | None) -> str:
+    """What a node's meta says of the whole-body set: the miss rate it is made for, or that it says none."""
+    if miss_rate is None:
+        return "whole-body set: the node's meta gives no miss rate (a node before the whole-body set)"
+    return f"whole-body set: protects to a miss rate of {miss_rate:g} (the node's meta)"
 
 
 def write_note(write: Callable[[str], Any], as_json: bool, note: str) -> None:

@@ -161,17 +161,17 @@ def forecasts_only(person):
 def test_separation_says_the_miss_rate_is_unknown_when_no_meta_comes(demo_frames):
     lines, rows = [], []
     with forecasts_only(moving_person(demo_frames[0].positions, 0.0, safety_radius_m=0.15)) as endpoint:
-        watch(endpoint, FAR_AHEAD, STOP, count=40, timeout_s=0.2, write=lines.append)
+        watch(endpoint, FAR_AHEAD, STOP, count=3, timeout_s=0.2, write=lines.append)
         watch(endpoint, FAR_AHEAD, STOP, as_json=True, count=3, timeout_s=0.2, write=rows.append)
     note = f"whole-body set: no meta from {endpoint} within 0.2 s, so the miss rate it protects to is unknown"
-    assert lines.count(note) == 1 and not any("protects to a miss rate" in line for line in lines)
+    assert lines[0] == note and not any("miss rate" in line for line in lines[1:])
     assert [json.loads(row)["miss_rate"] for row in rows] == [None] * 3
 
 
 def test_separation_of_forecasts_without_the_whole_body_set_names_the_per_joint_flag(demo_frames, caplog, capsys):
     person = {k: v for k, v in moving_person(demo_frames[0].positions, 0.0).items() if k != "safety_radius"}
     with forecasts_only(person) as endpoint:
-        command = ["separation", "--endpoint", endpoint, "--robot", "100", "0", "1", "--count", "1"]
+        command = ["separation", "--endpoint", endpoint, "--robot", "100", "0", "1", "--count", "1", "--timeout", "0.5"]
         assert main(command) == 2
         assert "no 'safety_radius'" in caplog.text and "--per-joint-radius uses the per-joint radius" in caplog.text
         assert main([*command, "--per-joint-radius"]) == 0 and "track 7 tracked" in capsys.readouterr().out
@@ -189,14 +189,13 @@ def running_node(shipped_config, free_endpoint, skelcast):
 def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_node(running_node, skelcast):
     endpoint, config = running_node
     done = skelcast.run("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1",
-                        "--link", "1", "0", "1", "1", "0.5", "1.5", "0.05", "--json", "--count", "60",
+                        "--link", "1", "0", "1", "1", "0.5", "1.5", "0.05", "--json", "--count", "5",
                         "--timeout", "20")
     assert done.returncode == 0, done.stderr
     rows = [json.loads(line) for line in done.stdout.splitlines()]
-    assert len(rows) >= 60  # one person per forecast in the demo clip
-    # the whole-body set's miss rate, from the node's meta (once a second): unknown (null) only until it came
-    known = [row["miss_rate"] for row in rows if row["miss_rate"] is not None]
-    assert known and set(known) == {load_config(config).safety.miss_rate} and rows[-1]["miss_rate"] is not None
+    assert len(rows) >= 5  # one person per forecast in the demo clip
+    # the whole-body set's miss rate, from the node's meta (it waited for one before the first forecast)
+    assert {row["miss_rate"] for row in rows} == {load_config(config).safety.miss_rate}
     stop = RobotStop(**vars(load_config(config).separation))
     for row in rows:
         assert {"track_id", "origin_ns", "min_distance_m", "min_distance_step", "protective_distance_m",
@@ -207,9 +206,10 @@ def test_separation_prints_one_json_object_per_person_per_forecast_of_a_running_
         assert row["protective_distance_m"] == pytest.approx(stop.protective_distance(row["human_travel_m"]))
         assert row["protective_distance_iso13855_m"] == pytest.approx(stop.protective_distance(1.6 * 0.4))
     text = skelcast.run("separation", "--endpoint", endpoint, "--config", config, "--robot", "1", "0", "1",
-                        "--count", "60", "--timeout", "20")
+                        "--count", "30", "--timeout", "20")
     assert text.returncode == 0 and "protective distance" in text.stdout and "(ISO 13855 1.6 m/s" in text.stdout
-    assert text.stdout.count("whole-body set: protects to a miss rate of 0.001 (the node's meta)") == 1
+    assert text.stdout.startswith("whole-body set: protects to a miss rate of 0.001 (the node's meta)\n")
+    assert text.stdout.count("miss rate") == 1  # said once, while the node's meta says the same
 
 
 @pytest.mark.slow

@@ -7,8 +7,6 @@ import pytest
 
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.weights_manifest import (
-    MANIFEST,
-    WEIGHTS,
     WHEEL_BUDGET_BYTES,
     file_sha256,
     main,
@@ -18,7 +16,9 @@ from skelcast.model.runtime.weights_manifest import (
 )
 
 REPO = Path(__file__).resolve().parents[3]
-FILES = read_manifest()
+WEIGHTS = REPO / "model" / "weights"  # the repository's folder: an installed wheel holds only its share of it
+MANIFEST = WEIGHTS / "manifest.toml"
+FILES = read_manifest(MANIFEST)
 
 
 def test_every_file_in_the_folder_is_listed_once_with_its_sha256_and_size():
@@ -71,7 +71,7 @@ def test_a_file_the_wheel_leaves_out_says_where_to_get_it(tmp_path, monkeypatch,
     from skelcast.model.runtime import weights_manifest
     from skelcast.node.cli import main
 
-    assert repository_model(FILES["node"].file) == WEIGHTS / FILES["node"].file
+    assert repository_model(FILES["node"].file) == weights_manifest.WEIGHTS / FILES["node"].file  # installed
     with pytest.raises(ModelFileError, match=r"absent.onnx is not installed: .* model/weights/absent.onnx in the "
                                              r"skelcast repository"):
         repository_model("absent.onnx")

@@ -140,7 +140,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "distance from a robot and ISO/TS 15066 protective distance per forecast")
     robot_options(p)
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a forecast")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="seconds to wait for a forecast, and at the start for the node's meta")
     p.add_argument("--count", type=int, default=0, help="stop after this many forecasts (0 = never)")
     p.add_argument("--json", action="store_true", help="one JSON object per person per forecast")
 

@@ -534,15 +534,20 @@ def test_a_real_share_without_real_recordings_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_real_validation_subjects_leave_the_training_windows_and_the_test_split_stays_out(real_root):
-    from skelcast.model.data.real_splits import real_windows
+def test_real_validation_subjects_leave_the_training_windows_and_the_test_split_stays_out(real_root, monkeypatch):
+    from skelcast.model.data.real import load_real
+    from skelcast.model.data.real_splits import split_tracks, windows_of
+    from skelcast.model.training import train
     from skelcast.model.training.train import real_training_windows
+
+    tracks = load_real(real_root, ("precog", "sbu"))  # two folders, read once: the split is per folder
+    monkeypatch.setattr(train, "load_real", lambda root: tracks)
     everything, none = real_training_windows(real_root, 0.5)
     training, validation = real_training_windows(real_root, 0.5, ["precog-6", "sbu-6"])
     assert none == {} and set(validation) == {"precog", "sbu"}
     held = sum(len(w) for w in validation.values())
     assert 0 < len(training) < len(everything) and held > 0
-    test = np.concatenate([w for w in real_windows(real_root, "test").values() if len(w)])
+    test = np.concatenate([w for w in windows_of(split_tracks(tracks, "test")).values() if len(w)])
     seen = {w.tobytes() for w in np.concatenate([training, *validation.values()])[:, 0]}
     assert not any(w.tobytes() in seen for w in test[:, 0])
     with pytest.raises(ConfigError, match="precog-7"):  # a test subject is no validation subject

@@ -16,7 +16,7 @@ from skelcast.model.runtime.contract import POSITIONS_HORIZON
 # without depth noise (model/data/sensor.py at 0 %; 23 mm at 2 %). Real Kinect trackers smooth their
 # joints over time and keep bones steadier than that, yet over 95 % of the windows of ../shared/data/real
 # change them by more than CAMERA_BONES_M (tests/model/nets/test_mocap_or_camera.py); on the rest the
-# camera part, trained on real recordings too, forecasts better than the mocap part (docs/results.md,
+# camera part, trained on real recordings too, forecasts better than the mocap part (docs/history.md,
 # "Real depth cameras"). Between the two bounds the forecasts are blended.
 RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
 
@@ -24,7 +24,7 @@ RIGID_BONES_M, CAMERA_BONES_M = 0.0003, 0.0006
 # The camera part's present pose is a denoised estimate, learned on the simulated camera, which reads the
 # noise partly from bones changing length. Real Kinect trackers smooth their joints over time yet let bones
 # change length, and there that estimate is farther from the next observation than the raw last one
-# (docs/results.md, "Real depth cameras"). What tells the two apart is how rough the joint paths are: the
+# (docs/history.md, "Real depth cameras"). What tells the two apart is how rough the joint paths are: the
 # mean third difference over FIT_FRAMES is under NOISY_PATHS_M in over 95 % of the real windows and over
 # it in over 95 % of subject 11's windows through the simulated camera even without depth noise
 # (tests/model/nets/test_mocap_or_camera.py). Below SMOOTH_PATHS_M the camera part's forecast starts from

@@ -97,7 +97,7 @@ class Trainer:
         if not 0.0 <= train["average_decay"] < 1.0:
             raise ConfigError(f"[train] average_decay must be in [0, 1), got {train['average_decay']}")
         # The evaluated and exported weights: from one checkpoint to the next the validation error at
-        # 1000 ms moved by up to 0.1 (docs/results.md); an average of the recent weights is steadier.
+        # 1000 ms moved by up to 0.1 (docs/history.md); an average of the recent weights is steadier.
         self.average = (AveragedModel(self.forecaster, multi_avg_fn=get_ema_multi_avg_fn(train["average_decay"]))
                         if train["average_decay"] else None)
         self.step = 0

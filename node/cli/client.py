@@ -91,7 +91,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_ros2(args: argparse.Namespace) -> int:
     """Bridge a running node to ROS 2: a node named `skelcast` publishing each forecast as a PointCloud2 on
     /skelcast/forecast, RViz markers on /skelcast/markers and the node's health on /diagnostics, in the config's
-    [ros2] frame_id (README "ROS 2"; docs/protocol.md "ROS 2 topics"). It waits for the node, and for it again
+    [ros2] frame_id (docs/planner.md "ROS 2"; docs/protocol.md "ROS 2 topics"). It waits for the node, and for it again
     when it restarts. ROS's own arguments (remapping, namespace) go after --ros-args."""
     from skelcast.node.client.ros2_bridge import check_frame_id, run_bridge
 

@@ -15,7 +15,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
     for line in devices:
         print(line)
     if not devices:
-        print("no OAK device found (check the USB cable, and on Linux the udev rule in the README)")
+        print("no OAK device found (check the USB cable, and on Linux the udev rule in docs/drivers.md)")
     return 0
 
 

@@ -131,7 +131,7 @@ def test_the_combined_model_forecasts_a_held_pose_to_stay(h36m_root):
 
 @pytest.mark.slow
 def test_the_routing_bounds_separate_what_docs_results_says_they_do(h36m_root, real_root):
-    """The shares that model/nets/mocap_or_camera.py's routing bounds rest on (docs/results.md, "Real depth cameras")."""
+    """The shares that model/nets/mocap_or_camera.py's routing bounds rest on (docs/history.md, "Real depth cameras")."""
     from skelcast.model.data.real_splits import real_windows
     from skelcast.model.data.sensor import Camera, observe
     s11 = np.concatenate([np.stack([s[i:i + 30] for i in range(0, len(s) - 30, 10)]) for s in (

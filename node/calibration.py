@@ -41,7 +41,7 @@ from skelcast.model.runtime.conformal import conformal_quantile
 from skelcast.node.messages import RadiusCalibrationStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0
-START_SCALE = 3.0  # before a step was scored: the real recordings needed 1.0-4.1 (docs/results.md)
+START_SCALE = 3.0  # before a step was scored: wide, as a real tracker may need several times the model's radius
 WINDOW = 1000  # scored joint-steps per step behind the quantile and the reported coverage
 MIN_SCORES = 2 * 17  # two forecasts' joints
 ALPHA_MAX = 0.5

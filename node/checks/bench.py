@@ -155,10 +155,9 @@ class _TimedForecaster:
 
     def __init__(self, forecaster):
         self._forecaster, self.calls = forecaster, []
-        self.horizon, self.radius, self.describe = forecaster.horizon, forecaster.radius, forecaster.describe
-        self.takes_missing, self.window_radius = forecaster.takes_missing, forecaster.window_radius
-        self.safety_scores = forecaster.safety_scores
-        self.cost = forecaster.cost
+
+    def __getattr__(self, name):  # everything but the timed call is the forecaster's own
+        return getattr(self._forecaster, name)
 
     def __call__(self, history):
         return self.predict(history)["forecast"]

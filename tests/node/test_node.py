@@ -307,9 +307,9 @@ class KeepsInputs:
 
     def __init__(self, forecaster):
         self.forecaster, self.histories = forecaster, []
-        self.horizon, self.radius, self.takes_missing = forecaster.horizon, forecaster.radius, forecaster.takes_missing
-        self.window_radius, self.describe = forecaster.window_radius, forecaster.describe
-        self.safety_scores = forecaster.safety_scores
+
+    def __getattr__(self, name):  # everything but predict is the forecaster's own
+        return getattr(self.forecaster, name)
 
     def predict(self, history):
         self.histories.append(history.copy())

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from skelcast.node.client.separation import RobotStop
 from skelcast.node.protocol import decode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -160,6 +161,11 @@ class Collect:
 
     def kind(self, kind):
         return [body for k, body in self.messages if k == kind]
+
+
+# A robot's stop for the planner-side tests: 0.1 s to react, 0.3 s and 75 mm to stop at 0.5 m/s.
+STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
+                 intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)
 
 
 class FakeClock:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import STOP
 
 from skelcast.model.data.recording import write_recording
 from skelcast.model.runtime.rate import FRAME_NS
@@ -33,8 +34,6 @@ from skelcast.node.transport import Publisher
 REPO = Path(__file__).resolve().parents[3]
 CONSTANT_VELOCITY = REPO / "model" / "weights" / "constant_velocity_xyz.onnx"
 FAR_AHEAD = Robot.of(points=[(100.0, 0.0, 1.0)])  # far along +x: moving in x changes its distance by as much
-STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
-                 intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)
 
 
 def test_protective_distance_is_the_sum_of_iso_ts_15066_terms():

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Collect
+from conftest import STOP, Collect
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from websockets.exceptions import WebSocketException
@@ -26,7 +26,6 @@ from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.data.recording import RecordingWriter
 from skelcast.node.cli import main
 from skelcast.node.client.geometry import BONES, Robot, body_volume, distance, forecast_volume
-from skelcast.node.client.separation import RobotStop
 from skelcast.node.client.view import (
     ENTITY_LIFETIME_S,
     SCENE_TOPIC,
@@ -42,8 +41,6 @@ from skelcast.node.runner import Node
 REPO = Path(__file__).resolve().parents[3]
 MODEL = REPO / "model" / "weights" / "mhu_xyz_adaptive_real_lean.onnx"
 LAYOUT = REPO / "docs" / "foxglove_layout.json"
-STOP = RobotStop(reaction_time_s=0.1, stopping_time_s=0.3, stopping_distance_m=0.075, robot_speed_m_s=0.5,
-                 intrusion_distance_m=0.02, sensing_uncertainty_m=0.05, robot_uncertainty_m=0.01)
 ROBOT = Robot.of(points=[(1.0, 0.0, 1.0)], links=[((1.0, 0.0, 1.0), (1.0, 0.5, 1.5), 0.05)])
 
 

@@ -1,11 +1,15 @@
 """`skelcast safety-check`: what a planner gets from the whole-body set, on clips replayed through the node.
 
-Each clip (a recording, or a Human3.6M / CMU text file) is replayed through Node.step on a stepped clock
-(node/checks/harness.py), once per miss rate, and every forecast the node made after `settle_s` of the clip
-whose recorded future covers its 10 steps is scored against that future:
+Each clip (a recording, a real depth-camera recording, or a Human3.6M / CMU text file) is replayed through
+Node.step on a stepped clock (node/checks/harness.py), once per miss rate, and every forecast the node made after
+`settle_s` of the clip whose recorded future covers its 10 steps is scored against that future. The future at a
+25 Hz tick is the recorded frame there or, between two frames at most the node's MAX_GAP_NS apart, their linear
+interpolation (as the node's track buffer makes its ticks); a joint the sensor did not see there is not scored:
 
-- whole body inside: every joint at every step within its `safety_radius` of the forecast (then
+- whole body inside: every scored joint at every step within its `safety_radius` of the forecast (then
   node/client/geometry.py's bone capsules hold every bone too: a capsule's radius is the larger of its joints');
+- the same for the ISO 13855 set: every scored joint of the future inside the observed body's capsules grown at
+  1.6 m/s for the horizon, the set the standard falls back on, so that both sets' miss rates are side by side;
 - per-joint coverage: the share of joint-steps within `safety_radius`, and within `radius` for comparison;
 - volume (m^3): of the union over the 10 steps of the person's capsules and spheres (node/client/geometry.py
   `forecast_volume(person, "safety_radius")`), measured by Monte Carlo in their bounding box on every
@@ -24,6 +28,7 @@ from skelcast.node.checks.harness import load_clip, replay_forecasts
 from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
 from skelcast.node.client.separation import ISO13855_SPEED_M_S
 from skelcast.node.forecaster import PositionsForecaster
+from skelcast.node.track_buffer import MAX_GAP_NS
 
 VOLUME_SAMPLES = 20_000  # Monte Carlo points per volume: about 1 % of the bounding box's volume as its error
 VOLUME_BATCH = 2_000  # points per distance evaluation: bounds the memory of points x capsules
@@ -56,16 +61,39 @@ def iso13855_capsules(person: dict, horizon_s: float) -> Capsules:
     return Capsules(body.start, body.end, body.radius + ISO13855_SPEED_M_S * horizon_s)
 
 
+def grid_truth(frames) -> dict[tuple[int, int], np.ndarray]:
+    """{(track_id, tick_ns): (17, 3) positions, NaN where unseen} of recorded frames on the 25 Hz grid: the frame at
+    a tick, or the linear interpolation of the two around it when they are at most MAX_GAP_NS apart."""
+    by_track = {}
+    for frame in frames:
+        by_track.setdefault(frame.track_id, []).append(frame)
+    truth = {}
+    for track_id, track in by_track.items():
+        times = np.array([f.capture_time_ns for f in track], np.int64)
+        positions = np.stack([np.asarray(f.positions, np.float64) for f in track])
+        ticks = np.arange(-(-times[0] // FRAME_NS) * FRAME_NS, times[-1] + 1, FRAME_NS)
+        after = np.searchsorted(times, ticks)  # the first frame at or after each tick
+        for tick, b in zip(ticks.tolist(), after.tolist()):
+            if times[b] == tick:
+                truth[track_id, tick] = positions[b]
+            elif b > 0 and times[b] - times[b - 1] <= MAX_GAP_NS:
+                w = (tick - times[b - 1]) / (times[b] - times[b - 1])
+                truth[track_id, tick] = (1 - w) * positions[b - 1] + w * positions[b]
+    return truth
+
+
 @dataclass(frozen=True)
 class SetCheck:
-    """One clip at one miss rate: per scored forecast, whether the whole body stayed inside; the coverages; the
-    volumes measured."""
+    """One clip at one miss rate: per scored forecast, whether the whole body stayed inside the set and inside the
+    ISO 13855 set; the coverages; the volumes measured."""
 
     clip: str
     miss_rate: float
     whole_inside: np.ndarray  # (N,) bool
-    joint_inside: np.ndarray  # (N, H, 17) bool: within safety_radius
-    joint_inside_radius: np.ndarray  # (N, H, 17) bool: within radius
+    whole_inside_iso: np.ndarray  # (N,) bool: every scored joint of the future inside the ISO 13855 set
+    joint_inside: np.ndarray  # (N, H, 17) bool: within safety_radius (True where not scored)
+    joint_inside_radius: np.ndarray  # (N, H, 17) bool: within radius (True where not scored)
+    joint_scored: np.ndarray  # (N, H, 17) bool: the sensor saw the joint there
     volume_m3: np.ndarray  # (M,) of the whole-body set, every volume_every-th forecast
     iso_volume_m3: np.ndarray  # (M,) of the ISO 13855 set of the same forecasts
 
@@ -74,25 +102,32 @@ def check_clip(forecaster: PositionsForecaster, clip: str | Path, miss_rate: flo
                seed: int = 0) -> SetCheck:
     """The SetCheck of one clip replayed through a node at `miss_rate`."""
     frames = load_clip(clip)
-    recorded = {(f.track_id, f.capture_time_ns): f.positions for f in frames if f.capture_time_ns % FRAME_NS == 0}
+    recorded = grid_truth(frames)
     settled_ns = frames[0].capture_time_ns + int(settle_s * 1e9)
     rng = np.random.default_rng(seed)
-    whole, joints, joints_radius, volumes, iso_volumes = [], [], [], [], []
-    for n, (dt_s, person) in enumerate(replay_forecasts(forecaster, frames, "safety-check", miss_rate=miss_rate)):
+    whole, whole_iso, joints, joints_radius, scored, volumes, iso_volumes = [], [], [], [], [], [], []
+    for dt_s, person in replay_forecasts(forecaster, frames, "safety-check", miss_rate=miss_rate):
         forecast = person_array(person, "forecast")
         future = [(person["track_id"], person["origin_ns"] + (k + 1) * FRAME_NS) for k in range(len(forecast))]
         if person["origin_ns"] < settled_ns or not all(key in recorded for key in future):
             continue
-        error = np.linalg.norm(forecast - np.stack([recorded[key] for key in future]), axis=-1)
-        inside = error <= person_array(person, "safety_radius")
+        truth = np.stack([recorded[key] for key in future])
+        seen = np.isfinite(truth).all(axis=-1)
+        error = np.linalg.norm(forecast - np.where(seen[..., None], truth, 0.0), axis=-1)
+        inside = (error <= person_array(person, "safety_radius")) | ~seen
+        iso = iso13855_capsules(person, len(forecast) * dt_s)
         whole.append(inside.all())
+        whole_iso.append(inside_any(truth[seen], iso.start[0], iso.end[0], iso.radius[0]).all())
         joints.append(inside)
-        joints_radius.append(error <= person_array(person, "radius"))
+        joints_radius.append((error <= person_array(person, "radius")) | ~seen)
+        scored.append(seen)
         if len(whole) % volume_every == 1 or volume_every == 1:
             volumes.append(union_volume(forecast_volume(person, "safety_radius").capsules(), rng))
-            iso_volumes.append(union_volume(iso13855_capsules(person, len(forecast) * dt_s), rng))
-    return SetCheck(Path(clip).name, miss_rate, np.array(whole, bool), np.array(joints, bool).reshape(-1, 10, 17),
-                    np.array(joints_radius, bool).reshape(-1, 10, 17), np.array(volumes), np.array(iso_volumes))
+            iso_volumes.append(union_volume(iso, rng))
+    shape = (-1, *forecaster.radius.shape)
+    return SetCheck(Path(clip).name, miss_rate, np.array(whole, bool), np.array(whole_iso, bool),
+                    np.array(joints, bool).reshape(shape), np.array(joints_radius, bool).reshape(shape),
+                    np.array(scored, bool).reshape(shape), np.array(volumes), np.array(iso_volumes))
 
 
 def summary(label: str, checks: Sequence[SetCheck]) -> str:
@@ -100,12 +135,13 @@ def summary(label: str, checks: Sequence[SetCheck]) -> str:
     whole = np.concatenate([c.whole_inside for c in checks])
     if not len(whole):
         return f"{label}: no forecast with its recorded future after the settling time"
-    joints, joints_radius, volume, iso = (np.concatenate([getattr(c, f) for c in checks]) for f in (
-        "joint_inside", "joint_inside_radius", "volume_m3", "iso_volume_m3"))
-    missed = int((~whole).sum())
+    whole_iso, joints, joints_radius, scored, volume, iso = (np.concatenate([getattr(c, f) for c in checks]) for f in (
+        "whole_inside_iso", "joint_inside", "joint_inside_radius", "joint_scored", "volume_m3", "iso_volume_m3"))
+    missed, missed_iso = int((~whole).sum()), int((~whole_iso).sum())
     return (f"{label}: miss rate {checks[0].miss_rate:g}, {len(whole)} forecasts; whole future inside the set in "
-            f"{100 * whole.mean():.2f} % ({missed} missed); joint-steps inside safety_radius {100 * joints.mean():.2f} "
-            f"%, inside radius {100 * joints_radius.mean():.2f} %; volume (union over the steps, {len(volume)} "
+            f"{100 * whole.mean():.2f} % ({missed} missed), inside the ISO 13855 set in {100 * whole_iso.mean():.2f} % "
+            f"({missed_iso} missed); joint-steps inside safety_radius {100 * joints[scored].mean():.2f} %, inside "
+            f"radius {100 * joints_radius[scored].mean():.2f} %; volume (union over the steps, {len(volume)} "
             f"forecasts) median {np.median(volume):.3f} m^3, 95th percentile {np.percentile(volume, 95):.3f} m^3; "
             f"ISO 13855 set median {np.median(iso):.3f} m^3, 95th {np.percentile(iso, 95):.3f} m^3; median ratio "
             f"{np.median(volume) / np.median(iso):.2f}")

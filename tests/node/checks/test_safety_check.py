@@ -1,14 +1,22 @@
-import pytest
-
 """node/checks/safety.py: the volumes it measures and what it scores on a replayed clip."""
 
 import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from skelcast.model.data.demo_clip import DEMO_CLIP
-from skelcast.node.checks.safety import check_clip, inside_any, iso13855_capsules, summary, union_volume
+from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.checks.safety import (
+    check_clip,
+    grid_truth,
+    inside_any,
+    iso13855_capsules,
+    summary,
+    union_volume,
+)
 from skelcast.node.client.geometry import Capsules, capsule_distance
 from skelcast.node.forecaster import PositionsForecaster
 
@@ -46,7 +54,31 @@ def test_a_replayed_clip_scores_each_settled_forecast_against_its_recorded_futur
     check = check_clip(forecaster, DEMO_CLIP, miss_rate=0.1, settle_s=2.0, volume_every=20)
     assert len(check.whole_inside) > 20
     np.testing.assert_array_equal(check.whole_inside, check.joint_inside.all(axis=(1, 2)))
+    assert check.joint_scored.all()  # mocap: every joint seen
+    # A walk at 1.3 m/s: its swinging feet leave the 1.6 m/s set in some forecasts, the body stays in.
+    assert 0.5 < check.whole_inside_iso.mean() < 1.0
     assert len(check.volume_m3) == len(check.iso_volume_m3) == math.ceil(len(check.whole_inside) / 20)
     assert (check.volume_m3 > 0).all() and (check.iso_volume_m3 > 0).all()
     line = summary("demo", [check])
     assert line.startswith(f"demo: miss rate 0.1, {len(check.whole_inside)} forecasts; whole future inside the set in")
+    assert f"inside the ISO 13855 set in {100 * check.whole_inside_iso.mean():.2f} %" in line
+
+
+def frame(track_id, time_ns, x, unseen=()):
+    positions = np.zeros((17, 3), np.float32)
+    positions[:, 0] = x
+    positions[list(unseen)] = np.nan
+    return SkeletonFrame(capture_time_ns=time_ns, track_id=track_id, positions=positions,
+                         confidence=np.ones(17, np.float32), source="test")
+
+
+def test_the_truth_on_the_grid_is_the_frame_there_or_the_interpolation_of_close_frames_never_across_a_hole():
+    # A 30 Hz sensor: frames 33.3 ms apart, x moving at 1 m/s, then a hole of 200 ms, joint 3 unseen at the end.
+    times = [0, 33_333_333, 66_666_667, 100_000_000, 300_000_000, 333_333_333]
+    frames = [frame(7, t, t / 1e9, unseen=(3,) if t == 333_333_333 else ()) for t in times]
+    truth = grid_truth(frames)
+    assert sorted(tick for _, tick in truth) == [0, FRAME_NS, 2 * FRAME_NS, 8 * FRAME_NS]
+    for tick in (FRAME_NS, 2 * FRAME_NS):  # between two frames 33 ms apart: on the line
+        np.testing.assert_allclose(truth[7, tick][:, 0], tick / 1e9, atol=1e-6)
+    assert not any(3 * FRAME_NS <= tick < 8 * FRAME_NS for _, tick in truth)  # inside the 200 ms hole: none
+    assert np.isnan(truth[7, 8 * FRAME_NS][3]).all() and np.isfinite(truth[7, 8 * FRAME_NS][4]).all()

@@ -1,8 +1,10 @@
 """`skelcast safety-check`: what a planner gets from the whole-body set, on clips replayed through the node.
 
-Each clip (a recording, a real depth-camera recording, or a Human3.6M / CMU text file) is replayed through
-Node.step on a stepped clock (node/checks/harness.py), once per miss rate, and every forecast the node made after
-`settle_s` of the clip whose recorded future covers its 10 steps is scored against that future. The future at a
+Each clip (a recording, a real depth-camera recording, or a Human3.6M / CMU text file; or, with `--real`, each
+folder's recordings of one split played back to back as one session of one sensor, as `skelcast real-check`
+plays them) is replayed through Node.step on a stepped clock (node/checks/harness.py), once per miss rate, and
+every forecast the node made after `settle_s` of the clip whose recorded future covers its 10 steps is scored
+against that future. The future at a
 25 Hz tick is the recorded frame there or, between two frames at most the node's MAX_GAP_NS apart, their linear
 interpolation (as the node's track buffer makes its ticks); a joint the sensor did not see there is not scored:
 
@@ -24,7 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from skelcast.model.runtime.rate import FRAME_NS
-from skelcast.node.checks.harness import load_clip, replay_forecasts
+from skelcast.model.data.real import load_real
+from skelcast.model.data.real_splits import split_tracks
+from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.node.checks.harness import load_clip, replay_forecasts, session_frames
+from skelcast.node.checks.real import recording_clips
 from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
 from skelcast.node.client.separation import ISO13855_SPEED_M_S
 from skelcast.node.forecaster import PositionsForecaster
@@ -98,10 +104,21 @@ class SetCheck:
     iso_volume_m3: np.ndarray  # (M,) of the ISO 13855 set of the same forecasts
 
 
-def check_clip(forecaster: PositionsForecaster, clip: str | Path, miss_rate: float, settle_s: float, volume_every: int,
-               seed: int = 0) -> SetCheck:
-    """The SetCheck of one clip replayed through a node at `miss_rate`."""
-    frames = load_clip(clip)
+def clip_files(paths: Sequence[str | Path]) -> list[tuple[str, list[SkeletonFrame]]]:
+    """[(name, frames)] of replayable files (node/checks/harness.py load_clip)."""
+    return [(Path(path).name, load_clip(path)) for path in paths]
+
+
+def real_sessions(root: str | Path, split: str) -> list[tuple[str, list[SkeletonFrame]]]:
+    """[(folder, frames)]: per folder of real recordings, its `split`'s recordings as one session."""
+    tracks = split_tracks(load_real(root), split)
+    return [(f"{source} ({split} split, {len(clips)} recordings)", session_frames(clips))
+            for source, clips in ((s, recording_clips(t)) for s, t in tracks.items() if t)]
+
+
+def check_clip(forecaster: PositionsForecaster, name: str, frames: Sequence[SkeletonFrame], miss_rate: float,
+               settle_s: float, volume_every: int, seed: int = 0) -> SetCheck:
+    """The SetCheck of one clip's frames (time order) replayed through a node at `miss_rate`."""
     recorded = grid_truth(frames)
     settled_ns = frames[0].capture_time_ns + int(settle_s * 1e9)
     rng = np.random.default_rng(seed)
@@ -125,7 +142,7 @@ def check_clip(forecaster: PositionsForecaster, clip: str | Path, miss_rate: flo
             volumes.append(union_volume(forecast_volume(person, "safety_radius").capsules(), rng))
             iso_volumes.append(union_volume(iso, rng))
     shape = (-1, *forecaster.radius.shape)
-    return SetCheck(Path(clip).name, miss_rate, np.array(whole, bool), np.array(whole_iso, bool),
+    return SetCheck(name, miss_rate, np.array(whole, bool), np.array(whole_iso, bool),
                     np.array(joints, bool).reshape(shape), np.array(joints_radius, bool).reshape(shape),
                     np.array(scored, bool).reshape(shape), np.array(volumes), np.array(iso_volumes))
 
@@ -147,13 +164,13 @@ def summary(label: str, checks: Sequence[SetCheck]) -> str:
             f"{np.median(volume) / np.median(iso):.2f}")
 
 
-def run_safety_check(forecaster: PositionsForecaster, clips: Sequence[str | Path], miss_rates: Sequence[float],
-                     settle_s: float, volume_every: int) -> str:
-    """The report: per miss rate, each clip and all together."""
+def run_safety_check(forecaster: PositionsForecaster, clips: Sequence[tuple[str, Sequence[SkeletonFrame]]],
+                     miss_rates: Sequence[float], settle_s: float, volume_every: int) -> str:
+    """The report: per miss rate, each (name, frames) clip and all together."""
     lines = [(f"model {forecaster.name}; forecasts after {settle_s:g} s of each clip; volumes by Monte Carlo "
               f"({VOLUME_SAMPLES} points) on every {volume_every}th forecast")]
     for miss_rate in miss_rates:
-        checks = [check_clip(forecaster, clip, miss_rate, settle_s, volume_every) for clip in clips]
+        checks = [check_clip(forecaster, name, frames, miss_rate, settle_s, volume_every) for name, frames in clips]
         lines += [summary(f"  {c.clip}", [c]) for c in checks]
         lines.append(summary("  all", checks))
     return "\n".join(lines)

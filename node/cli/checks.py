@@ -83,12 +83,17 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
     share of forecasts whose whole recorded future lay inside it, per-joint coverage (of `safety_radius` and of
     `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's
     (node/checks/safety.py)."""
-    from skelcast.node.checks.safety import run_safety_check
+    from skelcast.node.checks.safety import clip_files, real_sessions, run_safety_check
     from skelcast.node.forecaster import PositionsForecaster
 
     if not all(0 < m < 1 for m in args.miss_rates):
         raise CommandError(f"--miss-rates {args.miss_rates}: each is above 0 and below 1")
-    print(run_safety_check(PositionsForecaster(args.model, threads=args.threads), args.clips, args.miss_rates,
+    if not args.clips and not args.real:
+        raise CommandError("give --clips, --real or both: there is nothing to replay")
+    if args.real and not Path(args.real).is_dir():
+        raise CommandError(f"{args.real} is not a folder of real recordings (../shared/data/real)")
+    clips = clip_files(args.clips or []) + (real_sessions(args.real, args.split) if args.real else [])
+    print(run_safety_check(PositionsForecaster(args.model, threads=args.threads), clips, args.miss_rates,
                            args.settle_s, args.volume_every))
     return 0
 
@@ -157,7 +162,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "replay clips against a robot: protective distances and how often what happened exceeded them")
     robot_options(p)
     model_option(p)
-    p.add_argument("--clips", nargs="+", required=True, help="recordings (.mcap) or Human3.6M / CMU text files")
+    p.add_argument("--clips", nargs="+", help="recordings (.mcap), real depth-camera recordings or Human3.6M / CMU "
+                   "text files")
+    p.add_argument("--real", help="a folder of real recordings (../shared/data/real): each folder's --split recordings "
+                   "as one session")
+    p.add_argument("--split", choices=("train", "test", "all"), default="test", help="of --real (default test)")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
     p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")
@@ -166,7 +175,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = add_command(subparsers, "safety-check", cmd_safety_check,
                     "replay clips: coverage and volume of the whole-body set")
     model_option(p)
-    p.add_argument("--clips", nargs="+", required=True, help="recordings (.mcap) or Human3.6M / CMU text files")
+    p.add_argument("--clips", nargs="+", help="recordings (.mcap), real depth-camera recordings or Human3.6M / CMU "
+                   "text files")
+    p.add_argument("--real", help="a folder of real recordings (../shared/data/real): each folder's --split recordings "
+                   "as one session")
+    p.add_argument("--split", choices=("train", "test", "all"), default="test", help="of --real (default test)")
     p.add_argument("--miss-rates", nargs="+", type=float, default=[0.1, 0.01, 0.001], help="one replay each")
     p.add_argument("--settle-s", type=float, default=30.0, help="score forecasts from this far into each clip")
     p.add_argument("--volume-every", type=int, default=50, help="measure the volumes of every Nth scored forecast")

@@ -9,11 +9,13 @@ import pytest
 from skelcast.model.data.demo_clip import DEMO_CLIP
 from skelcast.model.runtime.contract import SkeletonFrame
 from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.checks.harness import load_clip
 from skelcast.node.checks.safety import (
     check_clip,
     grid_truth,
     inside_any,
     iso13855_capsules,
+    real_sessions,
     summary,
     union_volume,
 )
@@ -51,7 +53,7 @@ def test_the_iso_set_is_the_body_grown_at_1_6_m_s():
 @pytest.mark.slow
 def test_a_replayed_clip_scores_each_settled_forecast_against_its_recorded_future():
     forecaster = PositionsForecaster(MODEL)
-    check = check_clip(forecaster, DEMO_CLIP, miss_rate=0.1, settle_s=2.0, volume_every=20)
+    check = check_clip(forecaster, "demo", load_clip(DEMO_CLIP), miss_rate=0.1, settle_s=2.0, volume_every=20)
     assert len(check.whole_inside) > 20
     np.testing.assert_array_equal(check.whole_inside, check.joint_inside.all(axis=(1, 2)))
     assert check.joint_scored.all()  # mocap: every joint seen
@@ -82,3 +84,15 @@ def test_the_truth_on_the_grid_is_the_frame_there_or_the_interpolation_of_close_
         np.testing.assert_allclose(truth[7, tick][:, 0], tick / 1e9, atol=1e-6)
     assert not any(3 * FRAME_NS <= tick < 8 * FRAME_NS for _, tick in truth)  # inside the 200 ms hole: none
     assert np.isnan(truth[7, 8 * FRAME_NS][3]).all() and np.isfinite(truth[7, 8 * FRAME_NS][4]).all()
+
+
+@pytest.mark.slow
+def test_a_real_folder_is_one_session_whose_unseen_joints_are_not_scored(real_root):
+    sessions = dict(real_sessions(real_root, "test"))
+    name = next(n for n in sessions if n.startswith("kinectron"))
+    frames = sessions[name]
+    assert [f.capture_time_ns for f in frames] == sorted(f.capture_time_ns for f in frames)
+    check = check_clip(PositionsForecaster(MODEL), name, frames, miss_rate=0.1, settle_s=0.0, volume_every=100)
+    assert len(check.whole_inside) > 50  # a 30 Hz sensor off the 25 Hz grid: its truth interpolated
+    assert check.joint_scored.any(axis=(1, 2)).all()
+    np.testing.assert_array_equal(check.joint_inside[~check.joint_scored], True)

@@ -4,7 +4,9 @@ Each clip (a recording, a real depth-camera recording, or a Human3.6M / CMU text
 folder's recordings of one split played back to back as one session of one sensor, as `skelcast real-check`
 plays them) is replayed through Node.step on a stepped clock (node/checks/harness.py), once per miss rate, and
 every forecast the node made after `settle_s` of the clip whose recorded future covers its 10 steps is scored
-against that future. The future at a
+against that future. With `--camera` and `--drop-prob` (as `skelcast dropout-check` has them) the node sees each
+clip through the simulated stereo camera and with frames dropped, while the future it is scored against stays
+the recording: the set is for where the person is, not for what the camera says. The future at a
 25 Hz tick is the recorded frame there or, between two frames at most the node's MAX_GAP_NS apart, their linear
 interpolation (as the node's track buffer makes its ticks); a joint the sensor did not see there is not scored:
 
@@ -25,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.model.data.real import load_real
 from skelcast.model.data.real_splits import split_tracks
 from skelcast.model.runtime.contract import SkeletonFrame
+from skelcast.model.runtime.rate import FRAME_NS
+from skelcast.node.checks.dropout import drop_frames, through_camera
 from skelcast.node.checks.harness import load_clip, replay_forecasts, session_frames
 from skelcast.node.checks.real import recording_clips
 from skelcast.node.client.geometry import Capsules, body_volume, forecast_volume, person_array
@@ -116,10 +119,25 @@ def real_sessions(root: str | Path, split: str) -> list[tuple[str, list[Skeleton
             for source, clips in ((s, recording_clips(t)) for s, t in tracks.items() if t)]
 
 
+def sensed(clips: Sequence[tuple[str, list[SkeletonFrame]]], camera_noise: float | None, drop_prob: float,
+           bursts: Sequence[int], seed: int = 0) -> list[tuple[str, list[SkeletonFrame], list[SkeletonFrame]]]:
+    """[(name, frames the node sees, recorded frames)]: each clip through the simulated camera (with `camera_noise`)
+    and with frames dropped (node/checks/dropout.py, seeded)."""
+    rng, out = np.random.default_rng(seed), []
+    for name, frames in clips:
+        seen = through_camera(frames, camera_noise, rng) if camera_noise is not None else frames
+        if drop_prob or bursts:
+            seen = drop_frames(seen, drop_prob, bursts, seed)
+        out.append((name, seen, frames))
+    return out
+
+
 def check_clip(forecaster: PositionsForecaster, name: str, frames: Sequence[SkeletonFrame], miss_rate: float,
-               settle_s: float, volume_every: int, seed: int = 0) -> SetCheck:
-    """The SetCheck of one clip's frames (time order) replayed through a node at `miss_rate`."""
-    recorded = grid_truth(frames)
+               settle_s: float, volume_every: int, seed: int = 0,
+               recorded_frames: Sequence[SkeletonFrame] | None = None) -> SetCheck:
+    """The SetCheck of one clip's frames (time order) replayed through a node at `miss_rate`, scored against
+    `recorded_frames` (the frames themselves when None)."""
+    recorded = grid_truth(frames if recorded_frames is None else recorded_frames)
     settled_ns = frames[0].capture_time_ns + int(settle_s * 1e9)
     rng = np.random.default_rng(seed)
     whole, whole_iso, joints, joints_radius, scored, volumes, iso_volumes = [], [], [], [], [], [], []
@@ -164,13 +182,15 @@ def summary(label: str, checks: Sequence[SetCheck]) -> str:
             f"{np.median(volume) / np.median(iso):.2f}")
 
 
-def run_safety_check(forecaster: PositionsForecaster, clips: Sequence[tuple[str, Sequence[SkeletonFrame]]],
+def run_safety_check(forecaster: PositionsForecaster, clips: Sequence[tuple[str, Sequence[SkeletonFrame],
+                                                                          Sequence[SkeletonFrame]]],
                      miss_rates: Sequence[float], settle_s: float, volume_every: int) -> str:
-    """The report: per miss rate, each (name, frames) clip and all together."""
+    """The report: per miss rate, each (name, frames the node sees, recorded frames) clip and all together."""
     lines = [(f"model {forecaster.name}; forecasts after {settle_s:g} s of each clip; volumes by Monte Carlo "
               f"({VOLUME_SAMPLES} points) on every {volume_every}th forecast")]
     for miss_rate in miss_rates:
-        checks = [check_clip(forecaster, name, frames, miss_rate, settle_s, volume_every) for name, frames in clips]
+        checks = [check_clip(forecaster, name, seen, miss_rate, settle_s, volume_every, recorded_frames=recorded)
+                  for name, seen, recorded in clips]
         lines += [summary(f"  {c.clip}", [c]) for c in checks]
         lines.append(summary("  all", checks))
     return "\n".join(lines)

@@ -83,9 +83,10 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
     share of forecasts whose whole recorded future lay inside it, per-joint coverage (of `safety_radius` and of
     `radius`), and the median and 95th-percentile volume of the set beside the ISO 13855 set's
     (node/checks/safety.py)."""
-    from skelcast.node.checks.safety import clip_files, real_sessions, run_safety_check
+    from skelcast.node.checks.safety import clip_files, real_sessions, run_safety_check, sensed
     from skelcast.node.forecaster import PositionsForecaster
 
+    check_ranges(("--drop-prob", args.drop_prob, 0.0, 1.0), ("--camera", args.camera, 0.0, CAMERA_NOISE_MAX))
     if not all(0 < m < 1 for m in args.miss_rates):
         raise CommandError(f"--miss-rates {args.miss_rates}: each is above 0 and below 1")
     if not args.clips and not args.real:
@@ -93,8 +94,9 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
     if args.real and not Path(args.real).is_dir():
         raise CommandError(f"{args.real} is not a folder of real recordings (../shared/data/real)")
     clips = clip_files(args.clips or []) + (real_sessions(args.real, args.split) if args.real else [])
-    print(run_safety_check(PositionsForecaster(args.model, threads=args.threads), clips, args.miss_rates,
-                           args.settle_s, args.volume_every))
+    print(run_safety_check(PositionsForecaster(args.model, threads=args.threads),
+                           sensed(clips, args.camera, args.drop_prob, args.bursts), args.miss_rates, args.settle_s,
+                           args.volume_every))
     return 0
 
 
@@ -167,6 +169,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--real", help="a folder of real recordings (../shared/data/real): each folder's --split recordings "
                    "as one session")
     p.add_argument("--split", choices=("train", "test", "all"), default="test", help="of --real (default test)")
+    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
+                   help="the node sees each clip through a stereo camera with this depth noise (e.g. 0.02); scored "
+                   "against the recording")
+    p.add_argument("--drop-prob", type=float, default=0.0, help="chance that any one frame is dropped (default 0)")
+    p.add_argument("--bursts", type=int, nargs="*", default=[], help="lengths of runs of frames dropped (default none)")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
     p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")
@@ -180,6 +187,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--real", help="a folder of real recordings (../shared/data/real): each folder's --split recordings "
                    "as one session")
     p.add_argument("--split", choices=("train", "test", "all"), default="test", help="of --real (default test)")
+    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
+                   help="the node sees each clip through a stereo camera with this depth noise (e.g. 0.02); scored "
+                   "against the recording")
+    p.add_argument("--drop-prob", type=float, default=0.0, help="chance that any one frame is dropped (default 0)")
+    p.add_argument("--bursts", type=int, nargs="*", default=[], help="lengths of runs of frames dropped (default none)")
     p.add_argument("--miss-rates", nargs="+", type=float, default=[0.1, 0.01, 0.001], help="one replay each")
     p.add_argument("--settle-s", type=float, default=30.0, help="score forecasts from this far into each clip")
     p.add_argument("--volume-every", type=int, default=50, help="measure the volumes of every Nth scored forecast")

@@ -16,6 +16,7 @@ from skelcast.node.checks.safety import (
     inside_any,
     iso13855_capsules,
     real_sessions,
+    sensed,
     summary,
     union_volume,
 )
@@ -96,3 +97,16 @@ def test_a_real_folder_is_one_session_whose_unseen_joints_are_not_scored(real_ro
     assert len(check.whole_inside) > 50  # a 30 Hz sensor off the 25 Hz grid: its truth interpolated
     assert check.joint_scored.any(axis=(1, 2)).all()
     np.testing.assert_array_equal(check.joint_inside[~check.joint_scored], True)
+
+
+def test_the_node_may_see_a_clip_through_the_camera_with_drops_while_the_recording_stays_the_truth():
+    frames = load_clip(DEMO_CLIP)[:200]
+    [(name, seen, recorded)] = sensed([("demo", frames)], camera_noise=0.02, drop_prob=0.2, bursts=[5])
+    assert name == "demo" and recorded is frames
+    assert 100 < len(seen) < 190  # a fifth at random and a burst of 5 dropped
+    by_time = {f.capture_time_ns: f.positions for f in frames}
+    moved = [np.nanmax(np.abs(f.positions - by_time[f.capture_time_ns])) for f in seen
+             if np.isfinite(f.positions).any()]
+    assert np.median(moved) > 0.005  # what the camera saw is not the recording
+    [(_, same, _)] = sensed([("demo", frames)], camera_noise=None, drop_prob=0.0, bursts=[])
+    assert same is frames

@@ -6,10 +6,12 @@ cloud arrives. A message's latency is that arrival minus the moment just before 
 clock, so it holds ZeroMQ, the bridge's decoding and cloud, DDS and the subscriber's own executor. Both ends run
 on a ROS_DOMAIN_ID of their own with localhost-only discovery: the made-up people never reach a robot's graph.
 
-Then the floor under that figure: the same clouds published by rclpy here, to the same subscriber, without
-ZeroMQ and the bridge (DDS, rclpy and this machine's scheduling alone).
+Then two floors under that figure, the same clouds published by rclpy to the same subscriber without ZeroMQ and
+the bridge: from another process (one DDS hop between processes, the least any bridge or planner in a process of
+its own pays) and from this process (DDS, rclpy and this machine's scheduling alone).
 """
 
+import json
 import os
 import platform
 import random
@@ -41,6 +43,7 @@ from skelcast.node.transport import Publisher
 RATE_HZ = 25.0
 FIRST_CLOUD_S = 60.0  # for the bridge to start and DDS to match it with the subscriber here
 FLOOR_TOPIC = "/skelcast_bench/floor"
+PROCESS_FLOOR_TOPIC = "/skelcast_bench/process_floor"
 
 
 def bench_messages(count: int, people: int, first_origin_ns: int) -> list[tuple[int, bytes]]:
@@ -85,6 +88,34 @@ def send_paced(messages: Sequence[tuple[int, object]], send: Callable[[object], 
     return sent
 
 
+def publish_floor(count: int, people: int, first_origin_ns: int) -> None:
+    """A floor process's part: the bench's clouds published by rclpy at RATE_HZ once the subscriber is matched; prints
+    (JSON) {origin_ns: host time just before each publish}."""
+    rclpy.init()
+    node = rclpy.create_node("skelcast_ros2_bench_floor")
+    publisher = node.create_publisher(PointCloud2, PROCESS_FLOOR_TOPIC, QOS)
+    clouds = [(origin_ns, point_cloud(decode(message)[1], "world"))
+              for origin_ns, message in bench_messages(count, people, first_origin_ns)]
+    deadline = time.monotonic() + FIRST_CLOUD_S
+    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)  # matched both ways before the first
+    print(json.dumps(send_paced(clouds, publisher.publish)), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def process_floor(count: int, people: int, first_origin_ns: int) -> dict[int, int]:
+    """{origin_ns: host time just before} of a publish_floor process's clouds."""
+    code = (f"from skelcast.node.checks.ros2_bench import publish_floor; "
+            f"publish_floor({count}, {people}, {first_origin_ns})")
+    result = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True,
+                            timeout=FIRST_CLOUD_S + count / RATE_HZ + 30)
+    if result.returncode != 0:
+        raise RuntimeError(f"the floor process failed: {result.stderr[-2000:]}")
+    return {int(origin_ns): sent for origin_ns, sent in json.loads(result.stdout.splitlines()[-1]).items()}
+
+
 def percentiles(sent: dict[int, int], arrivals: dict[int, int]) -> str:
     latencies = np.array([(arrivals[o] - t) / 1e6 for o, t in sent.items() if o in arrivals])
     if not len(latencies):
@@ -99,10 +130,11 @@ def run_ros2_bench(count: int, people: int, config: str | Path | None = None) ->
     from rclpy; the figures as text."""
     os.environ.update(ROS_DOMAIN_ID=str(random.randint(1, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                       ROS_STATIC_PEERS="")
-    endpoint, arrivals, floor_arrivals = free_endpoint(), {}, {}
+    endpoint, arrivals, floor_arrivals, process_floor_arrivals = free_endpoint(), {}, {}, {}
     rclpy.init()
     node = rclpy.create_node("skelcast_ros2_bench")
-    for topic, into in ((FORECAST_TOPIC, arrivals), (FLOOR_TOPIC, floor_arrivals)):
+    for topic, into in ((FORECAST_TOPIC, arrivals), (FLOOR_TOPIC, floor_arrivals),
+                        (PROCESS_FLOOR_TOPIC, process_floor_arrivals)):
         node.create_subscription(PointCloud2, topic, lambda cloud, into=into: into.setdefault(
             cloud.header.stamp.sec * 1_000_000_000 + cloud.header.stamp.nanosec, time.time_ns()), QoSProfile(depth=10))
     floor = node.create_publisher(PointCloud2, FLOOR_TOPIC, QOS)
@@ -137,6 +169,7 @@ def run_ros2_bench(count: int, people: int, config: str | Path | None = None) ->
             time.sleep(0.01)
         clouds = [(origin_ns, point_cloud(decode(message)[1], "world")) for origin_ns, message in messages]
         floor_sent = send_paced(clouds, floor.publish)
+        process_floor_sent = process_floor(count, people, first_origin_ns)
         load = os.getloadavg()[0]
     finally:
         executor.shutdown()  # spin returns
@@ -146,7 +179,9 @@ def run_ros2_bench(count: int, people: int, config: str | Path | None = None) ->
     return (f"ZeroMQ message -> ROS 2 message (PointCloud2 of {people} people, {people * 170} points, through "
             f"`skelcast ros2` to a subscriber with the default profile in another process): "
             f"{percentiles(sent, arrivals)}\n"
-            f"floor: the same clouds from an rclpy publisher in the subscriber's own process (no ZeroMQ, no bridge): "
+            f"floor between processes: the same clouds from an rclpy publisher in another process (no ZeroMQ, no "
+            f"bridge): {percentiles(process_floor_sent, process_floor_arrivals)}\n"
+            f"floor in one process: the same clouds from an rclpy publisher in the subscriber's own process (no ZeroMQ, no bridge): "
             f"{percentiles(floor_sent, floor_arrivals)}\n"
             f"on {machine()}, {get_rmw_implementation_identifier()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} "
             f"localhost only; load average {load:.2f} at the end")

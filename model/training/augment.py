@@ -1,5 +1,6 @@
 """Training windows made to look like a sensor's, numpy arrays in and out: `augment` for mocap windows,
-`mix_real` for the real recordings mixed into a batch, `hold_still` for a person standing still.
+`mix_real` for the real recordings mixed into a batch (`turn_and_mirror` for more of their few subjects),
+`hold_still` for a person standing still.
 
 `augment` and `mix_real` return (observed, clean): the history as the positions model of model/nets/positions.py
 is shown it (NaN = unseen) and the truth its loss (`positions_loss`) compares the forecast and the present pose
@@ -11,6 +12,11 @@ import numpy as np
 from skelcast.model.data.sensor import Camera, observe
 from skelcast.model.nets.positions import NUM_JOINTS, PELVIS
 from skelcast.model.runtime.contract import HISTORY
+from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
+
+# Each canonical joint's mirror image: left and right swapped, the midline joints kept.
+MIRRORED = [CANONICAL_JOINTS.index(name.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+            for name in CANONICAL_JOINTS]
 
 
 def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
@@ -79,14 +85,34 @@ def random_camera(rng):
                   keypoint_offset_m=rng.uniform(0, 0.02))
 
 
-def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history, still_prob=0.0):
+def turn_and_mirror(windows, history_len, rng, turn_deg, mirror_prob):
+    """Windows (N, T, 17, 3) each turned about the vertical (z) through its last observed pelvis by an angle drawn
+    uniformly from [-turn_deg, turn_deg], and with `mirror_prob` mirrored (left and right swapped, y negated about
+    the pelvis): the same motions by more people facing more ways. Physically possible, unlike a tilt."""
+    windows = np.array(windows, dtype=np.float64)
+    centre = windows[:, history_len - 1:history_len, PELVIS:PELVIS + 1].copy()
+    local = windows - centre
+    mirrored = rng.random(len(windows)) < mirror_prob
+    local[mirrored] = local[mirrored][:, :, MIRRORED] * np.array([1.0, -1.0, 1.0])
+    angle = np.radians(rng.uniform(-turn_deg, turn_deg, len(windows)))[:, None, None]
+    x, y = local[..., 0].copy(), local[..., 1].copy()
+    local[..., 0], local[..., 1] = np.cos(angle) * x - np.sin(angle) * y, np.sin(angle) * x + np.cos(angle) * y
+    return (local + centre).astype(np.float32)
+
+
+def mix_real(observed, clean, real, share, history_len, rng, short_history_prob, min_history, still_prob=0.0,
+             turn_deg=0.0, mirror_prob=0.0):
     """The batch with its first `share` windows replaced by real ones: the recording as observed, its
     recorded future as the truth, and for the present pose the mean of the ticks before, at and after the
     last observed one (the recording's noise averaged down, without the lag of a causal filter). With
-    `still_prob` a window is a real pose held throughout instead, itself the truth (`hold_still`)."""
+    `still_prob` a window is a real pose held throughout instead, itself the truth (`hold_still`); with
+    `turn_deg` and `mirror_prob` each is first turned and mirrored (`turn_and_mirror`)."""
     n = round(share * len(observed))
     still = rng.random(n) < still_prob
-    picks = hold_still(real[rng.integers(0, len(real), size=n)], history_len, still)
+    picks = real[rng.integers(0, len(real), size=n)]
+    if turn_deg or mirror_prob:
+        picks = turn_and_mirror(picks, history_len, rng, turn_deg, mirror_prob)
+    picks = hold_still(picks, history_len, still)
     truth = picks.copy()
     truth[:, history_len - 1] = picks[:, history_len - 2:history_len + 1].mean(axis=1)
     seen = picks.copy()

@@ -311,7 +311,8 @@ class PositionsTrainer(Trainer):
         if self.real is not None:
             observed, clean = mix_real(observed, clean, self.real, data["real_share"], data["history"], self.rng,
                                        augmentation["short_history_prob"], augmentation["min_history"],
-                                       augmentation["still_prob"])
+                                       augmentation["still_prob"], augmentation["real_turn_deg"],
+                                       augmentation["real_mirror_prob"])
         return positions_loss(self.forecaster, torch.from_numpy(observed.astype(np.float32)),
                               torch.from_numpy(clean.astype(np.float32)), data["history"], weights["mse_weight"],
                               weights["gram_weight"], weights["present_weight"])

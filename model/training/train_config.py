@@ -105,6 +105,10 @@ POSITIONS_SCHEMA = {
         "min_history": Key(int),
         "clean_prob": Key(float),
         "still_prob": Key(float, default=0.0),  # a window's last pose held throughout (model/training/augment.py)
+        # the real windows turned about the vertical by up to this and mirrored with this probability
+        # (model/training/augment.py turn_and_mirror)
+        "real_turn_deg": Key(float, default=0.0),
+        "real_mirror_prob": Key(float, default=0.0),
     },
     "train": TRAIN_SCHEMA["train"],
 }
@@ -139,8 +143,10 @@ def model_config(config, columns=None):
 
 def check_augmentation(augment, history_len):
     """ConfigError naming the [augment] key of a positions config whose value cannot be used."""
-    for key in ("missing_prob", "camera_prob", "short_history_prob", "clean_prob", "still_prob"):
+    for key in ("missing_prob", "camera_prob", "short_history_prob", "clean_prob", "still_prob", "real_mirror_prob"):
         if not 0.0 <= augment[key] <= 1.0:
             raise ConfigError(f"[augment] {key} is a probability in [0, 1], got {augment[key]}")
+    if not 0.0 <= augment["real_turn_deg"] <= 180.0:
+        raise ConfigError(f"[augment] real_turn_deg is an angle in [0, 180] degrees, got {augment['real_turn_deg']}")
     if not 2 <= augment["min_history"] <= history_len:
         raise ConfigError(f"[augment] min_history must be in [2, {history_len}] frames, got {augment['min_history']}")

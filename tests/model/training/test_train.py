@@ -17,7 +17,7 @@ from skelcast.model.nets.expmap import offset_poses, training_loss
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.runtime.tomlconfig import ConfigError, parse_override, with_defaults
-from skelcast.model.training.augment import augment, mix_real
+from skelcast.model.training.augment import MIRRORED, augment, mix_real, turn_and_mirror
 from skelcast.model.training.export import export_onnx
 from skelcast.model.training.train import Trainer
 from skelcast.model.training.train_config import TRAIN_SCHEMA, load_train_config
@@ -522,6 +522,39 @@ def test_real_windows_replace_their_share_of_a_batch_with_the_recorded_future_as
     np.testing.assert_array_equal(mixed_observed[:4, :29], mixed_clean[:4, :29])
     np.testing.assert_allclose(mixed_clean[:4, 29], mixed_observed[:4, 28:31].mean(axis=1))
     assert not observed.any()  # the caller's batch is not written to
+
+
+def test_turned_real_windows_keep_their_pelvis_bones_and_height_and_mirrored_ones_swap_their_sides():
+    rng = np.random.default_rng(0)
+    windows = rng.normal(size=(20, 40, 17, 3))
+    windows[3, 5, 2] = np.nan  # an unseen joint stays unseen
+    turned = turn_and_mirror(windows, 30, rng, 180.0, 0.0)
+    np.testing.assert_allclose(turned[:, 29, 0], windows[:, 29, 0], atol=1e-5)  # about the last observed pelvis
+    np.testing.assert_allclose(turned[..., 2], windows[..., 2], atol=1e-5)  # about the vertical
+    centre = windows[:, 29:30, :1]
+    np.testing.assert_allclose(np.linalg.norm(turned - centre, axis=-1), np.linalg.norm(windows - centre, axis=-1),
+                               atol=1e-5)  # rigid
+    assert np.isnan(turned[3, 5, 2]).all() and np.isfinite(turned).sum() == np.isfinite(windows).sum()
+    assert np.abs(turned[..., :2] - windows[..., :2])[np.isfinite(windows[..., :2])].max() > 0.5  # turned indeed
+    mirrored = turn_and_mirror(windows, 30, rng, 0.0, 1.0)
+    expected = windows[:, :, MIRRORED]
+    expected[..., 1] = 2 * windows[:, 29:30, :1, 1] - expected[..., 1]
+    np.testing.assert_allclose(mirrored, expected, atol=1e-5)
+    _, mixed = mix_real(np.zeros((10, 40, 17, 3)), np.zeros((10, 40, 17, 3)), windows[:, :40], 1.0, 30, rng, 0.0, 8,
+                        turn_deg=90.0, mirror_prob=0.5)
+    assert not any(np.allclose(m[30:], w[30:], equal_nan=True) for m in mixed for w in windows)
+
+
+def test_a_turn_or_a_mirror_outside_its_range_is_refused():
+    from skelcast.model.training.train_config import check_augmentation
+
+    good = {"missing_prob": 0.1, "camera_prob": 0.5, "short_history_prob": 0.2, "clean_prob": 0.2, "still_prob": 0.1,
+            "min_history": 8, "real_turn_deg": 0.0, "real_mirror_prob": 0.0}
+    check_augmentation(good, 30)
+    with pytest.raises(ConfigError, match="real_turn_deg"):
+        check_augmentation(good | {"real_turn_deg": 270.0}, 30)
+    with pytest.raises(ConfigError, match="real_mirror_prob"):
+        check_augmentation(good | {"real_mirror_prob": 1.5}, 30)
 
 
 def test_a_real_share_without_real_recordings_is_refused(tmp_path):

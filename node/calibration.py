@@ -150,7 +150,7 @@ class RadiusCalibration:
 
 
 BODY_WINDOW = 20_000  # forecasts behind the whole-body quantile: 13 minutes of one person, 20 misses at 1e-3
-# While too few scores give a finite quantile: wide (the shipped model's calibration scores need 13.4 at a miss rate
+# While too few scores give a finite quantile: wide (the shipped model's calibration scores need 13.2 at a miss rate
 # of 0.001, `skelcast fit-safety`), and with no guarantee.
 UNCALIBRATED_BODY_SCALE = 20.0
 

@@ -164,16 +164,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "replay clips against a robot: protective distances and how often what happened exceeded them")
     robot_options(p)
     model_option(p)
-    p.add_argument("--clips", nargs="+", help="recordings (.mcap), real depth-camera recordings or Human3.6M / CMU "
-                   "text files")
-    p.add_argument("--real", help="a folder of real recordings (../shared/data/real): each folder's --split recordings "
-                   "as one session")
-    p.add_argument("--split", choices=("train", "test", "all"), default="test", help="of --real (default test)")
-    p.add_argument("--camera", type=float, metavar="DEPTH_NOISE",
-                   help="the node sees each clip through a stereo camera with this depth noise (e.g. 0.02); scored "
-                   "against the recording")
-    p.add_argument("--drop-prob", type=float, default=0.0, help="chance that any one frame is dropped (default 0)")
-    p.add_argument("--bursts", type=int, nargs="*", default=[], help="lengths of runs of frames dropped (default none)")
+    p.add_argument("--clips", nargs="+", required=True, help="recordings (.mcap) or Human3.6M / CMU text files")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--picture", type=Path, help="also draw one forecast of the first clip and the robot (.png)")
     p.add_argument("--picture-at", type=float, default=5.0, help="seconds into the first clip of that forecast")

@@ -189,6 +189,20 @@ def test_report_refuses_results_of_different_evaluations(tmp_path, caplog):
     assert "different evaluations" in " ".join(error_messages(caplog))
 
 
+def test_safety_check_names_what_it_cannot_replay_and_separation_check_keeps_its_clips(tmp_path, caplog):
+    model = str(REPO / "model" / "weights" / "constant_velocity_xyz.onnx")
+    for args, expected in ((["--model", model], "give --clips, --real or both"),
+                           (["--model", model, "--real", str(tmp_path / "absent")], "is not a folder of real recordings"),
+                           (["--model", model, "--clips", str(DEMO_CLIP), "--drop-prob", "1.5"], "--drop-prob must be in"),
+                           (["--model", model, "--clips", str(DEMO_CLIP), "--camera", "-1"], "--camera must be in")):
+        caplog.clear()
+        assert main(["safety-check", *args]) == 2
+        assert expected in " ".join(error_messages(caplog))
+    with pytest.raises(SystemExit) as caught:  # argparse: --clips is required, --real is no option of it
+        main(["separation-check", "--model", model, "--robot", "1", "0", "1", "--real", str(tmp_path)])
+    assert caught.value.code == 2
+
+
 def test_train_refuses_to_overwrite_or_resume_nothing(tmp_path, caplog):
     run = tmp_path / "run"
     assert main(["train", "--config", "model/configs/mhu_full.toml", "--run-dir", str(run), "--resume"]) == 2

@@ -21,7 +21,7 @@ settings.register_profile("skelcast", deadline=None)
 settings.load_profile("skelcast")
 
 
-DATA_FIXTURES = {"data_root", "real_root", "h36m_root", "cmu_root", "camera_model"}
+DATA_FIXTURES = {"data_root", "real_root", "h36m_root", "cmu_root", "camera_model", "small_mocap"}
 TORCH_FIXTURES = {"camera_model", "straight_and_resumed"}
 TORCH_FOLDERS = ("model/nets", "model/training")
 SLOW_FIXTURES = {"camera_model", "bridged"}  # each takes 15-25 s to build, once
@@ -78,6 +78,20 @@ def h36m_root(data_root):
 @pytest.fixture(scope="session")
 def cmu_root(data_root):
     return data_root / "cmu" / "train"
+
+
+@pytest.fixture(scope="session")
+def small_mocap(h36m_root, cmu_root, tmp_path_factory):
+    """(h36m root, cmu root) with a few of the shared files each (links): for tests that run a whole-dataset
+    measurement (export's figures, lean's) to check what it writes, not the figures themselves."""
+    root = tmp_path_factory.mktemp("small_mocap")
+    (root / "h36m" / "S11").mkdir(parents=True)
+    for name in ("walking_1", "walking_2", "eating_1", "eating_2"):
+        (root / "h36m" / "S11" / f"{name}.txt.gz").symlink_to(h36m_root / "S11" / f"{name}.txt.gz")
+    (root / "cmu" / "walking").mkdir(parents=True)
+    for name in ("walking_1", "walking_2"):
+        (root / "cmu" / "walking" / f"{name}.txt.gz").symlink_to(cmu_root / "walking" / f"{name}.txt.gz")
+    return root / "h36m", root / "cmu"
 
 
 @pytest.fixture(scope="session")

@@ -165,15 +165,13 @@ def test_lean_narrow_needs_both_widths_and_names_a_width_out_of_range(tmp_path, 
 
 
 @pytest.mark.slow
-def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(camera_model, h36m_root, cmu_root,
-                                                                            tmp_path):
+def test_a_narrowed_file_carries_its_widths_cost_and_figures_measured_again(camera_model, small_mocap, tmp_path):
     import json
 
     from skelcast.model.training.export import write_lean
 
     full, _ = write_lean(camera_model, tmp_path / "lean.onnx")
-    narrow, difference = write_lean(camera_model, tmp_path / "narrow.onnx", widths=(8, 16),
-                                    roots=(h36m_root, cmu_root))
+    narrow, difference = write_lean(camera_model, tmp_path / "narrow.onnx", widths=(8, 16), roots=small_mocap)
     full_meta, meta = OnnxForecaster(full).metadata, OnnxForecaster(narrow).metadata
     assert json.loads(meta["graph"])["narrowed"] == {"attention_width": 8, "context_width": 16,
                                                      "chosen_on": json.loads(meta["graph"])["checked_on"]}

@@ -37,8 +37,8 @@ import math
 
 import numpy as np
 
-from skelcast.model.runtime.conformal import conformal_quantile
-from skelcast.node.messages import RadiusCalibrationStatus
+from skelcast.model.runtime.conformal import body_normaliser, conformal_quantile
+from skelcast.node.messages import RadiusCalibrationStatus, WholeBodyStatus
 
 SCALE_MIN, SCALE_MAX = 0.5, 10.0
 START_SCALE = 3.0  # before a step was scored: wide, as a real tracker may need several times the model's radius
@@ -150,19 +150,19 @@ class RadiusCalibration:
 
 
 BODY_WINDOW = 20_000  # forecasts behind the whole-body quantile: 13 minutes of one person, 20 misses at 1e-3
-# While too few scores give a finite quantile: wide (the shipped model's calibration scores need 13.2 at a miss rate
+# While too few scores give a finite quantile: wide (the shipped model's calibration scores give 1.26 at a miss rate
 # of 0.001, `skelcast fit-safety`), and with no guarantee.
-UNCALIBRATED_BODY_SCALE = 20.0
+UNCALIBRATED_BODY_SCALE = 2.0
 
 
 class BodyCalibration:
-    """The whole-body set's scale from a rolling conformal quantile of forecasts' body scores (model/evaluation/safety.py).
+    """The whole-body set's scale from a rolling conformal quantile of forecasts' body scores (model/runtime/conformal.py).
 
-    A published forecast's body score is its largest normalised error over the joints seen at its scored
-    steps (error over the model's per-window radius r, before the per-step scale); it is added when the
-    forecast's last step is scored. The scale q is the split conformal quantile at level 1 - miss_rate of the
-    last `window` body scores, starting from the model file's calibration scores (`skelcast fit-safety`,
-    subject 11) which the node's own push out as they come. The published `safety_radius` is q r.
+    A published forecast's body score is its largest normalised error over the joints seen at its scored steps
+    (error over the model's per-window radius r plus BODY_FLOOR_M, before the per-step scale); it is added when the
+    forecast's last step is scored. The scale q is the split conformal quantile at level 1 - miss_rate of the last
+    `window` body scores, starting from the model file's calibration scores (`skelcast fit-safety`) which the
+    node's own push out as they come. The published `safety_radius` is q (r + BODY_FLOOR_M).
 
     What it guarantees: if the window's scores and the next forecast's are exchangeable, the next forecast
     has a joint at a step outside its safety radius with probability at most miss_rate. A rolling quantile
@@ -171,7 +171,7 @@ class BodyCalibration:
     forecasts of one track are not independent and a scene can drift faster than the window, so the guarantee
     is approximate on live data; the window is long so that its quantile rests on about
     window x miss_rate misses. Forecasts whose last step is never scored (a track lost or restarted) add
-    nothing. While fewer than model/evaluation/safety.py min_scores(miss_rate) scores are held the scale is
+    nothing. While fewer than model/runtime/conformal.py min_scores(miss_rate) scores are held the scale is
     UNCALIBRATED_BODY_SCALE, with no guarantee.
     """
 
@@ -180,6 +180,7 @@ class BodyCalibration:
         self._ring = np.zeros(window)  # a ring buffer: a quantile of a numpy array costs a fifth of a deque's
         self._filled = 0  # entries ever written
         self._write(np.asarray(prior_scores, dtype=np.float64))
+        self._prior = self._filled  # the model file's; a loaded state's and the node's own come after
         self._scale = self._quantile()
 
     @property
@@ -192,9 +193,9 @@ class BodyCalibration:
     def scale(self) -> float:
         return self._scale
 
-    def scaled(self, radius: np.ndarray) -> np.ndarray:
-        """(..., H, 17) float32 metres: the model's radius of a forecast times the whole-body scale."""
-        return (np.asarray(radius) * self._scale).astype(np.float32)
+    def safety_radius(self, radius: np.ndarray) -> np.ndarray:
+        """(..., H, 17) float32 metres: the whole-body set of a forecast whose per-window radius is `radius`."""
+        return (self._scale * body_normaliser(radius)).astype(np.float32)
 
     def _quantile(self):
         quantile = conformal_quantile(self._ring[:min(self._filled, self.window)], self.miss_rate)  # order is moot
@@ -210,6 +211,11 @@ class BodyCalibration:
         if len(scores):
             self._write(np.asarray(scores, dtype=np.float64))
             self._scale = self._quantile()
+
+    def status(self) -> WholeBodyStatus:
+        held = min(self._filled, self.window)
+        return WholeBodyStatus(miss_rate=float(self.miss_rate), scale=float(self._scale), scores=held,
+                               node_scores=min(self._filled - self._prior, held))
 
     def state(self) -> list[float]:
         """The scores held, oldest first, rounded up to 1e-4 (a restored quantile is never below this one)."""

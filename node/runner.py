@@ -274,7 +274,7 @@ class Node:
                 track_id=track.buffer.track_id, state="tracked", last_seen_ns=snapshot["last_seen_ns"],
                 observed=snapshot["observed"], confidence=snapshot["confidence"], imputed=snapshot["imputed"],
                 forecast=predicted, radius=radius, origin_ns=tick_ns, history_ticks=snapshot["history_ticks"],
-                present=present_pose, safety_radius=self.body.scaled(model_radii[k]))
+                present=present_pose, safety_radius=self.body.safety_radius(model_radii[k]))
             entry = (track.person, model_radii[k], experts[:, k], BodyScore())
             # A later frame of this batch may already hold the truth of its first steps.
             for truth_tick in range(tick_ns + FRAME_NS, track.buffer.last_tick_ns + 1, FRAME_NS):
@@ -347,7 +347,7 @@ class Node:
             output_hz=(self.counters["published"] - published) / seconds if seconds else 0.0,
             latency_ms=Latency.of(self.latencies_ms), tracks=states, driver=self.driver.health(), **self.counters,
             rejected=dict(self.plausibility.rejected), radius_calibration=self.calibration.status(),
-            experts=self.experts.status(), input=self.input_health.status(timer_ns))
+            experts=self.experts.status(), whole_body=self.body.status(), input=self.input_health.status(timer_ns))
         self._window_counts = (self.counters["frames_in"], self.counters["published"])
         self._last_status_ns = timer_ns
         return status

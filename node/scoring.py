@@ -4,9 +4,9 @@ Each forecast's radius is the model's for that window (model/runtime/window_radi
 holed or short history), rescaled online to cover `radius_target_coverage` of the joints at each step
 (node/calibration.py RadiusCalibration). The published forecast is the expert mixture's (node/experts.py),
 weighted by each expert's scored errors. Each forecast also gets a whole-body set, `safety_radius`: the model's
-radius times one scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised errors
-(node/calibration.py BodyCalibration), so that the whole person over the whole horizon lies inside it but for
-that miss rate. Each track keeps its last H forecasts for the scoring (H the horizon: an older one has no step
+radius plus a metre, times one scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised
+errors (node/calibration.py BodyCalibration), so that the whole person over the whole horizon lies inside it but
+for that miss rate. Each track keeps its last H forecasts for the scoring (H the horizon: an older one has no step
 left), and a lost track's go with it.
 
 A track's published entry is (Person, the model's radius (H, 17) before the online scale, the experts'
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skelcast.model.runtime.conformal import body_normaliser
 from skelcast.model.runtime.rate import FRAME_NS
 from skelcast.node.calibration import BodyCalibration, RadiusCalibration
 from skelcast.node.experts import ExpertMixture
@@ -58,9 +59,9 @@ def score_steps(due: list, calibration: RadiusCalibration, experts: ExpertMixtur
 
 
 def _score_bodies(steps, predicted, model_radius, truth, seen, body_scores, body, horizon):
-    """Raise each scored forecast's BodyScore to its largest normalised error at the seen joints of this step; a
-    forecast whose last step this is hands its score to the whole-body calibration."""
-    normalised = np.linalg.norm(predicted - truth, axis=-1) / np.maximum(model_radius, 1e-6)
+    """Raise each scored forecast's BodyScore to its largest normalised error (model/runtime/conformal.py) at the
+    seen joints of this step; a forecast whose last step this is hands its score to the whole-body calibration."""
+    normalised = np.linalg.norm(predicted - truth, axis=-1) / body_normaliser(model_radius)
     worst = np.where(seen & np.isfinite(normalised), normalised, 0.0).max(axis=1)
     finished = []
     for step, value, body_score in zip(steps.tolist(), worst.tolist(), body_scores):

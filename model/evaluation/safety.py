@@ -1,53 +1,88 @@
-"""Whole-body safety sets: per-window radii scaled so that a whole forecast lies inside them with a stated miss rate.
+"""Whole-body safety sets: per-window radii widened so that a whole forecast lies inside them with a stated miss rate.
 
 The body score and the split conformal quantile are defined in model/runtime/conformal.py.
 
-`fit_safety_scores` measures the scores on Human3.6M subject 11's subaction-2 files (no model is trained on
-subject 11, and the per-window radius is fitted on its subaction-1 files, so the score function is fixed before
-these windows are seen), as mocap and through the simulated camera, as the per-window radius fit does. The
-scores go into the model file's metadata (`skelcast fit-safety`) so that the node can take the quantile at
-its own `[safety] miss_rate` and keep it honest online (node/calibration.py BodyCalibration).
+`fit_safety_scores` measures the scores on windows no model was trained on, each as a sensor would give it:
+
+- Human3.6M subject 11's subaction-2 files (the per-window radius is fitted on its subaction-1 files), as mocap
+  and through the simulated camera, as the per-window radius fit sees them, against the clean truth;
+- with a CMU root, the CMU files of CMU_CALIBRATION_TAKES, as recorded; the others stay out for checks;
+- with a real-recordings root, the train split of the real depth-camera recordings (model/data/real_splits.py),
+  as recorded and against their recorded future (what the node itself scores against).
+
+Subject 11 alone under-covers other people and motions: on CMU's running and jumping and on the real recordings'
+punches a set calibrated on it alone missed 1-3 % of forecasts at a miss rate of 0.001 (docs/history.md,
+"Whole-body set: one margin, a floor, and a pooled calibration"). The scores go into the model file's metadata
+(`skelcast fit-safety`) so that the node can take the quantile at its own `[safety] miss_rate` and keep it honest
+online (node/calibration.py BodyCalibration).
 """
 
 import json
+import re
 
 import numpy as np
 
-from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT
-from skelcast.model.evaluation.radius import forecast_errors, sensor_histories, subaction_windows
-from skelcast.model.runtime.conformal import SCORE_DECIMALS, body_scores, conformal_quantile
+from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT, cmu_files, cmu_positions, sliding_windows
+from skelcast.model.evaluation.radius import RADIUS_STRIDE, forecast_errors, sensor_histories, subaction_windows
+from skelcast.model.runtime.conformal import BODY_FLOOR_M, SCORE_DECIMALS, body_scores, conformal_quantile
 from skelcast.model.runtime.contract import HISTORY
 
 CALIBRATION_SUBACTION = 2  # subject 11's files the per-window radius was not fitted on
+CMU_CALIBRATION_TAKES = (1, 2, 3)  # <action>_<n> files calibrated on; a check replays the others
 REPORTED_MISS_RATES = (0.1, 0.01, 0.001)  # the miss-rate / size curve a check prints
 
 
-def fit_safety_scores(predict, radius_table, window_radius, takes_missing, h36m_root, seed=0):
-    """(n,) sorted body scores of a positions forecaster on subject 11's calibration windows, each window's
-    observed part as a sensor gives it (model/evaluation/radius.py sensor_histories) and its error against the clean truth;
-    normalised by `window_radius` (a WindowRadius) or, when None, by the (H, 17) `radius_table`."""
-    windows = subaction_windows(h36m_root, CALIBRATION_SUBACTION, len(radius_table))
+def cmu_calibration_files(cmu_root):
+    """The CMU files of CMU_CALIBRATION_TAKES under `cmu_root`."""
+    return [p for p in cmu_files(cmu_root)
+            if int(re.search(r"_(\d+)\.txt", p.name)[1]) in CMU_CALIBRATION_TAKES]
+
+
+def fit_safety_scores(predict, radius_table, window_radius, takes_missing, h36m_root, cmu_root=None, real_root=None,
+                      seed=0):
+    """({source: windows}, (n,) sorted body scores) of a positions forecaster on the calibration windows (module
+    docstring), normalised with `window_radius` (a WindowRadius) or, when None, the (H, 17) `radius_table`."""
+    from skelcast.model.data.real_splits import real_windows
+
+    horizon = len(radius_table)
+    windows = subaction_windows(h36m_root, CALIBRATION_SUBACTION, horizon)
     histories, _ = sensor_histories(windows, takes_missing, np.random.default_rng(seed))
-    errors = forecast_errors(predict, histories, windows)
-    radius = (window_radius(histories) if window_radius is not None
-              else np.broadcast_to(radius_table, errors.shape))
-    return np.sort(body_scores(errors, radius))
+    pools = {f"Human3.6M subject {H36M_VALIDATION_SUBJECT}, subaction {CALIBRATION_SUBACTION}": (histories, windows)}
+    if cmu_root is not None:
+        recorded = np.concatenate([sliding_windows(cmu_positions(p), HISTORY + horizon, RADIUS_STRIDE)
+                                   for p in cmu_calibration_files(cmu_root)]).astype(np.float32)
+        pools[f"CMU takes {', '.join(map(str, CMU_CALIBRATION_TAKES))}"] = (recorded[:, :HISTORY], recorded)
+    if real_root is not None:
+        recorded = np.concatenate([w for w in real_windows(real_root, "train").values() if len(w)])
+        recorded = recorded[:, :HISTORY + horizon]
+        pools["real recordings, train split"] = (recorded[:, :HISTORY], recorded)
+    scores = []
+    for histories, windows in pools.values():
+        errors = forecast_errors(predict, histories, windows)
+        radius = (window_radius(histories) if window_radius is not None
+                  else np.broadcast_to(radius_table, errors.shape))
+        scores.append(body_scores(errors, radius))
+    return {name: len(w) for name, (_, w) in pools.items()}, np.sort(np.concatenate(scores))
 
 
-def safety_metadata(scores):
+def describe_pools(pools):
+    return "; ".join(f"{count} windows of {name}" for name, count in pools.items())
+
+
+def safety_metadata(pools, scores):
     """The model-file metadata that carries the calibration scores, rounded up, and what they are."""
     rounded = np.ceil(np.asarray(scores) * 10**SCORE_DECIMALS) / 10**SCORE_DECIMALS
     return {"safety_scores": json.dumps([round(float(s), SCORE_DECIMALS) for s in rounded]),
-            "safety_definition": f"body scores (max over steps and joints of error / per-window radius) of "
-                                 f"{len(scores)} windows of Human3.6M subject {H36M_VALIDATION_SUBJECT}, subaction "
-                                 f"{CALIBRATION_SUBACTION}, {HISTORY} ticks observed as mocap and through the "
-                                 "simulated camera (model/evaluation/safety.py)"}
+            "safety_definition": f"body scores (max over steps and joints of the error over the per-window radius "
+                                 f"+ {BODY_FLOOR_M:g} m) of {HISTORY}-tick windows: {describe_pools(pools)} "
+                                 "(model/evaluation/safety.py)"}
 
 
-def describe_scores(scores: np.ndarray) -> str:
-    """The lines `skelcast fit-safety` prints: how many scores, and the whole-body scale the node starts from at each
-    of REPORTED_MISS_RATES."""
-    lines = [f"{len(scores)} body scores (largest normalised error of a forecast) of subject 11, subaction 2"]
-    lines += [f"  miss rate {miss_rate:g}: whole-body scale {conformal_quantile(scores, miss_rate):.3f} x the radius"
-              for miss_rate in REPORTED_MISS_RATES]
+def describe_scores(pools, scores: np.ndarray) -> str:
+    """The lines `skelcast fit-safety` prints: the scores' windows, and the whole-body scale the node starts from at
+    each of REPORTED_MISS_RATES."""
+    lines = [f"{len(scores)} body scores (largest error over the per-window radius + {BODY_FLOOR_M:g} m): "
+             + describe_pools(pools)]
+    lines += [f"  miss rate {miss_rate:g}: whole-body scale {conformal_quantile(scores, miss_rate):.3f} x "
+              f"(radius + {BODY_FLOOR_M:g} m)" for miss_rate in REPORTED_MISS_RATES]
     return "\n".join(lines)

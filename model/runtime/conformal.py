@@ -1,10 +1,19 @@
 """Conformal safety sets at run time: body scores, the split conformal quantile, the scores a model file carries.
 
-A forecast's body score is its largest normalised error: max over steps k and joints j of |error[k, j]| / r[k, j],
-r the model's per-window radius. Every joint at every step lies inside q r exactly when the body score is at most q.
-Split conformal prediction (Vovk et al. 2005; Angelopoulos and Bates 2021) chooses q from n scores of windows the
-model and its radius never saw: the ceil((n + 1)(1 - alpha))-th smallest, whose miss rate on an exchangeable new
-window is at most alpha. How the shipped scores are measured: model/evaluation/safety.py.
+A forecast's body score is its largest normalised error: max over steps k and joints j of
+|error[k, j]| / (r[k, j] + BODY_FLOOR_M), r the model's per-window radius. Every joint at every step lies inside
+q (r + BODY_FLOOR_M) exactly when the body score is at most q. Split conformal prediction (Vovk et al. 2005;
+Angelopoulos and Bates 2021) chooses q from n scores of windows the model never saw: the
+ceil((n + 1)(1 - alpha))-th smallest, whose miss rate on an exchangeable new window is at most alpha.
+
+Why the floor: with the error over r alone, the score is heavy-tailed. Its worst forecasts have one joint far off
+where r is small (a camera outlier, a dropout, a sudden move at an early step), so at a miss rate of 1e-3 its
+quantile was 13 and one scale multiplied every radius by it: sets 120-250 times the ISO 13855 set's volume. With
+no r at all (one margin everywhere) the sets are small on the motion they were calibrated on, but they lose the
+radius's growth with speed, noise and short histories and under-cover faster motion and other sensors. The floor
+keeps both: r still widens the hard windows, and an outlier where r is small no longer sets the scale of all.
+docs/history.md ("Whole-body set: one margin, a floor, and a pooled calibration") has the designs compared. How
+the shipped scores are measured: model/evaluation/safety.py.
 """
 
 import json
@@ -37,9 +46,19 @@ def min_scores(miss_rate):
     return n
 
 
+BODY_FLOOR_M = 1.0  # metres added to the per-window radius in a body score (module docstring)
+
+
+def body_normaliser(radius):
+    """(..., H, 17) metres: what a forecast's errors are divided by for its body score, its per-window radius
+    plus BODY_FLOOR_M; the whole-body set is q times it."""
+    return np.asarray(radius, np.float64) + BODY_FLOOR_M
+
+
 def body_scores(errors, radius):
-    """(n,) the largest normalised error of each forecast: errors and radius (n, H, 17) metres."""
-    return (np.asarray(errors) / np.maximum(np.asarray(radius), 1e-6)).max(axis=(1, 2))
+    """(n,) the largest normalised error of each forecast: errors and per-window radius (n, H, 17) metres (NaN
+    errors: not scored)."""
+    return np.nanmax(np.asarray(errors, np.float64) / body_normaliser(radius), axis=(1, 2), initial=0.0)
 
 
 def read_safety_scores(metadata):

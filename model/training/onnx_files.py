@@ -48,15 +48,16 @@ def write_window_radius(path: Path | str, h36m_root: Path | str, cmu_root: Path 
     return fit
 
 
-def write_safety_scores(path: Path | str, h36m_root: Path | str, threads: int = 2) -> np.ndarray:
+def write_safety_scores(path: Path | str, h36m_root: Path | str, threads: int = 2, cmu_root: Path | str | None = None,
+                        real_root: Path | str | None = None) -> tuple[dict, np.ndarray]:
     """Measure a positions model file's whole-body calibration scores (model/evaluation/safety.py fit_safety_scores)
-    and write them into its metadata; returns the sorted scores."""
+    and write them into its metadata; returns ({source: windows}, the sorted scores)."""
     forecaster = OnnxForecaster(path, threads=threads)
     contract = forecaster.contract()
-    scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
-                               h36m_root)
-    add_metadata(path, safety_metadata(scores))
-    return scores
+    pools, scores = fit_safety_scores(forecaster, contract.radius_m, contract.window_radius, contract.takes_missing,
+                                      h36m_root, cmu_root, real_root)
+    add_metadata(path, safety_metadata(pools, scores))
+    return pools, scores
 
 
 PRECISIONS = ("int8", "fp16")

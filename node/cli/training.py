@@ -129,16 +129,18 @@ def cmd_fit_safety(args: argparse.Namespace) -> int:
     onnx; run after fit-radius, whose per-window radius the scores are normalised by).
 
     The scores are of Human3.6M subject 11's subaction-2 windows (held out of training and of the per-window
-    radius fit), as mocap and through the simulated camera; printed: how many, and the whole-body scale the node
-    starts from at each miss rate (model/evaluation/safety.py).
+    radius fit), as mocap and through the simulated camera, and with --cmu-root and --real of CMU's calibration
+    takes and of the real recordings' train split; printed: how many, and the whole-body scale the node starts
+    from at each miss rate (model/evaluation/safety.py).
     """
     check_rewritable_model(args.model, args.force, "fit-safety")
     from skelcast.model.evaluation.safety import describe_scores
     from skelcast.model.training.onnx_files import write_safety_scores
 
     config = load_config(args.config)
-    scores = write_safety_scores(args.model, args.h36m_root or config.data.h36m_root, args.threads)
-    print(describe_scores(scores))
+    pools, scores = write_safety_scores(args.model, args.h36m_root or config.data.h36m_root, args.threads,
+                                        args.cmu_root, args.real)
+    print(describe_scores(pools, scores))
     print(f"wrote the calibration scores into {args.model}")
     return 0
 
@@ -198,5 +200,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "measure whole-body calibration scores into a positions model file", "train")
     p.add_argument("--model", type=Path, required=True,
                    help="ONNX positions model (rewritten in place; a shipped one only with --force)")
+    p.add_argument("--cmu-root", type=Path, help="also calibrate on the CMU files of takes 1-3 in this folder")
+    p.add_argument("--real", type=Path, metavar="ROOT", help="also calibrate on the train split of the real "
+                   "depth-camera recordings under ROOT (../shared/data/real)")
     force_option(p)
     data_options(p, threads=2)

@@ -24,7 +24,7 @@ from conftest import Collect
 from skelcast.drivers.base import Driver, SensorTransform
 from skelcast.model.data.recording import RecordingWriter, read_forecasts, read_recording
 from skelcast.model.evaluation.baselines import constant_velocity
-from skelcast.model.runtime.conformal import conformal_quantile
+from skelcast.model.runtime.conformal import BODY_FLOOR_M, conformal_quantile
 from skelcast.model.runtime.contract import ModelFileError, SkeletonFrame
 from skelcast.node.calibration import SCALE_MIN, UNCALIBRATED_BODY_SCALE
 from skelcast.node.forecaster import PositionsForecaster
@@ -439,8 +439,9 @@ def test_a_forecast_is_scored_once_per_step_when_its_truth_arrives(stepped_node)
 
 
 def test_the_whole_body_set_is_the_conformal_quantile_of_the_finished_forecasts_body_scores(stepped_node):
-    """Each published safety_radius is the model's radius x the conformal quantile of the body scores of the
-    forecasts whose last step was scored before it (each score recomputed here from what was published)."""
+    """Each published safety_radius is (the model's radius + BODY_FLOOR_M) x the conformal quantile of the body
+    scores of the forecasts whose last step was scored before it (each score recomputed here from what was
+    published)."""
     out, miss_rate = Collect(), 0.01
     node = stepped_node(out, forecaster=NoisyStill(1.0), miss_rate=miss_rate)
     frames = still_frames(25 * 12)
@@ -448,15 +449,18 @@ def test_the_whole_body_set_is_the_conformal_quantile_of_the_finished_forecasts_
     truth = frames[0].positions
     fresh = [p for f in out.kind("forecast") for p in f["people"] if p["state"] == "tracked"]
     last_scored = frames[-1].capture_time_ns - 10 * 40_000_000  # later forecasts never had their last step
-    expected = [float((np.linalg.norm(p["forecast"] - truth, axis=-1) / 0.1).max())
+    expected = [float((np.linalg.norm(p["forecast"] - truth, axis=-1) / (0.1 + BODY_FLOOR_M)).max())
                 for p in fresh if p["origin_ns"] <= last_scored]
     np.testing.assert_allclose(list(node.body.scores), expected, rtol=1e-5)
     for k, person in enumerate(fresh):  # forecast k was published after the scores of forecasts 0..k-10
         quantile = conformal_quantile(expected[:max(k - 9, 0)], miss_rate)
         scale = UNCALIBRATED_BODY_SCALE if math.isinf(quantile) else quantile
-        np.testing.assert_allclose(person["safety_radius"], np.full((10, 17), 0.1 * scale), rtol=1e-4)
+        np.testing.assert_allclose(person["safety_radius"], np.full((10, 17), (0.1 + BODY_FLOOR_M) * scale),
+                                   rtol=1e-4)
     assert out.kind("meta")[-1]["miss_rate"] == miss_rate
-    assert fresh[-1]["safety_radius"].min() < UNCALIBRATED_BODY_SCALE * 0.1  # calibrated by then
+    assert fresh[-1]["safety_radius"].max() < UNCALIBRATED_BODY_SCALE * (0.1 + BODY_FLOOR_M)  # calibrated by then
+    status = out.kind("status")[-1]["whole_body"]
+    assert status["node_scores"] == status["scores"] == len(expected) and status["miss_rate"] == miss_rate
 
 
 def test_a_lost_tracks_pending_forecasts_are_dropped(stepped_node):

@@ -24,6 +24,7 @@ from skelcast.node.messages import (
     Person,
     RadiusCalibrationStatus,
     Status,
+    WholeBodyStatus,
 )
 from skelcast.node.plausibility import REASONS
 from skelcast.node.protocol import SCHEMA, TOPICS, decode, encode, topic_prefix
@@ -303,6 +304,7 @@ def test_the_message_classes_have_the_documented_fields_in_order():
     calibration = doc["status"]["radius_calibration"]
     assert [f.name for f in dataclasses.fields(RadiusCalibrationStatus)] == list(calibration.keys)
     assert [f.name for f in dataclasses.fields(ExpertsStatus)] == list(doc["status"]["experts"].keys)
+    assert [f.name for f in dataclasses.fields(WholeBodyStatus)] == list(doc["status"]["whole_body"].keys)
     assert [f.name for f in dataclasses.fields(DriverHealth)] == list(doc["status"]["driver"].keys)
     assert [f.name for f in dataclasses.fields(InputStatus)] == list(doc["status"]["input"].keys)
     states = re.search(r"`input` \(map .*?: `state` is (.*?); `reason`", " ".join(DOC.read_text().split()))[1]

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from skelcast.model.evaluation.safety import safety_metadata
-from skelcast.model.runtime.conformal import body_scores, conformal_quantile, min_scores, read_safety_scores
+from skelcast.model.runtime.conformal import (
+    BODY_FLOOR_M,
+    body_scores,
+    conformal_quantile,
+    min_scores,
+    read_safety_scores,
+)
 from skelcast.node.calibration import UNCALIBRATED_BODY_SCALE, BodyCalibration
 
 
@@ -50,22 +56,27 @@ def test_the_whole_body_set_misses_at_most_the_miss_rate_on_exchangeable_errors(
     miss_rate = 0.01
     scale = conformal_quantile(body_scores(*forecasts(4000)), miss_rate)
     errors, test_radius = forecasts(100_000)
-    missed = (errors > scale * test_radius).any(axis=(1, 2)).mean()
+    missed = (errors > scale * (test_radius + BODY_FLOOR_M)).any(axis=(1, 2)).mean()
     spread = math.sqrt(miss_rate * (1 - miss_rate) / 4000)  # the coverage given a calibration set varies this much
     assert miss_rate - 4 * spread < missed <= miss_rate + 4 * spread
 
 
-def test_body_scores_are_the_largest_normalised_error_of_each_forecast():
-    errors = np.zeros((2, 10, 17))
+def test_body_scores_are_the_largest_error_over_the_radius_and_floor_unscored_joints_left_out():
+    errors = np.zeros((3, 10, 17))
     errors[0, 3, 5], errors[1, 9, 16] = 0.3, 0.05
-    radius = np.full((2, 10, 17), 0.1)
-    np.testing.assert_allclose(body_scores(errors, radius), [3.0, 0.5])
+    errors[1, 0, 0] = np.nan  # not seen
+    errors[2] = np.nan  # nothing scored
+    radius = np.full((3, 10, 17), 0.1)
+    radius[1, 9, 16] = 0.4
+    np.testing.assert_allclose(body_scores(errors, radius),
+                               [0.3 / (0.1 + BODY_FLOOR_M), 0.05 / (0.4 + BODY_FLOOR_M), 0.0])
 
 
 def test_the_metadata_rounds_scores_up_and_reads_back():
-    metadata = safety_metadata(np.array([0.12341, 2.5]))
+    metadata = safety_metadata({"Human3.6M subject 11, subaction 2": 2}, np.array([0.12341, 2.5]))
     np.testing.assert_array_equal(read_safety_scores(metadata), [0.1235, 2.5])
-    assert "subject 11" in metadata["safety_definition"]
+    assert "2 windows of Human3.6M subject 11, subaction 2" in metadata["safety_definition"]
+    assert f"+ {BODY_FLOOR_M:g} m" in metadata["safety_definition"]
     assert len(read_safety_scores({})) == 0
     with pytest.raises(ValueError, match="finite non-negative"):
         read_safety_scores({"safety_scores": json.dumps([1.0, -2.0])})
@@ -75,12 +86,16 @@ def test_the_body_calibration_starts_from_the_file_and_follows_the_node_s_scores
     prior = np.random.default_rng(1).exponential(size=2000)
     body = BodyCalibration(0.001, prior, window=3000)
     assert body.scale == conformal_quantile(prior, 0.001)
-    np.testing.assert_allclose(body.scaled(np.full((10, 17), 0.1)), 0.1 * body.scale, rtol=1e-6)
+    safety_radius = body.safety_radius(np.full((2, 10, 17), 0.1))
+    assert safety_radius.shape == (2, 10, 17) and safety_radius.dtype == np.float32
+    np.testing.assert_allclose(safety_radius, (0.1 + BODY_FLOOR_M) * body.scale, rtol=1e-6)
+    assert body.status().node_scores == 0 and body.status().scores == 2000
     body.add(np.full(3000, 7.0))  # a harder sensor: its scores push the file's out of the window
     assert body.scale == 7.0 and len(body.scores) == 3000
+    assert body.status().node_scores == 3000 and body.status().scale == 7.0
 
 
-def test_without_enough_scores_the_body_scale_is_wide_and_uncalibrated():
+def test_without_enough_scores_the_body_margin_is_wide_and_uncalibrated():
     body = BodyCalibration(0.001)
     assert body.scale == UNCALIBRATED_BODY_SCALE
     body.add(np.full(998, 0.5))
@@ -96,7 +111,9 @@ def test_the_shipped_default_model_carries_enough_calibration_scores_for_the_def
     config = load_config()
     forecaster = PositionsForecaster(config.model.path)
     assert len(forecaster.safety_scores) >= min_scores(config.safety.miss_rate)
-    assert math.isfinite(conformal_quantile(forecaster.safety_scores, config.safety.miss_rate))
+    scale = conformal_quantile(forecaster.safety_scores, config.safety.miss_rate)
+    assert scale < UNCALIBRATED_BODY_SCALE  # a scale measured, narrower than the uncalibrated one
+    assert f"+ {BODY_FLOOR_M:g} m" in forecaster.model.metadata["safety_definition"]  # scored as the node scores
 
 
 def test_the_body_calibration_keeps_the_newest_window_of_scores_oldest_first():

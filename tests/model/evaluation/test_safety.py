@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 from fractions import Fraction
 
 import numpy as np
@@ -132,3 +133,28 @@ def test_a_saved_body_state_restores_on_top_of_the_file_s_scores_and_a_bad_one_i
     np.testing.assert_array_equal(restored.scores, [9.0, 1.0, 2.0, 3.1235, 4.0])  # rounded up
     with pytest.raises(ValueError, match="finite non-negative"):
         restored.load([1.0, float("nan")])
+
+
+@pytest.mark.slow
+def test_fit_safety_pools_subject_11_cmu_s_calibration_takes_and_the_real_train_split(camera_model, small_mocap,
+                                                                                       real_root, tmp_path, capsys):
+    import shutil
+
+    from skelcast.model.evaluation.safety import cmu_calibration_files
+    from skelcast.node.cli import main
+    from skelcast.node.forecaster import PositionsForecaster
+
+    model = tmp_path / "camera.onnx"
+    shutil.copy(camera_model, model)
+    h36m, cmu = small_mocap
+    assert main(["fit-safety", "--model", str(model), "--h36m-root", str(h36m), "--cmu-root", str(cmu),
+                 "--real", str(real_root), "--threads", "1"]) == 0
+    printed = capsys.readouterr().out
+    counts = [int(n) for n in re.findall(r"(\d+) windows of", printed)]
+    assert len(counts) == 3 and "CMU takes 1, 2, 3" in printed and "real recordings, train split" in printed
+    assert {p.name for p in cmu_calibration_files(cmu)} == {"walking_1.txt.gz", "walking_2.txt.gz"}
+    scores = PositionsForecaster(model).safety_scores
+    assert len(scores) == sum(counts) and np.all(np.diff(scores) >= 0)
+    scale = float(re.search(r"miss rate 0.01: whole-body scale ([\d.]+)", printed)[1])
+    assert scale == pytest.approx(conformal_quantile(scores, 0.01), abs=1e-3)
+    assert BodyCalibration(0.01, scores).scale == conformal_quantile(scores, 0.01)

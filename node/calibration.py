@@ -150,9 +150,9 @@ class RadiusCalibration:
 
 
 BODY_WINDOW = 20_000  # forecasts behind the whole-body quantile: 13 minutes of one person, 20 misses at 1e-3
-# While too few scores give a finite quantile: wide (the shipped model's calibration scores give 1.26 at a miss rate
+# While too few scores give a finite quantile: wide (the shipped model's calibration scores give 2.74 at a miss rate
 # of 0.001, `skelcast fit-safety`), and with no guarantee.
-UNCALIBRATED_BODY_SCALE = 2.0
+UNCALIBRATED_BODY_SCALE = 5.0
 
 
 class BodyCalibration:

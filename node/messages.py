@@ -67,7 +67,7 @@ class Person:
     origin_ns: int  # the grid tick this forecast starts from (older than the message's while coasting)
     history_ticks: int = HISTORY  # of the window's ticks, those seen (fewer: a warm start or a hole)
     present: np.ndarray = field(default=None, metadata=OPTIONAL)  # <f4 (17, 3): the model's denoised present pose
-    # <f4 (H, 17) metres: the whole-body set, (the model's radius + 1 m) x the whole-body scale (node/calibration.py)
+    # <f4 (H, 17) metres: the whole-body set, (the model's radius + 0.3 m) x the whole-body scale (node/calibration.py)
     safety_radius: np.ndarray = field(default=None, metadata=OPTIONAL)
 
     def with_state(self, state):
@@ -149,7 +149,7 @@ class WholeBodyStatus:
     """The whole-body set's scale (node/calibration.py BodyCalibration) and the scores behind it."""
 
     miss_rate: float  # [safety] miss_rate
-    scale: float  # safety_radius / (the model's per-window radius + BODY_FLOOR_M, 1 m)
+    scale: float  # safety_radius / (the model's per-window radius + BODY_FLOOR_M, 0.3 m)
     scores: int  # body scores in the quantile's window: the model file's and this node's
     node_scores: int  # of those, this node's own (forecasts whose last step it scored) and a restored state's
 

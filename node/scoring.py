@@ -4,7 +4,7 @@ Each forecast's radius is the model's for that window (model/runtime/window_radi
 holed or short history), rescaled online to cover `radius_target_coverage` of the joints at each step
 (node/calibration.py RadiusCalibration). The published forecast is the expert mixture's (node/experts.py),
 weighted by each expert's scored errors. Each forecast also gets a whole-body set, `safety_radius`: the model's
-radius plus a metre, times one scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised
+radius plus 0.3 m, times one scale, the conformal quantile at `miss_rate` of recent forecasts' largest normalised
 errors (node/calibration.py BodyCalibration), so that the whole person over the whole horizon lies inside it but
 for that miss rate. Each track keeps its last H forecasts for the scoring (H the horizon: an older one has no step
 left), and a lost track's go with it.

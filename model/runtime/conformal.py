@@ -46,7 +46,7 @@ def min_scores(miss_rate):
     return n
 
 
-BODY_FLOOR_M = 1.0  # metres added to the per-window radius in a body score (module docstring)
+BODY_FLOOR_M = 0.3  # metres added to the per-window radius in a body score (module docstring)
 
 
 def body_normaliser(radius):

@@ -10,9 +10,9 @@ The body score and the split conformal quantile are defined in model/runtime/con
 - with a real-recordings root, the train split of the real depth-camera recordings (model/data/real_splits.py),
   as recorded and against their recorded future (what the node itself scores against).
 
-Subject 11 alone under-covers other people and motions: on CMU's running and jumping and on the real recordings'
-punches a set calibrated on it alone missed 1-3 % of forecasts at a miss rate of 0.001 (docs/history.md,
-"Whole-body set: one margin, a floor, and a pooled calibration"). The scores go into the model file's metadata
+Subject 11 alone under-covers other people and motions: a one-margin set calibrated on it alone missed 3.6 % of
+CMU's forecasts (running, jumping, basketball) and 0.3 % of the real test split's at a miss rate of 0.001
+(docs/history.md, "Whole-body set: one margin, a floor, and a pooled calibration"). The scores go into the model file's metadata
 (`skelcast fit-safety`) so that the node can take the quantile at its own `[safety] miss_rate` and keep it honest
 online (node/calibration.py BodyCalibration).
 """
@@ -66,6 +66,7 @@ def fit_safety_scores(predict, radius_table, window_radius, takes_missing, h36m_
 
 
 def describe_pools(pools):
+    """`{source: windows}` as one line."""
     return "; ".join(f"{count} windows of {name}" for name, count in pools.items())
 
 

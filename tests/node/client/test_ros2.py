@@ -324,7 +324,7 @@ def test_diagnostics_carry_the_nodes_status_at_its_rate_with_the_level_of_its_dr
     assert finished and all(s["level"] == WARN and s["message"].startswith("driver finished") for s in finished)
     values = next(s["values"] for s in running if s["values"]["tracks.tracked"] == "1")
     for key in ("input_hz", "output_hz", "latency_ms.p99", "tracks.tracked", "tracks.coasting", "driver.errors",
-                "rejected.forecasts", "rejected.speed_joints", "errors", "bridge.malformed"):
+                "rejected.forecasts", "rejected.speed_joints", "errors", "whole_body.scale", "bridge.malformed"):
         assert key in values, key
     assert values["bridge.malformed"] == "0" and "radius_calibration.scale" not in values
     assert running[-1]["hardware_id"] == "replay"

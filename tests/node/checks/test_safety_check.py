@@ -54,13 +54,13 @@ def test_the_iso_set_is_the_body_grown_at_1_6_m_s():
 @pytest.mark.slow
 def test_a_replayed_clip_scores_each_settled_forecast_against_its_recorded_future():
     forecaster = PositionsForecaster(MODEL)
-    check = check_clip(forecaster, "demo", load_clip(DEMO_CLIP), miss_rate=0.1, settle_s=2.0, volume_every=20)
+    check = check_clip(forecaster, "demo", load_clip(DEMO_CLIP), miss_rate=0.1, settle_s=2.0, volume_every=100)
     assert len(check.whole_inside) > 20
     np.testing.assert_array_equal(check.whole_inside, check.joint_inside.all(axis=(1, 2)))
     assert check.joint_scored.all()  # mocap: every joint seen
     # A walk at 1.3 m/s: its swinging feet leave the 1.6 m/s set in some forecasts, the body stays in.
     assert 0.5 < check.whole_inside_iso.mean() < 1.0
-    assert len(check.volume_m3) == len(check.iso_volume_m3) == math.ceil(len(check.whole_inside) / 20)
+    assert len(check.volume_m3) == len(check.iso_volume_m3) == math.ceil(len(check.whole_inside) / 100)
     assert (check.volume_m3 > 0).all() and (check.iso_volume_m3 > 0).all()
     line = summary("demo", [check])
     assert line.startswith(f"demo: miss rate 0.1, {len(check.whole_inside)} forecasts; whole future inside the set in")

@@ -2,16 +2,20 @@
 
 The body score and the split conformal quantile are defined in model/runtime/conformal.py.
 
-`fit_safety_scores` measures the scores on windows no model was trained on, each as a sensor would give it:
+`fit_safety_scores` measures the scores on these windows, each as a sensor would give it:
 
 - Human3.6M subject 11's subaction-2 files (the per-window radius is fitted on its subaction-1 files), as mocap
   and through the simulated camera, as the per-window radius fit sees them, against the clean truth;
 - with a CMU root, the CMU files of CMU_CALIBRATION_TAKES, as recorded; the others stay out for checks;
 - with a real-recordings root, the train split of the real depth-camera recordings (model/data/real_splits.py),
-  as recorded and against their recorded future (what the node itself scores against).
+  as recorded and against their recorded future (what the node itself scores against). The shipped camera part
+  trained on this split and the per-window radius was fitted on it, so its errors here are in-sample, smaller
+  than on people no model saw; it is in the pool for its sensors' noise and skeletons, which no other source
+  has. The checks use the test split.
 
 Subject 11 alone under-covers other people and motions: a one-margin set calibrated on it alone missed 3.6 % of
-CMU's forecasts (running, jumping, basketball) and 0.3 % of the real test split's at a miss rate of 0.001
+the forecasts of all 32 CMU train files (running, jumping, basketball) and 0.3 % of the real test split's at a
+miss rate of 0.001
 (docs/history.md, "Whole-body set: one margin, a floor, and a pooled calibration"). The scores go into the model file's metadata
 (`skelcast fit-safety`) so that the node can take the quantile at its own `[safety] miss_rate` and keep it honest
 online (node/calibration.py BodyCalibration).
@@ -24,7 +28,13 @@ import numpy as np
 
 from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT, cmu_files, cmu_positions, sliding_windows
 from skelcast.model.evaluation.radius import RADIUS_STRIDE, forecast_errors, sensor_histories, subaction_windows
-from skelcast.model.runtime.conformal import BODY_FLOOR_M, SCORE_DECIMALS, body_scores, conformal_quantile
+from skelcast.model.runtime.conformal import (
+    BODY_FLOOR_M,
+    SCORE_DECIMALS,
+    SCORE_DEFINITION,
+    body_scores,
+    conformal_quantile,
+)
 from skelcast.model.runtime.contract import HISTORY
 
 CALIBRATION_SUBACTION = 2  # subject 11's files the per-window radius was not fitted on
@@ -74,9 +84,8 @@ def safety_metadata(pools, scores):
     """The model-file metadata that carries the calibration scores, rounded up, and what they are."""
     rounded = np.ceil(np.asarray(scores) * 10**SCORE_DECIMALS) / 10**SCORE_DECIMALS
     return {"safety_scores": json.dumps([round(float(s), SCORE_DECIMALS) for s in rounded]),
-            "safety_definition": f"body scores (max over steps and joints of the error over the per-window radius "
-                                 f"+ {BODY_FLOOR_M:g} m) of {HISTORY}-tick windows: {describe_pools(pools)} "
-                                 "(model/evaluation/safety.py)"}
+            "safety_definition": f"body scores ({SCORE_DEFINITION}) of {HISTORY}-tick windows: "
+                                 f"{describe_pools(pools)} (model/evaluation/safety.py)"}
 
 
 def describe_scores(pools, scores: np.ndarray) -> str:

@@ -3,8 +3,8 @@
 A forecast's body score is its largest normalised error: max over steps k and joints j of
 |error[k, j]| / (r[k, j] + BODY_FLOOR_M), r the model's per-window radius. Every joint at every step lies inside
 q (r + BODY_FLOOR_M) exactly when the body score is at most q. Split conformal prediction (Vovk et al. 2005;
-Angelopoulos and Bates 2021) chooses q from n scores of windows the model never saw: the
-ceil((n + 1)(1 - alpha))-th smallest, whose miss rate on an exchangeable new window is at most alpha.
+Angelopoulos and Bates 2021) chooses q from n scores of calibration windows: the ceil((n + 1)(1 - alpha))-th
+smallest, whose miss rate on a new window exchangeable with them is at most alpha.
 
 Why the floor: with the error over r alone, the score is heavy-tailed. Its worst forecasts have one joint far off
 where r is small (a camera outlier, a dropout, a sudden move at an early step), so at a miss rate of 1e-3 its
@@ -47,6 +47,8 @@ def min_scores(miss_rate):
 
 
 BODY_FLOOR_M = 0.3  # metres added to the per-window radius in a body score (module docstring)
+# How a model file's `safety_definition` names this score: scores of another definition are refused, not mixed in.
+SCORE_DEFINITION = f"max over steps and joints of the error over the per-window radius + {BODY_FLOOR_M:g} m"
 
 
 def body_normaliser(radius):
@@ -63,8 +65,11 @@ def body_scores(errors, radius):
 
 def read_safety_scores(metadata):
     """(n,) float64 calibration scores from a model file's metadata; empty when it has none. ValueError when
-    they are not finite non-negative numbers."""
+    they are not finite non-negative numbers, or were measured with another score than SCORE_DEFINITION."""
     scores = np.asarray(json.loads(metadata.get("safety_scores", "[]")), dtype=np.float64)
     if scores.ndim != 1 or not np.isfinite(scores).all() or (scores < 0).any():
         raise ValueError("metadata safety_scores must be a list of finite non-negative numbers")
+    if len(scores) and SCORE_DEFINITION not in metadata.get("safety_definition", ""):
+        raise ValueError(f"metadata safety_scores are not body scores of this node's definition ({SCORE_DEFINITION}): "
+                         "`skelcast fit-safety --model FILE` measures them again")
     return scores

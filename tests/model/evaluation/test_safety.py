@@ -158,3 +158,12 @@ def test_fit_safety_pools_subject_11_cmu_s_calibration_takes_and_the_real_train_
     scale = float(re.search(r"miss rate 0.01: whole-body scale ([\d.]+)", printed)[1])
     assert scale == pytest.approx(conformal_quantile(scores, 0.01), abs=1e-3)
     assert BodyCalibration(0.01, scores).scale == conformal_quantile(scores, 0.01)
+
+
+def test_scores_of_another_body_score_definition_are_refused_by_name():
+    old = {"safety_scores": json.dumps([13.2, 14.0]),
+           "safety_definition": "body scores (max over steps and joints of error / per-window radius) of 2 windows"}
+    with pytest.raises(ValueError, match=r"not body scores of this node's definition .*skelcast fit-safety"):
+        read_safety_scores(old)
+    with pytest.raises(ValueError, match="definition"):
+        read_safety_scores({"safety_scores": json.dumps([1.0])})  # no definition at all

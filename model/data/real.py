@@ -47,13 +47,19 @@ def real_frames(tracks):
 
 
 def real_files(root, sources=None):
-    """{source: sorted files} under a ../shared/data/real-like root (every folder, or `sources`)."""
+    """{source: sorted files} under a ../shared/data/real-like root (every folder, or `sources`);
+    FileNotFoundError when the root is not a folder or holds no recording of any of them."""
     root = Path(root)
     unknown = set(sources or ()) - set(READERS)
     if unknown:
         raise ValueError(f"unknown real sources {sorted(unknown)}; known: {', '.join(READERS)}")
-    return {source: sorted((root / source).glob(pattern)) for source, (pattern, _) in READERS.items()
-            if sources is None or source in sources}
+    if not root.is_dir():
+        raise FileNotFoundError(f"real recordings root not found: {root}")
+    files = {source: sorted((root / source).glob(pattern)) for source, (pattern, _) in READERS.items()
+             if sources is None or source in sources}
+    if not any(files.values()):
+        raise FileNotFoundError(f"no real recordings under {root} (folders {', '.join(files)}, as in docs/data.md)")
+    return files
 
 
 def load_real(root, sources=None):

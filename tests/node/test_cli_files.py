@@ -121,3 +121,18 @@ def test_the_torch_commands_name_the_train_extra_and_quantize_runs_without_torch
     assert errors == [f"skelcast {name} needs the train extra (import of torch halted; None in sys.modules): "
                       "pip install 'skelcast[train]'" for name in ("train", "export", "lean")]
     assert (tmp_path / "fp16.onnx").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("option, message", [("--cmu-root", "CMU root not found: {root}"),
+                                             ("--real", "real recordings root not found: {root}")])
+def test_fit_safety_names_a_missing_calibration_folder_and_leaves_the_file(h36m_root, tmp_path, caplog, option,
+                                                                         message):
+    import shutil
+
+    model, root = tmp_path / "m.onnx", tmp_path / "absent"
+    shutil.copy(SHIPPED, model)
+    before = model.read_bytes()
+    assert main(["fit-safety", "--model", str(model), "--h36m-root", str(h36m_root), option, str(root)]) == 2
+    assert error_messages(caplog) == [message.format(root=root)]
+    assert model.read_bytes() == before

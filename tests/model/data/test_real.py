@@ -285,3 +285,13 @@ def test_the_bodies_stand_on_the_floor_at_human_heights(real_tracks):
         assert 1.3 < head < 1.8, (source, head)
         pitch = np.array([t.level_deg[0] for t in tracks])
         assert np.abs(pitch).max() <= 20.0
+
+
+def test_a_missing_or_empty_real_root_is_named_not_read_as_no_windows(tmp_path):
+    from skelcast.model.data.real import real_files
+
+    with pytest.raises(FileNotFoundError, match=f"real recordings root not found: {tmp_path / 'absent'}"):
+        real_files(tmp_path / "absent")
+    (tmp_path / "precog").mkdir()
+    with pytest.raises(FileNotFoundError, match=f"no real recordings under {tmp_path}"):
+        load_real(tmp_path)

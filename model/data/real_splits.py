@@ -82,3 +82,8 @@ def windows_of(tracks_by_source, stride=WINDOW_STRIDE):
 def real_windows(root, split="test", sources=None, stride=WINDOW_STRIDE):
     """{source: (n, 40, 17, 3) windows} of a real-recordings root, for one split."""
     return windows_of(split_tracks(load_real(root, sources), split), stride)
+
+
+def pooled_real_windows(root, split):
+    """(n, 40, 17, 3) the windows of one split of every folder together."""
+    return np.concatenate(list(real_windows(root, split).values()))

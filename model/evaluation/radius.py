@@ -31,9 +31,10 @@ def h36m_windows(h36m_root, subject, horizon, stride=RADIUS_STRIDE):
     return np.concatenate([sliding_windows(s, HISTORY + horizon, stride) for s in sequences])
 
 
-def cmu_windows(cmu_root, horizon, stride=RADIUS_STRIDE):
-    """The same from every CMU file under `cmu_root`."""
-    return np.concatenate([sliding_windows(cmu_positions(p), HISTORY + horizon, stride) for p in cmu_files(cmu_root)])
+def cmu_windows(cmu_root, horizon, stride=RADIUS_STRIDE, files=None):
+    """The same from every CMU file under `cmu_root` (or from `files`)."""
+    return np.concatenate([sliding_windows(cmu_positions(p), HISTORY + horizon, stride)
+                           for p in (cmu_files(cmu_root) if files is None else files)])
 
 
 def joint_errors(predict, windows):
@@ -148,7 +149,7 @@ def fit_window_radius(predict, radius_table, takes_missing, h36m_root, cmu_root=
     `takes_missing`) and check them: a WindowRadiusFit. With `real_root` (model/data/real.py) the train split of
     the real recordings joins the fit, as recorded and scored against its recorded future, and the test
     split is checked."""
-    from skelcast.model.data.real_splits import real_windows
+    from skelcast.model.data.real_splits import pooled_real_windows
 
     rng = np.random.default_rng(seed)
     fit_windows = subaction_windows(h36m_root, 1, len(radius_table))
@@ -156,7 +157,7 @@ def fit_window_radius(predict, radius_table, takes_missing, h36m_root, cmu_root=
     errors = forecast_errors(predict, histories, fit_windows)
     real_fit = 0
     if real_root is not None:
-        recorded = np.concatenate(list(real_windows(real_root, "train").values()))[:, :HISTORY + len(radius_table)]
+        recorded = pooled_real_windows(real_root, "train")[:, :HISTORY + len(radius_table)]
         real_fit = len(recorded)
         histories = np.concatenate([histories, recorded[:, :HISTORY]])
         errors = np.concatenate([errors, forecast_errors(predict, recorded[:, :HISTORY], recorded)])
@@ -173,7 +174,7 @@ def fit_window_radius(predict, radius_table, takes_missing, h36m_root, cmu_root=
         groups["clean, standing still"] = (condition == 0) & still
         checks[test_set] = _coverage_checks(predict, histories, windows, window_radius, radius_table, groups)
     if real_root is not None:
-        windows = np.concatenate(list(real_windows(real_root, "test").values()))[:, :HISTORY + len(radius_table)]
+        windows = pooled_real_windows(real_root, "test")[:, :HISTORY + len(radius_table)]
         checks["real recordings, test split"] = _coverage_checks(
             predict, windows[:, :HISTORY], windows, window_radius, radius_table, {"as recorded": slice(None)})
     return WindowRadiusFit(window_radius, getattr(predict, "path", "model"), len(fit_windows), checks, real_fit)

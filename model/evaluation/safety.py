@@ -26,8 +26,8 @@ import re
 
 import numpy as np
 
-from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT, cmu_files, cmu_positions, sliding_windows
-from skelcast.model.evaluation.radius import RADIUS_STRIDE, forecast_errors, sensor_histories, subaction_windows
+from skelcast.model.data.mocap import H36M_VALIDATION_SUBJECT, cmu_files
+from skelcast.model.evaluation.radius import cmu_windows, forecast_errors, sensor_histories, subaction_windows
 from skelcast.model.runtime.conformal import (
     BODY_FLOOR_M,
     SCORE_DECIMALS,
@@ -52,19 +52,17 @@ def fit_safety_scores(predict, radius_table, window_radius, takes_missing, h36m_
                       seed=0):
     """({source: windows}, (n,) sorted body scores) of a positions forecaster on the calibration windows (module
     docstring), normalised with `window_radius` (a WindowRadius) or, when None, the (H, 17) `radius_table`."""
-    from skelcast.model.data.real_splits import real_windows
+    from skelcast.model.data.real_splits import pooled_real_windows
 
     horizon = len(radius_table)
     windows = subaction_windows(h36m_root, CALIBRATION_SUBACTION, horizon)
     histories, _ = sensor_histories(windows, takes_missing, np.random.default_rng(seed))
     pools = {f"Human3.6M subject {H36M_VALIDATION_SUBJECT}, subaction {CALIBRATION_SUBACTION}": (histories, windows)}
     if cmu_root is not None:
-        recorded = np.concatenate([sliding_windows(cmu_positions(p), HISTORY + horizon, RADIUS_STRIDE)
-                                   for p in cmu_calibration_files(cmu_root)]).astype(np.float32)
+        recorded = cmu_windows(cmu_root, horizon, files=cmu_calibration_files(cmu_root)).astype(np.float32)
         pools[f"CMU takes {', '.join(map(str, CMU_CALIBRATION_TAKES))}"] = (recorded[:, :HISTORY], recorded)
     if real_root is not None:
-        recorded = np.concatenate([w for w in real_windows(real_root, "train").values() if len(w)])
-        recorded = recorded[:, :HISTORY + horizon]
+        recorded = pooled_real_windows(real_root, "train")[:, :HISTORY + horizon]
         pools["real recordings, train split"] = (recorded[:, :HISTORY], recorded)
     scores = []
     for histories, windows in pools.values():

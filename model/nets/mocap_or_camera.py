@@ -8,6 +8,7 @@ from torch import nn
 
 from skelcast.model.nets.positions import FIT_FRAMES, bone_length_change, fill_missing, observed_joints
 from skelcast.model.runtime.contract import POSITIONS_HORIZON
+from skelcast.model.runtime.skeleton import MIRRORED_JOINTS
 
 # A mocap system computes joints from a fitted rigid skeleton: over the last FIT_FRAMES frames the
 # canonical bones of every Human3.6M subject-11 window change length by under 0.002 mm (std, mean over
@@ -56,6 +57,34 @@ def joint_motion(history):
     return torch.linalg.vector_norm(torch.diff(history[:, -FIT_FRAMES:], dim=1), dim=-1).mean(dim=(1, 2))
 
 
+# The camera part learned from few real subjects, and it forecasts a window and its mirror image (left and
+# right swapped) differently, though a mirrored person is as likely as the person. The mean of its
+# forecast of a window and the mirrored forecast of the mirrored window is 2.5 % nearer the real test
+# split's future at 400 ms and no farther at any horizon in four of five folders (docs/history.md, "Real
+# depth cameras: the camera part averaged with its mirror image"). The mocap part is not averaged: it
+# learned real handedness (a phone in the right hand) and is 4 % farther on subject 11 averaged.
+def _runs(order):
+    """[(start, stop)] of the contiguous runs of a permutation: the slices whose concatenation reorders by it."""
+    runs = [[order[0], order[0] + 1]]
+    for index in order[1:]:
+        if index == runs[-1][1]:
+            runs[-1][1] += 1
+        else:
+            runs.append([index, index + 1])
+    return [tuple(run) for run in runs]
+
+
+# Slices, not an index tensor: a constant made inside a torch.cond branch does not export.
+_MIRRORED_RUNS = _runs(MIRRORED_JOINTS)
+
+
+def mirrored(positions):
+    """(..., 17, 3) world positions mirrored in the x-z plane: y negated, left and right joints swapped. The
+    parts are invariant to the window's origin and heading, so any vertical mirror plane gives the same."""
+    swapped = torch.cat([positions[..., start:stop, :] for start, stop in _MIRRORED_RUNS], dim=-2)
+    return torch.cat([swapped[..., :1], -swapped[..., 1:2], swapped[..., 2:]], dim=-1)
+
+
 def bone_length_jitter(history):
     """(N,) metres: over the last FIT_FRAMES frames of complete world histories (N, T, 17, 3), the standard
     deviation of each bone's length, averaged over the 16 bones."""
@@ -68,7 +97,8 @@ class MocapOrCameraModel(nn.Module):
     `mocap` (trained on clean mocap, complete windows) forecasts a window whose joints were all seen and
     whose bones keep their length (`bone_length_jitter` under RIGID_BONES_M); `camera` (masked and
     denoising, trained on camera-like input) one with a joint or frame unseen or bones changing by over
-    CAMERA_BONES_M; in between the two forecasts are blended linearly. The camera part's forecast is moved
+    CAMERA_BONES_M; in between the two forecasts are blended linearly. The camera part's forecast is the
+    mean of its forecasts of the window and of its mirror image (`mirrored`), moved
     to start from the last observation where the joint paths are smooth (`path_roughness`), and a window
     whose joints do not move is forecast to stay (`joint_motion`). Each sensor so gets the model
     trained for it: a fine-tuned camera model is less accurate on clean mocap than the mocap model, and
@@ -93,7 +123,11 @@ class MocapOrCameraModel(nn.Module):
         share = self.camera_share(filled, seen)
 
         def camera(history, filled):
-            forecast, present = self.camera(history, steps, filled)
+            count = history.shape[0]
+            forecast, present = self.camera(torch.cat([history, mirrored(history)]), steps,
+                                            torch.cat([filled, mirrored(filled)]))
+            forecast = (forecast[:count] + mirrored(forecast[count:])) / 2
+            present = (present[:count] + mirrored(present[count:])) / 2
             smooth = ((NOISY_PATHS_M - path_roughness(filled)) / (NOISY_PATHS_M - SMOOTH_PATHS_M)).clamp(0, 1)
             shift = smooth.reshape(-1, 1, 1) * (filled[:, -1] - present)  # from the present to the observation
             return forecast + shift[:, None], present + shift

@@ -138,6 +138,9 @@ CANONICAL_JOINTS = (
 )
 CANONICAL_PARENTS = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 9, 8, 11, 12, 8, 14, 15)
 CANONICAL_EDGES = tuple((p, j) for j, p in enumerate(CANONICAL_PARENTS) if p >= 0)
+# Each canonical joint's mirror image: left and right swapped, the midline joints kept.
+MIRRORED_JOINTS = tuple(CANONICAL_JOINTS.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+                        for n in CANONICAL_JOINTS)
 
 # Each canonical joint is the mean of the listed source joints; a NaN source makes it NaN (missing),
 # except where a fallback list is given.

@@ -12,11 +12,7 @@ import numpy as np
 from skelcast.model.data.sensor import Camera, observe
 from skelcast.model.nets.positions import NUM_JOINTS, PELVIS
 from skelcast.model.runtime.contract import HISTORY
-from skelcast.model.runtime.skeleton import CANONICAL_JOINTS
-
-# Each canonical joint's mirror image: left and right swapped, the midline joints kept.
-MIRRORED = [CANONICAL_JOINTS.index(name.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
-            for name in CANONICAL_JOINTS]
+from skelcast.model.runtime.skeleton import MIRRORED_JOINTS
 
 
 def augment(windows, history_len, rng, noise_m, missing_prob, scale_range, camera_prob=0.0, short_history_prob=0.0,
@@ -93,7 +89,7 @@ def turn_and_mirror(windows, history_len, rng, turn_deg, mirror_prob):
     centre = windows[:, history_len - 1:history_len, PELVIS:PELVIS + 1].copy()
     local = windows - centre
     mirrored = rng.random(len(windows)) < mirror_prob
-    local[mirrored] = local[mirrored][:, :, MIRRORED] * np.array([1.0, -1.0, 1.0])
+    local[mirrored] = local[mirrored][:, :, list(MIRRORED_JOINTS)] * np.array([1.0, -1.0, 1.0])
     angle = np.radians(rng.uniform(-turn_deg, turn_deg, len(windows)))[:, None, None]
     x, y = local[..., 0].copy(), local[..., 1].copy()
     local[..., 0], local[..., 1] = np.cos(angle) * x - np.sin(angle) * y, np.sin(angle) * x + np.cos(angle) * y

@@ -207,8 +207,9 @@ def forecast_cost(model):
     parts = {"mocap": model.mocap, "camera": model.camera} if combined else {"model": model}
     cost = {}
     for role, part in parts.items():
+        runs = 2 if role == "camera" else 1  # the combined model's camera part forecasts each window mirrored too
         with torch.no_grad(), FlopCounterMode(display=False) as counter:
-            part(torch.zeros(1, HISTORY, 17, 3), POSITIONS_HORIZON)
+            part(torch.zeros(runs, HISTORY, 17, 3), POSITIONS_HORIZON)
         cost[role] = {"flops_per_window": int(counter.get_total_flops()),
                       "weight_bytes": int(sum(t.numel() * 4 for t in part.state_dict().values()))}
     return cost

@@ -1,11 +1,10 @@
-import pytest
-
 """The combined positions model (model/nets/mocap_or_camera.py): which part forecasts which window, the bounds
 its routing rests on, and `export --combine`."""
 
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from skelcast.model.data.mocap import h36m_positions
@@ -19,6 +18,7 @@ from skelcast.model.nets.mocap_or_camera import (
     MocapOrCameraModel,
     bone_length_jitter,
     joint_motion,
+    mirrored,
     path_roughness,
 )
 from skelcast.model.nets.positions import fill_missing, observed_joints
@@ -31,6 +31,13 @@ def tiny_model(seed, **config):
     torch.manual_seed(seed)
     return build_model(ModelConfig("positions", 16, 16, 16, **config)).eval()
 
+
+def mirror_averaged(camera, windows):
+    """(forecast, present) the combined model takes from its camera part: the mean of the part's forecast of
+    the windows and the mirrored forecast of the mirrored windows."""
+    forecast, present = camera(windows)
+    twin_forecast, twin_present = camera(mirrored(windows))
+    return (forecast + mirrored(twin_forecast)) / 2, (present + mirrored(twin_present)) / 2
 
 
 @pytest.mark.slow
@@ -48,7 +55,7 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
     assert jitter[0] < RIGID_BONES_M and jitter[2] > CAMERA_BONES_M and RIGID_BONES_M < jitter[3] < CAMERA_BONES_M
     with torch.no_grad():
         forecast, present = combined(windows)
-        camera_forecast, camera_present = camera(windows)
+        camera_forecast, camera_present = mirror_averaged(camera, windows)
         filled = fill_missing(windows, observed_joints(windows))
         mocap_forecast = mocap(filled)
     torch.testing.assert_close(forecast[0], mocap_forecast[0])  # mocap: rigid bones, every joint seen
@@ -86,7 +93,7 @@ def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(came
     camera = model_from_onnx(camera_model)
     holed = torch.from_numpy(windows[1:])
     with torch.no_grad():
-        forecast, present = camera(holed)
+        forecast, present = mirror_averaged(camera, holed)
     filled = fill_missing(holed, observed_joints(holed))
     expected = (forecast + (filled[:, -1] - present)[:, None]).numpy()  # a smooth walk: from the observation
     np.testing.assert_allclose(combined(windows)[1:], expected, atol=1e-4)
@@ -106,11 +113,32 @@ def test_the_combined_model_starts_the_camera_forecast_from_the_observation_wher
     assert roughness[0] < SMOOTH_PATHS_M < NOISY_PATHS_M < roughness[1]  # smooth mocap; stereo-like noise
     with torch.no_grad():
         forecast, present = combined(windows)
-        camera_forecast, camera_present = camera(windows)
+        camera_forecast, camera_present = mirror_averaged(camera, windows)
     torch.testing.assert_close(present[0], filled[0, -1])
     torch.testing.assert_close(forecast[0], camera_forecast[0] + (filled[0, -1] - camera_present[0]))
     torch.testing.assert_close(forecast[1], camera_forecast[1])
     torch.testing.assert_close(present[1], camera_present[1])
+
+
+@pytest.mark.slow
+def test_the_combined_model_forecasts_a_mirrored_camera_window_as_the_mirrored_forecast(h36m_root):
+    camera = tiny_model(1, masked=True, denoise=True)
+    combined = MocapOrCameraModel(tiny_model(0), camera)
+    sequence = h36m_positions(h36m_root / "S11" / "walking_1.txt.gz")
+    windows = torch.from_numpy(np.stack([sequence[i:i + 30] for i in (0, 300)]).astype(np.float32))
+    windows[:, -3:, 13] = float("nan")  # a wrist unseen: the camera part
+    shift = torch.tensor([0.4, -1.3, 0.0])
+    with torch.no_grad():
+        forecast, present = combined(windows)
+        twin_forecast, twin_present = combined(mirrored(windows))
+        # the part alone is not symmetric, and mirroring about y = 0 stands for any vertical plane because
+        # the part does not depend on where the window is
+        assert (camera(mirrored(windows))[0] - mirrored(camera(windows)[0])).abs().max() > 1e-3
+        torch.testing.assert_close(camera(windows + shift)[0], camera(windows)[0] + shift, atol=1e-5, rtol=0)
+    torch.testing.assert_close(twin_forecast, mirrored(forecast), atol=1e-5, rtol=0)
+    torch.testing.assert_close(twin_present, mirrored(present), atol=1e-5, rtol=0)
+    left_wrist, right_wrist = 13, 16
+    assert torch.isnan(mirrored(windows)[:, -1, right_wrist]).all() and not torch.isnan(mirrored(windows)[:, -1, left_wrist]).any()
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from skelcast.model.nets.checkpoint import ModelConfig, build_model
-from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel
+from skelcast.model.nets.mocap_or_camera import MocapOrCameraModel, mirrored
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
 from skelcast.model.training.lean import FoldedPredictor, lean
@@ -63,10 +63,11 @@ def test_a_combined_model_forecasts_each_window_the_same_in_any_batch():
         mixed = combined(torch.cat([mocap, camera]))
         alone = [combined(mocap), combined(camera)]  # one part runs on each of these batches
         parts = combined.mocap(mocap), combined.camera(camera)
+        camera_mean = (parts[1][0] + mirrored(combined.camera(mirrored(camera))[0])) / 2  # with its mirror image
     for k in range(2):
         torch.testing.assert_close(torch.cat([alone[0][k], alone[1][k]]), mixed[k])
     torch.testing.assert_close(alone[0][0], parts[0])  # rigid, complete: the mocap part's forecast
-    torch.testing.assert_close(alone[1][0], parts[1][0])
+    torch.testing.assert_close(alone[1][0], camera_mean)
     strided = torch.cat([mocap, camera]).permute(0, 1, 3, 2).contiguous().permute(0, 1, 3, 2)  # as numpy may give
     with torch.no_grad():
         torch.testing.assert_close(combined(strided)[0], mixed[0])  # torch.cond wants alike branches

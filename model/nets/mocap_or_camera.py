@@ -59,10 +59,10 @@ def joint_motion(history):
 
 # The camera part learned from few real subjects, and it forecasts a window and its mirror image (left and
 # right swapped) differently, though a mirrored person is as likely as the person. The mean of its
-# forecast of a window and the mirrored forecast of the mirrored window is 2.5 % nearer the real test
-# split's future at 400 ms and no farther at any horizon in four of five folders (docs/history.md, "Real
-# depth cameras: the camera part averaged with its mirror image"). The mocap part is not averaged: it
-# learned real handedness (a phone in the right hand) and is 4 % farther on subject 11 averaged.
+# forecast of a window and the mirrored forecast of the mirrored window is 2.4 % nearer the real test
+# split's future at 400 ms pooled, nearer in four of its five folders (docs/history.md, "Real depth
+# cameras: the camera part averaged with its mirror image"). The mocap part is not averaged: on subject 11
+# averaging it is 4 % farther at 400 ms, the subjects' own handedness (a phone in the right hand) lost.
 def _runs(order):
     """[(start, stop)] of the contiguous runs of a permutation: the slices whose concatenation reorders by it."""
     runs = [[order[0], order[0] + 1]]

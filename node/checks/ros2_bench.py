@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -164,6 +165,8 @@ def run_ros2_bench(count: int, people: int, config: str | Path | None = None) ->
             bridge.terminate()
             bridge.wait(timeout=30)
             publisher.close()
+            log.seek(0)
+            skipped = re.search(r"(\d+) forecasts skipped", log.read())
     try:
         while floor.get_subscription_count() == 0:  # both ends are in this process: matched within moments
             time.sleep(0.01)
@@ -178,7 +181,8 @@ def run_ros2_bench(count: int, people: int, config: str | Path | None = None) ->
         rclpy.try_shutdown()
     return (f"ZeroMQ message -> ROS 2 message (PointCloud2 of {people} people, {people * 170} points, through "
             f"`skelcast ros2` to a subscriber with the default profile in another process): "
-            f"{percentiles(sent, arrivals)}\n"
+            f"{percentiles(sent, arrivals)}; the bridge skipped "
+            f"{skipped[1] if skipped else 'an unknown number'} (read newest-only, a newer forecast came first)\n"
             f"floor between processes: the same clouds from an rclpy publisher in another process (no ZeroMQ, no "
             f"bridge): {percentiles(process_floor_sent, process_floor_arrivals)}\n"
             f"floor in one process: the same clouds from an rclpy publisher in the subscriber's own process (no ZeroMQ, no bridge): "

@@ -103,9 +103,10 @@ def cmd_ros2(args: argparse.Namespace) -> int:
     endpoint = args.endpoint or config.publish.endpoint
     stop = threading.Event()
     with PROCESS_SIGNALS.calling(stop.set):
-        published, malformed = run_bridge(endpoint, config.ros2.frame_id, config.node.status_every_s,
-                                          args.ros_args, stop)
-    print(f"published {published} forecasts on ROS 2; {malformed} malformed messages not published")
+        published, malformed, skipped = run_bridge(endpoint, config.ros2.frame_id, config.node.status_every_s,
+                                                   args.ros_args, stop)
+    print(f"published {published} forecasts on ROS 2; {malformed} malformed messages not published; {skipped} "
+          f"forecasts skipped (a newer one came before the bridge read them)")
     return 0
 
 

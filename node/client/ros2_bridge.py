@@ -120,13 +120,15 @@ class Bridge:
         self.diagnostics_publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
         self.scene = MarkerScene(frame_id)
         self._markers_due = time.monotonic()  # when the next person's markers may go out
-        self.published = self.malformed = 0
+        self.published = self.malformed = self.skipped = 0
+        self._last = (None, None)  # (session, seq) of the newest forecast read
         self.last_malformed, self.hardware_id = "", ""
         self._warned_at = -WARN_EVERY_S
         self._heard_at = self._stale_at = time.monotonic()
 
     def forecast(self, body):
         """Publish one decoded forecast's cloud (what a planner waits for); its markers wait (publish_markers)."""
+        self.count_skipped(body.get("session"), body.get("seq"))
         try:
             cloud = point_cloud(body, self.frame_id)
         except MalformedForecast as exc:
@@ -136,6 +138,16 @@ class Bridge:
         self.published += 1
         self.hardware_id = str(body.get("source", ""))
         self.scene.add(body)
+
+    def count_skipped(self, session, seq):
+        """Count the forecasts of a session that never reached the bridge: it reads the newest only, so one it
+        was late for gives way to the next, and the gap in `seq` says how many. A new session starts again."""
+        last_session, last_seq = self._last
+        if not isinstance(seq, int):
+            return
+        if session == last_session and isinstance(last_seq, int) and seq > last_seq + 1:
+            self.skipped += seq - last_seq - 1
+        self._last = (session, seq)
 
     def markers_due_in(self):
         """Seconds until markers are due (0: now; a removal is due at once), None when none wait."""
@@ -177,6 +189,7 @@ class Bridge:
 
     def publish_diagnostics(self, level, message, values):
         values = values + [("bridge.endpoint", self.endpoint), ("bridge.clouds_published", str(self.published)),
+                           ("bridge.forecasts_skipped", str(self.skipped)),
                            ("bridge.malformed", str(self.malformed)), ("bridge.last_malformed", self.last_malformed)]
         status = DiagnosticStatus(level=level, name=DIAGNOSTIC_NAME, message=message, hardware_id=self.hardware_id,
                                   values=[KeyValue(key=k, value=v) for k, v in values])
@@ -199,7 +212,8 @@ def _read(subscriber, timeout_s, handle, bridge):
 
 
 def run_bridge(endpoint, frame_id, status_every_s, ros_args, stop):
-    """Bridge the node at `endpoint` to ROS 2 until `stop` is set; (clouds published, malformed messages).
+    """Bridge the node at `endpoint` to ROS 2 until `stop` is set; (clouds published, malformed messages, forecasts
+    skipped).
 
     `ros_args` are ROS's own arguments (`-r from:=to`, `-p name:=value`, `--log-level`), as after `--ros-args`.
     A node that is not there yet, stops or restarts is waited for: ZeroMQ reconnects by itself. `frame_id` is
@@ -229,4 +243,4 @@ def run_bridge(endpoint, frame_id, status_every_s, ros_args, stop):
             node.destroy_node()
     finally:
         rclpy.try_shutdown()
-    return bridge.published, bridge.malformed
+    return bridge.published, bridge.malformed, bridge.skipped

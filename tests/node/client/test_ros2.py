@@ -324,7 +324,8 @@ def test_diagnostics_carry_the_nodes_status_at_its_rate_with_the_level_of_its_dr
     assert finished and all(s["level"] == WARN and s["message"].startswith("driver finished") for s in finished)
     values = next(s["values"] for s in running if s["values"]["tracks.tracked"] == "1")
     for key in ("input_hz", "output_hz", "latency_ms.p99", "tracks.tracked", "tracks.coasting", "driver.errors",
-                "rejected.forecasts", "rejected.speed_joints", "errors", "whole_body.scale", "bridge.malformed"):
+                "rejected.forecasts", "rejected.speed_joints", "errors", "whole_body.scale", "bridge.malformed",
+                "bridge.forecasts_skipped"):
         assert key in values, key
     assert values["bridge.malformed"] == "0" and "radius_calibration.scale" not in values
     assert running[-1]["hardware_id"] == "replay"
@@ -372,7 +373,8 @@ def test_the_bridge_outlives_the_nodes_restart(bridged):
     clouds = {c["stamp_ns"] for c in bridged.reader.topic("forecast", "default")}
     assert restarted and len(restarted & clouds) >= 10
     assert bridged.bridge_code == 0, bridged.bridge_output
-    assert re.search(r"published \d+ forecasts on ROS 2; 0 malformed messages not published", bridged.bridge_output)
+    assert re.search(r"published \d+ forecasts on ROS 2; 0 malformed messages not published; \d+ forecasts skipped",
+                     bridged.bridge_output)
 
 
 def person_map(demo_frames, origin_ns, **extra):
@@ -425,6 +427,7 @@ def test_malformed_messages_on_the_stream_are_counted_and_never_published(tmp_pa
         processes.close()
     assert diagnostics["message"] == "driver failed: the port is gone, 0 warming, 1 tracked, 0 coasting"
     assert diagnostics["values"]["bridge.malformed"] == "4"
+    assert diagnostics["values"]["bridge.forecasts_skipped"] == "0"  # every message is seq 0
     assert diagnostics["values"]["bridge.last_malformed"] == "status: payload must be a map"
     stamps = {c["stamp_ns"] for c in reader.topic("forecast")}
     assert stamps == {origin, origin + 160_000_000}  # the malformed ones never published
@@ -434,6 +437,14 @@ def test_malformed_messages_on_the_stream_are_counted_and_never_published(tmp_pa
     assert np.all(points["safety_radius"] == np.float32(0.3)) and np.all(points["radius"] == np.float32(0.1))
     output = processes.output(bridge)
     assert "malformed message from " + free_endpoint in output and "4 malformed messages not published" in output
+
+
+def test_the_bridge_counts_the_forecasts_a_newer_one_replaced_before_it_read_them():
+    node = types.SimpleNamespace(create_publisher=lambda *args: types.SimpleNamespace(publish=lambda message: None))
+    bridge = ros2_bridge.Bridge(node, "tcp://127.0.0.1:1", "world", 3.0)
+    for session, seq in [("a", 0), ("a", 1), ("a", 4), ("a", 4), ("a", None), ("b", 0), ("b", 2), ("a", 0)]:
+        bridge.count_skipped(session, seq)
+    assert bridge.skipped == 3  # 2 and 3 of session a, 1 of b; a repeat, no seq and a new session count none
 
 
 def test_the_level_follows_the_driver_and_a_starved_input():

@@ -80,7 +80,7 @@ def test_the_default_lean_model_forecasts_as_its_reference(history_model):
 
     windows = lean_check_windows(np.random.default_rng(5))
     assert np.isnan(windows).any() and (~np.isnan(windows).any(axis=(1, 2, 3))).any()  # both parts run
-    reference = OnnxForecaster(history_model("mhu_xyz_adaptive_real.onnx", "ef905bf")).run(windows)
+    reference = OnnxForecaster(history_model("mhu_xyz_adaptive_real.onnx", "72d244b")).run(windows)
     shipped = OnnxForecaster(DEFAULT).run(windows)
     for name in ("forecast", "present"):
         assert np.abs(shipped[name] - reference[name]).max() < LEAN_TOLERANCE_M

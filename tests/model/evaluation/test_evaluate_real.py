@@ -116,7 +116,7 @@ def test_the_default_model_beats_holding_the_pose_on_the_real_test_split(real_ro
     result, _ = evaluate_real_model(default, real_root)
     pooled = result["pooled"]
     assert all(m < z for m, z in zip(pooled["model"], pooled["zero_velocity"], strict=True))
-    assert pooled["model"][-1] < 0.9 * pooled["zero_velocity"][-1]  # docs/results.md: 0.86
+    assert pooled["model"][-1] < 0.85 * pooled["zero_velocity"][-1]  # docs/results.md: 0.84
     for source, checks in result["pose_checks"].items():
         assert checks["still_moved"] < 0.5, source  # a held pose stays
         assert checks["present_to_next"] < checks["last_to_next"] + 1.0, source

@@ -57,12 +57,6 @@ def joint_motion(history):
     return torch.linalg.vector_norm(torch.diff(history[:, -FIT_FRAMES:], dim=1), dim=-1).mean(dim=(1, 2))
 
 
-# The camera part learned from few real subjects, and it forecasts a window and its mirror image (left and
-# right swapped) differently, though a mirrored person is as likely as the person. The mean of its
-# forecast of a window and the mirrored forecast of the mirrored window is 2.4 % nearer the real test
-# split's future at 400 ms pooled, nearer in four of its five folders (docs/history.md, "Real depth
-# cameras: the camera part averaged with its mirror image"). The mocap part is not averaged: on subject 11
-# averaging it is 4 % farther at 400 ms, the subjects' own handedness (a phone in the right hand) lost.
 def _runs(order):
     """[(start, stop)] of the contiguous runs of a permutation: the slices whose concatenation reorders by it."""
     runs = [[order[0], order[0] + 1]]
@@ -78,6 +72,12 @@ def _runs(order):
 _MIRRORED_RUNS = _runs(MIRRORED_JOINTS)
 
 
+# The camera part learned from few real subjects, and it forecasts a window and its mirror image (left and
+# right swapped) differently, though a mirrored person is as likely as the person. The mean of its
+# forecast of a window and the mirrored forecast of the mirrored window is 2.4 % nearer the real test
+# split's future at 400 ms pooled, nearer in four of its five folders (docs/history.md, "Real depth
+# cameras: the camera part averaged with its mirror image"). The mocap part is not averaged: on subject 11
+# averaging it is 4 % farther at 400 ms, the subjects' own handedness (a phone in the right hand) lost.
 def mirrored(positions):
     """(..., 17, 3) world positions mirrored in the x-z plane: y negated, left and right joints swapped. The
     parts are invariant to the window's origin and heading, so any vertical mirror plane gives the same."""

@@ -16,8 +16,9 @@ from skelcast.model.nets.checkpoint import ModelConfig, load_checkpoint
 from skelcast.model.nets.expmap import offset_poses, training_loss
 from skelcast.model.runtime.contract import ModelFileError
 from skelcast.model.runtime.onnx_forecaster import OnnxForecaster
+from skelcast.model.runtime.skeleton import MIRRORED_JOINTS
 from skelcast.model.runtime.tomlconfig import ConfigError, parse_override, with_defaults
-from skelcast.model.training.augment import MIRRORED, augment, mix_real, turn_and_mirror
+from skelcast.model.training.augment import augment, mix_real, turn_and_mirror
 from skelcast.model.training.export import export_onnx
 from skelcast.model.training.train import Trainer
 from skelcast.model.training.train_config import TRAIN_SCHEMA, load_train_config
@@ -537,7 +538,7 @@ def test_turned_real_windows_keep_their_pelvis_bones_and_height_and_mirrored_one
     assert np.isnan(turned[3, 5, 2]).all() and np.isfinite(turned).sum() == np.isfinite(windows).sum()
     assert np.abs(turned[..., :2] - windows[..., :2])[np.isfinite(windows[..., :2])].max() > 0.5  # turned indeed
     mirrored = turn_and_mirror(windows, 30, rng, 0.0, 1.0)
-    expected = windows[:, :, MIRRORED]
+    expected = windows[:, :, list(MIRRORED_JOINTS)]
     expected[..., 1] = 2 * windows[:, 29:30, :1, 1] - expected[..., 1]
     np.testing.assert_allclose(mirrored, expected, atol=1e-5)
     _, mixed = mix_real(np.zeros((10, 40, 17, 3)), np.zeros((10, 40, 17, 3)), windows[:, :40], 1.0, 30, rng, 0.0, 8,

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from conftest import SHIPPED_CONFIG, edit_config
 
 from skelcast.model.data.mocap import h36m_positions
 from skelcast.model.nets.mocap_or_camera import (
@@ -72,15 +73,18 @@ def test_the_combined_model_forecasts_rigid_complete_windows_with_mocap_and_the_
 
 
 @pytest.mark.slow
-def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(camera_model, h36m_root, tmp_path,
+def test_combine_writes_one_file_that_takes_missing_joints_with_its_figures(camera_model, small_mocap, tmp_path,
                                                                             capsys):
     from skelcast.model.nets.checkpoint import model_from_onnx
     from skelcast.node.cli import main
 
+    h36m_root, cmu_root = small_mocap  # what export writes is checked here, not its figures
+    config = tmp_path / "config.toml"
+    config.write_text(edit_config(SHIPPED_CONFIG.read_text(), {"data.cmu_root": str(cmu_root)}))
     out = tmp_path / "combined.onnx"
     # The tiny camera model plays both parts (a masked model forecasts complete windows too): quick to evaluate.
     assert main(["export", "--combine", str(camera_model), str(camera_model), "--out", str(out),
-                 "--h36m-root", str(h36m_root), "--threads", "1"]) == 0
+                 "--h36m-root", str(h36m_root), "--config", str(config), "--threads", "1"]) == 0
     assert f"wrote {out}" in capsys.readouterr().out
     combined = PositionsForecaster(out)
     contract = combined.model.contract()
